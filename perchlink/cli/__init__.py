@@ -1,0 +1,56 @@
+"""The ``perchlink`` command: a thin shell over the Python API, one module per subcommand.
+
+Each module in this package exposes ``register(subparsers)``; it adds its parser and sets
+``func`` to a function that takes the parsed arguments and returns an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ..errors import PerchlinkError
+
+#: Subcommand modules, in the order ``perchlink --help`` lists them. A module that is missing
+#: (a feature not installed) is skipped rather than breaking every other subcommand.
+SUBCOMMANDS = ("demo", "aero", "trim", "modes", "simulate", "report", "sitl", "log", "view", "compare", "replay")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .. import __version__
+
+    p = argparse.ArgumentParser(
+        prog="perchlink",
+        description="Longitudinal flight dynamics, SITL and log replay for the morphing ARES-C perching aircraft.",
+    )
+    p.add_argument("--version", action="version", version=f"perchlink {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        try:
+            mod = importlib.import_module(f".{name}", __name__)
+        except ModuleNotFoundError as e:
+            if e.name and e.name.startswith(__name__):
+                continue
+            raise
+        mod.register(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except PerchlinkError as e:
+        print(f"perchlink {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,450 @@
+"""The aircraft as plain data, read from a TOML file (schema: ``sim/aircraft/README.md``).
+
+Geometry frame (the frame of the file, as in AVL and AeroSandbox): x aft from the nose, y to the
+right, z up, metres. Flight-dynamics code uses body axes (x forward, z down) about the cg; the
+conversion lives in :func:`geometry_to_body`.
+
+Morphing follows the paper's Fig. 2 / Fig. 6:
+
+* ``iota``    wing incidence of the outer wing sections (leading edge up positive);
+* ``theta_b`` tail-boom angle about the boom hinge (negative swings the boom and tail down);
+* ``theta_t`` tail angle with respect to the boom (leading edge up positive).
+
+A boom swung down by ``theta_b`` tilts the tail leading edge up by ``-theta_b``, so the tail's incidence
+with respect to the fuselage is ``theta_t - theta_b`` (:func:`tail_incidence`). In the lifting-line
+model, rotations enter the boundary condition (small-angle theory); only the boom moves the tail.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from .airfoil import THIN, Polar, load_polar
+
+COMPONENTS = ("wing_body", "tail")
+SURFACE_FRAMES = ("body", "outer_wing", "tail")
+MASS_FRAMES = ("body", "outer_wing", "boom", "tail")
+ACTUATOR_KINDS = ("morph", "control", "throttle")
+#: Actuators every aircraft must define (the longitudinal model's inputs).
+REQUIRED_ACTUATORS = ("iota", "theta_b", "theta_t", "delta_e", "delta_a", "throttle")
+
+
+@dataclass(frozen=True)
+class Station:
+    """One spanwise station of a lifting surface (surface-local coordinates, geometry frame)."""
+
+    y: float
+    x_qc: float
+    z: float
+    chord: float
+    twist: float  # rad, leading edge up positive
+    airfoil: str
+
+
+@dataclass(frozen=True)
+class ControlSurface:
+    """A trailing-edge flap driven by one actuator over a span range of its surface."""
+
+    actuator: str
+    y_start: float
+    y_end: float
+    chord_fraction: float
+    gain: float = 1.0
+
+
+@dataclass(frozen=True)
+class Surface:
+    name: str
+    component: str  # which load bucket: "wing_body" or "tail"
+    frame: str  # "body", "outer_wing" (rotates by iota) or "tail" (carried by the boom)
+    stations: tuple[Station, ...]
+    controls: tuple[ControlSurface, ...] = ()
+    symmetric: bool = True
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """A morphing or control degree of freedom. Angles in rad, rates in rad/s (throttle: 1, 1/s)."""
+
+    name: str
+    kind: str
+    min: float
+    max: float
+    rate: float
+    default: float
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class MassItem:
+    name: str
+    mass: float
+    x: float
+    z: float
+    iyy: float  # about the item's own cg, kg m^2
+    frame: str  # "body", "outer_wing", "boom" (about the hinge) or "tail" (about the pivot)
+
+
+@dataclass(frozen=True)
+class Reference:
+    area: float
+    span: float
+    chord: float  # mean aerodynamic chord c_bar
+    x: float  # moment reference point, geometry frame
+    z: float
+    speed: float  # speed used for section Reynolds numbers
+
+
+@dataclass(frozen=True)
+class Boom:
+    hinge_x: float
+    hinge_z: float
+    length: float  # hinge to tail pivot along the boom
+
+
+@dataclass(frozen=True)
+class Propulsion:
+    max_thrust: float
+    x: float
+    z: float
+    angle: float  # thrust-line incidence, rad, positive nose-up
+
+
+@dataclass(frozen=True)
+class Aircraft:
+    name: str
+    reference: Reference
+    surfaces: tuple[Surface, ...]
+    actuators: dict[str, Actuator]
+    masses: tuple[MassItem, ...]
+    boom: Boom
+    propulsion: Propulsion
+    airfoil_dirs: tuple[Path, ...] = ()
+    database: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # axis -> (min, max, step)
+    source: str = ""  # file it came from
+    sha256: str = ""  # of that file's bytes
+    text: str = ""  # the file's text, kept so logs can attach it
+
+    @property
+    def mass(self) -> float:
+        return float(sum(m.mass for m in self.masses))
+
+    def default_config(self) -> dict[str, float]:
+        return {n: a.default for n, a in self.actuators.items()}
+
+    def polar(self, name: str) -> Polar:
+        return load_polar(name, self.airfoil_dirs)
+
+    def check_config(self, config: dict[str, float], *, where: str = "configuration") -> None:
+        """Raise InputError if a configuration names an unknown actuator or leaves its limits."""
+        for k, v in config.items():
+            if k not in self.actuators:
+                raise InputError(f"unknown actuator '{k}' (known: {', '.join(self.actuators)})", field=k)
+            a = self.actuators[k]
+            if not math.isfinite(v) or v < a.min - 1e-9 or v > a.max + 1e-9:
+                raise InputError(f"{where}: {k} = {_fmt(a, v)} outside [{_fmt(a, a.min)}, {_fmt(a, a.max)}]",
+                                 field=k)
+
+
+def _fmt(a: Actuator, v: float) -> str:
+    return f"{v:g}" if a.kind == "throttle" else f"{math.degrees(v):g} deg"
+
+
+# ---------------------------------------------------------------- configuration-dependent placement
+
+def tail_incidence(config: dict[str, float]) -> float:
+    """Tail incidence with respect to the fuselage x-axis (rad, leading edge up)."""
+    return config.get("theta_t", 0.0) - config.get("theta_b", 0.0)
+
+
+def _rot(dx: float, dz: float, phi: float) -> tuple[float, float]:
+    """Rotate (dx, dz) in the geometry x-z plane; positive phi turns the aft direction upward."""
+    c, s = math.cos(phi), math.sin(phi)
+    return dx * c - dz * s, dx * s + dz * c
+
+
+def tail_pivot(aircraft: Aircraft, config: dict[str, float]) -> tuple[float, float]:
+    """Geometry-frame (x, z) of the tail pivot at the boom tip for this configuration."""
+    b = aircraft.boom
+    dx, dz = _rot(b.length, 0.0, config.get("theta_b", 0.0))
+    return b.hinge_x + dx, b.hinge_z + dz
+
+
+def surface_placement(aircraft: Aircraft, surface: Surface, config: dict[str, float]) -> tuple[float, float, float]:
+    """(dx, dz, incidence): translation of the surface's stations and the incidence added to them."""
+    if surface.frame == "body":
+        return 0.0, 0.0, 0.0
+    if surface.frame == "outer_wing":
+        return 0.0, 0.0, config.get("iota", 0.0)
+    px, pz = tail_pivot(aircraft, config)
+    return px, pz, tail_incidence(config)
+
+
+def mass_properties(aircraft: Aircraft, config: dict[str, float]) -> tuple[float, float, float, float]:
+    """(mass, x_cg, z_cg, I_y about the cg) for a configuration, geometry frame.
+
+    Boom items rotate with the boom about the hinge; tail items ride on the boom and rotate with the
+    tail's attitude about the pivot; outer-wing items rotate about their own quarter-chord line
+    (a negligible cg shift, neglected).
+    """
+    b = aircraft.boom
+    tb = config.get("theta_b", 0.0)
+    px, pz = tail_pivot(aircraft, config)
+    m = np.empty(len(aircraft.masses))
+    x = np.empty_like(m)
+    z = np.empty_like(m)
+    i0 = np.empty_like(m)
+    for k, it in enumerate(aircraft.masses):
+        if it.frame == "boom":
+            dx, dz = _rot(it.x, it.z, tb)
+            xx, zz = b.hinge_x + dx, b.hinge_z + dz
+        elif it.frame == "tail":
+            dx, dz = _rot(it.x, it.z, -tail_incidence(config))
+            xx, zz = px + dx, pz + dz
+        else:
+            xx, zz = it.x, it.z
+        m[k], x[k], z[k], i0[k] = it.mass, xx, zz, it.iyy
+    mt = float(m.sum())
+    xc, zc = float(m @ x / mt), float(m @ z / mt)
+    iy = float(i0.sum() + m @ ((x - xc) ** 2 + (z - zc) ** 2))
+    return mt, xc, zc, iy
+
+
+def geometry_to_body(x: float, z: float, x_ref: float, z_ref: float) -> tuple[float, float]:
+    """Geometry-frame point to body axes (x forward, z down) with origin at (x_ref, z_ref)."""
+    return -(x - x_ref), -(z - z_ref)
+
+
+# ---------------------------------------------------------------- loading and validation
+
+class _Fields:
+    """Typed access to one TOML table, with errors that name the file and the field path."""
+
+    def __init__(self, data: dict, file: Path, prefix: str):
+        self.d, self.file, self.prefix = data, file, prefix
+
+    def path(self, key: str) -> str:
+        return f"{self.prefix}.{key}" if self.prefix else key
+
+    def has(self, key: str) -> bool:
+        return key in self.d
+
+    def num(self, key: str, default: float | None = None, *, positive: bool = False,
+            nonneg: bool = False) -> float:
+        if key not in self.d:
+            if default is None:
+                raise InputError("missing required field", file=self.file, field=self.path(key))
+            return float(default)
+        v = self.d[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(f"must be a finite number, got {v!r}", file=self.file, field=self.path(key))
+        if positive and v <= 0:
+            raise InputError(f"must be > 0, got {v!r}", file=self.file, field=self.path(key))
+        if nonneg and v < 0:
+            raise InputError(f"must be >= 0, got {v!r}", file=self.file, field=self.path(key))
+        return float(v)
+
+    def text(self, key: str, default: str | None = None, choices: tuple[str, ...] | None = None) -> str:
+        if key not in self.d:
+            if default is None:
+                raise InputError("missing required field", file=self.file, field=self.path(key))
+            return default
+        v = self.d[key]
+        if not isinstance(v, str):
+            raise InputError(f"must be a string, got {v!r}", file=self.file, field=self.path(key))
+        if choices and v not in choices:
+            raise InputError(f"must be one of {', '.join(choices)}; got '{v}'", file=self.file,
+                             field=self.path(key))
+        return v
+
+    def table(self, key: str, required: bool = True) -> "_Fields":
+        v = self.d.get(key)
+        if v is None:
+            if required:
+                raise InputError("missing required table", file=self.file, field=self.path(key))
+            v = {}
+        if not isinstance(v, dict):
+            raise InputError("must be a table", file=self.file, field=self.path(key))
+        return _Fields(v, self.file, self.path(key))
+
+    def tables(self, key: str, required: bool = True) -> list["_Fields"]:
+        v = self.d.get(key)
+        if v is None:
+            if required:
+                raise InputError("missing required array of tables", file=self.file, field=self.path(key))
+            return []
+        if not isinstance(v, list) or not all(isinstance(t, dict) for t in v):
+            raise InputError("must be an array of tables ([[...]])", file=self.file, field=self.path(key))
+        return [_Fields(t, self.file, f"{self.path(key)}[{i}]") for i, t in enumerate(v)]
+
+
+def load_aircraft(path: str | Path) -> Aircraft:
+    """Read and validate an aircraft file. Every error names the file, the field and the reason."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("aircraft file not found", file=path)
+    raw = path.read_bytes()
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise InputError(f"not valid TOML: {e}", file=path) from None
+    top = _Fields(data, path, "")
+
+    r = top.table("reference")
+    ref = Reference(r.num("area_m2", positive=True), r.num("span_m", positive=True),
+                    r.num("chord_m", positive=True), r.num("x_m"), r.num("z_m", 0.0),
+                    r.num("speed_m_s", 15.0, positive=True))
+
+    dirs_raw = data.get("airfoil_dirs", ["../airfoils"])
+    if not isinstance(dirs_raw, list) or not all(isinstance(d, str) for d in dirs_raw):
+        raise InputError("must be a list of folder names", file=path, field="airfoil_dirs")
+    airfoil_dirs = tuple((path.parent / d).resolve() for d in dirs_raw)
+
+    surfaces = []
+    for s in top.tables("surface"):
+        name = s.text("name")
+        stations = []
+        for st in s.tables("station"):
+            stations.append(Station(st.num("y_m"), st.num("x_qc_m"), st.num("z_m", 0.0),
+                                    st.num("chord_m", positive=True), math.radians(st.num("twist_deg", 0.0)),
+                                    st.text("airfoil")))
+        if len(stations) < 2:
+            raise InputError("a surface needs at least 2 stations", file=path, field=f"{s.prefix}.station")
+        ys = [st.y for st in stations]
+        if any(b <= a for a, b in zip(ys, ys[1:])):
+            raise InputError(f"station y_m must increase strictly from root to tip, got {ys}",
+                             file=path, field=f"{s.prefix}.station.y_m")
+        symmetric = bool(s.d.get("symmetric", True))
+        if symmetric and ys[0] < 0:
+            raise InputError("a symmetric surface is given from y_m >= 0 outward", file=path,
+                             field=f"{s.prefix}.station[0].y_m")
+        controls = []
+        for c in s.tables("control", required=False):
+            cs = ControlSurface(c.text("actuator"), c.num("y_start_m"), c.num("y_end_m"),
+                                c.num("chord_fraction", positive=True), c.num("gain", 1.0))
+            if not (ys[0] - 1e-9 <= cs.y_start < cs.y_end <= ys[-1] + 1e-9):
+                raise InputError(f"span range {cs.y_start}..{cs.y_end} must lie inside the surface "
+                                 f"({ys[0]}..{ys[-1]}) and increase", file=path, field=c.prefix)
+            if cs.chord_fraction >= 1.0:
+                raise InputError("chord_fraction must be < 1", file=path, field=c.path("chord_fraction"))
+            controls.append(cs)
+        surfaces.append(Surface(name, s.text("component", choices=COMPONENTS),
+                                s.text("frame", "body", SURFACE_FRAMES), tuple(stations), tuple(controls),
+                                symmetric))
+    if not surfaces:
+        raise InputError("needs at least one [[surface]]", file=path, field="surface")
+
+    acts: dict[str, Actuator] = {}
+    at = top.table("actuators")
+    for name in at.d:
+        a = at.table(name)
+        kind = a.text("kind", choices=ACTUATOR_KINDS)
+        if kind == "throttle":
+            lo, hi, rate, dflt = a.num("min", 0.0), a.num("max", 1.0), a.num("rate_per_s", positive=True), \
+                a.num("default", 0.0)
+        else:
+            rad = math.radians
+            lo, hi = rad(a.num("min_deg")), rad(a.num("max_deg"))
+            rate, dflt = rad(a.num("rate_deg_s", positive=True)), rad(a.num("default_deg", 0.0))
+        if not lo < hi:
+            raise InputError("min must be below max", file=path, field=a.prefix)
+        if not lo <= dflt <= hi:
+            raise InputError("default outside [min, max]", file=path, field=a.prefix)
+        acts[name] = Actuator(name, kind, lo, hi, rate, dflt, a.text("description", ""))
+    for name in REQUIRED_ACTUATORS:
+        if name not in acts:
+            raise InputError(f"missing actuator '{name}' (required: {', '.join(REQUIRED_ACTUATORS)})",
+                             file=path, field=f"actuators.{name}")
+    for s in surfaces:
+        for c in s.controls:
+            if c.actuator not in acts:
+                raise InputError(f"control on surface '{s.name}' names unknown actuator '{c.actuator}'",
+                                 file=path, field="surface.control.actuator")
+
+    masses = []
+    for m in top.tables("mass"):
+        masses.append(MassItem(m.text("name"), m.num("mass_kg", positive=True), m.num("x_m"), m.num("z_m", 0.0),
+                               m.num("iyy_kg_m2", 0.0, nonneg=True), m.text("frame", "body", MASS_FRAMES)))
+    bt = top.table("boom")
+    boom = Boom(bt.num("hinge_x_m"), bt.num("hinge_z_m", 0.0), bt.num("length_m", positive=True))
+    pt = top.table("propulsion")
+    prop = Propulsion(pt.num("max_thrust_n", positive=True), pt.num("x_m", 0.0), pt.num("z_m", 0.0),
+                      math.radians(pt.num("angle_deg", 0.0)))
+
+    db: dict[str, tuple[float, float, float]] = {}
+    for axis in top.table("database", required=False).d:
+        ax = top.table("database").table(axis)
+        lo, hi, step = ax.num("min"), ax.num("max"), ax.num("step", positive=True)
+        if not lo < hi:
+            raise InputError("min must be below max", file=path, field=ax.prefix)
+        db[axis] = (lo, hi, step)
+
+    ac = Aircraft(top.text("name"), ref, tuple(surfaces), acts, tuple(masses), boom, prop, airfoil_dirs, db,
+                  str(path), hashlib.sha256(raw).hexdigest(), raw.decode("utf-8"))
+    # Every airfoil named must exist now, not halfway through a database build.
+    for s in surfaces:
+        for i, st in enumerate(s.stations):
+            if st.airfoil != THIN:
+                try:
+                    ac.polar(st.airfoil)
+                except InputError as e:
+                    raise InputError(e.reason, file=path, field=f"surface '{s.name}' station[{i}].airfoil") from None
+    return ac
+
+
+def default_aircraft_path() -> Path:
+    from .. import SIM_DIR
+
+    return SIM_DIR / "aircraft" / "ares_c.toml"
+
+
+def resolve_aircraft(arg: str | Path | None) -> Path:
+    """A path or the name of a shipped aircraft (``ares_c``) to the aircraft file's path."""
+    from .. import SIM_DIR
+
+    if arg is None:
+        return default_aircraft_path()
+    p = Path(arg)
+    if p.is_file():
+        return p
+    cand = SIM_DIR / "aircraft" / f"{arg}.toml"
+    if cand.is_file():
+        return cand
+    raise InputError(f"no aircraft file '{arg}' (a path, or one of: "
+                     + ", ".join(sorted(q.stem for q in (SIM_DIR / 'aircraft').glob('*.toml'))) + ")")
+
+
+def config_from_args(aircraft: Aircraft, sets: list[str] | None, base: dict[str, float] | None = None
+                     ) -> dict[str, float]:
+    """Parse CLI ``--set name=value`` (angles in degrees, throttle 0..1) into an SI configuration."""
+    cfg = dict(base if base is not None else aircraft.default_config())
+    for s in sets or []:
+        if "=" not in s:
+            raise InputError(f"--set expects NAME=VALUE, got '{s}'")
+        k, v = (t.strip() for t in s.split("=", 1))
+        if k.endswith("_deg"):
+            k = k[:-4]
+        if k not in aircraft.actuators:
+            raise InputError(f"--set: unknown actuator '{k}' (known: {', '.join(aircraft.actuators)})")
+        try:
+            val = float(v)
+        except ValueError:
+            raise InputError(f"--set {k}: '{v}' is not a number") from None
+        cfg[k] = val if aircraft.actuators[k].kind == "throttle" else math.radians(val)
+    aircraft.check_config(cfg, where="--set")
+    return cfg
+
+
+def as_dict(obj: Any) -> Any:
+    """Plain-data view (for JSON) of the dataclasses above."""
+    from dataclasses import asdict, is_dataclass
+
+    return asdict(obj) if is_dataclass(obj) else obj

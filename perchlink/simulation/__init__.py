@@ -1,0 +1,1 @@
+"""perchlink.simulation"""
