@@ -33,7 +33,8 @@ def angle_list(text: str) -> list[float]:
             else:
                 out.append(float(part))
         except ValueError:
-            raise argparse.ArgumentTypeError(f"'{part}' is not an angle list (use A, A,B or START:STOP:STEP)")
+            raise argparse.ArgumentTypeError(
+                f"'{part}' is not an angle list (use A, A,B or START:STOP:STEP)") from None
     if not out or not all(math.isfinite(v) for v in out):
         raise argparse.ArgumentTypeError(f"'{text}' gives no finite angles")
     return out

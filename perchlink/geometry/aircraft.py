@@ -24,8 +24,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from ..errors import InputError
 from .airfoil import THIN, Polar, load_polar
 
@@ -193,29 +191,31 @@ def mass_properties(aircraft: Aircraft, config: dict[str, float]) -> tuple[float
 
     Boom items rotate with the boom about the hinge; tail items ride on the boom and rotate with the
     tail's attitude about the pivot; outer-wing items rotate about their own quarter-chord line
-    (a negligible cg shift, neglected).
+    (a negligible cg shift, neglected). Plain floats: this runs inside the ODE right-hand side.
     """
     b = aircraft.boom
     tb = config.get("theta_b", 0.0)
     px, pz = tail_pivot(aircraft, config)
-    m = np.empty(len(aircraft.masses))
-    x = np.empty_like(m)
-    z = np.empty_like(m)
-    i0 = np.empty_like(m)
-    for k, it in enumerate(aircraft.masses):
+    ti = -tail_incidence(config)
+    m_sum = mx = mz = i_own = 0.0
+    pts = []
+    for it in aircraft.masses:
         if it.frame == "boom":
             dx, dz = _rot(it.x, it.z, tb)
             xx, zz = b.hinge_x + dx, b.hinge_z + dz
         elif it.frame == "tail":
-            dx, dz = _rot(it.x, it.z, -tail_incidence(config))
+            dx, dz = _rot(it.x, it.z, ti)
             xx, zz = px + dx, pz + dz
         else:
             xx, zz = it.x, it.z
-        m[k], x[k], z[k], i0[k] = it.mass, xx, zz, it.iyy
-    mt = float(m.sum())
-    xc, zc = float(m @ x / mt), float(m @ z / mt)
-    iy = float(i0.sum() + m @ ((x - xc) ** 2 + (z - zc) ** 2))
-    return mt, xc, zc, iy
+        pts.append((it.mass, xx, zz))
+        m_sum += it.mass
+        mx += it.mass * xx
+        mz += it.mass * zz
+        i_own += it.iyy
+    xc, zc = mx / m_sum, mz / m_sum
+    iy = i_own + sum(m * ((xx - xc) ** 2 + (zz - zc) ** 2) for m, xx, zz in pts)
+    return m_sum, xc, zc, iy
 
 
 def geometry_to_body(x: float, z: float, x_ref: float, z_ref: float) -> tuple[float, float]:

@@ -1,0 +1,52 @@
+"""perchlink simulate: fly a scenario with the nonlinear 3-DOF model and log it as MCAP."""
+
+from __future__ import annotations
+
+import math
+import time
+
+from ._common import add_aircraft_arg, add_json_arg, print_json
+
+
+def register(sub) -> None:
+    p = sub.add_parser("simulate", help="fly a scenario (batch RK45) and write an MCAP log",
+                       description="Batch simulation of a scenario (sim/scenarios/NAME.toml or a file) with "
+                                   "Eqs. (5)-(10); writes truth on /sim/state and, with --noise, sensor "
+                                   "telemetry as MAVLink messages.")
+    p.add_argument("scenario", help="scenario name (cruise, perch, pitch_up, doublet) or TOML file")
+    add_aircraft_arg(p)
+    p.add_argument("--out", "-o", default=None, metavar="MCAP", help="log file to write (default: SCENARIO.mcap)")
+    p.add_argument("--noise", action="store_true", help="add seeded sensor noise and bias to the telemetry")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="override the scenario's duration")
+    p.add_argument("--rerun", action="store_true", help="also stream the run to a rerun viewer")
+    add_json_arg(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..dynamics import load_model
+    from ..simulation.scenario import load_scenario, resolve_scenario
+    from ..workflows import simulate_to_log
+
+    sc = load_scenario(resolve_scenario(args.scenario))
+    if args.duration is not None:
+        from ..errors import InputError
+
+        if not (args.duration > 0 and math.isfinite(args.duration)):
+            raise InputError(f"--duration must be a positive number of seconds, got {args.duration}")
+        sc.duration = args.duration
+    model = load_model(args.aircraft, env=sc.environment, progress=True)
+    out = args.out or f"{sc.name}.mcap"
+    t0 = time.perf_counter()
+    summary = simulate_to_log(model, sc, out, noise=args.noise, seed=args.seed, rerun=args.rerun)
+    summary["wall_s"] = time.perf_counter() - t0
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"{sc.name}: {summary['duration_s']:.1f} s simulated in {summary['sim_wall_s']:.3f} s "
+              f"({summary['realtime_factor']:.0f}x real time), {summary['messages']} messages -> {out}")
+        print(f"  alpha peak {summary['alpha_peak_deg']:.2f} deg, final alpha {summary['alpha_final_deg']:.2f} deg,"
+              f" V {summary['V_initial_m_s']:.2f} -> {summary['V_final_m_s']:.2f} m/s, altitude change "
+              f"{summary['altitude_change_m']:+.2f} m")
+    return 0

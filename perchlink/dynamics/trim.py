@@ -1,0 +1,126 @@
+"""Trim: Eqs. (11)-(16) solved sequentially (the system is triangular).
+
+Given the angle of attack, the flaperon and the morph configuration: M = 0 gives the ruddervator
+(Eq. 14), the z-balance the airspeed (Eq. 15), the x-balance the thrust (Eq. 16). A thrust line that
+misses the cg or is inclined couples them weakly; a few passes of the same sequence settle that.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+from scipy.optimize import brentq
+
+from .model import FlightModel
+
+STATUSES = {
+    "ok": "trimmed within the actuator limits",
+    "elevator_limit": "no ruddervator deflection within its limits gives zero pitching moment",
+    "no_lift": "lift cannot carry the weight at this angle of attack",
+    "thrust_limit": "the thrust needed exceeds the propulsion's maximum",
+    "negative_thrust": "the point needs negative thrust (a descent, not level flight)",
+}
+
+
+@dataclass
+class TrimPoint:
+    alpha: float
+    delta_e: float
+    V: float
+    thrust: float
+    throttle: float
+    thrust_to_weight: float
+    power: float
+    theta: float
+    gamma: float
+    config: dict[str, float]
+    status: str
+    CL: float = math.nan
+    CD: float = math.nan
+    cm_residual: float = math.nan
+    datcom: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def trimmable(self) -> bool:
+        return self.status == "ok"
+
+    def as_record(self) -> dict:
+        """The CLI/JSON view: degrees at the edge, SI otherwise."""
+        d = {"alpha_deg": math.degrees(self.alpha), "delta_e_deg": math.degrees(self.delta_e),
+             "V_m_s": self.V, "thrust_N": self.thrust, "thrust_to_weight": self.thrust_to_weight,
+             "power_W": self.power, "theta_deg": math.degrees(self.theta), "throttle": self.throttle,
+             "CL": self.CL, "CD": self.CD, "trimmable": self.trimmable, "status": self.status,
+             "reason": STATUSES[self.status]}
+        d["config_deg"] = {k: (v if k == "throttle" else math.degrees(v)) for k, v in self.config.items()}
+        return d
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def trim(model: FlightModel, alpha: float, config: dict[str, float], gamma: float = 0.0,
+         passes: int = 4) -> TrimPoint:
+    """Trim at angle of attack ``alpha`` (rad), flight-path angle ``gamma`` and the given morph and
+    flaperon settings. ``config['delta_e']`` and ``config['throttle']`` are outputs (ignored on input).
+
+    Returns a :class:`TrimPoint` whose ``status`` says whether (and why not) the point is trimmable;
+    values that do not exist are NaN in the point but never silently used.
+    """
+    ac = model.aircraft
+    cfg = dict(ac.default_config())
+    cfg.update(config)
+    theta = alpha + gamma
+    m, x_cg, z_cg, _ = model.mass(cfg)
+    W = m * model.env.g
+    rho = model.env.density(0.0)
+    S, c = model.S, model.c
+    tmax, xp, zp, eps_t = model._prop
+    de_lo, de_hi = ac.actuators["delta_e"].min, ac.actuators["delta_e"].max
+    mp = (m, x_cg, z_cg, 0.0)
+    # Thrust moment arm about the cg (body axes): M = r_z T_x - r_x T_z per newton of thrust.
+    rpx, rpz = -(xp - x_cg), -(zp - z_cg)
+    arm = rpz * math.cos(eps_t) + rpx * math.sin(eps_t)
+    T, V = 0.0, math.nan
+    delta_e = math.nan
+    status = "ok"
+    CL = CD = math.nan
+    d: dict[str, float] = {}
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    for _ in range(passes):
+        thrust_cm = 0.0 if not math.isfinite(V) else T * arm / (0.5 * rho * V * V * S * c)
+
+        def cm(de: float, thrust_cm: float = thrust_cm) -> float:
+            cfg["delta_e"] = de
+            return model.coefficients(alpha, cfg, mass=mp)[2] + thrust_cm
+
+        f_lo, f_hi = cm(de_lo), cm(de_hi)
+        if f_lo * f_hi > 0:  # Eq. (14) has no root within the limits
+            status = "elevator_limit"
+            delta_e = de_lo if abs(f_lo) < abs(f_hi) else de_hi
+            break
+        delta_e = brentq(cm, de_lo, de_hi, xtol=1e-10)
+        cfg["delta_e"] = delta_e
+        CL, CD, _, d = model.coefficients(alpha, cfg, mass=mp)
+        # Eq. (15): 0 = -D sin(a) - L cos(a) + W cos(theta) - T sin(eps_t)
+        lift_term = CL * ca + CD * sa
+        need = W * math.cos(theta) - T * math.sin(eps_t)
+        if lift_term <= 0 or need <= 0:
+            status = "no_lift"
+            break
+        V = math.sqrt(2.0 * need / (rho * S * lift_term))
+        qs = 0.5 * rho * V * V * S
+        # Eq. (16): 0 = -D cos(a) + L sin(a) - W sin(theta) + T cos(eps_t)
+        T = (qs * (CD * ca - CL * sa) + W * math.sin(theta)) / math.cos(eps_t)
+    if status == "ok":
+        if T < 0:
+            status = "negative_thrust"
+        elif T > tmax * (1 + 1e-9):
+            status = "thrust_limit"
+    cfg["throttle"] = min(max(T / tmax, 0.0), 1.0) if math.isfinite(T) else 0.0
+    cm_res = model.coefficients(alpha, cfg, mass=mp)[2] if math.isfinite(delta_e) else math.nan
+    if status in ("elevator_limit", "no_lift"):
+        V = T = math.nan
+    return TrimPoint(alpha, delta_e, V, T, T / tmax if math.isfinite(T) else math.nan,
+                     T / W if math.isfinite(T) else math.nan, T * V if math.isfinite(T) else math.nan,
+                     theta, gamma, dict(cfg), status, CL, CD, cm_res, d)

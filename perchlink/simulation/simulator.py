@@ -1,0 +1,197 @@
+"""The nonlinear 3-DOF simulator: one right-hand side (``FlightModel.derivatives``), two integrators.
+
+* :func:`simulate` — batch: scipy ``solve_ivp`` RK45 (dense output) with the actuators' exact
+  rate-limited paths as functions of time.
+* :class:`FlightCore` — fixed-step RK4 for the real-time loop (SITL, lockstep, model replay):
+  commands change between steps, actuators advance by the same rate-limit rule.
+
+Both produce the same ``/sim/state`` records (:func:`state_record`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from ..dynamics.actuators import ActuatorPaths, PiecewiseLinear, advance, rate_limited_path
+from ..dynamics.model import ACTUATORS, STATE, FlightModel, Loads
+from ..dynamics.trim import TrimPoint
+from ..errors import InputError
+from .scenario import Scenario, command_schedules
+
+
+def trim_state(tp: TrimPoint, altitude: float = 100.0) -> np.ndarray:
+    """Rigid-body state (u, w, q, theta, x, z) of a trim point in still air; z down, so z = -altitude."""
+    return np.array([tp.V * math.cos(tp.alpha), tp.V * math.sin(tp.alpha), 0.0, tp.theta, 0.0, -altitude])
+
+
+def state_record(t: float, y, act, cmd, loads: Loads, mass: tuple[float, float, float, float]) -> dict:
+    """The ``/sim/state`` payload: truth state, actuators (commanded and actual), loads, mass."""
+    u, w, q, theta, x, z = (float(v) for v in y)
+    rec = {"t": float(t), "u": u, "w": w, "q": q, "theta": theta, "x": x, "z": z, "altitude": -z,
+           "V": loads.V, "alpha": loads.alpha, "gamma": theta - loads.alpha}
+    for n, a, c in zip(ACTUATORS, act, cmd):
+        rec[n] = float(a)
+        rec[n + "_cmd"] = float(c)
+    rec.update({"CL": loads.CL, "CD": loads.CD, "Cm": loads.Cm, "fx": loads.fx, "fz": loads.fz,
+                "my": loads.my, "thrust": loads.thrust, "mass": mass[0], "x_cg": mass[1], "z_cg": mass[2],
+                "iy": mass[3]})
+    return rec
+
+
+@dataclass
+class SimResult:
+    """A batch run sampled at the scenario's output rate."""
+
+    t: np.ndarray
+    y: np.ndarray  # (n, 6) in STATE order
+    act: np.ndarray  # (n, 6) actual positions, ACTUATORS order
+    cmd: np.ndarray  # (n, 6) commands
+    records: list[dict]
+    trim0: TrimPoint
+    scenario: Scenario | None = None
+    events: list[tuple[float, str, str]] = field(default_factory=list)
+    nfev: int = 0
+
+    def column(self, name: str) -> np.ndarray:
+        return np.array([r[name] for r in self.records])
+
+
+def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-7, atol: float = 1e-9,
+             output_rate: float | None = None, y0: np.ndarray | None = None,
+             schedules: dict[str, PiecewiseLinear] | None = None) -> SimResult:
+    """Fly a scenario open-loop: Eqs. (5)-(10) integrated by RK45 from its initial trim."""
+    sched, tp0 = command_schedules(model, scenario) if schedules is None else (schedules, None)
+    if tp0 is None:
+        from .scenario import initial_trim
+
+        tp0 = initial_trim(model, scenario)
+    y0 = trim_state(tp0, scenario.altitude0) if y0 is None else np.asarray(y0, float)
+    T = scenario.duration
+    acts = model.aircraft.actuators
+    paths = ActuatorPaths(ACTUATORS, [rate_limited_path(sched[n], tp0.config[n] if n in tp0.config
+                                                        else sched[n](0.0), acts[n].rate, 0.0, T)
+                                      for n in ACTUATORS])
+
+    def f(t, y):
+        p, r = paths.at(t)
+        return model.derivatives(t, y, p, r)[0]
+
+    rate = output_rate or scenario.output_rate
+    t_eval = np.linspace(0.0, T, int(round(T * rate)) + 1)
+    # Actuator corners are where the right-hand side has kinks: stop there so RK45 need not find them.
+    breaks = np.unique(np.concatenate([[0.0], paths.t[(paths.t > 0) & (paths.t < T)], [T]]))
+    sol_t, sol_y, nfev = [], [], 0
+    y = y0
+    for a, b in zip(breaks[:-1], breaks[1:]):
+        if b - a < 1e-9:
+            continue
+        te = t_eval[(t_eval >= a) & (t_eval < b)]
+        sol = solve_ivp(f, (a, b), y, method="RK45", t_eval=te if len(te) else None, rtol=rtol, atol=atol,
+                        dense_output=False)
+        if sol.status < 0:
+            raise InputError(f"integration failed at t = {sol.t[-1]:.3f} s: {sol.message}", file=scenario.source)
+        nfev += sol.nfev
+        if len(te):
+            sol_t.append(sol.t)
+            sol_y.append(sol.y.T)
+        y = sol.y[:, -1] if not len(te) else _endpoint(f, sol, b)
+    sol_t.append(np.array([T]))
+    sol_y.append(y[None, :])
+    t = np.concatenate(sol_t)
+    Y = np.concatenate(sol_y)
+    A = np.empty((len(t), len(ACTUATORS)))
+    C = np.empty_like(A)
+    records = []
+    for k, tk in enumerate(t):
+        p, r = paths.at(tk)
+        A[k] = p
+        C[k] = [sched[n](tk) for n in ACTUATORS]
+        _, loads = model.derivatives(tk, Y[k], p, r)
+        records.append(state_record(tk, Y[k], p, C[k], loads, model.mass(dict(zip(ACTUATORS, p)))))
+    events = [(0.0, "phase", f"start: trim at alpha {math.degrees(tp0.alpha):.2f} deg, V {tp0.V:.2f} m/s")]
+    if scenario.maneuver:
+        events += [(scenario.maneuver.t_start, "phase", "maneuver start"),
+                   (scenario.maneuver.t_end, "phase", "maneuver end")]
+    for c in scenario.commands:
+        events.append((c.t_start, "command", f"{c.kind} on {c.actuator}"))
+    events.sort(key=lambda e: e[0])
+    return SimResult(t, Y, A, C, records, tp0, scenario, events, nfev)
+
+
+def _endpoint(f, sol, b):
+    """State at the segment end b (t_eval stops short of it): one more short solve from the last sample."""
+    a = sol.t[-1]
+    if b - a < 1e-12:
+        return sol.y[:, -1]
+    s = solve_ivp(f, (a, b), sol.y[:, -1], method="RK45", rtol=1e-9, atol=1e-11)
+    return s.y[:, -1]
+
+
+class FlightCore:
+    """Fixed-step RK4 around the same right-hand side, for real-time and lockstep loops.
+
+    Commands are held between steps; actuators move toward them at their rate limits. ``step()``
+    advances one physics step of ``dt`` seconds.
+    """
+
+    def __init__(self, model: FlightModel, tp: TrimPoint, *, altitude: float = 100.0, rate_hz: float = 250.0,
+                 y0: np.ndarray | None = None, t0: float = 0.0):
+        self.model = model
+        self.dt = 1.0 / rate_hz
+        self.t0 = self.t = t0
+        self._rate = np.zeros(len(ACTUATORS))
+        self.y = trim_state(tp, altitude) if y0 is None else np.array(y0, float)
+        self.act = np.array([tp.config[n] for n in ACTUATORS], float)
+        self.cmd = self.act.copy()
+        acts = model.aircraft.actuators
+        self.rate = np.array([acts[n].rate for n in ACTUATORS])
+        self.lo = np.array([acts[n].min for n in ACTUATORS])
+        self.hi = np.array([acts[n].max for n in ACTUATORS])
+        self.index = {n: k for k, n in enumerate(ACTUATORS)}
+        self.steps = 0
+        self.loads = model.derivatives(self.t, self.y, self.act, np.zeros(len(ACTUATORS)))[1]
+
+    def set_command(self, name: str, value: float) -> None:
+        """Command one actuator (SI: rad, throttle 0..1). Out of range or not finite: InputError, no change."""
+        if name not in self.index:
+            raise InputError(f"unknown actuator '{name}' (known: {', '.join(ACTUATORS)})")
+        k = self.index[name]
+        if not math.isfinite(value):
+            raise InputError(f"{name}: command is not finite ({value})")
+        if value < self.lo[k] - 1e-9 or value > self.hi[k] + 1e-9:
+            raise InputError(f"{name}: command {value:.4g} outside [{self.lo[k]:.4g}, {self.hi[k]:.4g}]")
+        self.cmd[k] = value
+
+    def _act_at(self, h: float) -> np.ndarray:
+        return np.array([advance(p, c, r, h) for p, c, r in zip(self.act, self.cmd, self.rate)])
+
+    def step(self) -> None:
+        dt, t, y = self.dt, self.t, self.y
+        a0 = self.act
+        am, a1 = self._act_at(0.5 * dt), self._act_at(dt)
+        r0 = (am - a0) / (0.5 * dt)
+        r1 = (a1 - am) / (0.5 * dt)
+        f = self.model.derivatives
+        k1, _ = f(t, y, a0, r0)
+        k2, _ = f(t + 0.5 * dt, y + 0.5 * dt * k1, am, r0)
+        k3, _ = f(t + 0.5 * dt, y + 0.5 * dt * k2, am, r1)
+        k4, self.loads = f(t + dt, y + dt * k3, a1, r1)
+        self.y = y + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        self.act = a1
+        self.steps += 1
+        self.t = self.t0 + self.steps * dt  # on the step grid, no accumulated rounding
+        self._rate = r1
+
+    def record(self) -> dict:
+        """The ``/sim/state`` payload of the current step (loads evaluated at the step's end)."""
+        loads = self.model.derivatives(self.t, self.y, self.act, self._rate)[1]
+        return state_record(self.t, self.y, self.act, self.cmd, loads,
+                            self.model.mass(dict(zip(ACTUATORS, self.act))))
+
+    @property
+    def state(self) -> dict[str, float]:
+        return dict(zip(STATE, (float(v) for v in self.y)))

@@ -1,0 +1,27 @@
+"""Shared fixtures. The aerodynamic database is built once per test session into a private cache."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")  # before anything imports pymavlink's mavutil
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _private_cache(tmp_path_factory):
+    """Tests never read or write the user's cache: one fresh database cache per session."""
+    if "PERCHLINK_TEST_CACHE" in os.environ:  # reuse between local runs when asked to
+        os.environ["PERCHLINK_CACHE"] = os.environ["PERCHLINK_TEST_CACHE"]
+    else:
+        os.environ["PERCHLINK_CACHE"] = str(tmp_path_factory.mktemp("perchlink-cache"))
+    yield
+
+
+@pytest.fixture(scope="session")
+def model(_private_cache):
+    """The shipped ARES-C with its full aerodynamic database (built once per session)."""
+    from perchlink.dynamics import load_model
+
+    return load_model()
