@@ -57,6 +57,7 @@ class FlightModel:
         self.S, self.c, self.b = ref.area, ref.chord, ref.span
         self.x_ref, self.z_ref = ref.x, ref.z
         self.geom = DatcomGeometry.from_aircraft(aircraft)
+        self._cd_parasite = aircraft.parasite_drag_area / ref.area
         self.table = derived_channels(db, ref.x, ref.chord)  # static + Datcom slope channels on the database grid
         names = list(self.table.names)
         self._i = {n: names.index(n) for n in names}
@@ -101,7 +102,7 @@ class FlightModel:
         v = self.lookup(alpha, config)
         i = self._i
         CL = v[i["wing_body.CL"]] + v[i["tail.CL"]]
-        CD = (v[i["wing_body.CD"]] + v[i["tail.CD"]]) * self.drag_scale
+        CD = (v[i["wing_body.CD"]] + v[i["tail.CD"]] + self._cd_parasite) * self.drag_scale
         cm_ref = v[i["wing_body.Cm"]] + v[i["tail.Cm"]]
         # Transfer from the table's reference point to the cg (body axes, x forward, z down).
         ca, sa = math.cos(alpha), math.sin(alpha)

@@ -126,6 +126,7 @@ class Aircraft:
     boom: Boom
     propulsion: Propulsion
     airfoil_dirs: tuple[Path, ...] = ()
+    parasite_drag_area: float = 0.0  # m^2, drag the lifting surfaces do not see (pod, boom, interference)
     database: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # axis -> (min, max, step)
     source: str = ""  # file it came from
     sha256: str = ""  # of that file's bytes
@@ -379,6 +380,7 @@ def load_aircraft(path: str | Path) -> Aircraft:
     prop = Propulsion(pt.num("max_thrust_n", positive=True), pt.num("x_m", 0.0), pt.num("z_m", 0.0),
                       math.radians(pt.num("angle_deg", 0.0)))
 
+    parasite = top.table("parasite", required=False).num("drag_area_m2", 0.0, nonneg=True)
     db: dict[str, tuple[float, float, float]] = {}
     for axis in top.table("database", required=False).d:
         ax = top.table("database").table(axis)
@@ -387,7 +389,7 @@ def load_aircraft(path: str | Path) -> Aircraft:
             raise InputError("min must be below max", file=path, field=ax.prefix)
         db[axis] = (lo, hi, step)
 
-    ac = Aircraft(top.text("name"), ref, tuple(surfaces), acts, tuple(masses), boom, prop, airfoil_dirs, db,
+    ac = Aircraft(top.text("name"), ref, tuple(surfaces), acts, tuple(masses), boom, prop, airfoil_dirs, parasite, db,
                   str(path), hashlib.sha256(raw).hexdigest(), raw.decode("utf-8"))
     # Every airfoil named must exist now, not halfway through a database build.
     for s in surfaces:

@@ -1,0 +1,27 @@
+"""perchlink report: the paper's trim, stability and maneuver study as figures and a page."""
+
+from __future__ import annotations
+
+from ._common import add_aircraft_arg, add_json_arg, print_json
+
+
+def register(sub) -> None:
+    p = sub.add_parser("report", help="write the paper's study (Figs. 9-16) as PNG figures and a Markdown page")
+    add_aircraft_arg(p)
+    p.add_argument("--out", "-o", default="perchlink-report", metavar="DIR", help="output folder")
+    add_json_arg(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..dynamics import load_model
+    from ..report import write_report
+
+    res = write_report(load_model(args.aircraft, progress=True), args.out)
+    if args.json:
+        print_json(res)
+    else:
+        print(f"report: {res['page']}")
+        for k, v in res["figures"].items():
+            print(f"  {k}: {v}")
+    return 0
