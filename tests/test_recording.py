@@ -453,7 +453,7 @@ def test_bad_files_raise_log_error(tmp_path, content, match):
 
 
 def test_missing_file_and_directory(tmp_path):
-    with pytest.raises(LogError, match="no such file"):
+    with pytest.raises(LogError, match="not found"):
         read_log(tmp_path / "nope.mcap")
     with pytest.raises(LogError, match="directory"):
         read_log(tmp_path)

@@ -148,7 +148,7 @@ class Log:
             size = p.stat().st_size
             f = open(p, "rb")
         except FileNotFoundError:
-            raise LogError("no such file", file=p) from None
+            raise LogError("file not found", file=p) from None
         except IsADirectoryError:
             raise LogError("is a directory, not an MCAP file", file=p) from None
         except OSError as e:

@@ -135,7 +135,7 @@ class Recorder:
         cls = type(msg)
         info = self._mav.get(cls)
         if info is None and cls not in self._mav:
-            info = self._mav[cls] = S.MavlinkType(cls) if hasattr(cls, "fieldtypes") else None
+            info = self._mav[cls] = S.mavlink_type(cls)
         raw_topic = S.RAW_TOPICS[direction]
         with self._lock:
             self._t_last = t

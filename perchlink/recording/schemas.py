@@ -289,6 +289,16 @@ class MavlinkType:
         return d
 
 
+def mavlink_type(cls: type) -> MavlinkType | None:
+    """The :class:`MavlinkType` of a pymavlink message class; None for messages that have no
+    definition (``MAVLink_unknown`` of an id outside the dialect, ``MAVLink_bad_data``)."""
+    if cls.__name__ in ("MAVLink_unknown", "MAVLink_bad_data") or not getattr(cls, "msgname", ""):
+        return None
+    if not hasattr(cls, "fieldtypes") or not hasattr(cls, "ordered_fieldnames"):
+        return None
+    return MavlinkType(cls)
+
+
 def mavlink_schema(cls: type) -> dict:
     """JSON Schema of one pymavlink message class, from its field definitions."""
     lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))  # wire order, not fieldnames order

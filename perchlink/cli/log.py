@@ -1,0 +1,269 @@
+"""``perchlink log``: inspect, export, import and recover recordings (MCAP files and tlogs)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ._common import add_json_arg, print_json, print_table, require_file
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("log", help="inspect, export, import (tlog) and recover recordings",
+                              description="Tools for perchlink's MCAP recordings and MAVLink tlogs.")
+    sub = p.add_subparsers(dest="log_command", metavar="ACTION")
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+
+    q = sub.add_parser("info", help="duration, topics, counts, rates, metadata, gaps, damage")
+    q.add_argument("file", help="MCAP recording")
+    add_json_arg(q)
+    q.set_defaults(func=_info)
+
+    q = sub.add_parser("export", help="one topic to CSV/Parquet, or the raw MAVLink frames to a tlog")
+    q.add_argument("file", help="MCAP recording")
+    q.add_argument("--topic", help="topic to export as a table (e.g. /sim/state)")
+    q.add_argument("--csv", metavar="OUT", help="CSV file to write ('-' = standard output; the default)")
+    q.add_argument("--parquet", metavar="OUT", help="Parquet file to write (needs pyarrow)")
+    q.add_argument("--tlog", metavar="OUT", help="rebuild a MAVLink .tlog from the raw frames")
+    q.add_argument("--direction", choices=("in", "out"), default=None,
+                   help="with --tlog: only frames received (in) or sent (out); default both")
+    add_json_arg(q)
+    q.set_defaults(func=_export)
+
+    q = sub.add_parser("import", help="convert a MAVLink .tlog (MAVProxy, QGroundControl) to MCAP")
+    q.add_argument("file", help="tlog file")
+    q.add_argument("-o", "--output", required=True, help="MCAP file to write")
+    add_json_arg(q)
+    q.set_defaults(func=_import)
+
+    q = sub.add_parser("recover", help="copy everything readable from a damaged MCAP into a complete one")
+    q.add_argument("file", help="damaged or unfinished MCAP recording")
+    q.add_argument("-o", "--output", required=True, help="MCAP file to write")
+    add_json_arg(q)
+    q.set_defaults(func=_recover)
+
+
+# ---------------------------------------------------------------- info
+
+
+def _info_dict(log) -> dict:
+    topics = []
+    for name, n in log.topics.items():
+        t = log.topic_times(name)
+        span = float(t.max() - t.min()) if len(t) else 0.0
+        ch = next(c for c in log.channels.values() if c.topic == name)
+        sc = log.schemas.get(ch.schema_id)
+        topics.append({"topic": name, "messages": n, "rate_hz": (n - 1) / span if span > 0 else None,
+                       "t_start": float(t.min()) if len(t) else None, "t_end": float(t.max()) if len(t) else None,
+                       "encoding": ch.message_encoding, "schema": sc.name if sc else None,
+                       "missing": log.missing(name)})
+    return {
+        "file": str(log.path), "bytes": log.file_size, "library": log.library,
+        "complete": not log.truncated, "truncated": log.truncated,
+        "duration": log.duration, "t_start": log.t_start, "t_end": log.t_end,
+        "messages": log.message_count, "topics": topics,
+        "gaps": {k: [list(g) for g in v] for k, v in log.gaps.items()},
+        "attachments": {k: {"bytes": len(v), "media_type": log.attachment_media_types.get(k)}
+                        for k, v in log.attachments.items()},
+        "metadata": log.metadata, "events": len(log.events), "warnings": list(log.warnings),
+    }
+
+
+def _info(args: argparse.Namespace) -> int:
+    from ..recording import read_log
+
+    log = read_log(args.file)
+    d = _info_dict(log)
+    if args.json:
+        print_json(d)
+        return 0
+    state = "TRUNCATED (unfinished or damaged)" if log.truncated else "complete"
+    print(f"file:      {d['file']} ({d['bytes']} bytes, {state})")
+    print(f"written:   {d['library'] or '?'}")
+    print(f"duration:  {d['duration']:.3f} s (log time {d['t_start']:.3f} .. {d['t_end']:.3f} s), "
+          f"{d['messages']} messages, {d['events']} events")
+    if d["topics"]:
+        print()
+        print_table(d["topics"], [("topic", "topic", "{}"), ("messages", "messages", "{}"),
+                                  ("rate_hz", "rate [Hz]", "{:.1f}"), ("missing", "missing", "{}"),
+                                  ("schema", "schema", "{}")])
+    if d["attachments"]:
+        print("\nattachments:")
+        for k, v in d["attachments"].items():
+            print(f"  {k} ({v['bytes']} bytes, {v['media_type']})")
+    if d["metadata"]:
+        print("\nmetadata:")
+        for name, md in d["metadata"].items():
+            print(f"  {name}:")
+            for k, v in md.items():
+                v = v if len(v) <= 100 else v[:97] + "..."
+                print(f"    {k} = {v}")
+    if d["gaps"]:
+        print("\ngaps (missing sequence numbers):")
+        for k, v in d["gaps"].items():
+            print(f"  {k}: " + ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in v))
+    if d["warnings"]:
+        print("\nwarnings:")
+        for w in d["warnings"]:
+            print(f"  {w}")
+    return 0
+
+
+# ---------------------------------------------------------------- export
+
+
+def _flat(cols: dict[str, np.ndarray]) -> tuple[list[str], list[np.ndarray]]:
+    names, arrays = [], []
+    for k, v in cols.items():
+        if v.ndim == 2:
+            for i in range(v.shape[1]):
+                names.append(f"{k}[{i}]")
+                arrays.append(v[:, i])
+        else:
+            names.append(k)
+            arrays.append(v)
+    return names, arrays
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return "" if not math.isfinite(v) else repr(v)
+    return str(v)
+
+
+def _csv_list(a: np.ndarray) -> list:
+    """Values of one column for CSV: integral float columns (MAVLink integer fields, _seq) as ints."""
+    if a.dtype.kind == "f":
+        fin = a[np.isfinite(a)]
+        if len(fin) and np.all(fin == np.round(fin)) and np.all(np.abs(fin) < 2**53):
+            return [int(v) if math.isfinite(v) else None for v in a.tolist()]
+    return a.tolist()
+
+
+def _write_csv(cols: dict[str, np.ndarray], out) -> int:
+    names, arrays = _flat(cols)
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(names)
+    lists = [_csv_list(a) for a in arrays]
+    lists[0] = arrays[0].tolist()  # time stays a float column
+    for row in zip(*lists):
+        w.writerow([_cell(v) for v in row])
+    return len(lists[0]) if lists else 0
+
+
+def _check_out(path: str, src: str) -> None:
+    if path == "-":
+        return
+    parent = Path(path).resolve().parent
+    if not parent.is_dir():
+        raise InputError("output folder does not exist", file=path)
+    if Path(path).exists() and Path(path).resolve() == Path(src).resolve():
+        raise InputError("the output would overwrite the input", file=path)
+
+
+def _export(args: argparse.Namespace) -> int:
+    from ..recording import convert, read_log
+
+    require_file(args.file, "recording")
+    if args.tlog:
+        if args.topic or args.csv or args.parquet:
+            raise InputError("--tlog exports the raw frames; do not combine it with --topic/--csv/--parquet")
+        _check_out(args.tlog, args.file)
+        res = convert.export_tlog(args.file, args.tlog, args.direction)
+        if args.json:
+            print_json(res)
+        else:
+            print(f"wrote {res['output']}: {res['frames']} MAVLink frames, {res['bytes']} bytes", file=sys.stderr)
+        return 0
+    if not args.topic:
+        raise InputError("say what to export: --topic TOPIC (with --csv/--parquet) or --tlog OUT")
+    log = read_log(args.file)
+    cols = log.arrays(args.topic)
+    n = len(cols["t"])
+    outputs = []
+    if args.parquet:
+        _check_out(args.parquet, args.file)
+        try:
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise InputError("--parquet needs pyarrow, which is not installed (pip install pyarrow); "
+                             "use --csv instead") from None
+        pq.write_table(log.table(args.topic), args.parquet)
+        outputs.append(args.parquet)
+    if args.csv or not args.parquet:
+        target = args.csv or "-"
+        _check_out(target, args.file)
+        if target == "-":
+            try:
+                _write_csv(cols, sys.stdout)
+                sys.stdout.flush()
+            except BrokenPipeError:  # e.g. piped into head: not an error
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+                return 0
+        else:
+            with open(target, "w", newline="", encoding="utf-8") as f:
+                _write_csv(cols, f)
+        outputs.append(target)
+    msg = {"topic": args.topic, "rows": n, "columns": len(_flat(cols)[0]), "outputs": outputs,
+           "truncated_source": log.truncated, "warnings": list(log.warnings)}
+    if args.json and "-" not in outputs:
+        print_json(msg)
+    else:
+        print(f"exported {args.topic}: {n} rows, {msg['columns']} columns -> {', '.join(outputs)}",
+              file=sys.stderr)
+    return 0
+
+
+# ---------------------------------------------------------------- import / recover
+
+
+def _import(args: argparse.Namespace) -> int:
+    from ..recording import convert
+
+    require_file(args.file, "tlog")
+    _check_out(args.output, args.file)
+    res = convert.import_tlog(args.file, args.output)
+    if args.json:
+        print_json(res)
+        return 0
+    print(f"wrote {res['output']}: {res['records']} records, {res['decoded']} decoded "
+          f"(MAVLink 1: {res['mavlink1']}, 2: {res['mavlink2']}, signed: {res['signed']})")
+    print(f"  unknown message ids (kept raw): {res['unknown_total']}"
+          + (f" {res['unknown']}" if res["unknown"] else ""))
+    print(f"  bad CRC (dropped): {res['bad_crc']}, other bad frames: {res['bad_frames']}, "
+          f"unparsable bytes skipped: {res['skipped_bytes']}, incomplete tail: {res['truncated_tail']} bytes")
+    if res["first_us"] is not None:
+        span = (res["last_us"] - res["first_us"]) / 1e6
+        print(f"  time: {span:.3f} s from epoch {res['first_us']} us; link-level loss by MAVLink "
+              f"sequence: {res['link_lost']} frames")
+    return 0
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from ..recording import convert
+
+    require_file(args.file, "recording")
+    _check_out(args.output, args.file)
+    res = convert.recover(args.file, args.output)
+    if args.json:
+        print_json(res)
+        return 0
+    pct = 100.0 * res["bytes_read"] / res["file_size"] if res["file_size"] else 0.0
+    print(f"wrote {res['output']}: {res['messages']} messages on {len(res['topics'])} topics, "
+          f"{res['duration']:.3f} s; read {res['bytes_read']} of {res['file_size']} bytes ({pct:.1f} %)")
+    for k, v in res["topics"].items():
+        print(f"  {k}: {v}")
+    for w in res["warnings"]:
+        print(f"  warning: {w}")
+    if not res["truncated"] and not res["warnings"]:
+        print("  (the source was already complete)")
+    return 0
