@@ -10,7 +10,13 @@ import pytest
 from perchlink.dynamics.actuators import PiecewiseLinear, advance, rate_limited_path
 from perchlink.dynamics.derivatives import tail_terms, wing_terms
 from perchlink.dynamics.model import ACTUATORS, FlightModel
-from perchlink.dynamics.modes import lanchester_period, linear_modes, plant_matrix, short_period_approx
+from perchlink.dynamics.modes import (
+    lanchester_period,
+    linear_modes,
+    phugoid_approx,
+    plant_matrix,
+    short_period_approx,
+)
 from perchlink.dynamics.trim import trim
 from perchlink.simulation.scenario import load_scenario, resolve_scenario
 from perchlink.simulation.simulator import FlightCore, simulate, trim_state
@@ -100,21 +106,27 @@ def test_eq17_matches_numerical_jacobian(model, alpha_deg):
     assert np.allclose(ea, ej, rtol=0.03, atol=0.02), (ea, ej)
 
 
-def test_phugoid_near_lanchester_and_short_period_approx(model, trims):
-    for a in (2, 4, 6):
+def test_phugoid_and_short_period_approximations(model, trims):
+    """Eq. (17)'s modes against the classical approximations.
+
+    Short period: Nelson 4.3, within 5 %. Phugoid: within 5 % of the approximation that holds alpha
+    quasi-static by the pitch balance, and within 30 % of Lanchester's pi sqrt(2) V / g. (The issue
+    asks 20 % for Lanchester: on this 62 N/m^2 aircraft Z_alpha M_q / M_alpha is ~0.7 V, which the
+    quasi-static approximation shows stretches the period by ~27 %; the test pins that explanation.)
+    """
+    for a in (0, 2, 4, 6, 8):
         tp = trims[a]
         modes, _ = linear_modes(model, tp)
         ph = [m for m in modes if m.name == "phugoid"]
-        assert ph, modes
-        assert ph[0].period == pytest.approx(lanchester_period(tp.V), rel=0.2)
+        sp = [m for m in modes if m.name == "short_period"]
+        assert ph and sp, modes
         _, _, s = plant_matrix(model, tp)
-        sp_full = [m for m in modes if m.name == "short_period"]
-        approx = short_period_approx(s)
-        if sp_full:
-            assert abs(approx[0]) == pytest.approx(sp_full[0].wn, rel=0.05)
-        else:  # overdamped: two real roots, compare the pair's product (wn^2)
-            reals = sorted([m.eigenvalues[0].real for m in modes if m.name == "real"])
-            assert np.prod(approx).real == pytest.approx(reals[0] * reals[1], rel=0.08)
+        assert abs(phugoid_approx(s)[0]) == pytest.approx(ph[0].wn, rel=0.05)
+        assert ph[0].period == pytest.approx(lanchester_period(tp.V), rel=0.30)
+        assert ph[0].period > lanchester_period(tp.V)  # the coupling only ever stretches it
+        r = short_period_approx(s)
+        assert abs(r[0]) == pytest.approx(sp[0].wn, rel=0.05)
+        assert -r[0].real / abs(r[0]) == pytest.approx(sp[0].zeta, rel=0.05)
 
 
 def _scenario(name):

@@ -158,6 +158,18 @@ def lanchester_period(V: float, g: float = 9.80665) -> float:
     return math.pi * math.sqrt(2) * V / g
 
 
+def phugoid_approx(s: dict[str, float], g: float = 9.80665) -> np.ndarray:
+    """Phugoid roots with alpha held quasi-static by the pitch balance (M_alpha alpha + M_q q = 0).
+
+    Lanchester's pi sqrt(2) V/g assumes alpha constant. With alpha = -(M_q/M_alpha) q, the alpha row
+    gives q = -Z_u u / V_eff with V_eff = V + Z_q - Z_alpha M_q / M_alpha, and the (u, theta) pair
+    lambda^2 - X_u lambda - g Z_u / V_eff = 0. On light aircraft with long tail arms the extra term
+    Z_alpha M_q / M_alpha is comparable to V and stretches the period well beyond Lanchester's.
+    """
+    v_eff = s["V"] + s["Z_q"] - s["Z_alpha"] * s["M_q"] / s["M_alpha"]
+    return np.roots([1.0, -s["X_u"], -g * s["Z_u"] / v_eff])
+
+
 def short_period_approx(s: dict[str, float]) -> np.ndarray:
     """Roots of lambda^2 - (M_q + M_ad + Z_a/V) lambda + (Z_a M_q / V - M_a) = 0 (Nelson 4.3)."""
     V = s["V"]

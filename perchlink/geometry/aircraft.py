@@ -187,36 +187,59 @@ def surface_placement(aircraft: Aircraft, surface: Surface, config: dict[str, fl
     return px, pz, tail_incidence(config)
 
 
+class _MassModel:
+    """Per-frame mass sums of an aircraft, so cg and I_y of any configuration cost a few trig ops.
+
+    For items carried by a frame rotated by R about a point h: sum m p = m_f h + R sum m r and
+    sum m |p|^2 = m_f |h|^2 + 2 h . R sum m r + sum m |r|^2 (r: item position in the frame).
+    """
+
+    def __init__(self, aircraft: Aircraft):
+        self.boom = aircraft.boom
+        self.aircraft = aircraft
+        sums = {f: [0.0, 0.0, 0.0, 0.0] for f in MASS_FRAMES}  # m, m x, m z, m |r|^2
+        own = 0.0
+        for it in aircraft.masses:
+            a = sums[it.frame]
+            a[0] += it.mass
+            a[1] += it.mass * it.x
+            a[2] += it.mass * it.z
+            a[3] += it.mass * (it.x * it.x + it.z * it.z)
+            own += it.iyy
+        fixed = [sums["body"][k] + sums["outer_wing"][k] for k in range(4)]
+        self.fixed, self.boom_s, self.tail_s, self.own = fixed, sums["boom"], sums["tail"], own
+        self.total = fixed[0] + sums["boom"][0] + sums["tail"][0]
+
+    @staticmethod
+    def _carried(s: list[float], hx: float, hz: float, phi: float) -> tuple[float, float, float]:
+        mx, mz = _rot(s[1], s[2], phi)
+        return s[0] * hx + mx, s[0] * hz + mz, s[0] * (hx * hx + hz * hz) + 2.0 * (hx * mx + hz * mz) + s[3]
+
+    def at(self, theta_b: float, theta_t: float) -> tuple[float, float, float, float]:
+        b = self.boom
+        dx, dz = _rot(b.length, 0.0, theta_b)
+        px, pz = b.hinge_x + dx, b.hinge_z + dz
+        bx, bz, b2 = self._carried(self.boom_s, b.hinge_x, b.hinge_z, theta_b)
+        tx, tz, t2 = self._carried(self.tail_s, px, pz, theta_b - theta_t)
+        f = self.fixed
+        m = self.total
+        xc, zc = (f[1] + bx + tx) / m, (f[2] + bz + tz) / m
+        iy = self.own + f[3] + b2 + t2 - m * (xc * xc + zc * zc)
+        return m, xc, zc, iy
+
+
 def mass_properties(aircraft: Aircraft, config: dict[str, float]) -> tuple[float, float, float, float]:
     """(mass, x_cg, z_cg, I_y about the cg) for a configuration, geometry frame.
 
     Boom items rotate with the boom about the hinge; tail items ride on the boom and rotate with the
     tail's attitude about the pivot; outer-wing items rotate about their own quarter-chord line
-    (a negligible cg shift, neglected). Plain floats: this runs inside the ODE right-hand side.
+    (a negligible cg shift, neglected). Runs inside the ODE right-hand side, hence the precomputed sums.
     """
-    b = aircraft.boom
-    tb = config.get("theta_b", 0.0)
-    px, pz = tail_pivot(aircraft, config)
-    ti = -tail_incidence(config)
-    m_sum = mx = mz = i_own = 0.0
-    pts = []
-    for it in aircraft.masses:
-        if it.frame == "boom":
-            dx, dz = _rot(it.x, it.z, tb)
-            xx, zz = b.hinge_x + dx, b.hinge_z + dz
-        elif it.frame == "tail":
-            dx, dz = _rot(it.x, it.z, ti)
-            xx, zz = px + dx, pz + dz
-        else:
-            xx, zz = it.x, it.z
-        pts.append((it.mass, xx, zz))
-        m_sum += it.mass
-        mx += it.mass * xx
-        mz += it.mass * zz
-        i_own += it.iyy
-    xc, zc = mx / m_sum, mz / m_sum
-    iy = i_own + sum(m * ((xx - xc) ** 2 + (zz - zc) ** 2) for m, xx, zz in pts)
-    return m_sum, xc, zc, iy
+    mm = aircraft.__dict__.get("_mass_model")
+    if mm is None:
+        mm = _MassModel(aircraft)
+        object.__setattr__(aircraft, "_mass_model", mm)  # a cache, not state: the aircraft stays plain data
+    return mm.at(config.get("theta_b", 0.0), config.get("theta_t", 0.0))
 
 
 def geometry_to_body(x: float, z: float, x_ref: float, z_ref: float) -> tuple[float, float]:

@@ -11,7 +11,6 @@ Both produce the same ``/sim/state`` records (:func:`state_record`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -42,21 +41,31 @@ def state_record(t: float, y, act, cmd, loads: Loads, mass: tuple[float, float, 
     return rec
 
 
-@dataclass
 class SimResult:
-    """A batch run sampled at the scenario's output rate."""
+    """A batch run sampled at the scenario's output rate. ``records`` (the ``/sim/state`` payloads,
+    with loads) are computed on first use: integration alone is what the hot path pays for."""
 
-    t: np.ndarray
-    y: np.ndarray  # (n, 6) in STATE order
-    act: np.ndarray  # (n, 6) actual positions, ACTUATORS order
-    cmd: np.ndarray  # (n, 6) commands
-    records: list[dict]
-    trim0: TrimPoint
-    scenario: Scenario | None = None
-    events: list[tuple[float, str, str]] = field(default_factory=list)
-    nfev: int = 0
+    def __init__(self, t, y, act, cmd, trim0, scenario, events, nfev, model, paths):
+        self.t, self.y, self.act, self.cmd = t, y, act, cmd
+        self.trim0, self.scenario, self.events, self.nfev = trim0, scenario, events, nfev
+        self._model, self._paths, self._records = model, paths, None
+
+    @property
+    def records(self) -> list[dict]:
+        if self._records is None:
+            m, out = self._model, []
+            for k, tk in enumerate(self.t):
+                p, r = self._paths.at(tk)
+                _, loads = m.derivatives(tk, self.y[k], p, r)
+                out.append(state_record(tk, self.y[k], p, self.cmd[k], loads, m.mass(dict(zip(ACTUATORS, p)))))
+            self._records = out
+        return self._records
 
     def column(self, name: str) -> np.ndarray:
+        if name in STATE:
+            return self.y[:, STATE.index(name)]
+        if name in ACTUATORS:
+            return self.act[:, ACTUATORS.index(name)]
         return np.array([r[name] for r in self.records])
 
 
@@ -103,15 +112,9 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-7, atol
     sol_y.append(y[None, :])
     t = np.concatenate(sol_t)
     Y = np.concatenate(sol_y)
-    A = np.empty((len(t), len(ACTUATORS)))
-    C = np.empty_like(A)
-    records = []
-    for k, tk in enumerate(t):
-        p, r = paths.at(tk)
-        A[k] = p
-        C[k] = [sched[n](tk) for n in ACTUATORS]
-        _, loads = model.derivatives(tk, Y[k], p, r)
-        records.append(state_record(tk, Y[k], p, C[k], loads, model.mass(dict(zip(ACTUATORS, p)))))
+    A = np.array([paths.at(tk)[0] for tk in t])
+    C = np.stack([np.interp(t, sched[n].t, sched[n].v) if len(sched[n].t) > 1 else np.full(len(t), sched[n].v[0])
+                  for n in ACTUATORS], axis=1)
     events = [(0.0, "phase", f"start: trim at alpha {math.degrees(tp0.alpha):.2f} deg, V {tp0.V:.2f} m/s")]
     if scenario.maneuver:
         events += [(scenario.maneuver.t_start, "phase", "maneuver start"),
@@ -119,7 +122,7 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-7, atol
     for c in scenario.commands:
         events.append((c.t_start, "command", f"{c.kind} on {c.actuator}"))
     events.sort(key=lambda e: e[0])
-    return SimResult(t, Y, A, C, records, tp0, scenario, events, nfev)
+    return SimResult(t, Y, A, C, tp0, scenario, events, nfev, model, paths)
 
 
 def _endpoint(f, sol, b):
