@@ -255,6 +255,7 @@ def test_sequence_gaps_are_reported(rec_path):
         for i in range(100):
             rec.state(i * 0.01, {"u": float(i)})
             rec.command(i * 0.01, {"iota": 0.0})
+        assert rec.counts() == {"/sim/state": 100, "/sim/command": 100}  # what the recorder was handed
     log = read_log(rec_path)
     assert log.gaps == {"/sim/state": [(0, 0), (17, 17), (40, 42)]}
     assert log.missing("/sim/state") == 5 and log.missing("/sim/command") == 0

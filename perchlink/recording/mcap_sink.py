@@ -229,7 +229,6 @@ class McapSink:
             self._w.add_attachment(create_time=time.time_ns(), log_time=self._t_last, name=name,
                                    media_type=_media_type(name, blob), data=blob)
 
-    @property
     def counts(self) -> dict[str, int]:
         """Messages written so far, per topic."""
         return {k: c.count for k, c in self._chans.items()}
@@ -244,7 +243,7 @@ class McapSink:
         with self._lock:
             t0 = (self._t_first or 0) / 1e9
             summary = {
-                "message_counts": json.dumps(self.counts),
+                "message_counts": json.dumps(self.counts()),
                 "events": json.dumps(S._finite(self._events), default=str),
                 "t_start": repr(t0),
                 "t_end": repr(self._t_last / 1e9),

@@ -172,9 +172,8 @@ class Recorder:
 
     # ------------------------------------------------------------ lifetime
 
-    @property
     def counts(self) -> dict[str, int]:
-        """JSON messages recorded so far, per topic."""
+        """JSON messages recorded so far, per topic (the raw frame channels are not included)."""
         return dict(self._seq)
 
     def close(self) -> None:
