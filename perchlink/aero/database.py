@@ -1,0 +1,459 @@
+"""The morphing aerodynamic database: Weissinger loads tabulated over flight condition and shape.
+
+Axes (paper Table 1, in radians in memory): ``alpha``, ``iota``, ``theta_b``, ``tail_incidence``
+(= theta_t - theta_b, :func:`~perchlink.geometry.aircraft.tail_incidence`), ``delta_a``, ``delta_e``;
+their ranges come from the aircraft file's ``[database]`` section (degrees: min, max, step).
+Channels per grid point: :data:`CHANNELS` (coefficients on S and c_bar, Cm about the reference point,
+eps in rad). Totals are the sums of the two components.
+
+Building groups the cases by geometry: the Weissinger matrix depends only on theta_b, so each boom
+angle is factored once and all of its cases are right-hand-side columns, in chunks that an executor
+(local processes, in-process, or a Dask cluster) runs in parallel.
+
+Look-ups are multilinear on the grid; outside it they clamp to the edge, count, and warn once per axis
+(``strict=True`` raises instead): never silent extrapolation.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import re
+import sys
+import time
+import warnings
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, OutOfTableWarning
+from ..geometry.aircraft import Aircraft, surface_placement
+
+AXES = ("alpha", "iota", "theta_b", "tail_incidence", "delta_a", "delta_e")
+CHANNELS = ("wing_body.CL", "wing_body.CD", "wing_body.CDi", "wing_body.Cm",
+            "tail.CL", "tail.CD", "tail.CDi", "tail.Cm", "eps")
+#: Version of the .npz layout written by :meth:`AeroDatabase.save`; load refuses any other.
+FORMAT_VERSION = 1
+DEFAULT_PANELS = 40
+#: Cases per executor task (REFERENCES: >= ~50 per task amortizes the dispatch; larger chunks keep
+#: the batched solve efficient, smaller ones balance 2 workers and move the progress bar).
+CHUNK = 4096
+#: Below this many cases a process pool costs more than it saves (measured, benchmarks/bench_aero.py).
+POOL_MIN_CASES = 8000
+
+
+def grid_axes(aircraft: Aircraft, overrides: dict[str, tuple[float, float, float]] | None = None
+              ) -> dict[str, np.ndarray]:
+    """Axes in radians from the aircraft's ``[database]`` (degrees: min, max, step), with overrides.
+
+    Every axis must be present and its step must divide its range (the look-up relies on uniform
+    spacing); a single-point axis is given as min == max.
+    """
+    spec = dict(aircraft.database)
+    spec.update(overrides or {})
+    out = {}
+    for name in AXES:
+        if name not in spec:
+            raise InputError(f"aircraft '{aircraft.name}' has no database axis '{name}' (needs all of: "
+                             + ", ".join(AXES) + ")", file=aircraft.source or None, field=f"database.{name}")
+        lo, hi, step = (float(v) for v in spec[name])
+        if hi == lo:
+            out[name] = np.array([math.radians(lo)])
+            continue
+        n = (hi - lo) / step
+        if step <= 0 or hi < lo or abs(n - round(n)) > 1e-6:
+            raise InputError(f"step {step:g} must divide the range {lo:g}..{hi:g}", file=aircraft.source or None,
+                             field=f"database.{name}")
+        out[name] = np.deg2rad(np.linspace(lo, hi, int(round(n)) + 1))
+    return out
+
+
+# ---------------------------------------------------------------- the table
+
+@dataclass
+class AeroDatabase:
+    """A tabulated aerodynamic model: ``values[i_alpha, i_iota, ..., i_channel]``.
+
+    ``axes``: name -> grid (rad, uniform, increasing); ``names``: channel names; ``meta``: provenance
+    (aircraft name and file sha256, perchlink version, units, panels, created, seconds, ...).
+    """
+
+    axes: dict[str, np.ndarray]
+    names: tuple[str, ...]
+    values: np.ndarray
+    meta: dict = field(default_factory=dict)
+    strict: bool = False
+
+    def __post_init__(self):
+        self.axes = {k: np.asarray(v, dtype=float) for k, v in self.axes.items()}
+        self.names = tuple(self.names)
+        self.values = np.ascontiguousarray(self.values, dtype=float)
+        shape = tuple(len(a) for a in self.axes.values())
+        if self.values.shape != shape + (len(self.names),):
+            raise InputError(f"table shape {self.values.shape} does not match axes {shape} and "
+                             f"{len(self.names)} channels")
+        self._prepare()
+
+    def _prepare(self) -> None:
+        """Precompute what the scalar look-up needs as plain Python numbers (no numpy per call)."""
+        self._axis_names = tuple(self.axes)
+        self._lo = [float(a[0]) for a in self.axes.values()]
+        self._hi = [float(a[-1]) for a in self.axes.values()]
+        self._n = [len(a) for a in self.axes.values()]
+        self._step = [float(a[1] - a[0]) if len(a) > 1 else 1.0 for a in self.axes.values()]
+        self._inv = [1.0 / s for s in self._step]
+        nout = len(self.names)
+        self._flat = self.values.reshape(-1, nout)
+        strides = np.cumprod([1] + self._n[::-1])[:-1][::-1]  # row strides of the flattened grid
+        self._strides = [int(s) for s in strides]
+        # The 2^d cell corners: bit k of a corner's index is its side along axis k (the order in which
+        # lookup() builds the weights); a single-point axis contributes offset 0 on both sides.
+        d = len(self._n)
+        self._corner_bits = (np.arange(2**d)[:, None] >> np.arange(d)[None, :]) & 1  # (2^d, d)
+        self._offsets = self._corner_bits @ np.array([s if n > 1 else 0 for s, n in zip(self._strides, self._n)])
+        self.out_of_table = 0
+        self.out_of_table_axes = {k: 0 for k in self._axis_names}
+        self._warned: set[str] = set()
+
+    # ------------------------------------------------------------ look-ups
+    def _outside(self, k: int, v: float) -> None:
+        name = self._axis_names[k]
+        lo, hi = math.degrees(self._lo[k]), math.degrees(self._hi[k])
+        if self.strict:
+            raise InputError(f"{name} = {math.degrees(v):.4g} deg is outside the aerodynamic table "
+                             f"[{lo:g}, {hi:g}] deg")
+        self.out_of_table_axes[name] += 1
+        if name not in self._warned:
+            self._warned.add(name)
+            warnings.warn(f"{name} = {math.degrees(v):.4g} deg outside the aerodynamic table [{lo:g}, {hi:g}] deg: "
+                          "clamped to the edge (counted in .out_of_table)", OutOfTableWarning, stacklevel=3)
+
+    def lookup(self, alpha: float, iota: float, theta_b: float, tail_incidence: float, delta_a: float,
+               delta_e: float) -> np.ndarray:
+        """Channels (n_out,) at one point, multilinear; fast for scalar calls inside an ODE right-hand side."""
+        base = 0
+        ts = []
+        out = False
+        for k, v in enumerate((alpha, iota, theta_b, tail_incidence, delta_a, delta_e)):
+            v = float(v)
+            lo = self._lo[k]
+            if v < lo - 1e-9 or v > self._hi[k] + 1e-9 or v != v:
+                if not out:
+                    out = True
+                    self.out_of_table += 1
+                self._outside(k, v)
+                v = lo if (v != v or v < lo) else self._hi[k]
+            n = self._n[k]
+            if n == 1:
+                ts.append(0.0)
+                continue
+            x = (v - lo) * self._inv[k]
+            i = int(x)
+            if i >= n - 1:
+                i = n - 2
+            elif i < 0:
+                i = 0
+            ts.append(x - i)
+            base += i * self._strides[k]
+        # Weights of the 2^d corners: the product over axes of (1 - t) or t, built by doubling
+        # (axis k ends up in bit k of the corner index, as in _offsets).
+        w = [1.0]
+        for t in ts:
+            u = 1.0 - t
+            w = [a * u for a in w] + [a * t for a in w]
+        return np.dot(w, self._flat[base + self._offsets])
+
+    def lookup_many(self, points: np.ndarray) -> np.ndarray:
+        """Channels (n, n_out) at points (n, 6) in axis order; same clamping, counting and warnings."""
+        p = np.array(points, dtype=float, ndmin=2)
+        if p.shape[1] != len(self._n):
+            raise InputError(f"points must have {len(self._n)} columns ({', '.join(self._axis_names)})")
+        lo, hi = np.array(self._lo), np.array(self._hi)
+        bad = (p < lo - 1e-9) | (p > hi + 1e-9) | np.isnan(p)
+        if bad.any():
+            rows = np.flatnonzero(bad.any(axis=1))
+            for k in np.flatnonzero(bad.any(axis=0)):
+                idx = np.flatnonzero(bad[:, k])
+                self._outside(k, p[idx[0], k])  # raises when strict; counts one and warns once
+                self.out_of_table_axes[self._axis_names[k]] += len(idx) - 1
+            self.out_of_table += len(rows)
+            p = np.where(np.isnan(p), lo, np.clip(p, lo, hi))
+        n = np.array(self._n)
+        x = (p - lo) * np.array(self._inv)
+        i = np.clip(x.astype(np.intp), 0, np.maximum(n - 2, 0))
+        t = np.where(n > 1, x - i, 0.0)
+        base = (i * np.array(self._strides)).sum(axis=1)
+        bits = self._corner_bits  # (2^d, d)
+        w = np.prod(np.where(bits[None] == 1, t[:, None, :], 1.0 - t[:, None, :]), axis=2)  # (n, 64)
+        rows = self._flat[base[:, None] + self._offsets[None, :]]  # (n, 64, n_out)
+        return np.einsum("nc,nco->no", w, rows)
+
+    def __call__(self, *args) -> np.ndarray:
+        return self.lookup(*args)
+
+    def reset_counters(self) -> None:
+        self.out_of_table = 0
+        self.out_of_table_axes = {k: 0 for k in self._axis_names}
+        self._warned.clear()
+
+    def channel(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise InputError(f"no channel '{name}' (have: {', '.join(self.names)})") from None
+
+    def with_channels(self, names: list[str], values: np.ndarray) -> "AeroDatabase":
+        """A new table with extra channels (grid_shape + (len(names),)) appended on the same grid."""
+        extra = np.asarray(values, dtype=float)
+        if extra.ndim == self.values.ndim - 1:
+            extra = extra[..., None]
+        dup = set(names) & set(self.names)
+        if dup:
+            raise InputError(f"channels already present: {', '.join(sorted(dup))}")
+        return AeroDatabase(dict(self.axes), self.names + tuple(names),
+                            np.concatenate([self.values, extra], axis=-1), dict(self.meta), self.strict)
+
+    @property
+    def combinations(self) -> int:
+        return int(np.prod([len(a) for a in self.axes.values()]))
+
+    # ------------------------------------------------------------ files
+    def save(self, path: str | Path) -> Path:
+        """Write one .npz holding everything (format: docs/aero.md); atomic (temporary file + rename)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+        arrays = {f"axis_{k}": v for k, v in self.axes.items()}
+        with open(tmp, "wb") as f:
+            np.savez(f, format_version=np.array(FORMAT_VERSION), axis_names=np.array(list(self.axes)),
+                     names=np.array(list(self.names)), values=self.values,
+                     meta=np.array(json.dumps(self.meta, sort_keys=True)), **arrays)
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, *, strict: bool = False) -> "AeroDatabase":
+        """Read a file written by :meth:`save`; refuses unknown format versions and foreign files."""
+        path = Path(path)
+        if not path.is_file():
+            raise InputError("aerodynamic database not found", file=path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "format_version" not in z.files:
+                    raise InputError("not a perchlink aerodynamic database (no format_version)", file=path)
+                ver = int(z["format_version"])
+                if ver != FORMAT_VERSION:
+                    raise InputError(f"unknown database format version {ver} (this perchlink reads "
+                                     f"{FORMAT_VERSION}); rebuild it with 'perchlink aero build'", file=path)
+                axes = {str(k): z[f"axis_{k}"] for k in z["axis_names"]}
+                names = tuple(str(n) for n in z["names"])
+                values = z["values"]
+                meta = json.loads(str(z["meta"]))
+        except InputError:
+            raise
+        except (OSError, ValueError, KeyError) as e:
+            raise InputError(f"unreadable aerodynamic database ({e})", file=path) from None
+        return cls(axes, names, values, meta, strict)
+
+    @classmethod
+    def load_for(cls, path: str | Path, aircraft: Aircraft, *, strict: bool = False) -> "AeroDatabase":
+        """:meth:`load`, then check the table was built from this very aircraft file (sha256)."""
+        db = cls.load(path, strict=strict)
+        have = db.meta.get("aircraft_sha256", "")
+        if have != aircraft.sha256:
+            raise InputError(f"database was built for another aircraft file (sha256 {have[:12] or '?'}, "
+                             f"'{db.meta.get('aircraft', '?')}'); this one is {aircraft.sha256[:12]} "
+                             f"('{aircraft.name}'): rebuild it with 'perchlink aero build'", file=path)
+        return db
+
+
+# ---------------------------------------------------------------- building
+
+#: Per-process cache of factored systems, so the chunks of one geometry a worker runs share a factorization.
+_SYSTEMS: dict[str, object] = {}
+
+#: Sub-grid of one geometry group: every axis but theta_b, in table order.
+_SUB = tuple(a for a in AXES if a != "theta_b")
+
+
+def _solve_chunk(token: str, lattice, surf_inc: np.ndarray, sub_axes: dict[str, np.ndarray], start: int,
+                 stop: int, options: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Solve cases [start, stop) of one theta_b group (flattened sub-grid): (values, iterations, converged).
+
+    ``surf_inc`` is (n_surfaces, n_iota, n_tail_incidence): each surface's incidence from
+    ``surface_placement`` for every (iota, tail incidence) pair of the grid.
+    """
+    from .weissinger import assemble, loads, solve, strip_inputs
+
+    system = _SYSTEMS.get(token)
+    if system is None:
+        if len(_SYSTEMS) > 16:
+            _SYSTEMS.clear()
+        system = _SYSTEMS[token] = assemble(lattice)
+    shape = tuple(len(sub_axes[a]) for a in _SUB)
+    ia, ii, it, ida, ide = np.unravel_index(np.arange(start, stop), shape)
+    alpha = sub_axes["alpha"][ia]
+    inc = surf_inc[:, ii, it]
+    defl = {"delta_a": sub_axes["delta_a"][ida], "delta_e": sub_axes["delta_e"][ide]}
+    geo, flap = strip_inputs(system, alpha, inc, defl)
+    sol = solve(system, geo, flap, **options)
+    parts, eps = loads(system, alpha, sol, flap)
+    cols = []
+    for name in CHANNELS:
+        if name == "eps":
+            cols.append(eps)
+        else:
+            comp, coef = name.split(".")
+            cols.append(getattr(parts[comp], coef))
+    return np.stack(cols, axis=1), sol.iterations, sol.converged
+
+
+class _InProcess(Executor):
+    """Runs each task at submit time: the executor for small jobs (no pool start-up, no pickling)."""
+
+    def submit(self, fn, /, *args, **kwargs):
+        from concurrent.futures import Future
+
+        f: Future = Future()
+        try:
+            f.set_result(fn(*args, **kwargs))
+        except BaseException as e:  # noqa: BLE001 - handed to the caller through the future
+            f.set_exception(e)
+        return f
+
+
+def _show_progress(progress: bool | None) -> bool:
+    if progress is not None:
+        return bool(progress)
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+def build_database(aircraft: Aircraft, *, panels: int = DEFAULT_PANELS, executor: Executor | None = None,
+                   scheduler: str | None = None, progress: bool | None = None,
+                   axes: dict[str, tuple[float, float, float]] | None = None, chunk: int = CHUNK,
+                   relax: float = 0.8, tol: float = 1e-5, max_iter: int = 100) -> AeroDatabase:
+    """Tabulate the Weissinger loads of ``aircraft`` over its ``[database]`` grid.
+
+    ``axes`` overrides grid axes (degrees: min, max, step), e.g. for a small test grid. ``executor``
+    is any ``concurrent.futures.Executor``; by default small jobs run in-process and large ones in a
+    local process pool; ``scheduler="tcp://host:8786"`` uses a Dask cluster
+    (``Client(scheduler).get_executor()``, extra ``perchlink[dask]``). ``progress``: a tqdm bar on
+    stderr (default: only when stderr is a terminal).
+    """
+    from .lattice import build_lattice
+
+    t0 = time.perf_counter()
+    grid = grid_axes(aircraft, axes)
+    sub = {a: grid[a] for a in _SUB}
+    per_group = int(np.prod([len(v) for v in sub.values()]))
+    total = per_group * len(grid["theta_b"])
+    options = dict(relax=relax, tol=tol, max_iter=max_iter)
+    client = None
+    own_pool = None
+    if executor is None and scheduler:
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise InputError("--scheduler needs Dask: pip install 'perchlink[dask]'") from None
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as e:
+            raise InputError(f"cannot reach the Dask scheduler at {scheduler} ({e})") from None
+        executor = client.get_executor()
+    if executor is None:
+        if total >= POOL_MIN_CASES and (os.cpu_count() or 1) > 1:
+            own_pool = executor = ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1))
+        else:
+            executor = _InProcess()
+    tag = f"{aircraft.sha256 or id(aircraft)}:{aircraft.name}:{panels}"
+    futures = []
+    try:
+        for ib, tb in enumerate(grid["theta_b"]):
+            cfg = {"theta_b": float(tb)}
+            lattice = build_lattice(aircraft, cfg, panels=panels)
+            surf_inc = np.empty((len(aircraft.surfaces), len(sub["iota"]), len(sub["tail_incidence"])))
+            for i, io in enumerate(sub["iota"]):
+                for j, ti in enumerate(sub["tail_incidence"]):
+                    c = {**lattice.config, "iota": float(io), "theta_t": float(ti + tb)}
+                    surf_inc[:, i, j] = [surface_placement(aircraft, s, c)[2] for s in aircraft.surfaces]
+            token = f"{tag}:{float(tb)!r}"
+            for start in range(0, per_group, chunk):
+                stop = min(per_group, start + chunk)
+                fut = executor.submit(_solve_chunk, token, lattice, surf_inc, sub, start, stop, options)
+                futures.append((ib, start, stop, fut))
+        values = np.empty((len(grid["theta_b"]), per_group, len(CHANNELS)))
+        iters = np.empty((len(grid["theta_b"]), per_group), dtype=int)
+        conv = np.empty((len(grid["theta_b"]), per_group), dtype=bool)
+        from tqdm import tqdm
+
+        with tqdm(total=total, desc=f"aero database {aircraft.name}", unit="case", file=sys.stderr,
+                  disable=not _show_progress(progress), leave=False) as bar:
+            for ib, start, stop, fut in futures:
+                v, it, cv = fut.result()
+                values[ib, start:stop], iters[ib, start:stop], conv[ib, start:stop] = v, it, cv
+                bar.update(stop - start)
+    finally:
+        if own_pool is not None:
+            own_pool.shutdown(cancel_futures=True)
+        if client is not None:
+            client.close()
+    # (theta_b, alpha, iota, tail_incidence, delta_a, delta_e, out) -> table axis order.
+    shape = tuple(len(sub[a]) for a in _SUB)
+    values = values.reshape((len(grid["theta_b"]),) + shape + (len(CHANNELS),))
+    values = np.moveaxis(values, 0, AXES.index("theta_b"))
+    seconds = time.perf_counter() - t0
+    from .. import __version__
+
+    ref = aircraft.reference
+    meta = {
+        "aircraft": aircraft.name, "aircraft_sha256": aircraft.sha256, "aircraft_source": aircraft.source,
+        "perchlink_version": __version__, "format_version": FORMAT_VERSION, "panels": panels,
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"), "seconds": round(seconds, 3),
+        "combinations": total, "converged_fraction": float(conv.mean()), "max_iterations": int(iters.max()),
+        "mean_iterations": float(iters.mean()), "solver": dict(options, method="Weissinger + DeYoung-Harper"),
+        "units": {"angles": "rad", "coefficients": f"on S = {ref.area:g} m^2 and c_bar = {ref.chord:g} m",
+                  "Cm": f"about x = {ref.x:g} m, z = {ref.z:g} m (geometry frame), nose-up positive",
+                  "eps": "rad, mean downwash angle at the tail"},
+        "reference": {"area": ref.area, "span": ref.span, "chord": ref.chord, "x": ref.x, "z": ref.z,
+                      "speed": ref.speed},
+        "sha256": hashlib.sha256(np.ascontiguousarray(values).tobytes()).hexdigest(),
+    }
+    return AeroDatabase(grid, CHANNELS, values, meta)
+
+
+# ---------------------------------------------------------------- cache
+
+def cache_path(aircraft: Aircraft) -> Path:
+    """``$PERCHLINK_CACHE/aero_db/<name>-<sha12>.npz`` (cache root default ``~/.cache/perchlink``)."""
+    root = Path(os.environ.get("PERCHLINK_CACHE") or Path.home() / ".cache" / "perchlink")
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", aircraft.name).strip("_") or "aircraft"
+    return root / "aero_db" / f"{name}-{(aircraft.sha256 or 'nohash')[:12]}.npz"
+
+
+def load_or_build(aircraft: Aircraft, path: str | Path | None = None, *, progress: bool | None = None,
+                  panels: int = DEFAULT_PANELS, **build_options) -> AeroDatabase:
+    """The aircraft's database from ``path`` (default :func:`cache_path`), built and saved if the file
+    is missing, unreadable, of another format version, for another aircraft file or panel count."""
+    path = Path(path) if path is not None else cache_path(aircraft)
+    if path.is_file():
+        try:
+            db = AeroDatabase.load_for(path, aircraft)
+            if db.meta.get("panels") == panels:
+                return db
+        except InputError:
+            pass  # stale or foreign: rebuild below
+    db = build_database(aircraft, panels=panels, progress=progress, **build_options)
+    db.save(path)
+    return db
+
+
+__all__ = ["AeroDatabase", "AXES", "CHANNELS", "FORMAT_VERSION", "build_database", "load_or_build",
+           "cache_path", "grid_axes"]
