@@ -1,0 +1,176 @@
+"""Live streaming of a run to rerun: a :class:`~perchlink.recording.recorder.Sink` for the Recorder.
+
+::
+
+    from perchlink.recording import Recorder
+    from perchlink.viz.rerun_sink import RerunSink
+
+    sink = RerunSink.live(model.aircraft, name="perch", model=model)   # viewer, or a .rrd if no display
+    with Recorder.mcap("perch.mcap", extra_sinks=[sink]) as rec:
+        ...
+
+The sink must not slow the loop: ``write`` only appends the payload to a buffer (a few hundred
+nanoseconds); every ``batch_rows`` messages, or ``batch_seconds`` of wall time, the buffer goes out
+column-wise through the same code as ``perchlink view`` (:class:`perchlink.viz.entities.RunLogger`),
+so a live recording and a converted log hold the same entities. Predicted trims and poles need
+``model=`` (a FlightModel); without it they are left out.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from ..recording import schemas as S
+from .blueprint import default_blueprint
+from .entities import RunLogger, entity_name
+from .view import APPLICATION_ID, viewer_available
+
+
+def _columns(rows: list[dict]) -> dict[str, np.ndarray]:
+    """Buffered payloads (with their log time under ``__t``) to column arrays."""
+    keys = dict.fromkeys(rows[0])
+    for r in rows[1:]:
+        if r.keys() != rows[0].keys():
+            keys.update(dict.fromkeys(r))
+    out: dict[str, np.ndarray] = {}
+    for k in keys:
+        vals = [r.get(k) for r in rows]
+        try:
+            out[k] = np.array([np.nan if v is None else v for v in vals], dtype=float)
+        except (TypeError, ValueError):
+            out[k] = np.array(vals, dtype=object)
+    if "t" in out:  # as in the reader: ``t`` is the log time, a payload field t is ``t_payload``
+        out["t_payload"] = out.pop("t")
+    out["t"] = out.pop("__t")
+    return out
+
+
+class RerunSink:
+    """Streams recorded messages to a rerun recording (viewer or .rrd file), in batches."""
+
+    def __init__(self, rec: rr.RecordingStream, aircraft=None, *, name: str = "run", model=None,
+                 predict_hz: float = 2.0, batch_rows: int = 250, batch_seconds: float = 0.2, scale: float = 10.0,
+                 target: str = ""):
+        from .predict import Predictor
+
+        self.rec = rec
+        self.target = target
+        self.run_logger = RunLogger(rec, name, aircraft, 0, Predictor(model, predict_hz) if model is not None
+                                    else None, scale)
+        self.batch_rows = int(batch_rows)
+        self.batch_seconds = float(batch_seconds)
+        self._buf: dict[str, list[dict]] = {}
+        self._n = 0
+        self._t_flush = time.perf_counter()
+        self.raw_frames = 0
+        self.flushes = 0
+        self.flush_seconds = 0.0
+        self._closed = False
+        self.run_logger.log_static()
+
+    # ------------------------------------------------------------ constructors
+
+    @classmethod
+    def _stream(cls, name: str) -> rr.RecordingStream:
+        return rr.RecordingStream(APPLICATION_ID, recording_id=f"{entity_name(name)}-{uuid.uuid4()}")
+
+    @classmethod
+    def save(cls, path: str | os.PathLike, aircraft=None, *, name: str | None = None, **kw) -> RerunSink:
+        """A sink writing a .rrd file (with the default blueprint)."""
+        path = Path(path)
+        name = name or path.stem
+        rec = cls._stream(name)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(str(path), default_blueprint=default_blueprint([name], scale=kw.get("scale", 10.0)))
+        rec.send_recording_name(name)
+        return cls(rec, aircraft, name=name, target=str(path), **kw)
+
+    @classmethod
+    def live(cls, aircraft=None, *, name: str = "run", save_to: str | os.PathLike | None = None,
+             quiet: bool = False, **kw) -> RerunSink:
+        """A sink streaming to a viewer: spawned (or connected to, if one is running) when there is a
+        display; otherwise the recording is saved to ``save_to`` (default ``NAME.rrd`` in the current
+        folder, or ``$PERCHLINK_RERUN_SAVE``) and the place is printed."""
+        if save_to is None and viewer_available() and not os.environ.get("PERCHLINK_RERUN_SAVE"):
+            rec = cls._stream(name)
+            try:
+                rec.spawn(default_blueprint=default_blueprint([name], scale=kw.get("scale", 10.0)))
+                rec.send_recording_name(name)
+                if not quiet:
+                    print(f"rerun: streaming '{name}' to a viewer", file=sys.stderr)
+                return cls(rec, aircraft, name=name, target="viewer", **kw)
+            except Exception as e:  # noqa: BLE001 - no viewer after all: fall back to a file
+                if not quiet:
+                    print(f"rerun: could not start a viewer ({e}); saving to a file instead", file=sys.stderr)
+        path = Path(save_to or os.environ.get("PERCHLINK_RERUN_SAVE") or f"{entity_name(name)}.rrd")
+        sink = cls.save(path, aircraft, name=name, **kw)
+        if not quiet:
+            print(f"rerun: no viewer here (no display); saving the live recording to {path} "
+                  f"(open it with: rerun {path})", file=sys.stderr)
+        return sink
+
+    # ------------------------------------------------------------ Sink protocol
+
+    def write(self, topic: str, t: float, payload: dict, schema_name: str | None) -> None:
+        if self._closed:
+            return
+        p = dict(payload)
+        p["__t"] = t
+        self._buf.setdefault(topic, []).append(p)
+        self._n += 1
+        if self._n >= self.batch_rows or ((self._n & 31) == 0
+                                          and time.perf_counter() - self._t_flush >= self.batch_seconds):
+            self.flush()
+
+    def write_raw(self, topic: str, t: float, data: bytes) -> None:
+        self.raw_frames += 1  # wire frames are not shown; their decoded topics are
+
+    def flush(self) -> None:
+        """Send what is buffered (column-wise) to the recording."""
+        t0 = time.perf_counter()
+        buf, self._buf, self._n = self._buf, {}, 0
+        lg = self.run_logger
+        for topic, rows in buf.items():
+            cols = _columns(rows)
+            if topic == S.STATE_TOPIC:
+                lg.log_state(cols)
+            elif topic == S.COMMAND_TOPIC:
+                lg.log_commands(cols)
+            elif topic == S.EVENT_TOPIC:
+                n = len(cols["t"])
+                kinds = cols.get("kind", np.array(["event"] * n, object))
+                texts = cols.get("text", np.array([""] * n, object))
+                lg.log_events(cols["t"], [str(k) for k in kinds], [str(x) for x in texts])
+            else:
+                lg.log_topic(topic, cols)
+        self._t_flush = time.perf_counter()
+        if buf:
+            self.flushes += 1
+            self.flush_seconds += self._t_flush - t0
+
+    def log_identified_poles(self, t: float, modes) -> None:
+        """Poles identified from the flight (see :func:`perchlink.viz.entities.log_identified_poles`)."""
+        from .entities import log_identified_poles
+
+        log_identified_poles(self, t, modes)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self.flush()
+        self.run_logger.finish()
+        self._closed = True
+        self.rec.flush()
+        self.rec.disconnect()
+
+    @property
+    def rows(self) -> dict[str, int]:
+        """Rows sent so far per entity path."""
+        return dict(self.run_logger.rows)

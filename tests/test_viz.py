@@ -1,0 +1,299 @@
+"""Rerun visualization: logs converted to .rrd and read back without a viewer (RrdReader)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rerun")
+from rerun.chunk import RrdReader  # noqa: E402
+
+from perchlink.recording.reader import read_log  # noqa: E402
+
+DURATION = 5.0
+
+
+def verify(path) -> None:
+    """``rerun rrd verify`` must accept every recording the tests write."""
+    exe = shutil.which("rerun")
+    cmd = [exe, "rrd", "verify", str(path)] if exe else [sys.executable, "-m", "rerun", "rrd", "verify", str(path)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def read_rrd(path):
+    """entity path -> {"rows": temporal rows, "t": sim_time ns, "cols": {column: [row values]}} and
+    the blueprint's entity paths -> column names (with their values)."""
+    import pyarrow as pa
+
+    rd = RrdReader(str(path))
+    out: dict[str, dict] = {}
+    for ch in rd.stream():
+        b = ch.to_record_batch()
+        e = out.setdefault(ch.entity_path, {"rows": 0, "t": [], "cols": {}, "static": {}})
+        temporal = "sim_time" in b.schema.names
+        if temporal:
+            e["rows"] += ch.num_rows
+            e["t"] += b.column("sim_time").cast(pa.int64()).to_pylist()
+        for name in b.schema.names:
+            if ":" not in name:
+                continue
+            vals = b.column(name).to_pylist()
+            (e["cols"] if temporal else e["static"]).setdefault(name, []).extend(vals)
+    for e in out.values():  # rows in time order
+        if e["t"]:
+            order = np.argsort(e["t"], kind="stable")
+            e["t"] = [e["t"][i] for i in order]
+            e["cols"] = {k: [v[i] for i in order] if len(v) == len(order) else v for k, v in e["cols"].items()}
+    bps = rd.blueprints()
+    blueprint: dict[str, dict] = {}
+    if bps:
+        for ch in rd.stream(store=bps[0]):
+            b = ch.to_record_batch()
+            blueprint[ch.entity_path] = {n: b.column(n).to_pylist() for n in b.schema.names if ":" in n}
+    return out, blueprint
+
+
+def bp_strings(bp: dict, column: str) -> list[str]:
+    """Every string in one column of the blueprint store (rows of lists of strings)."""
+    out = []
+    for v in bp.values():
+        for row in v.get(column, []):
+            out += row if isinstance(row, list) else [row]
+    return out
+
+
+def _short(model, name: str, out, *, morph_in_window: bool = False, **kw):
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.workflows import simulate_to_log
+
+    sc = load_scenario(resolve_scenario(name))
+    sc.duration = DURATION
+    if morph_in_window and sc.maneuver is not None:  # squeeze the perch into the short window
+        sc.maneuver = dataclasses.replace(sc.maneuver, t_start=0.5, t_end=4.5)
+    simulate_to_log(model, sc, out, **kw)
+    return out
+
+
+@pytest.fixture(scope="module")
+def logs(model, tmp_path_factory):
+    d = tmp_path_factory.mktemp("viz")
+    return {"perch": _short(model, "perch", d / "perch.mcap", morph_in_window=True),
+            "pitch_up": _short(model, "pitch_up", d / "pitch_up.mcap"), "dir": d}
+
+
+@pytest.fixture(scope="module")
+def perch_rrd(logs):
+    from perchlink.cli import main
+
+    out = logs["dir"] / "perch.rrd"
+    assert main(["view", str(logs["perch"]), "--save", str(out), "--json"]) == 0
+    return out
+
+
+STATE_ENTITIES = ["world/pos", "world/pos/aircraft", "world/pos/aircraft/velocity", "world/pos/aircraft/lift",
+                  "plot/alpha/measured", "plot/V/measured", "plot/q/measured", "plot/theta/measured",
+                  "plot/altitude/measured", "plot/thrust/measured"] + \
+                 [f"plot/actuators/{a}/{k}" for a in ("iota", "theta_b", "theta_t", "delta_e", "delta_a", "throttle")
+                  for k in ("cmd", "actual")]
+
+
+def test_view_save_rows_and_values_match_the_log(logs, perch_rrd):
+    verify(perch_rrd)
+    ents, _ = read_rrd(perch_rrd)
+    log = read_log(logs["perch"])
+    st = log.arrays("/sim/state")
+    n = log.topics["/sim/state"]
+    assert n == int(round(DURATION * 250)) + 1
+    for sub in STATE_ENTITIES:
+        e = ents[f"/perch/{sub}"]
+        assert e["rows"] == n, sub
+    t_ns = np.round(st["t"] * 1e9).astype(np.int64)
+    a = ents["/perch/plot/alpha/measured"]
+    assert a["t"] == t_ns.tolist()
+    np.testing.assert_allclose([v[0] for v in a["cols"]["Scalars:scalars"]], np.degrees(st["alpha"]), rtol=1e-13)
+    V = [v[0] for v in ents["/perch/plot/V/measured"]["cols"]["Scalars:scalars"]]
+    np.testing.assert_array_equal(V, st["V"])
+    tb = [v[0] for v in ents["/perch/plot/actuators/theta_b/actual"]["cols"]["Scalars:scalars"]]
+    np.testing.assert_allclose(tb, np.degrees(st["theta_b"]), rtol=1e-13, atol=1e-12)
+    assert min(tb) < -59.0  # the squeezed perch does swing the boom down
+    tr = np.array(ents["/perch/world/pos"]["cols"]["Transform3D:translation"]).reshape(-1, 3)
+    np.testing.assert_allclose(tr[:, 0], st["x"], rtol=0, atol=1e-4)  # stored as float32
+    np.testing.assert_allclose(tr[:, 2], st["z"], rtol=1e-6)
+    q = np.array(ents["/perch/world/pos/aircraft"]["cols"]["Transform3D:quaternion"]).reshape(-1, 4)
+    np.testing.assert_allclose(2 * np.arctan2(q[:, 1], q[:, 3]), st["theta"], atol=1e-6)
+    # events and commands: one row per message, same text
+    assert ents["/perch/events"]["rows"] == log.topics["/sim/event"]
+    texts = [v[0] for v in ents["/perch/events"]["cols"]["TextLog:text"]]
+    ev = log.arrays("/sim/event")
+    assert texts == [f"[{k}] {x}" for k, x in zip(ev["kind"], ev["text"])]
+    assert ents["/perch/command/theta_b"]["rows"] == log.topics["/sim/command"]
+
+
+def test_view_predicted_trim_and_poles(logs, perch_rrd, model):
+    from perchlink.dynamics.modes import linear_modes
+    from perchlink.dynamics.trim import trim
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+
+    ents, _ = read_rrd(perch_rrd)
+    poles = ents["/perch/poles/predicted"]
+    assert 2 * DURATION <= poles["rows"] <= 2 * DURATION + 2  # ~2 Hz of log time, not every sample
+    labels = poles["cols"]["Points2D:labels"][0]
+    assert labels.count("short period") == 2 and labels.count("phugoid") == 2
+    # At t = 0 the configuration is the scenario's initial trim: the predicted trim is that point.
+    sc = load_scenario(resolve_scenario("perch"))
+    tp = trim(model, sc.alpha0, sc.config0, sc.gamma0)
+    alpha_trim = ents["/perch/plot/alpha/trim"]["cols"]["Scalars:scalars"][0][0]
+    assert alpha_trim == pytest.approx(math.degrees(tp.alpha), abs=1e-4)
+    V_trim = ents["/perch/plot/V/trim"]["cols"]["Scalars:scalars"][0][0]
+    assert V_trim == pytest.approx(tp.V, rel=1e-5)
+    modes, _ = linear_modes(model, tp)
+    want = sorted((round(e.real, 3), round(abs(e.imag), 3)) for m in modes for e in m.eigenvalues)
+    got = sorted((round(p[0], 3), round(abs(p[1]), 3)) for p in poles["cols"]["Points2D:positions"][0])
+    assert got == want
+    # the poles move as the configuration morphs (boom down 60 deg by the end)
+    last = poles["cols"]["Points2D:positions"][-1]
+    assert not np.allclose(np.array(last), np.array(poles["cols"]["Points2D:positions"][0]), atol=1e-3)
+
+
+def test_view_mesh_follows_the_morph(logs, perch_rrd, model):
+    from perchlink.geometry.aircraft import tail_pivot
+
+    ents, _ = read_rrd(perch_rrd)
+    tail = ents["/perch/world/pos/aircraft/geometry/tail"]
+    assert tail["static"]["Mesh3D:triangle_indices"]  # triangles once, vertices as the boom moves
+    assert 2 <= tail["rows"] <= DURATION * 25 + 2  # decimated: only when the configuration moves
+    v0 = np.array(tail["cols"]["Mesh3D:vertex_positions"][0]).reshape(-1, 3)
+    v1 = np.array(tail["cols"]["Mesh3D:vertex_positions"][-1]).reshape(-1, 3)
+    assert v1[:, 2].mean() < v0[:, 2].mean() - 0.5  # geometry frame z up: the tail went down with the boom
+    boom = ents["/perch/world/pos/aircraft/geometry/boom"]
+    tip = np.array(boom["cols"]["LineStrips3D:strips"][-1]).reshape(-1, 3)[1]
+    st = read_log(logs["perch"]).arrays("/sim/state")
+    px, pz = tail_pivot(model.aircraft, {"theta_b": float(st["theta_b"][-1])})
+    np.testing.assert_allclose(tip, [px, 0.0, pz], atol=1e-6)  # float32 in the recording
+    assert st["theta_b"][-1] == pytest.approx(math.radians(-60), abs=1e-6)
+    assert "Mesh3D:vertex_positions" in ents["/perch/world/pos/aircraft/geometry/center_body"]["static"]
+
+
+def test_geometry_mesh_moves_with_theta_b_and_iota():
+    from perchlink.geometry.aircraft import default_aircraft_path, load_aircraft, tail_pivot
+    from perchlink.viz.geometry3d import aircraft_parts, boom_points, to_body
+
+    ac = load_aircraft(default_aircraft_path())
+    up = aircraft_parts(ac, {"theta_b": 0.0})
+    down = aircraft_parts(ac, {"theta_b": math.radians(-60)})
+    assert down["tail"].vertices[:, 2].max() < up["tail"].vertices[:, 2].min()
+    assert down["tail_delta_e"].vertices[:, 2].max() < up["tail_delta_e"].vertices[:, 2].max()
+    np.testing.assert_array_equal(down["center_body"].vertices, up["center_body"].vertices)
+    px, pz = tail_pivot(ac, {"theta_b": math.radians(-60)})
+    np.testing.assert_allclose(boom_points(ac, {"theta_b": math.radians(-60)})[1], [px, 0, pz])
+    # wing incidence: leading edge down for iota < 0 (rotation about the quarter chord)
+    w0 = aircraft_parts(ac, {"iota": 0.0})["outer_wing"].vertices
+    w1 = aircraft_parts(ac, {"iota": math.radians(-15)})["outer_wing"].vertices
+    assert w1[0, 2] < w0[0, 2] - 0.02 and w1[3, 2] > w0[3, 2] + 0.05
+    # ruddervator deflection moves its trailing edge down, the tail itself stays
+    d = aircraft_parts(ac, {"delta_e": math.radians(20)})
+    assert d["tail_delta_e"].vertices[:, 2].min() < up["tail_delta_e"].vertices[:, 2].min()
+    np.testing.assert_array_equal(d["tail"].vertices, up["tail"].vertices)
+    # body axes: x forward, z down
+    b = to_body(np.array([[1.0, 0.2, 0.1]]), 0.2, 0.0)
+    np.testing.assert_allclose(b, [[-0.8, 0.2, -0.1]])
+
+
+def test_view_blueprint_sent_with_the_recording(perch_rrd):
+    _, bp = read_rrd(perch_rrd)
+    classes = set(bp_strings(bp, "ViewBlueprint:class_identifier"))
+    assert {"3D", "TimeSeries", "2D", "TextLog"} <= classes
+    assert "/perch/world/pos" in bp_strings(bp, "ViewBlueprint:space_origin")
+    assert "alpha [deg]" in bp_strings(bp, "ViewBlueprint:display_name")
+    queries = bp_strings(bp, "ViewContents:query")
+    assert any("/perch/plot/alpha" in q for q in queries)
+
+
+def test_view_several_runs_in_one_recording(logs):
+    from perchlink.viz.view import log_to_rerun
+
+    out = logs["dir"] / "both.rrd"
+    s = log_to_rerun([logs["perch"], logs["pitch_up"]], save=out, predict=False)
+    verify(out)
+    assert [r["run"] for r in s["runs"]] == ["perch", "pitch_up"]
+    ents, bp = read_rrd(out)
+    for run, f in (("perch", logs["perch"]), ("pitch_up", logs["pitch_up"])):
+        n = read_log(f).topics["/sim/state"]
+        assert ents[f"/{run}/plot/alpha/measured"]["rows"] == n
+        assert ents[f"/{run}/world/pos"]["rows"] == n
+    assert "/perch/poles/predicted" not in ents  # predict=False
+    queries = bp_strings(bp, "ViewContents:query")
+    assert any(q.startswith("/pitch_up/plot/alpha") for q in queries)
+    assert any(q.startswith("/perch/plot/alpha") for q in queries)
+
+
+def test_live_sink_matches_the_log(model, logs, tmp_path):
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.viz.entities import log_identified_poles
+    from perchlink.viz.rerun_sink import RerunSink
+    from perchlink.workflows import simulate_to_log
+
+    sc = load_scenario(resolve_scenario("doublet"))
+    sc.duration = DURATION
+    sink = RerunSink.save(tmp_path / "live.rrd", model.aircraft, name="doublet", model=model, batch_rows=100)
+    simulate_to_log(model, sc, tmp_path / "doublet.mcap", extra_sinks=[sink])
+    assert sink.flushes >= 10  # sent in batches, not per message and not all at the end
+    verify(tmp_path / "live.rrd")
+    log = read_log(tmp_path / "doublet.mcap")
+    ents, bp = read_rrd(tmp_path / "live.rrd")
+    st = log.arrays("/sim/state")
+    for sub in STATE_ENTITIES:
+        assert ents[f"/doublet/{sub}"]["rows"] == log.topics["/sim/state"], sub
+    de = [v[0] for v in ents["/doublet/plot/actuators/delta_e/cmd"]["cols"]["Scalars:scalars"]]
+    np.testing.assert_allclose(de, np.degrees(st["delta_e_cmd"]), rtol=1e-13, atol=1e-12)
+    assert ents["/doublet/events"]["rows"] == log.topics["/sim/event"]
+    assert ents["/doublet/poles/predicted"]["rows"] >= 2 * DURATION
+    assert bp  # the blueprint goes with a live recording too
+    # the identified-poles hook, as the compare tool would call it
+    rec2 = RerunSink.save(tmp_path / "ident.rrd", model.aircraft, name="doublet")
+    log_identified_poles(rec2, 2.5, {"short_period": [complex(-8, 6), complex(-8, -6)],
+                                     "phugoid": [complex(-0.03, 0.75), complex(-0.03, -0.75)]})
+    rec2.close()
+    verify(tmp_path / "ident.rrd")
+    e2, _ = read_rrd(tmp_path / "ident.rrd")
+    idp = e2["/doublet/poles/identified"]
+    assert idp["rows"] == 1
+    assert sorted(idp["cols"]["Points2D:labels"][0]) == sorted(["short period (identified)"] * 2
+                                                               + ["phugoid (identified)"] * 2)
+    np.testing.assert_allclose(sorted(p[0] for p in idp["cols"]["Points2D:positions"][0]), [-8, -8, -0.03, -0.03])
+
+
+def test_simulate_rerun_without_display_saves_a_file(model, tmp_path, monkeypatch):
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.workflows import simulate_to_log
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.chdir(tmp_path)
+    sc = load_scenario(resolve_scenario("cruise"))
+    sc.duration = 1.0
+    simulate_to_log(model, sc, tmp_path / "c.mcap", rerun=True)
+    assert (tmp_path / "cruise.rrd").is_file()
+    verify(tmp_path / "cruise.rrd")
+    ents, _ = read_rrd(tmp_path / "cruise.rrd")
+    assert ents["/cruise/plot/alpha/measured"]["rows"] == read_log(tmp_path / "c.mcap").topics["/sim/state"]
+
+
+def test_view_without_display_saves_next_to_the_log(logs, monkeypatch, capsys):
+    from perchlink.cli import main
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["view", str(logs["pitch_up"]), "--no-predict"]) == 0
+    out = logs["pitch_up"].with_suffix(".rrd")
+    assert out.is_file()
+    assert str(out) in capsys.readouterr().err
+    verify(out)
+    assert main(["view", str(logs["dir"] / "missing.mcap")]) == 2
