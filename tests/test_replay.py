@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import socket
 import struct
+import threading
 import time
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -294,3 +295,170 @@ def test_cli_replay(flight, tmp_path, capsys):
     assert main(["replay", str(bad), "--out", "udpout:127.0.0.1:9"]) == 2
     assert "not a recording perchlink can replay" in capsys.readouterr().err
     assert len(read_log(path).topics) > 5
+
+
+# ---------------------------------------------------------------------------- model replay
+
+_ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def _small_tail_aircraft(tmp_path):
+    """A copy of the shipped ARES-C with 20 % smaller tail chords. Its database grid keeps the alpha and
+    delta_e axes and reduces the morphing and aileron axes to a few nodes that include the doublet's
+    configuration (all zero), so the look-ups on that flight are unchanged and the build takes
+    seconds: the difference to the shipped aircraft is the tail."""
+    import re
+
+    text = (_ROOT / "sim" / "aircraft" / "ares_c.toml").read_text()
+    head, tail = text.split('name = "tail"', 1)
+    tail_sec, rest = tail.split("[boom]", 1)
+    tail_sec, n = re.subn(r"chord_m = ([0-9.]+)", lambda m: f"chord_m = {float(m.group(1)) * 0.8:.4f}", tail_sec)
+    assert n == 2
+    text = head + 'name = "tail"' + tail_sec + "[boom]" + rest
+    airfoils = (_ROOT / "sim" / "airfoils").as_posix()
+    text = text.replace('airfoil_dirs = ["../airfoils"]', f'airfoil_dirs = ["{airfoils}"]')
+    for ax, (lo, hi, st) in {"iota": (-5, 0, 5), "theta_b": (-15, 0, 15), "tail_incidence": (-5, 5, 5),
+                             "delta_a": (0, 10, 10)}.items():
+        text, n = re.subn(rf"\[database\.{ax}\]\nmin = [-0-9.]+\nmax = [-0-9.]+\nstep = [0-9.]+",
+                          f"[database.{ax}]\nmin = {lo}\nmax = {hi}\nstep = {st}", text)
+        assert n == 1, ax
+    p = tmp_path / "ares_c_small_tail.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.fixture(scope="module")
+def doublet_log(model, tmp_path_factory):
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.workflows import simulate_to_log
+
+    sc = load_scenario(resolve_scenario("doublet"))
+    sc.duration = 10.0
+    path = tmp_path_factory.mktemp("model_replay") / "doublet.mcap"
+    simulate_to_log(model, sc, path)
+    return path
+
+
+def test_model_replay_reproduces_its_own_log(model, doublet_log, tmp_path):
+    from perchlink.replay.model import model_replay
+
+    out = tmp_path / "pred.mcap"
+    res = model_replay(doublet_log, model=model, out=out)
+    assert res.actuator_source.startswith("/sim/state") and not res.missing
+    assert res.duration == pytest.approx(10.0) and res.samples == 2501
+    s = res.summary
+    # RK4 at the log's 250 Hz, actuator positions interpolated between samples, against the RK45 truth
+    assert s["alpha"]["max_abs"] < 0.01 and s["theta"]["max_abs"] < 0.01  # deg
+    assert s["q"]["max_abs"] < 0.1 and s["V"]["max_abs"] < 1e-3 and s["altitude"]["max_abs"] < 1e-2
+    assert all(v["t_exceeds"] is None for v in s.values())
+    # the doublet really moved the aircraft: the errors are small relative to a real motion
+    alpha = res.measured["alpha"]
+    assert np.degrees(alpha.max() - alpha.min()) > 1.0
+    log = read_log(out)
+    for topic in ("/replay/predicted", "/replay/measured", "/replay/error", "/sim/state", "/sim/command"):
+        assert log.topics[topic] >= 2
+    pred = log.arrays("/replay/predicted")
+    assert np.allclose(pred["alpha"], res.predicted["alpha"])
+    assert "perchlink.replay" in log.metadata and log.attachments
+
+
+def test_model_replay_modified_aircraft_diverges(model, doublet_log, tmp_path, capsys):
+    import json
+
+    from perchlink.cli import main
+
+    ac = _small_tail_aircraft(tmp_path)
+    rc = main(["replay", "--through-model", str(doublet_log), "--aircraft", str(ac), "--json",
+               "--threshold", "theta=0.5"])
+    assert rc == 0
+    d = json.loads(capsys.readouterr().out)
+    s = d["summary"]
+    assert s["theta"]["threshold"] == 0.5 and s["theta"]["t_exceeds"] is not None
+    assert s["theta"]["max_abs"] > 2.0 and s["alpha"]["max_abs"] > 0.3 and s["V"]["max_abs"] > 0.5
+    assert s["theta"]["t_exceeds"] < s["theta"]["t_max"]
+    # it grows from nothing (same initial state): the first 50 ms are still close, the worst comes later
+    from perchlink.dynamics import load_model
+    from perchlink.replay.model import model_replay
+
+    res = model_replay(doublet_log, model=load_model(ac))
+    e = np.abs(np.degrees(res.error["theta"]))
+    assert e[0] == 0.0 and e[res.t < 0.05].max() < 0.05 * e.max() and res.t[np.argmax(e)] > 2.0
+    assert res.summary["theta"]["max_abs"] == pytest.approx(s["theta"]["max_abs"])
+
+
+def test_model_replay_bad_input(model, tmp_path, flight):
+    from perchlink.cli import main
+    from perchlink.replay.model import model_replay
+
+    path, _ = flight  # MAVLink without the state topics the model needs
+    with pytest.raises(InputError, match="no measured state"):
+        model_replay(path, model=model)
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"garbage" * 10)
+    assert main(["replay", "--through-model", str(bad)]) == 2
+
+
+# ---------------------------------------------------------------------------- a real ground station
+
+
+@pytest.fixture(scope="module")
+def sitl_log(model, tmp_path_factory):
+    """3 s of a real SITL run (4x real time), logged by its Recorder."""
+    from perchlink.sitl import SitlServer
+
+    path = tmp_path_factory.mktemp("sitl") / "sitl.mcap"
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))  # a port nobody reads: the SITL's own telemetry goes nowhere
+    try:
+        SitlServer(model, gcs=f"udpout:127.0.0.1:{s.getsockname()[1]}", log=path, speedup=4.0).run(duration=3.0)
+    finally:
+        s.close()
+    return path
+
+
+def test_mavproxy_sees_the_replayed_vehicle(sitl_log, tmp_path):
+    import shutil
+    import subprocess
+
+    exe = shutil.which("mavproxy.py")
+    if exe is None:
+        pytest.skip("mavproxy.py is not installed")
+    frames = list(TelemetryReplay(sitl_log, out=None).frames())
+    names = {f.name for f in frames}
+    assert {"HEARTBEAT", "ATTITUDE", "GLOBAL_POSITION_INT"} <= names
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    proc = subprocess.Popen([exe, f"--master=udpin:127.0.0.1:{port}", f"--state-basedir={tmp_path}",
+                             '--cmd=set param_ftp 0'], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    lines: list[str] = []
+    online = threading.Event()
+
+    def read():
+        for line in proc.stdout:
+            lines.append(line)
+            if "online system 1" in line:
+                online.set()
+
+    th = threading.Thread(target=read, daemon=True)
+    th.start()
+    r = TelemetryReplay(sitl_log, out=f"udpout:127.0.0.1:{port}", speed=1.0, loop=True)
+    player = threading.Thread(target=r.run, daemon=True)
+    try:
+        player.start()
+        assert online.wait(30), "".join(lines[-30:])
+    finally:
+        r.stop()
+        player.join(5)
+        try:
+            proc.stdin.write("exit\n")
+            proc.stdin.flush()
+            proc.wait(10)
+        except (OSError, subprocess.TimeoutExpired):
+            pass
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+    assert not player.is_alive()
