@@ -1,0 +1,235 @@
+"""Flight vs model: trim residuals and identified modes of a log against the model's predictions.
+
+:func:`compare_log` reads a log's MAVLink telemetry (never its ``/sim/state`` truth), estimates the
+state (:mod:`.estimator`), finds trim segments and transients (:mod:`.segments`), identifies the
+short period and phugoid (:mod:`.identify`) and puts each next to ``trim``/``linear_modes`` of the
+model for the logged configuration. See docs/compare.md for the criteria and tolerances.
+
+Trim residual uncertainty (reported, 1 sigma, per quantity)::
+
+    sigma^2 = sigma_est^2 + (sigma_noise / sqrt(n))^2 + (d pred / d alpha)^2 sigma_alpha^2
+
+(mean estimator 1-sigma over the segment; the channel's measured noise level over the number of
+samples; the estimated alpha's uncertainty carried through the prediction). A residual is
+consistent when ``|residual| <= model_tol + 2 sigma``; the model tolerances are
+:data:`DEFAULT_TOL` (user-settable).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..dynamics.model import ACTUATORS
+from . import identify, segments
+from .estimator import estimate, load_telemetry
+
+#: Default tolerances. Modes: relative on wn; zeta relative OR absolute (whichever is larger).
+#: Trim: model tolerance added to twice the residual's uncertainty (SI: rad, m/s, N).
+DEFAULT_TOL = {"wn": 0.10, "zeta": 0.10, "zeta_abs": 0.02, "delta_e": math.radians(0.2), "V": 0.25,
+               "thrust": 0.15, "theta": math.radians(0.3)}
+
+
+@dataclass
+class Tolerances:
+    wn: float = DEFAULT_TOL["wn"]
+    zeta: float = DEFAULT_TOL["zeta"]
+    zeta_abs: float = DEFAULT_TOL["zeta_abs"]
+    delta_e: float = DEFAULT_TOL["delta_e"]
+    V: float = DEFAULT_TOL["V"]
+    thrust: float = DEFAULT_TOL["thrust"]
+    theta: float = DEFAULT_TOL["theta"]
+
+
+@dataclass
+class Comparison:
+    verdict: str
+    disagreements: list[str]
+    trims: list[dict]
+    modes: list[dict]
+    cannot: list[str]
+    notes: list[str]
+    estimator: dict
+    tolerances: dict
+    estimate: object = None
+    telemetry: object = None
+    identified: list = field(default_factory=list)
+
+    def as_record(self) -> dict:
+        return {"verdict": self.verdict, "disagreements": self.disagreements, "trim_segments": self.trims,
+                "modes": self.modes, "cannot_estimate": self.cannot, "notes": self.notes,
+                "estimator": self.estimator, "tolerances": self.tolerances}
+
+
+def _trim_pred(model, alpha: float, cfg: dict):
+    from ..dynamics.trim import trim
+
+    c = {k: v for k, v in cfg.items() if k in ("iota", "theta_b", "theta_t", "delta_a") and math.isfinite(v)}
+    return trim(model, alpha, c)
+
+
+def compare_log(path, model, tol: Tolerances | None = None) -> Comparison:
+    from ..recording.reader import read_log
+
+    tol = tol or Tolerances()
+    log = read_log(path)
+    tel = load_telemetry(log, model.aircraft)
+    cannot: list[str] = []
+    if tel.imu is None and tel.attitude is None and tel.airspeed is None:
+        from ..errors import InputError
+
+        raise InputError("no MAVLink telemetry (HIGHRES_IMU, ATTITUDE, VFR_HUD) in the log: nothing to compare",
+                         file=path)
+    est = estimate(tel)
+    notes = list(est.notes)
+    if tel.alpha is None:
+        cannot.append("vane angle of attack (no AOA_SSA): alpha comes from the estimator only")
+    act = tel.actuators
+    if act is None:
+        cannot.append("trim ruddervator and configuration (no actuator messages): no delta_e trim comparison, "
+                      "no mode identification from inputs; trim predicted for the default configuration")
+    edges = segments.actuator_edges(act)
+    segs = segments.trim_segments(est, act, edges)
+    if act is None and tel.throttle is not None:
+        pass
+    tmax = model._prop[0]
+    trims = []
+    bad: list[str] = []
+    for si, s in enumerate(segs):
+        m = (est.t >= s.t0) & (est.t <= s.t1)
+        n = int(m.sum())
+        a_m = float(np.mean(est.alpha[m]))
+        sa = float(np.mean(est.sigma["alpha"][m]))
+        cfg = dict(s.config)
+        tp = _trim_pred(model, a_m, cfg)
+        rec = {"t0_s": s.t0, "t1_s": s.t1, "samples": n, "alpha_deg": math.degrees(a_m),
+               "alpha_sigma_deg": math.degrees(sa), "trim_status": tp.status, "config_deg":
+               {k: (v if k == "throttle" else math.degrees(v)) for k, v in cfg.items()}, "quantities": {}}
+        if not tp.trimmable:
+            rec["verdict"] = "not trimmable in the model"
+            bad.append(f"trim segment {si} ({s.t0:.1f}-{s.t1:.1f} s): the model has no trim at alpha "
+                       f"{math.degrees(a_m):.2f} deg ({tp.status})")
+            trims.append(rec)
+            continue
+        da = math.radians(0.05)
+        tp2 = _trim_pred(model, a_m + da, cfg)
+        sens = {"delta_e": (tp2.delta_e - tp.delta_e) / da, "V": (tp2.V - tp.V) / da,
+                "thrust": (tp2.thrust - tp.thrust) / da, "theta": 1.0}
+        meas: dict[str, tuple[float, float, float]] = {}  # name -> (measured, est sigma, noise/sqrt(n))
+        meas["V"] = (float(np.mean(est.V[m])), float(np.mean(est.sigma["V"][m])),
+                     est.noise.get("airspeed", 0.0) / math.sqrt(max(n / 5, 1)))
+        meas["theta"] = (float(np.mean(est.theta[m])), float(np.mean(est.sigma["theta"][m])),
+                         est.noise.get("theta", 0.0) / math.sqrt(n))
+        if act is not None:
+            meas["delta_e"] = (cfg["delta_e"], 0.0, 0.0)
+            meas["thrust"] = (cfg["throttle"] * tmax, 0.0, 0.0)
+        elif tel.throttle is not None:
+            mt = (tel.throttle["t"] >= s.t0) & (tel.throttle["t"] <= s.t1)
+            if mt.any():
+                meas["thrust"] = (float(np.mean(tel.throttle["throttle"][mt])) * tmax, 0.005 * tmax, 0.0)
+        pred = {"delta_e": tp.delta_e, "V": tp.V, "thrust": tp.thrust, "theta": tp.theta}
+        ok_seg = True
+        for k, (mv, se, sn) in meas.items():
+            res = mv - pred[k]
+            if k == "theta":
+                sig = math.sqrt(se * se + sn * sn + sa * sa)  # predicted theta = alpha (level trim)
+            else:
+                sig = math.sqrt(se * se + sn * sn + (sens[k] * sa) ** 2)
+            mt = getattr(tol, k)
+            ok = abs(res) <= mt + 2 * sig
+            ang = k in ("delta_e", "theta")
+            f = math.degrees if ang else (lambda x: x)
+            unit = "deg" if ang else ("m/s" if k == "V" else "N")
+            rec["quantities"][k] = {"measured": f(mv), "predicted": f(pred[k]), "residual": f(res),
+                                    "sigma": f(sig), "model_tol": f(mt), "unit": unit, "consistent": bool(ok)}
+            if not ok:
+                ok_seg = False
+                bad.append(f"trim {k} at {s.t0:.1f}-{s.t1:.1f} s: residual {f(res):+.3g} {unit} "
+                           f"(allowed {f(mt + 2 * sig):.3g})")
+        rec["verdict"] = "consistent" if ok_seg else "inconsistent"
+        trims.append(rec)
+    if not segs:
+        notes.append("no quasi-steady segment found: no trim comparison")
+
+    # -- modes
+    modes = []
+    idents = []
+    trs = segments.transients(act, float(est.t[-1]), edges)
+    if act is not None and not trs:
+        notes.append("no ruddervator/throttle transient with the morph actuators still: no mode identification")
+    rate_de = model.aircraft.actuators["delta_e"].rate
+    q_t = tel.imu["t"] if tel.imu is not None else (tel.attitude["t"] if tel.attitude is not None else None)
+    q_y = tel.imu["gyro"] if tel.imu is not None else (tel.attitude["q"] if tel.attitude is not None else None)
+    for tr in trs:
+        de_edges = [e for e in tr.edges if e.actuator == "delta_e"]
+        pre = (est.t >= tr.t_input[0] - 1.0) & (est.t <= tr.t_input[0] + segments.PRE_S)
+        a_ref = float(np.mean(est.alpha[pre])) if pre.any() else float(np.mean(est.alpha))
+        cfg0 = segments.config_at(act, tr.t_input[0])
+        if de_edges and q_t is not None and all(e.actuator == "delta_e" for e in tr.edges):
+            r = identify.fit_short_period(q_t, q_y, est.t, est.alpha, de_edges, (act["t"], act["delta_e"]),
+                                          cfg0.get("delta_e", 0.0), rate_de,
+                                          tr.t_input, sigma_q=max(est.noise.get("gyro", 1e-3), 1e-4),
+                                          sigma_a=max(float(np.median(est.sigma["alpha"])), 1e-4))
+            if r is not None:
+                modes.append(_mode_record(model, r, a_ref, cfg0, tol, bad))
+                idents.append(r)
+        free = tr.t_free
+        ser = [("V", est.t, est.V, float(np.median(est.sigma["V"])) + 1e-3),
+               ("theta", est.t, est.theta, float(np.median(est.sigma["theta"])) + 1e-4)]
+        r = identify.fit_phugoid(ser, free)
+        mfree = (est.t >= free[0]) & (est.t <= free[1])
+        if r is not None:
+            a_ph = float(np.mean(est.alpha[mfree]))
+            modes.append(_mode_record(model, r, a_ph, tr.config, tol, bad))
+            idents.append(r)
+        elif free[1] - free[0] > 1.0:
+            notes.append(f"free response {free[0]:.1f}-{free[1]:.1f} s too short for a phugoid fit "
+                         "(needs 1.5 periods)")
+    if act is not None and not modes:
+        notes.append("no mode could be identified")
+    verdict = "inconsistent" if bad else "consistent"
+    return Comparison(verdict, bad, trims, modes, cannot, notes,
+                      {"method": est.method, "samples": len(est.t), "noise": est.noise, "biases": est.biases,
+                       "missing_messages": tel.missing()},
+                      {k: getattr(tol, k) for k in DEFAULT_TOL}, est, tel, idents)
+
+
+def _mode_record(model, r, alpha_ref, cfg, tol: Tolerances, bad: list[str]) -> dict:
+    from ..dynamics.modes import linear_modes
+
+    tp = _trim_pred(model, alpha_ref, cfg)
+    rec = {"name": r.mode, "t0_s": r.t0, "t1_s": r.t1, "method": r.method, "trim_alpha_deg": math.degrees(alpha_ref),
+           "identified": {"wn_rad_s": r.wn, "zeta": r.zeta, "wn_sigma": r.wn_sigma, "zeta_sigma": r.zeta_sigma,
+                          "eigenvalue": [r.eigenvalues[0].real, r.eigenvalues[0].imag] if r.eigenvalues else None,
+                          "fit_rms": r.rms},
+           "note": r.note}
+    if not tp.trimmable:
+        rec["verdict"] = "no prediction (model not trimmable)"
+        return rec
+    pm = {m.name: m for m in linear_modes(model, tp)[0]}
+    p = pm.get(r.mode)
+    if p is None:
+        rec["verdict"] = "model predicts no such mode"
+        bad.append(f"{r.mode}: identified in flight but the model has no {r.mode} at this trim")
+        return rec
+    e_wn = (r.wn - p.wn) / p.wn
+    e_z = (r.zeta - p.zeta) / p.zeta if p.zeta else math.nan
+    allow_z = max(tol.zeta * abs(p.zeta), tol.zeta_abs)
+    rec["predicted"] = {"wn_rad_s": p.wn, "zeta": p.zeta, "eigenvalue": [p.eigenvalues[0].real, p.eigenvalues[0].imag]}
+    rec["wn_rel_error"] = e_wn
+    rec["zeta_rel_error"] = e_z
+    rec["zeta_abs_error"] = r.zeta - p.zeta
+    problems = []
+    if not math.isfinite(r.wn) or abs(e_wn) > tol.wn:
+        problems.append(f"{r.mode} wn {r.wn:.3f} vs predicted {p.wn:.3f} rad/s ({100 * e_wn:+.1f} %)")
+    if not math.isfinite(r.zeta) or abs(r.zeta - p.zeta) > allow_z:
+        problems.append(f"{r.mode} zeta {r.zeta:.3f} vs predicted {p.zeta:.3f} ({r.zeta - p.zeta:+.3f})")
+    inconclusive = (r.wn_sigma > tol.wn * p.wn) or (r.zeta_sigma > allow_z)
+    rec["verdict"] = "inconsistent" if problems else ("inconclusive" if inconclusive else "consistent")
+    bad.extend(problems)
+    return rec
+
+
+__all__ = ["compare_log", "Comparison", "Tolerances", "DEFAULT_TOL"]

@@ -1,0 +1,399 @@
+"""Telemetry extraction and state estimation from the MAVLink messages of a log (never /sim/state).
+
+:func:`load_telemetry` pulls the channels a longitudinal analysis needs out of the ``/mavlink/...``
+topics of a log, in SI units, and says which ones are missing. :func:`estimate` runs an extended
+Kalman filter (filterpy ``ExtendedKalmanFilter``, hand-written Jacobians) over them.
+
+Filter (still air assumed; body axes x forward, z down):
+
+* state ``(u, w, theta, h, b_g, b_a)``: body velocities, pitch angle, altitude, gyro bias, vane bias;
+* prediction, at each IMU sample, from the kinematics driven by the measured specific force
+  ``(a_x, a_z)`` and pitch rate ``q = gyro - b_g``::
+
+      u' = a_x - q w - g sin(theta)       w' = a_z + q u + g cos(theta)
+      theta' = q                          h' = u sin(theta) - w cos(theta)
+
+  process noise from the accelerometer and gyro white-noise levels, a slow random walk on biases;
+* updates: airspeed ``sqrt(u^2 + w^2)`` (VFR_HUD), vane ``atan2(w, u) + b_a`` (AOA_SSA), baro
+  altitude ``h`` (HIGHRES_IMU or VFR_HUD), AHRS pitch ``theta`` (ATTITUDE).
+
+Noise levels are measured from the data itself: the robust scatter of each channel's second
+differences, ``1.4826 MAD(d2) / sqrt(6)`` (white noise of sigma s gives second differences of sigma
+s sqrt(6); the smooth flight signal contributes almost nothing at the message rates used), with a
+floor per channel. Outputs carry the filter's 1-sigma uncertainty for u, w, q, theta, alpha, V, h.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..dynamics.model import ACTUATORS
+
+G = 9.80665
+
+#: Smallest noise level (1 sigma) assumed per channel, SI: a perfect-looking channel is still quantized.
+NOISE_FLOOR = {"gyro": math.radians(0.02), "accel": 0.005, "airspeed": 0.02, "baro": 0.02,
+               "alpha": math.radians(0.02), "theta": math.radians(0.05)}
+#: Prior 1-sigma of the bias states and their random-walk densities (per sqrt(s)).
+BIAS_PRIOR = {"gyro": math.radians(0.5), "alpha": math.radians(1.0)}
+BIAS_WALK = {"gyro": math.radians(0.002), "alpha": math.radians(0.001)}
+
+
+def noise_level(x: np.ndarray, floor: float = 0.0) -> float:
+    """White-noise sigma of a sampled channel from the MAD of its second differences."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if len(x) < 8:
+        return floor
+    d2 = x[2:] - 2 * x[1:-1] + x[:-2]
+    s = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
+    return max(s, floor)
+
+
+@dataclass
+class Telemetry:
+    """The channels of one log that the analysis uses (SI; each a (t, values) pair or None)."""
+
+    imu: dict[str, np.ndarray] | None = None  # t, ax, az, gyro, h (baro altitude)
+    attitude: dict[str, np.ndarray] | None = None  # t, theta, q
+    airspeed: dict[str, np.ndarray] | None = None  # t, V
+    baro: dict[str, np.ndarray] | None = None  # t, h (used when the IMU carries none)
+    alpha: dict[str, np.ndarray] | None = None  # t, alpha (vane)
+    actuators: dict[str, np.ndarray] | None = None  # t, one array per ACTUATORS name (actual positions)
+    throttle: dict[str, np.ndarray] | None = None  # t, throttle 0..1 (VFR_HUD, when no actuator message)
+    source: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def has_actuators(self) -> bool:
+        return self.actuators is not None
+
+    def missing(self) -> list[str]:
+        out = []
+        if self.imu is None:
+            out.append("HIGHRES_IMU")
+        if self.attitude is None:
+            out.append("ATTITUDE")
+        if self.airspeed is None:
+            out.append("VFR_HUD")
+        if self.alpha is None:
+            out.append("AOA_SSA")
+        if self.actuators is None:
+            out.append("ACTUATOR_OUTPUT_STATUS/SERVO_OUTPUT_RAW")
+        return out
+
+
+def _mav_topics(log) -> dict[str, str]:
+    """MAVLink message name -> topic, preferring the vehicle (most messages) and outgoing frames."""
+    best: dict[str, tuple[int, str]] = {}
+    for topic, n in log.topics.items():
+        parts = topic.split("/")
+        if len(parts) != 5 or parts[1] != "mavlink" or parts[2] == "raw":
+            continue
+        name = parts[4]
+        if name not in best or n > best[name][0]:
+            best[name] = (n, topic)
+    return {k: v[1] for k, v in best.items()}
+
+
+def _cols(log, topic: str) -> dict[str, np.ndarray]:
+    a = log.arrays(topic)
+    if "_dir" in a and a["_dir"].dtype == object:
+        keep = np.array([d != "in" for d in a["_dir"]])
+        a = {k: v[keep] for k, v in a.items()}
+    return a
+
+
+def load_telemetry(log, aircraft=None) -> Telemetry:
+    """Telemetry channels of a :class:`perchlink.recording.reader.Log` (``aircraft`` maps PWM to SI)."""
+    tops = _mav_topics(log)
+    tel = Telemetry()
+    if "HIGHRES_IMU" in tops:
+        a = _cols(log, tops["HIGHRES_IMU"])
+        if len(a["t"]) > 10:
+            tel.imu = {"t": a["t"], "ax": a["xacc"], "az": a["zacc"], "gyro": a["ygyro"],
+                       "h": a.get("pressure_alt", np.full(len(a["t"]), np.nan))}
+            tel.source = tops["HIGHRES_IMU"]
+    if "ATTITUDE" in tops:
+        a = _cols(log, tops["ATTITUDE"])
+        if len(a["t"]) > 10:
+            tel.attitude = {"t": a["t"], "theta": a["pitch"], "q": a["pitchspeed"]}
+    if "VFR_HUD" in tops:
+        a = _cols(log, tops["VFR_HUD"])
+        if len(a["t"]) > 3:
+            tel.airspeed = {"t": a["t"], "V": a["airspeed"]}
+            tel.baro = {"t": a["t"], "h": a["alt"]}
+            tel.throttle = {"t": a["t"], "throttle": a["throttle"] / 100.0}
+    if tel.imu is not None and np.all(np.isfinite(tel.imu["h"])):
+        tel.baro = {"t": tel.imu["t"], "h": tel.imu["h"]}
+    if "AOA_SSA" in tops:
+        a = _cols(log, tops["AOA_SSA"])
+        if len(a["t"]) > 3:
+            tel.alpha = {"t": a["t"], "alpha": np.radians(a["AOA"])}
+    if "ACTUATOR_OUTPUT_STATUS" in tops:
+        a = _cols(log, tops["ACTUATOR_OUTPUT_STATUS"])
+        v = a.get("actuator")
+        if v is not None and v.ndim == 2 and v.shape[1] >= len(ACTUATORS) and len(a["t"]) > 1:
+            tel.actuators = {"t": a["t"], **{n: v[:, k] for k, n in enumerate(ACTUATORS)}}
+    if tel.actuators is None and "SERVO_OUTPUT_RAW" in tops and aircraft is not None:
+        from ..sitl.adapter import DEFAULT_SERVOS, PWM_MAX, PWM_MIN
+
+        a = _cols(log, tops["SERVO_OUTPUT_RAW"])
+        if len(a["t"]) > 1:
+            act = {"t": a["t"]}
+            for ch, name in DEFAULT_SERVOS.items():
+                lim = aircraft.actuators[name]
+                pwm = a.get(f"servo{ch}_raw")
+                if pwm is None:
+                    break
+                act[name] = lim.min + (pwm - PWM_MIN) / (PWM_MAX - PWM_MIN) * (lim.max - lim.min)
+            else:
+                tel.actuators = act
+                tel.notes.append("actuator positions from SERVO_OUTPUT_RAW (PWM, 1 us = "
+                                 f"{(aircraft.actuators['delta_e'].max - aircraft.actuators['delta_e'].min) / 1000:.2e}"
+                                 " rad of ruddervator)")
+    return tel
+
+
+@dataclass
+class Estimate:
+    """Filtered states on the estimator's time grid, with 1-sigma uncertainties (SI)."""
+
+    t: np.ndarray
+    u: np.ndarray
+    w: np.ndarray
+    q: np.ndarray
+    theta: np.ndarray
+    alpha: np.ndarray
+    V: np.ndarray
+    h: np.ndarray
+    sigma: dict[str, np.ndarray]
+    biases: dict[str, float]
+    noise: dict[str, float]  # measured white-noise levels of the channels used
+    method: str
+    notes: list[str] = field(default_factory=list)
+
+    def at(self, t: np.ndarray, name: str) -> np.ndarray:
+        return np.interp(t, self.t, getattr(self, name))
+
+
+def _interp(src: dict | None, key: str, t: np.ndarray) -> np.ndarray | None:
+    if src is None:
+        return None
+    return np.interp(t, src["t"], src[key])
+
+
+def estimate(tel: Telemetry, *, filterpy: bool = True) -> Estimate:
+    """Run the EKF over the telemetry (see the module docstring). Without an IMU the states are the
+    raw measurements (interpolated to the ATTITUDE times), said in ``notes``."""
+    if tel.imu is None:
+        return _raw_states(tel)
+    imu = tel.imu
+    t = imu["t"]
+    n = len(t)
+    noise = {"gyro": noise_level(imu["gyro"], NOISE_FLOOR["gyro"]),
+             "accel": max(noise_level(imu["ax"], NOISE_FLOOR["accel"]), noise_level(imu["az"], NOISE_FLOOR["accel"]))}
+    # Measurement streams merged onto the IMU grid: each sample is used at the first IMU step at or after it.
+    streams = []  # (name, times, values, sigma)
+    if tel.airspeed is not None:
+        noise["airspeed"] = noise_level(tel.airspeed["V"], NOISE_FLOOR["airspeed"])
+        streams.append(("V", tel.airspeed["t"], tel.airspeed["V"], noise["airspeed"]))
+    if tel.alpha is not None:
+        noise["alpha"] = noise_level(tel.alpha["alpha"], NOISE_FLOOR["alpha"])
+        streams.append(("alpha", tel.alpha["t"], tel.alpha["alpha"], noise["alpha"]))
+    if tel.baro is not None:
+        noise["baro"] = noise_level(tel.baro["h"], NOISE_FLOOR["baro"])
+        streams.append(("h", tel.baro["t"], tel.baro["h"], noise["baro"]))
+    if tel.attitude is not None:
+        noise["theta"] = noise_level(tel.attitude["theta"], NOISE_FLOOR["theta"])
+        streams.append(("theta", tel.attitude["t"], tel.attitude["theta"], noise["theta"]))
+    per_step: list[list[tuple[str, float, float]]] = [[] for _ in range(n)]
+    for name, ts, vs, s in streams:
+        idx = np.searchsorted(t, ts - 1e-9, side="left")
+        ok = (idx < n) & np.isfinite(vs)
+        for i, v in zip(idx[ok], vs[ok]):
+            per_step[i].append((name, float(v), s))
+    # Initial state from the first measurements.
+    V0 = float(tel.airspeed["V"][0]) if tel.airspeed is not None else 12.0
+    a0 = float(np.median(tel.alpha["alpha"][:5])) if tel.alpha is not None else 0.0
+    th0 = float(tel.attitude["theta"][0]) if tel.attitude is not None else a0
+    h0 = float(tel.baro["h"][0]) if tel.baro is not None else 0.0
+    x0 = np.array([V0 * math.cos(a0), V0 * math.sin(a0), th0, h0, 0.0, 0.0])
+    P0 = np.diag([1.0, 1.0, math.radians(3.0) ** 2, 4.0, BIAS_PRIOR["gyro"] ** 2, BIAS_PRIOR["alpha"] ** 2])
+    run = _run_filterpy if filterpy else _run_numpy
+    X, Ps = run(t, imu["ax"], imu["az"], imu["gyro"], per_step, x0, P0, noise)
+    u, w, th, h, bg = X[:, 0], X[:, 1], X[:, 2], X[:, 3], X[:, 4]
+    V = np.hypot(u, w)
+    alpha = np.arctan2(w, u)
+    q = imu["gyro"] - bg
+    # 1-sigma of the derived quantities: gradients of V and alpha in (u, w) through P.
+    Puu, Pww, Puw = Ps[:, 0, 0], Ps[:, 1, 1], Ps[:, 0, 1]
+    dVu, dVw = u / V, w / V
+    dau, daw = -w / V**2, u / V**2
+    sig = {"u": np.sqrt(Puu), "w": np.sqrt(Pww), "theta": np.sqrt(Ps[:, 2, 2]), "h": np.sqrt(Ps[:, 3, 3]),
+           "V": np.sqrt(dVu**2 * Puu + dVw**2 * Pww + 2 * dVu * dVw * Puw),
+           "alpha": np.sqrt(dau**2 * Puu + daw**2 * Pww + 2 * dau * daw * Puw),
+           "q": np.sqrt(noise["gyro"] ** 2 + Ps[:, 4, 4])}
+    notes = list(tel.notes)
+    if tel.alpha is None:
+        notes.append("no AOA_SSA: angle of attack from the estimator only (kinematics, airspeed, baro, pitch); "
+                     "no vane bias estimate")
+    if tel.attitude is None:
+        notes.append("no ATTITUDE: pitch angle from the integrated gyro and the accelerometers")
+    if tel.airspeed is None:
+        notes.append("no VFR_HUD: airspeed from the integrated accelerometers only (drifts)")
+    return Estimate(t, u, w, q, th, alpha, V, h, sig,
+                    {"gyro": float(X[-1, 4]), "alpha": float(X[-1, 5]) if tel.alpha is not None else math.nan},
+                    noise, "EKF (filterpy)" if filterpy else "EKF (numpy)", notes)
+
+
+def _raw_states(tel: Telemetry) -> Estimate:
+    src = tel.attitude or tel.airspeed
+    if src is None:
+        from ..errors import InputError
+
+        raise InputError("the log has no HIGHRES_IMU, ATTITUDE or VFR_HUD messages: nothing to estimate from")
+    t = src["t"]
+    nan = np.full(len(t), np.nan)
+    theta = _interp(tel.attitude, "theta", t)
+    q = _interp(tel.attitude, "q", t)
+    V = _interp(tel.airspeed, "V", t)
+    alpha = _interp(tel.alpha, "alpha", t)
+    theta = nan if theta is None else theta
+    q = nan if q is None else q
+    V = nan if V is None else V
+    alpha = nan if alpha is None else alpha
+    h = _interp(tel.baro, "h", t)
+    noise = {}
+    for name, arr in (("theta", theta), ("gyro", q), ("airspeed", V), ("alpha", alpha)):
+        noise[name] = noise_level(arr, NOISE_FLOOR.get(name, 0.0))
+    sig = {"V": np.full(len(t), noise["airspeed"]), "alpha": np.full(len(t), noise["alpha"]),
+           "q": np.full(len(t), noise["gyro"]), "theta": np.full(len(t), noise["theta"])}
+    sig["u"], sig["w"], sig["h"] = sig["V"], sig["V"], np.full(len(t), np.nan)
+    notes = list(tel.notes) + ["no HIGHRES_IMU: no Kalman filter; states are the raw messages "
+                               "(ATTITUDE, VFR_HUD, AOA_SSA) without fusion"]
+    if tel.alpha is None:
+        notes.append("no AOA_SSA and no IMU: angle of attack cannot be estimated")
+    return Estimate(t, V * np.cos(alpha), V * np.sin(alpha), q, theta, alpha, V, nan if h is None else h, sig,
+                    {}, noise, "raw", notes)
+
+
+def _model(x, ax, az, gm, dt, qn):
+    """One Euler step of the kinematic model and its Jacobian F, process noise Q."""
+    u, w, th, h, bg, ba = x
+    q = gm - bg
+    s, c = math.sin(th), math.cos(th)
+    xn = np.array([u + dt * (ax - q * w - G * s), w + dt * (az + q * u + G * c), th + dt * q,
+                   h + dt * (u * s - w * c), bg, ba])
+    F = np.array([[1.0, -dt * q, -dt * G * c, 0.0, dt * w, 0.0],
+                  [dt * q, 1.0, -dt * G * s, 0.0, -dt * u, 0.0],
+                  [0.0, 0.0, 1.0, 0.0, -dt, 0.0],
+                  [dt * s, -dt * c, dt * (u * c + w * s), 1.0, 0.0, 0.0],
+                  [0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+                  [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]])
+    sa, sg, wg, wa = qn
+    # Per-sample white noise on the accelerometers and the gyro enters through the Euler step.
+    ga = (dt * sa) ** 2
+    gg = (dt * sg) ** 2
+    Q = np.diag([ga + gg * w * w, ga + gg * u * u, gg, 0.0, wg * wg * dt, wa * wa * dt])
+    Q[0, 1] = Q[1, 0] = -gg * u * w
+    Q[0, 2] = Q[2, 0] = gg * w
+    Q[1, 2] = Q[2, 1] = -gg * u
+    return xn, F, Q
+
+
+def _meas(x, items):
+    """Predicted measurements and their Jacobian rows for the items present at this step."""
+    u, w = x[0], x[1]
+    V2 = u * u + w * w
+    V = math.sqrt(V2)
+    hx, H = [], []
+    for name, _v, _s in items:
+        if name == "V":
+            hx.append(V)
+            H.append([u / V, w / V, 0, 0, 0, 0])
+        elif name == "alpha":
+            hx.append(math.atan2(w, u) + x[5])
+            H.append([-w / V2, u / V2, 0, 0, 0, 1])
+        elif name == "h":
+            hx.append(x[3])
+            H.append([0, 0, 0, 1, 0, 0])
+        else:  # theta
+            hx.append(x[2])
+            H.append([0, 0, 1, 0, 0, 0])
+    return np.array(hx), np.array(H, float)
+
+
+def _steps(t, ax, az, gyro, per_step, noise):
+    qn = (noise["accel"], noise["gyro"], BIAS_WALK["gyro"], BIAS_WALK["alpha"])
+    dts = np.diff(t, prepend=t[0])
+    return qn, dts
+
+
+def _run_filterpy(t, ax, az, gyro, per_step, x0, P0, noise):
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    n = len(t)
+    ekf = ExtendedKalmanFilter(dim_x=6, dim_z=1)
+    ekf.x = x0.copy()
+    ekf.P = P0.copy()
+    qn, dts = _steps(t, ax, az, gyro, per_step, noise)
+    X = np.empty((n, 6))
+    Ps = np.empty((n, 6, 6))
+    cache: dict = {}
+
+    def hj(x, items):
+        return cache["H"]
+
+    def hx(x, items):
+        return cache["hx"]
+
+    for k in range(n):
+        if k > 0:
+            xn, F, Q = _model(ekf.x, ax[k - 1], az[k - 1], gyro[k - 1], dts[k], qn)
+            ekf.F, ekf.Q = F, Q
+            ekf.P = F @ ekf.P @ F.T + Q  # predict with the nonlinear state step (predict_x is linear)
+            ekf.x = xn
+        items = per_step[k]
+        if items:
+            z = np.array([v for _, v, _ in items])
+            R = np.diag([s * s for _, _, s in items])
+            cache["hx"], cache["H"] = _meas(ekf.x, items)
+            ekf.dim_z = len(items)
+            ekf.update(z, hj, hx, R=R, args=(items,), hx_args=(items,))
+        X[k] = ekf.x
+        Ps[k] = ekf.P
+    return X, Ps
+
+
+def _run_numpy(t, ax, az, gyro, per_step, x0, P0, noise):
+    """The same filter as a plain numpy loop (the benchmark's baseline)."""
+    n = len(t)
+    x, P = x0.copy(), P0.copy()
+    qn, dts = _steps(t, ax, az, gyro, per_step, noise)
+    X = np.empty((n, 6))
+    Ps = np.empty((n, 6, 6))
+    eye = np.eye(6)
+    for k in range(n):
+        if k > 0:
+            x, F, Q = _model(x, ax[k - 1], az[k - 1], gyro[k - 1], dts[k], qn)
+            P = F @ P @ F.T + Q
+        items = per_step[k]
+        if items:
+            z = np.array([v for _, v, _ in items])
+            R = np.diag([s * s for _, _, s in items])
+            hx, H = _meas(x, items)
+            PHT = P @ H.T
+            K = PHT @ np.linalg.inv(H @ PHT + R)
+            x = x + K @ (z - hx)
+            IKH = eye - K @ H
+            P = IKH @ P @ IKH.T + K @ R @ K.T
+        X[k] = x
+        Ps[k] = P
+    return X, Ps
+
+
+__all__ = ["Telemetry", "Estimate", "load_telemetry", "estimate", "noise_level"]

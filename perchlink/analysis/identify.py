@@ -1,0 +1,244 @@
+"""Mode identification from flight data (telemetry only).
+
+**Short period** — output-error fit of the two-state short-period model to the input window of a
+transient (ruddervator doublet or step)::
+
+    d/dt [alpha, q] = [[Z_a, 1], [M_a, M_q]] [alpha, q] + [Z_d, M_d] (delta_e - delta_e0)
+
+driven by the logged ruddervator, fitted (scipy ``least_squares``) to the measured pitch rate (gyro)
+and the estimated angle of attack, with output offsets. The actuator messages come at ~10 Hz while a
+ruddervator edge lasts a few ms, so the time of each edge inside its sample interval is a fitted
+parameter too (the edge is a ramp at the actuator's rate limit). Several starting points (natural
+frequency 3/8/20 rad/s, damping 0.3/0.8) are tried; the best fit wins. wn and zeta are those of the
+eigenvalues of the fitted matrix; their 1-sigma comes from the parameter covariance
+``s^2 (J^T J)^-1`` propagated by finite differences.
+
+**Phugoid** — the free response after the input ends: a damped sinusoid with a common decay rate
+sigma and frequency omega_d, fitted jointly to the measured airspeed and pitch angle (each with its own
+offset, linear drift and amplitudes; variable projection: the linear parameters are solved for each
+(sigma, omega_d)). wn = sqrt(sigma^2 + omega_d^2), zeta = sigma / wn; confidence as above. The
+starting frequency is the peak of the airspeed spectrum, not the model's prediction. A window shorter
+than 1.5 periods of the oscillation found is not used.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+
+@dataclass
+class Identified:
+    mode: str
+    wn: float
+    zeta: float
+    wn_sigma: float
+    zeta_sigma: float
+    t0: float
+    t1: float
+    method: str
+    rms: float
+    note: str = ""
+    eigenvalues: tuple[complex, complex] | None = None
+    fit: dict | None = None  # time histories for plots: t, measured, fitted
+
+
+def _wz(lam1: complex) -> tuple[float, float]:
+    wn = abs(lam1)
+    return wn, (-lam1.real / wn if wn > 0 else math.nan)
+
+
+def _cov_sigma(res, f, p) -> tuple[float, float]:
+    """1-sigma of the scalars f(p) (wn, zeta) from the least-squares Jacobian."""
+    J = res.jac
+    dof = max(len(res.fun) - len(p), 1)
+    s2 = float(res.fun @ res.fun) / dof
+    try:
+        cov = np.linalg.pinv(J.T @ J) * s2
+    except np.linalg.LinAlgError:
+        return math.nan, math.nan
+    f0 = np.array(f(p))
+    G = np.zeros((len(f0), len(p)))
+    for i in range(len(p)):
+        h = 1e-6 * max(abs(p[i]), 1e-3)
+        pp = p.copy()
+        pp[i] += h
+        G[:, i] = (np.array(f(pp)) - f0) / h
+    C = G @ cov @ G.T
+    return float(math.sqrt(max(C[0, 0], 0))), float(math.sqrt(max(C[1, 1], 0)))
+
+
+def _sp_eig(p) -> complex:
+    Za, Ma, Mq = p[0], p[1], p[2]
+    A = np.array([[Za, 1.0], [Ma, Mq]])
+    lam = np.linalg.eigvals(A)
+    return complex(lam[np.argmax(lam.imag)])
+
+
+def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alpha: np.ndarray | None,
+                     edges, de_samples: tuple[np.ndarray, np.ndarray], de0: float, rate: float,
+                     window: tuple[float, float], *, dt: float = 0.002,
+                     sigma_q: float = 1.0, sigma_a: float = 1.0) -> Identified | None:
+    """Output-error short-period fit (module docstring); ``edges`` are ruddervator edges."""
+    a, b = window
+    mq = (t_q >= a) & (t_q <= b) & np.isfinite(q)
+    if mq.sum() < 20 or not edges:
+        return None
+    tq, yq = t_q[mq], q[mq]
+    use_a = t_a is not None and alpha is not None
+    if use_a:
+        ma = (t_a >= a) & (t_a <= b) & np.isfinite(alpha)
+        ta, ya = t_a[ma], alpha[ma]
+        use_a = len(ta) >= 10
+    tg = np.arange(a, b + dt, dt)
+    # Input: linear interpolation of the logged samples, except on the fast edges, which are ramps at
+    # the rate limit starting at a fitted time inside their sample interval.
+    ts, vs = de_samples
+    vs_lin = vs.copy()
+    for e in edges:  # remove the edge's jump from the interpolated series
+        k = int(np.searchsorted(ts, e.t1 - 1e-9))
+        vs_lin[k:] -= e.v1 - e.v0
+    base = np.interp(tg, ts, vs_lin) - de0
+    ne = len(edges)
+    steps = np.array([e.v1 - e.v0 for e in edges])
+    lo_t = np.array([e.t0 for e in edges])
+    hi_t = np.array([max(e.t1 - abs(e.v1 - e.v0) / rate, e.t0 + 1e-4) for e in edges])
+
+    def u_of(taus):
+        u = base.copy()
+        for s, tau in zip(steps, taus):
+            u += np.sign(s) * np.clip(rate * (tg - tau), 0.0, abs(s))
+        return u
+
+    from scipy.linalg import expm
+    from scipy.signal import lfilter
+
+    def simulate(p):
+        Za, Ma, Mq, Zd, Md = p[:5]
+        M = np.zeros((3, 3))
+        M[:2, :2] = [[Za, 1.0], [Ma, Mq]]
+        M[:2, 2] = [Zd, Md]
+        E = expm(M * dt)
+        Ad, Bd = E[:2, :2], E[:2, 2]
+        u = u_of(p[7:7 + ne])
+        # x_{k+1} = Ad x_k + Bd u_k from rest, each output as a causal IIR filter of the input.
+        den = np.array([1.0, -np.trace(Ad), np.linalg.det(Ad)])
+        X = np.empty((len(tg), 2))
+        adj = np.array([[Ad[1, 1], -Ad[0, 1]], [-Ad[1, 0], Ad[0, 0]]])
+        for i in range(2):
+            # C (zI - A)^-1 B = (C B z + C (adj(-A)) B) / den(z), adj(zI - A) = z I - adj(A)...
+            cb = Bd[i]
+            c1 = -(adj @ Bd)[i]
+            X[:, i] = lfilter([0.0, cb, c1], den, u)
+        return X
+
+    def resid(p):
+        X = simulate(p)
+        r = (np.interp(tq, tg, X[:, 1]) + p[5] - yq) / sigma_q
+        if use_a:
+            r = np.concatenate([r, (np.interp(ta, tg, X[:, 0]) + p[6] - ya) / sigma_a])
+        return r
+
+    q0 = float(np.median(yq[tq < edges[0].t0])) if np.any(tq < edges[0].t0) else 0.0
+    a0 = float(np.median(ya[ta < edges[0].t0])) if use_a and np.any(ta < edges[0].t0) else 0.0
+    best = None
+    for wn0 in (3.0, 8.0, 20.0):
+        for z0 in (0.3, 0.8):
+            Za0 = -2.0
+            Mq0 = -2 * z0 * wn0 - Za0
+            Ma0 = -(wn0 ** 2) + Za0 * Mq0
+            p0 = np.concatenate([[Za0, Ma0, Mq0, 0.0, -wn0 ** 2], [q0, a0], 0.5 * (lo_t + hi_t)])
+            lo = np.concatenate([[-200, -5000, -200, -200, -5000, -1, -1], lo_t])
+            hi = np.concatenate([[50, 500, 50, 200, 5000, 1, 1], hi_t + 1e-9])
+            p0 = np.clip(p0, lo + 1e-9, hi - 1e-9)
+            try:
+                r = least_squares(resid, p0, bounds=(lo, hi), x_scale="jac", max_nfev=200)
+            except (ValueError, np.linalg.LinAlgError):
+                continue
+            if best is None or r.cost < best.cost:
+                best = r
+    if best is None:
+        return None
+    p = best.x
+    lam = _sp_eig(p)
+    if abs(lam.imag) < 1e-9:
+        wn, zeta = math.sqrt(abs(p[0] * p[2] - p[1])), math.nan
+        note = "fitted roots are real (overdamped): no oscillatory short period"
+    else:
+        wn, zeta = _wz(lam)
+        note = ""
+    ws, zs = _cov_sigma(best, lambda pp: _wz(_sp_eig(pp)), p)
+    X = simulate(p)
+    rms = float(np.sqrt(np.mean((np.interp(tq, tg, X[:, 1]) + p[5] - yq) ** 2)))
+    return Identified("short_period", wn, zeta, ws, zs, a, b, "output-error fit, 2-state short-period model",
+                      rms, note, (lam, lam.conjugate()),
+                      {"t": tq, "measured": yq, "fitted": np.interp(tq, tg, X[:, 1]) + p[5], "signal": "q"})
+
+
+def fit_phugoid(series: list[tuple[str, np.ndarray, np.ndarray, float]], window: tuple[float, float]
+                ) -> Identified | None:
+    """Joint damped-sinusoid fit (module docstring). ``series``: (name, t, y, sigma) tuples."""
+    a, b = window
+    data = []
+    for name, t, y, s in series:
+        m = (t >= a) & (t <= b) & np.isfinite(y)
+        if m.sum() >= 20:
+            data.append((name, t[m] - a, y[m], max(s, 1e-9)))
+    if not data or b - a < 5.0:
+        return None
+    # Starting frequency: the peak of the first series' spectrum (detrended), zero-padded.
+    _, t0, y0, _ = data[0]
+    dt0 = float(np.median(np.diff(t0)))
+    yy = np.interp(np.arange(0, t0[-1], dt0), t0, y0)
+    yy = yy - np.polyval(np.polyfit(np.arange(len(yy)), yy, 1), np.arange(len(yy)))
+    nf = 8 * len(yy)
+    F = np.abs(np.fft.rfft(yy * np.hanning(len(yy)), nf))
+    fr = np.fft.rfftfreq(nf, dt0) * 2 * math.pi
+    band = (fr > 2 * math.pi / (b - a)) & (fr < 3.0)
+    if not band.any():
+        return None
+    wd0 = float(fr[band][np.argmax(F[band])])
+
+    def basis(tt, sig, wd):
+        e = np.exp(-sig * tt)
+        return np.column_stack([np.ones_like(tt), tt, e * np.cos(wd * tt), e * np.sin(wd * tt)])
+
+    def resid(p, keep=None):
+        sig, wd = p
+        out = []
+        for _, tt, y, s in data:
+            B = basis(tt, sig, wd)
+            c, *_ = np.linalg.lstsq(B, y, rcond=None)
+            out.append((B @ c - y) / s)
+        return np.concatenate(out)
+
+    best = None
+    for s0 in (0.01, 0.05, 0.2):
+        try:
+            r = least_squares(resid, [s0, wd0], bounds=([-1.0, 0.3 * wd0], [5.0, 3.0 * wd0]), x_scale="jac")
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        if best is None or r.cost < best.cost:
+            best = r
+    if best is None:
+        return None
+    sig, wd = best.x
+    note = ""
+    if (b - a) < 1.5 * 2 * math.pi / wd:
+        return None
+    wn = math.hypot(sig, wd)
+    ws, zs = _cov_sigma(best, lambda pp: (math.hypot(pp[0], pp[1]), pp[0] / math.hypot(pp[0], pp[1])), best.x)
+    _, tt, y, s = data[0]
+    B = basis(tt, sig, wd)
+    c, *_ = np.linalg.lstsq(B, y, rcond=None)
+    rms = float(np.sqrt(np.mean((B @ c - y) ** 2)))
+    lam = complex(-sig, wd)
+    return Identified("phugoid", wn, sig / wn, ws, zs, a, b,
+                      "damped-sinusoid fit to the free response of " + " and ".join(d[0] for d in data), rms, note,
+                      (lam, lam.conjugate()), {"t": tt + a, "measured": y, "fitted": B @ c, "signal": data[0][0]})
+
+
+__all__ = ["Identified", "fit_short_period", "fit_phugoid"]

@@ -1,0 +1,183 @@
+"""perchlink compare: flight vs model on seeded noisy logs of the doublet scenario.
+
+The logs' telemetry is written here from the /sim/state truth with the shared SensorModel (typical
+noise levels, seeded) as real pymavlink messages through the Recorder: HIGHRES_IMU and ATTITUDE at
+50 Hz, VFR_HUD, AOA_SSA and ACTUATOR_OUTPUT_STATUS at 10 Hz (the SITL's offboard stream rates).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+
+from perchlink.dynamics.model import ACTUATORS  # noqa: E402
+
+RATES = {"HIGHRES_IMU": 50.0, "ATTITUDE": 50.0, "VFR_HUD": 10.0, "AOA_SSA": 10.0, "ACTUATOR_OUTPUT_STATUS": 10.0}
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def write_log(model, result, scenario, out, seed=0, drop=()):
+    from perchlink.recording.recorder import Recorder
+    from perchlink.simulation.run import record_result, run_metadata
+    from perchlink.simulation.sensors import SensorLevels, SensorModel
+
+    sm = SensorModel(SensorLevels.typical(), seed)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    nxt = {k: 0.0 for k in RATES if k not in drop}
+
+    def tel(t, r):
+        m = sm.measure(t, r)
+        us, ms = int(round(t * 1e6)), int(t * 1000 + 1e-6)
+        for name in list(nxt):
+            if t + 1e-9 < nxt[name]:
+                continue
+            nxt[name] += 1.0 / RATES[name]
+            if name == "HIGHRES_IMU":
+                msg = mavlink.MAVLink_highres_imu_message(
+                    us, m["accel_x"], 0.0, m["accel_z"], 0.0, m["gyro_y"], 0.0, 0.2, 0.0, 0.4, m["pressure"] / 100,
+                    m["diff_pressure"] / 100, m["baro_alt"], m["temperature"] - 273.15, 0x1FFF, 0)
+            elif name == "ATTITUDE":
+                msg = mavlink.MAVLink_attitude_message(ms, 0.0, r["theta"], 0.0, 0.0, m["gyro_y"], 0.0)
+            elif name == "VFR_HUD":
+                msg = mavlink.MAVLink_vfr_hud_message(m["airspeed"], r["V"], 0, int(round(r["throttle"] * 100)),
+                                                      m["baro_alt"], 0.0)
+            elif name == "AOA_SSA":
+                msg = mavlink.MAVLink_aoa_ssa_message(us, math.degrees(m["alpha"]), 0.0)
+            else:
+                vals = [r[n] for n in ACTUATORS] + [r[n + "_cmd"] for n in ACTUATORS]
+                msg = mavlink.MAVLink_actuator_output_status_message(us, (1 << 12) - 1, vals + [0.0] * 20)
+            msg.pack(mav)
+            rec.mavlink(t, msg, "out")
+
+    meta, att = run_metadata(model, scenario, seed=seed, kind="simulate")
+    with Recorder.mcap(out, metadata=meta, attachments=att) as rec:
+        record_result(rec, result, telemetry=tel)
+    return out
+
+
+@pytest.fixture(scope="module")
+def doublet(model):
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.simulation.simulator import simulate
+
+    sc = load_scenario(resolve_scenario("doublet"))
+    return sc, simulate(model, sc)
+
+
+@pytest.fixture(scope="module")
+def logs(model, doublet, tmp_path_factory):
+    d = tmp_path_factory.mktemp("compare")
+    sc, res = doublet
+    return {k: write_log(model, res, sc, d / f"{k}.mcap", seed=3, drop=drop)
+            for k, drop in (("full", ()), ("no_aoa", ("AOA_SSA",)), ("no_act", ("ACTUATOR_OUTPUT_STATUS",)))}
+
+
+@pytest.fixture(scope="module")
+def nominal(model, logs):
+    from perchlink.analysis.compare import compare_log
+
+    return compare_log(logs["full"], model)
+
+
+def aft_cg_aircraft(tmp_path: Path) -> Path:
+    """ares_c.toml with every body-frame mass item 5 % of the mean chord (0.0165 m) further aft."""
+    text = (ROOT / "sim" / "aircraft" / "ares_c.toml").read_text()
+    parts = text.split("[[mass]]")
+    out = [parts[0].replace('airfoil_dirs = ["../airfoils"]',
+                            f'airfoil_dirs = [{str(ROOT / "sim" / "airfoils")!r}]'.replace("'", '"'))]
+    for p in parts[1:]:
+        item = p.split("\n[")[0]
+        if "frame =" not in item:
+            p = re.sub(r"^x_m = ([-0-9.]+)", lambda m: f"x_m = {float(m.group(1)) + 0.05 * 0.33:.6f}", p,
+                       count=1, flags=re.M)
+        out.append(p)
+    path = tmp_path / "ares_c_aft.toml"
+    path.write_text("[[mass]]".join(out))
+    return path
+
+
+def test_doublet_modes_and_trim_consistent(model, nominal):
+    from perchlink.dynamics.modes import linear_modes
+    from perchlink.dynamics.trim import trim
+
+    c = nominal
+    assert c.verdict == "consistent", c.disagreements
+    names = {m["name"] for m in c.modes}
+    assert {"short_period", "phugoid"} <= names
+    for m in c.modes:
+        # the prediction is linear_modes at the trim for the segment's alpha and configuration
+        cfg = {}
+        tp = trim(model, math.radians(m["trim_alpha_deg"]), cfg)
+        p = {x.name: x for x in linear_modes(model, tp)[0]}[m["name"]]
+        assert m["predicted"]["wn_rad_s"] == pytest.approx(p.wn, rel=1e-6)
+        ident = m["identified"]
+        assert abs(ident["wn_rad_s"] - p.wn) / p.wn < 0.10, m
+        assert abs(ident["zeta"] - p.zeta) <= max(0.10 * p.zeta, 0.02), m
+        assert abs(m["wn_rel_error"]) < 0.10
+        assert ident["wn_sigma"] > 0
+    assert c.trims, "no quasi-steady segment found"
+    for s in c.trims:
+        assert s["verdict"] == "consistent"
+        for k, q in s["quantities"].items():
+            assert abs(q["residual"]) <= q["model_tol"] + 2 * q["sigma"], (k, q)
+    assert {"delta_e", "V", "thrust", "theta"} <= set(c.trims[0]["quantities"])
+
+
+def test_estimator_tracks_truth(logs):
+    import numpy as np
+
+    from perchlink.analysis.estimator import estimate, load_telemetry
+    from perchlink.recording.reader import read_log
+
+    log = read_log(logs["full"])
+    est = estimate(load_telemetry(log))
+    s = log.arrays("/sim/state")
+    m = est.t > 1.0
+    for k, lim in (("V", 0.2), ("alpha", math.radians(0.5)), ("theta", math.radians(0.2))):
+        err = getattr(est, k)[m] - np.interp(est.t[m], s["t"], s[k])
+        assert np.sqrt(np.mean(err ** 2)) < lim, k
+
+
+def test_aft_cg_is_inconsistent(model, doublet, tmp_path):
+    from perchlink.analysis.compare import compare_log
+    from perchlink.dynamics.model import FlightModel
+    from perchlink.geometry.aircraft import load_aircraft
+    from perchlink.simulation.simulator import simulate
+
+    sc, _ = doublet
+    ac = load_aircraft(aft_cg_aircraft(tmp_path))
+    # Only mass items moved: the aerodynamic tables (about the reference point) are unchanged.
+    aft = FlightModel(ac, model.db, model.env)
+    assert aft.mass({})[1] == pytest.approx(model.mass({})[1] + 0.0165 * (3.05 / model.mass({})[0]), rel=1e-3)
+    log = write_log(aft, simulate(aft, sc), sc, tmp_path / "aft.mcap", seed=5)
+    c = compare_log(log, model)
+    assert c.verdict == "inconsistent"
+    assert any("delta_e" in d for d in c.disagreements), c.disagreements
+
+
+def test_missing_aoa(model, logs):
+    from perchlink.analysis.compare import compare_log
+
+    c = compare_log(logs["no_aoa"], model)
+    assert any("AOA_SSA" in x for x in c.cannot)
+    assert "AOA_SSA" in c.estimator["missing_messages"]
+    assert c.trims and {m["name"] for m in c.modes} >= {"short_period", "phugoid"}
+
+
+def test_missing_actuators(model, logs):
+    from perchlink.analysis.compare import compare_log
+
+    c = compare_log(logs["no_act"], model)
+    assert any("actuator" in x for x in c.cannot)
+    assert c.modes == []
+    for s in c.trims:
+        assert "delta_e" not in s["quantities"]
+        assert "thrust" in s["quantities"]  # from the VFR_HUD throttle
