@@ -462,3 +462,24 @@ def test_mavproxy_sees_the_replayed_vehicle(sitl_log, tmp_path):
             proc.kill()
             proc.wait(5)
     assert not player.is_alive()
+
+
+def test_rerun_overlay_and_live_sink(model, doublet_log, flight, tmp_path, monkeypatch):
+    rerun = pytest.importorskip("rerun")
+    from perchlink.replay.model import model_replay
+    from perchlink.viz.rerun_sink import RerunSink
+
+    rrd = tmp_path / "overlay.rrd"
+    monkeypatch.setenv("PERCHLINK_RERUN_SAVE", str(rrd))
+    res = model_replay(doublet_log, model=model, rerun=True)
+    assert res.rerun_target == str(rrd) and res.out is None
+    runs = {ch.entity_path.split("/")[1] for ch in rerun.chunk.RrdReader(str(rrd)).stream()}
+    assert {"measured", "predicted"} <= runs
+    # telemetry replay into a Recorder-style sink, in step with the frames sent
+    path, _ = flight
+    rrd2 = tmp_path / "telemetry.rrd"
+    st = TelemetryReplay(path, out=None, speed="max", sinks=[RerunSink.save(rrd2, name="replay")]).run()
+    rows = {}
+    for ch in rerun.chunk.RrdReader(str(rrd2)).stream():
+        rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
+    assert rows["/replay/topics/mavlink/1/1/ATTITUDE/pitch"] == st.by_name["ATTITUDE"] == 151

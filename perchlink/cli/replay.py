@@ -82,9 +82,11 @@ def _run_telemetry(args) -> int:
 
     sinks = []
     if getattr(args, "rerun", False):
+        from pathlib import Path
+
         from ..viz.rerun_sink import RerunSink
 
-        sinks.append(RerunSink.live(None, name=f"replay {args.log}") if hasattr(RerunSink, "live") else RerunSink())
+        sinks.append(RerunSink.live(None, name=f"replay-{Path(args.log).stem}", quiet=args.json))
     interactive = not args.no_interactive and (args.interactive or sys.stdin.isatty())
     outs = args.out or [DEFAULT_OUT]
     r = TelemetryReplay(args.log, out=outs, speed=args.speed, start=args.start, end=args.end, loop=args.loop,
@@ -164,4 +166,8 @@ def _run_model(args) -> int:
     if out:
         print(f"  predicted and measured trajectories -> {out} (/replay/predicted, /replay/measured, "
               "/replay/error)")
+    if res.rerun_target:
+        print(f"  rerun overlay (runs 'measured' and 'predicted') -> {res.rerun_target}")
+    for w in res.warnings:
+        print(f"  warning: {w}")
     return 0

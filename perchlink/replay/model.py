@@ -72,6 +72,7 @@ class ModelReplayResult:
     missing: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     out: str | None = None
+    rerun_target: str | None = None
 
     @property
     def duration(self) -> float:
@@ -85,7 +86,8 @@ class ModelReplayResult:
         return {"log": self.log, "aircraft": self.aircraft, "actuator_source": self.actuator_source,
                 "initial_state_source": self.initial_state_source, "duration_s": self.duration,
                 "samples": self.samples, "missing_actuators": list(self.missing), "summary": self.summary,
-                "warnings": list(self.warnings), "out": self.out}
+                "warnings": list(self.warnings), "out": self.out,
+                "rerun": self.rerun_target}
 
 
 # ---------------------------------------------------------------------------- inputs
@@ -356,10 +358,57 @@ def model_replay(log_path: str | os.PathLike, *, aircraft: str | os.PathLike | N
                       if len(eu) else None, "measured": True}
     res = ModelReplayResult(str(log.path), f"{ac.name} ({ac.source})" if getattr(ac, "source", "") else ac.name,
                             act_src, meas_src, t_pred, predicted, measured, error, summary, missing, warnings)
-    if out is not None:
+    if out is not None or rerun:
         _write(res, log, pred_rows, out, rerun=rerun, model=model)
-        res.out = str(out)
+        res.out = str(out) if out is not None else None
     return res
+
+
+class _PredictedRun:
+    """Feeds ``/replay/predicted`` to a second rerun run (as its ``/sim/state``), so that the viewer
+    overlays prediction and measurement; the measured run's sink closes the shared stream."""
+
+    def __init__(self, sink):
+        self.sink = sink
+
+    def write(self, topic: str, t: float, payload: dict, schema_name: str | None) -> None:
+        if topic == PREDICTED_TOPIC:
+            self.sink.write("/sim/state", t, payload, schema_name)
+
+    def write_raw(self, topic: str, t: float, data: bytes) -> None:
+        pass
+
+    def close(self) -> None:
+        self.sink.flush()
+        self.sink.run_logger.finish()
+
+
+def rerun_overlay(aircraft, out: str | os.PathLike | None):
+    """(measured sink, predicted sink, target): one rerun recording with two runs, spawned in a
+    viewer when there is one, else saved to ``$PERCHLINK_RERUN_SAVE`` or beside ``out`` (.rrd)."""
+    import uuid
+
+    import rerun as rr
+
+    from ..viz.blueprint import default_blueprint
+    from ..viz.rerun_sink import RerunSink
+    from ..viz.view import APPLICATION_ID, viewer_available
+
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"model-replay-{uuid.uuid4()}")
+    bp = default_blueprint(["measured", "predicted"])
+    save = os.environ.get("PERCHLINK_RERUN_SAVE")
+    if not save and viewer_available():
+        rec.spawn(default_blueprint=bp)
+        target = "viewer"
+    else:
+        path = Path(save) if save else (Path(out).with_suffix(".rrd") if out else Path("model_replay.rrd"))
+        rec.save(str(path), default_blueprint=bp)
+        target = str(path)
+    rec.send_recording_name("model replay")
+    measured = RerunSink(rec, aircraft, name="measured", target=target)
+    predicted = RerunSink(rec, aircraft, name="predicted", target=target)
+    predicted.run_logger.index = 1
+    return measured, _PredictedRun(predicted), target
 
 
 def _write(res: ModelReplayResult, log, pred_rows: list[dict], out, *, rerun: bool, model) -> None:
@@ -368,11 +417,10 @@ def _write(res: ModelReplayResult, log, pred_rows: list[dict], out, *, rerun: bo
     from ..recording import schemas as S
     from ..recording.recorder import Recorder
 
-    sinks = []
+    sinks: list = []
     if rerun:
-        from ..viz.rerun_sink import RerunSink  # optional: only when the module exists
-
-        sinks.append(RerunSink.live(model.aircraft, name="model replay"))
+        m, p, res.rerun_target = rerun_overlay(model.aircraft, out)
+        sinks = [p, m]  # the measured run's sink closes the stream: last
     meta = {name: dict(v) for name, v in log.metadata.items() if name != "perchlink.summary"}
     meta["perchlink.replay"] = {"kind": "model_replay", "source_log": str(log.path), "aircraft": res.aircraft,
                                 "actuator_source": res.actuator_source,
@@ -387,7 +435,9 @@ def _write(res: ModelReplayResult, log, pred_rows: list[dict], out, *, rerun: bo
                 pass
     schema_of = {cid: log.schemas[c.schema_id].name if c.schema_id in log.schemas else None
                  for cid, c in log.channels.items()}
-    with Recorder.mcap(out, metadata=meta, attachments=dict(log.attachments), extra_sinks=sinks) as rec:
+    rec = (Recorder.mcap(out, metadata=meta, attachments=dict(log.attachments), extra_sinks=sinks)
+           if out is not None else Recorder(sinks))
+    with rec:
         for cid, _seq, lt, _pt, data in log.iter_records():
             ch = log.channels.get(cid)
             if ch is None:
