@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..dynamics.model import ACTUATORS
 from . import identify, segments
 from .estimator import estimate, load_telemetry
 

@@ -205,4 +205,5 @@ def transients(act: dict[str, np.ndarray] | None, t_end: float, edges: list[Edge
     return out
 
 
-__all__ = ["Edge", "Segment", "Transient", "actuator_edges", "trim_segments", "transients", "config_at", "fast_edges", "still_windows"]
+__all__ = ["Edge", "Segment", "Transient", "actuator_edges", "trim_segments", "transients", "config_at",
+           "fast_edges", "still_windows"]

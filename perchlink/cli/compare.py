@@ -1,0 +1,67 @@
+"""perchlink compare: does what flew match what the model predicts (trim residuals, identified modes)?"""
+
+from __future__ import annotations
+
+import math
+
+from ._common import add_json_arg, print_json
+
+
+def register(sub) -> None:
+    p = sub.add_parser("compare", help="flight log vs model: trim residuals and identified modes",
+                       description="Estimate the state from a log's MAVLink telemetry (EKF), find its trim "
+                                   "segments and transients, identify short period and phugoid, and compare "
+                                   "them with the model's trim and linear modes. See docs/compare.md.")
+    p.add_argument("log", metavar="FLIGHT.mcap", help="MCAP log (SITL, simulate --noise, or an imported tlog)")
+    p.add_argument("--aircraft", default=None, help="aircraft file (TOML) or shipped name (default: ares_c)")
+    from ..analysis.compare import DEFAULT_TOL
+
+    p.add_argument("--tol-wn", type=float, default=DEFAULT_TOL["wn"], help="relative tolerance on wn (0.1)")
+    p.add_argument("--tol-zeta", type=float, default=DEFAULT_TOL["zeta"],
+                   help="relative tolerance on zeta (0.1); the absolute --tol-zeta-abs applies if larger")
+    p.add_argument("--tol-zeta-abs", type=float, default=DEFAULT_TOL["zeta_abs"], help="absolute zeta tolerance (0.02)")
+    p.add_argument("--tol-delta-e", type=float, default=math.degrees(DEFAULT_TOL["delta_e"]),
+                   help="trim ruddervator model tolerance, deg (0.2)")
+    p.add_argument("--tol-v", type=float, default=DEFAULT_TOL["V"], help="trim airspeed model tolerance, m/s (0.25)")
+    p.add_argument("--tol-thrust", type=float, default=DEFAULT_TOL["thrust"], help="trim thrust model tolerance, N")
+    p.add_argument("--tol-theta", type=float, default=math.degrees(DEFAULT_TOL["theta"]),
+                   help="trim pitch angle model tolerance, deg (0.3)")
+    p.add_argument("--report", metavar="DIR", help="not yet implemented: figures directory")
+    p.add_argument("--rerun", action="store_true", help="not yet implemented: rerun overlays")
+    add_json_arg(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..analysis.compare import Tolerances, compare_log
+    from ..dynamics import load_model
+
+    model = load_model(args.aircraft, progress=not args.json)
+    tol = Tolerances(wn=args.tol_wn, zeta=args.tol_zeta, zeta_abs=args.tol_zeta_abs,
+                     delta_e=math.radians(args.tol_delta_e), V=args.tol_v, thrust=args.tol_thrust,
+                     theta=math.radians(args.tol_theta))
+    c = compare_log(args.log, model, tol)
+    if args.report or args.rerun:
+        c.notes.append("--report/--rerun are not implemented yet: no figures or overlays written")
+    if args.json:
+        print_json(c.as_record())
+        return 0
+    print(f"estimator: {c.estimator['method']}, {c.estimator['samples']} samples")
+    for s in c.trims:
+        print(f"trim {s['t0_s']:6.1f}-{s['t1_s']:6.1f} s  alpha {s['alpha_deg']:.2f} deg  [{s['verdict']}]")
+        for k, q in s["quantities"].items():
+            print(f"    {k:<8} measured {q['measured']:9.3f}  predicted {q['predicted']:9.3f}  residual "
+                  f"{q['residual']:+8.3f} +- {q['sigma']:.3f} {q['unit']}  {'ok' if q['consistent'] else 'DISAGREES'}")
+    for m in c.modes:
+        i, p = m["identified"], m.get("predicted", {})
+        print(f"{m['name']:<13} {m['t0_s']:6.1f}-{m['t1_s']:6.1f} s  wn {i['wn_rad_s']:.3f} +- {i['wn_sigma']:.3f} "
+              f"(model {p.get('wn_rad_s', float('nan')):.3f}) rad/s  zeta {i['zeta']:.3f} +- {i['zeta_sigma']:.3f} "
+              f"(model {p.get('zeta', float('nan')):.3f})  [{m['verdict']}]")
+    for x in c.cannot:
+        print(f"cannot estimate: {x}")
+    for x in c.notes:
+        print(f"note: {x}")
+    print(f"verdict: {c.verdict}")
+    for d in c.disagreements:
+        print(f"    {d}")
+    return 0
