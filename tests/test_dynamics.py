@@ -109,10 +109,9 @@ def test_eq17_matches_numerical_jacobian(model, alpha_deg):
 def test_phugoid_and_short_period_approximations(model, trims):
     """Eq. (17)'s modes against the classical approximations.
 
-    Short period: Nelson 4.3, within 5 %. Phugoid: within 5 % of the approximation that holds alpha
-    quasi-static by the pitch balance, and within 30 % of Lanchester's pi sqrt(2) V / g. (The issue
-    asks 20 % for Lanchester: on this 62 N/m^2 aircraft Z_alpha M_q / M_alpha is ~0.7 V, which the
-    quasi-static approximation shows stretches the period by ~27 %; the test pins that explanation.)
+    Short period: Nelson 4.3, within 5 %. Phugoid: within 20 % of Lanchester's pi sqrt(2) V / g, and
+    within 5 % of the approximation that also holds alpha quasi-static by the pitch balance (which
+    explains why it is longer than Lanchester's on a light aircraft: Z_alpha M_q / M_alpha vs V).
     """
     for a in (0, 2, 4, 6, 8):
         tp = trims[a]
@@ -122,7 +121,7 @@ def test_phugoid_and_short_period_approximations(model, trims):
         assert ph and sp, modes
         _, _, s = plant_matrix(model, tp)
         assert abs(phugoid_approx(s)[0]) == pytest.approx(ph[0].wn, rel=0.05)
-        assert ph[0].period == pytest.approx(lanchester_period(tp.V), rel=0.30)
+        assert ph[0].period == pytest.approx(lanchester_period(tp.V), rel=0.20)
         assert ph[0].period > lanchester_period(tp.V)  # the coupling only ever stretches it
         r = short_period_approx(s)
         assert abs(r[0]) == pytest.approx(sp[0].wn, rel=0.05)
