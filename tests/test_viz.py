@@ -128,6 +128,14 @@ def test_view_save_rows_and_values_match_the_log(logs, perch_rrd):
     np.testing.assert_allclose(tr[:, 2], st["z"], rtol=1e-6)
     q = np.array(ents["/perch/world/pos/aircraft"]["cols"]["Transform3D:quaternion"]).reshape(-1, 4)
     np.testing.assert_allclose(2 * np.arctan2(q[:, 1], q[:, 3]), st["theta"], atol=1e-6)
+    # the flight path: one strip per second of flight, logged at its end, together covering the flight
+    segs = sorted(k for k in ents if k.startswith("/perch/world/path/"))
+    assert len(segs) == math.ceil(DURATION)
+    first = np.array(ents[segs[0]]["cols"]["LineStrips3D:strips"][0][0])
+    last = np.array(ents[segs[-1]]["cols"]["LineStrips3D:strips"][0][0])
+    np.testing.assert_allclose(first[0], [st["x"][0], 0, st["z"][0]], atol=1e-4)
+    np.testing.assert_allclose(last[-1], [st["x"][-1], 0, st["z"][-1]], atol=1e-4)
+    assert ents[segs[-1]]["t"] == [t_ns[-1]]
     # events and commands: one row per message, same text
     assert ents["/perch/events"]["rows"] == log.topics["/sim/event"]
     texts = [v[0] for v in ents["/perch/events"]["cols"]["TextLog:text"]]
@@ -171,11 +179,13 @@ def test_view_mesh_follows_the_morph(logs, perch_rrd, model):
     assert 2 <= tail["rows"] <= DURATION * 25 + 2  # decimated: only when the configuration moves
     v0 = np.array(tail["cols"]["Mesh3D:vertex_positions"][0]).reshape(-1, 3)
     v1 = np.array(tail["cols"]["Mesh3D:vertex_positions"][-1]).reshape(-1, 3)
-    assert v1[:, 2].mean() < v0[:, 2].mean() - 0.5  # geometry frame z up: the tail went down with the boom
-    boom = ents["/perch/world/pos/aircraft/geometry/boom"]
-    tip = np.array(boom["cols"]["LineStrips3D:strips"][-1]).reshape(-1, 3)[1]
     st = read_log(logs["perch"]).arrays("/sim/state")
     px, pz = tail_pivot(model.aircraft, {"theta_b": float(st["theta_b"][-1])})
+    drop = tail_pivot(model.aircraft, {"theta_b": 0.0})[1] - pz  # the pivot's drop, geometry frame z up
+    assert drop > 0.2
+    assert v1[:, 2].mean() < v0[:, 2].mean() - 0.7 * drop  # the tail went down with the boom
+    boom = ents["/perch/world/pos/aircraft/geometry/boom"]
+    tip = np.array(boom["cols"]["LineStrips3D:strips"][-1]).reshape(-1, 3)[1]
     np.testing.assert_allclose(tip, [px, 0.0, pz], atol=1e-6)  # float32 in the recording
     assert st["theta_b"][-1] == pytest.approx(math.radians(-60), abs=1e-6)
     assert "Mesh3D:vertex_positions" in ents["/perch/world/pos/aircraft/geometry/center_body"]["static"]

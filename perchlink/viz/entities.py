@@ -107,12 +107,12 @@ class RunLogger:
     _mesh_last: np.ndarray | None = None
     _mesh_t: float = -math.inf
     _mesh_parts: tuple[str, ...] = ()
-    _path_pts: list = field(default_factory=list)
-    _path_t0: float | None = None
+    _path_pts: list = field(default_factory=list)  # [t, positions] not yet in a segment
     _path_k: int = 0
     _pred_t: float | None = None
     _pred_status: str = "ok"
     _static_done: bool = False
+    _builder: object = None
     rows: dict = field(default_factory=dict)  # entity path -> rows sent
 
     def __post_init__(self) -> None:
@@ -237,76 +237,86 @@ class RunLogger:
     def _path(self, t: np.ndarray, pos: np.ndarray) -> None:
         """Line strips of PATH_SEGMENT_S seconds, each logged at its last sample: the path grows with
         the time cursor. The last point of a segment starts the next one."""
-        for ti, pi in zip(t, pos):
-            if self._path_t0 is None:
-                self._path_t0 = float(ti)
-            self._path_pts.append((float(ti), pi))
-            if ti - self._path_t0 >= PATH_SEGMENT_S - 1e-9:
-                self._flush_path()
+        if self._path_pts:
+            pt, pp = self._path_pts
+            t, pos = np.concatenate([pt, t]), np.concatenate([pp, pos])
+        start = 0
+        while True:
+            k = int(np.searchsorted(t, t[start] + PATH_SEGMENT_S - 1e-9, side="left"))
+            if k >= len(t):
+                break
+            self._log_path(t[start:k + 1], pos[start:k + 1])
+            start = k
+        self._path_pts = [t[start:], pos[start:]]
 
-    def _flush_path(self) -> None:
-        if len(self._path_pts) < 2:
+    def _log_path(self, t: np.ndarray, pos: np.ndarray) -> None:
+        if len(t) < 2:
             return
-        ts, pts = zip(*self._path_pts)
-        self.rec.set_time(TIMELINE, duration=np.timedelta64(int(round(ts[-1] * 1e9)), "ns"))
+        self.rec.set_time(TIMELINE, duration=np.timedelta64(int(round(t[-1] * 1e9)), "ns"))
         self.rec.log(self.p(f"world/path/{self._path_k:04d}"),
-                     rr.LineStrips3D([np.array(pts)], colors=[run_color(self.index)], radii=[0.25]))
+                     rr.LineStrips3D([pos], colors=[run_color(self.index)], radii=[0.25]))
         self._path_k += 1
-        self._path_pts = [self._path_pts[-1]]
-        self._path_t0 = ts[-1]
+
+    def _mesh_rows(self, t: np.ndarray, C: np.ndarray) -> list[int]:
+        """Rows at which to re-send the meshes: the configuration moved more than MESH_TOL since the
+        last mesh sent, and MESH_HZ allows it, or the configuration comes to rest there (so the
+        final position is always drawn), or the batch ends."""
+        n = len(t)
+        if n == 0:
+            return []
+        step = np.zeros(n, bool)
+        step[1:] = np.any(C[1:] != C[:-1], axis=1)
+        if self._mesh_last is None:
+            step[0] = True
+        elif np.any(np.abs(C[0] - self._mesh_last) > MESH_TOL):
+            step[0] = True
+        rest = np.zeros(n, bool)  # the next row equals this one
+        rest[:-1] = ~np.any(C[1:] != C[:-1], axis=1)
+        sel: list[int] = []
+        last, t_last = self._mesh_last, self._mesh_t
+        dt = 1.0 / MESH_HZ - 1e-9
+        for i in np.flatnonzero(step | np.r_[False, step[:-1]]):  # rows where it moves, and the one after
+            i = int(i)
+            if last is not None and not np.any(np.abs(C[i] - last) > MESH_TOL):
+                continue
+            if last is None or t[i] - t_last >= dt or rest[i] or i == n - 1:
+                sel.append(i)
+                last, t_last = C[i], t[i]
+        self._mesh_last, self._mesh_t = last, t_last
+        return sel
 
     def _meshes(self, t: np.ndarray, cols: dict[str, np.ndarray]) -> None:
+        from .geometry3d import MeshBuilder
+
         ac = self.aircraft
         names = [n for n in mesh_actuators(ac) if n in cols]
         if not names:
             return
         C = np.column_stack([np.asarray(cols[n], float) for n in names])
-        xc = np.asarray(cols.get("x_cg", np.full(len(t), ac.reference.x)), float)
-        zc = np.asarray(cols.get("z_cg", np.full(len(t), ac.reference.z)), float)
-        sel = []
-        last, t_last = self._mesh_last, self._mesh_t
-        dt = 1.0 / MESH_HZ
-        n = len(t)
-        for i in range(n):
-            if last is None:
-                sel.append(i)
-                last, t_last = C[i], t[i]
-                continue
-            moved = np.max(np.abs(C[i] - last)) > MESH_TOL
-            if not moved:
-                continue
-            settles = i + 1 < n and np.max(np.abs(C[i + 1] - C[i])) <= 1e-12
-            if t[i] - t_last >= dt - 1e-9 or settles or i == n - 1:
-                sel.append(i)
-                last, t_last = C[i], t[i]
-        self._mesh_last, self._mesh_t = last, t_last
+        sel = self._mesh_rows(t, C)
         if not sel:
             return
+        if self._builder is None:
+            self._builder = MeshBuilder(ac)
         sel = np.array(sel)
-        base = self.p("world/pos/aircraft/geometry")
-        ts = t[sel]
-        verts: dict[str, list] = {p: [] for p in self._mesh_parts}
-        booms = []
-        for i in sel:
-            cfg = dict(ac.default_config())
-            cfg.update({k: float(C[i, j]) for j, k in enumerate(names)})
-            parts = aircraft_parts(ac, cfg)
-            for p in self._mesh_parts:
-                verts[p].append(parts[p].vertices)
-            booms.append(boom_points(ac, cfg))
-        idx = [time_column(ts)]
         m = len(sel)
-        tr = np.column_stack([xc[sel], np.zeros(m), zc[sel]])
+        xc = np.asarray(cols["x_cg"], float)[sel] if "x_cg" in cols else np.full(m, ac.reference.x)
+        zc = np.asarray(cols["z_cg"], float)[sel] if "z_cg" in cols else np.full(m, ac.reference.z)
+        cfgs = [{k: float(C[i, j]) for j, k in enumerate(names)} for i in sel]
+        verts = self._builder.vertices_many(cfgs)
+        booms = np.array([boom_points(ac, c) for c in cfgs])
+        base = self.p("world/pos/aircraft/geometry")
+        idx = [time_column(t[sel])]
+        tr = np.column_stack([xc, np.zeros(m), zc])
         self.rec.send_columns(base, indexes=idx, columns=rr.Transform3D.columns(
             translation=tr, mat3x3=np.repeat(GEOMETRY_TO_BODY.reshape(1, 9), m, axis=0)))
         self._count(base, m)
-        for p, vs in verts.items():
-            nv = len(vs[0])
+        for p in self._mesh_parts:
+            v = verts[p]
             self.rec.send_columns(f"{base}/{p}", indexes=idx, columns=rr.Mesh3D.columns(
-                vertex_positions=np.concatenate(vs)).partition([nv] * m))
+                vertex_positions=v.reshape(-1, 3)).partition([v.shape[1]] * m))
             self._count(f"{base}/{p}", m)
-        self.rec.send_columns(f"{base}/boom", indexes=idx, columns=rr.LineStrips3D.columns(
-            strips=np.array(booms)))
+        self.rec.send_columns(f"{base}/boom", indexes=idx, columns=rr.LineStrips3D.columns(strips=booms))
         self._count(f"{base}/boom", m)
 
     def _predictions(self, cols: dict[str, np.ndarray]) -> None:
@@ -384,8 +394,9 @@ class RunLogger:
 
     def finish(self) -> None:
         """Flush what is held back between batches (the last piece of the flight path)."""
-        if len(self._path_pts) >= 2:
-            self._flush_path()
+        if self._path_pts:
+            self._log_path(*self._path_pts)
+            self._path_pts = []
 
 
 _LEVELS = {"phase": "INFO", "command": "DEBUG", "error": "ERROR", "warning": "WARN", "fault": "WARN"}

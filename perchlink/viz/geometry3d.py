@@ -77,77 +77,140 @@ def _control_at(surface: Surface, y_mid: float):
     return None
 
 
+class _SurfaceMesh:
+    """The configuration-independent layout of one surface's mesh: strips between stations (split
+    at control span ends), which control each strip carries, and the triangles."""
+
+    def __init__(self, aircraft: Aircraft, surface: Surface):
+        self.surface = surface
+        rows = _station_rows(surface)
+        a = np.array(rows[:-1], float)  # strip inboard ends
+        b = np.array(rows[1:], float)  # strip outboard ends
+        mids = 0.5 * (a[:, 0] + b[:, 0])
+        ctls = [_control_at(surface, y) for y in mids]
+        # per strip end (inboard, outboard interleaved): y, x_qc, z, chord, twist
+        self.ends = np.stack([a, b], axis=1).reshape(-1, 5)
+        cf = np.array([c.chord_fraction if c else 0.0 for c in ctls])
+        self.cf = np.repeat(cf, 2)
+        self.d_back = (0.75 - self.cf) * self.ends[:, 3]
+        self.groups: dict[str, np.ndarray] = {}
+        self.gain: dict[str, np.ndarray] = {}
+        for act in dict.fromkeys(c.actuator for c in ctls if c):
+            idx = np.array([k for k, c in enumerate(ctls) if c and c.actuator == act])
+            self.groups[act] = idx
+            self.gain[act] = np.repeat(np.array([ctls[k].gain for k in idx]), 2)
+        self.n_strips = len(ctls)
+        self.tri = {None: self._triangles(self.n_strips)}
+        for act, idx in self.groups.items():
+            self.tri[act] = self._triangles(len(idx))
+
+    def _triangles(self, n: int) -> np.ndarray:
+        i = 4 * np.arange(n, dtype=np.uint32)[:, None]
+        t = np.concatenate([i + np.array([0, 1, 2], np.uint32), i + np.array([0, 2, 3], np.uint32)], axis=1)
+        t = t.reshape(-1, 3)
+        if self.surface.symmetric:
+            t = np.concatenate([t, t[:, ::-1] + 4 * n])
+        return t
+
+    @staticmethod
+    def _quads(y: np.ndarray, px, pz, qx, qz) -> np.ndarray:
+        """(m, 4 n, 3) strips from front (px, pz) and back (qx, qz) points per strip end, (m, 2 n)."""
+        m, e = px.shape
+        n = e // 2
+        v = np.empty((m, n, 4, 3))
+        ya, yb = y[0::2], y[1::2]
+        for k, (x_, z_, yy, sl) in enumerate(((px, pz, ya, 0), (px, pz, yb, 1), (qx, qz, yb, 1), (qx, qz, ya, 0))):
+            v[:, :, k, 0] = x_[:, sl::2]
+            v[:, :, k, 1] = yy
+            v[:, :, k, 2] = z_[:, sl::2]
+        return v.reshape(m, -1, 3)
+
+    def vertices_many(self, aircraft: Aircraft, configs: list[dict[str, float]]) -> dict[str | None, np.ndarray]:
+        """Vertices (m, n, 3) of the surface (key None) and of each control (key: actuator) for m
+        configurations at once."""
+        s = self.surface
+        place = np.array([surface_placement(aircraft, s, c) for c in configs], float).reshape(-1, 3)
+        dx, dz, inc = place[:, 0:1], place[:, 1:2], place[:, 2:3]
+        y, xq, z, c, tw = self.ends.T
+        phi = tw[None, :] + (inc if s.frame == "outer_wing" else np.zeros_like(inc))
+        cp, sp = np.cos(phi), np.sin(phi)
+        lex, lez = xq - 0.25 * c * cp, z + 0.25 * c * sp
+        bx, bz = xq + self.d_back * cp, z - self.d_back * sp
+        out = {None: self._quads(y, lex, lez, bx, bz)}
+        for act, idx in self.groups.items():
+            e = np.stack([2 * idx, 2 * idx + 1], axis=1).reshape(-1)
+            defl = np.array([cf.get(act, 0.0) for cf in configs], float)[:, None]
+            ang = phi[:, e] + self.gain[act][None, :] * defl
+            fl = self.cf[e] * c[e]
+            tex, tez = bx[:, e] + fl * np.cos(ang), bz[:, e] - fl * np.sin(ang)
+            out[act] = self._quads(y[e], bx[:, e], bz[:, e], tex, tez)
+        for k, v in out.items():
+            if s.frame == "tail":  # rigid rotation about the pivot by the tail incidence (LE up)
+                cr, sr = np.cos(-inc), np.sin(-inc)
+                x0, z0 = v[..., 0].copy(), v[..., 2].copy()
+                v[..., 0], v[..., 2] = x0 * cr - z0 * sr, x0 * sr + z0 * cr
+            v[..., 0] += dx
+            v[..., 2] += dz
+            if s.symmetric:
+                mirror = v.copy()
+                mirror[..., 1] *= -1.0
+                v = np.concatenate([v, mirror], axis=1)
+            out[k] = v
+        return out
+
+    def vertices(self, aircraft: Aircraft, config: dict[str, float]) -> dict[str | None, np.ndarray]:
+        return {k: v[0] for k, v in self.vertices_many(aircraft, [config]).items()}
+
+
+class MeshBuilder:
+    """Meshes of one aircraft for many configurations (the layout is worked out once)."""
+
+    def __init__(self, aircraft: Aircraft):
+        self.aircraft = aircraft
+        self.surfaces = [_SurfaceMesh(aircraft, s) for s in aircraft.surfaces]
+        self.names: dict[tuple[int, str | None], str] = {}
+        for i, sm in enumerate(self.surfaces):
+            self.names[(i, None)] = sm.surface.name
+            for act in sm.groups:
+                self.names[(i, act)] = f"{sm.surface.name}_{act}"
+
+    def parts(self, config: dict[str, float] | None = None) -> dict[str, MeshPart]:
+        cfg = dict(self.aircraft.default_config())
+        cfg.update(config or {})
+        out = {}
+        for i, sm in enumerate(self.surfaces):
+            frame = sm.surface.frame
+            for act, v in sm.vertices(self.aircraft, cfg).items():
+                color = COLORS["control"] if act else COLORS.get(frame, COLORS["body"])
+                out[self.names[(i, act)]] = MeshPart(self.names[(i, act)], v, sm.tri[act], color,
+                                                     bool(act) or frame != "body")
+        return out
+
+    def vertices_many(self, configs: list[dict[str, float]]) -> dict[str, np.ndarray]:
+        """Vertices (m, n, 3) of every part for m configurations (vectorized over configurations)."""
+        base = self.aircraft.default_config()
+        cfgs = [{**base, **c} for c in configs]
+        out = {}
+        for i, sm in enumerate(self.surfaces):
+            for act, v in sm.vertices_many(self.aircraft, cfgs).items():
+                out[self.names[(i, act)]] = v
+        return out
+
+
 def surface_parts(aircraft: Aircraft, surface: Surface, config: dict[str, float]) -> list[MeshPart]:
     """The surface (and one part per control on it) for ``config``, both sides if symmetric."""
-    dx, dz, inc = surface_placement(aircraft, surface, config)
-    rows = _station_rows(surface)
-    # Per station: leading edge, hinge (or trailing edge) and trailing edge, in surface coordinates.
-    local_inc = inc if surface.frame == "outer_wing" else 0.0
-    main_q, flap_q = [], {}
-    for (y0, *a), (y1, *b) in zip(rows, rows[1:]):
-        ctl = _control_at(surface, 0.5 * (y0 + y1))
-        quad_main, quad_flap = [], []
-        for y, (xq, z, c, tw) in ((y0, a), (y1, b)):
-            phi = tw + local_inc
-            le = _point(xq, z, -0.25 * c, phi)
-            if ctl is None:
-                te = _point(xq, z, 0.75 * c, phi)
-                quad_main.append((y, le, te))
-            else:
-                h = _point(xq, z, (0.75 - ctl.chord_fraction) * c, phi)
-                delta = ctl.gain * config.get(ctl.actuator, 0.0)
-                te = (h[0] + ctl.chord_fraction * c * math.cos(phi + delta),
-                      h[1] - ctl.chord_fraction * c * math.sin(phi + delta))
-                quad_main.append((y, le, h))
-                quad_flap.append((y, h, te))
-        main_q.append(quad_main)
-        if ctl is not None:
-            flap_q.setdefault(ctl.actuator, []).append(quad_flap)
-
-    def place(quads: list) -> np.ndarray:
-        v = []
-        for (ya, fa, aa), (yb, fb, ab) in quads:
-            v += [(fa[0], ya, fa[1]), (fb[0], yb, fb[1]), (ab[0], yb, ab[1]), (aa[0], ya, aa[1])]
-        v = np.array(v, float).reshape(-1, 3)
-        if surface.frame == "tail":  # rigid rotation about the pivot by the tail incidence (LE up)
-            c, s = math.cos(-inc), math.sin(-inc)
-            x, z = v[:, 0].copy(), v[:, 2].copy()
-            v[:, 0], v[:, 2] = x * c - z * s, x * s + z * c
-        v[:, 0] += dx
-        v[:, 2] += dz
-        return v
-
-    def mesh(name: str, quads: list, color, moving: bool) -> MeshPart:
-        v = place(quads)
-        n = len(v) // 4
-        tri = []
-        for k in range(n):
-            i = 4 * k
-            tri += [(i, i + 1, i + 2), (i, i + 2, i + 3)]
-        tri = np.array(tri, np.uint32).reshape(-1, 3)
-        if surface.symmetric:
-            m = v.copy()
-            m[:, 1] *= -1.0
-            tri = np.concatenate([tri, tri[:, ::-1] + len(v)])
-            v = np.concatenate([v, m])
-        return MeshPart(name, v, tri, color, moving)
-
-    moving = surface.frame != "body"
-    parts = [mesh(surface.name, main_q, COLORS.get(surface.frame, COLORS["body"]), moving)]
-    for act, quads in flap_q.items():
-        parts.append(mesh(f"{surface.name}_{act}", quads, COLORS["control"], True))
-    return parts
+    sm = _SurfaceMesh(aircraft, surface)
+    out = []
+    for act, v in sm.vertices(aircraft, config).items():
+        name = surface.name if act is None else f"{surface.name}_{act}"
+        color = COLORS["control"] if act else COLORS.get(surface.frame, COLORS["body"])
+        out.append(MeshPart(name, v, sm.tri[act], color, bool(act) or surface.frame != "body"))
+    return out
 
 
 def aircraft_parts(aircraft: Aircraft, config: dict[str, float] | None = None) -> dict[str, MeshPart]:
     """Every surface and control surface of the aircraft as meshes, by part name."""
-    cfg = dict(aircraft.default_config())
-    cfg.update(config or {})
-    out: dict[str, MeshPart] = {}
-    for s in aircraft.surfaces:
-        for p in surface_parts(aircraft, s, cfg):
-            out[p.name] = p
-    return out
+    return MeshBuilder(aircraft).parts(config)
 
 
 def boom_points(aircraft: Aircraft, config: dict[str, float] | None = None) -> np.ndarray:

@@ -49,6 +49,7 @@ class Predictor:
         self.rate_hz = float(rate_hz)
         self._cache: dict[tuple, Prediction] = {}
         self._alpha_guess = math.radians(4.0)
+        self._slope = 0.0  # d(trim delta_e)/d(alpha) at the last solution
         self.evaluations = 0
         ax = getattr(model.db, "axes", {}).get("alpha") if hasattr(model, "db") else None
         if ax is not None and len(ax):
@@ -62,26 +63,38 @@ class Predictor:
         from ..dynamics.trim import trim
 
         self.evaluations += 1
-        return trim(self.model, alpha, cfg)
+        tp = trim(self.model, alpha, cfg)
+        self._last = (alpha, tp)
+        return tp
 
     def _solve_alpha(self, cfg: dict[str, float], delta_e: float) -> float | None:
-        """Angle of attack whose trim ruddervator is ``delta_e`` (secant, then a bracketed search)."""
+        """Angle of attack whose trim ruddervator is ``delta_e``: secant from the previous solution
+        (the ruddervator is nearly linear in alpha, so two or three trims), else a scan for a sign
+        change over the table's alpha range and bisection."""
         lo, hi = self._alpha_lo, self._alpha_hi
-        a0 = min(max(self._alpha_guess, lo), hi)
-        a1 = a0 + math.radians(1.0) if a0 + math.radians(1.0) <= hi else a0 - math.radians(1.0)
+        h = math.radians(0.25)
+        a0 = min(max(self._alpha_guess, lo), hi - h)
         f0 = self._trim_at(a0, cfg).delta_e - delta_e
+        if abs(f0) < 1e-7:
+            return a0
+        # first step with the slope d(delta_e)/d(alpha) of the previous solution, then secant
+        a1 = a0 - f0 / self._slope if self._slope else a0 + h
+        a1 = min(max(a1, lo), hi)
+        if a1 == a0:
+            a1 = a0 + h if a0 + h <= hi else a0 - h
         f1 = self._trim_at(a1, cfg).delta_e - delta_e
-        for _ in range(12):
+        for _ in range(10):
             if not (math.isfinite(f0) and math.isfinite(f1)) or f1 == f0:
                 break
+            if abs(f1) < 1e-7:
+                self._slope = (f1 - f0) / (a1 - a0)
+                return a1
             a2 = a1 - f1 * (a1 - a0) / (f1 - f0)
             if not lo - 1e-9 <= a2 <= hi + 1e-9:
                 break
+            self._slope = (f1 - f0) / (a1 - a0)
             a0, f0 = a1, f1
             a1, f1 = a2, self._trim_at(a2, cfg).delta_e - delta_e
-            if abs(f1) < 1e-9 or abs(a1 - a0) < 1e-10:
-                return a1
-        # Fall back to a scan for a sign change over the table's alpha range, then bisection.
         grid = np.linspace(lo, hi, 12)
         vals = [self._trim_at(float(a), cfg).delta_e - delta_e for a in grid]
         for (a, fa), (b, fb) in zip(zip(grid, vals), zip(grid[1:], vals[1:])):
@@ -112,7 +125,8 @@ class Predictor:
         if alpha is None:
             p = Prediction(t, "no_solution", delta_e=de)
         else:
-            tp = self._trim_at(alpha, cfg)
+            last = getattr(self, "_last", None)
+            tp = last[1] if last is not None and last[0] == alpha else self._trim_at(alpha, cfg)
             self._alpha_guess = alpha
             modes: tuple = ()
             if tp.trimmable:

@@ -34,19 +34,28 @@ from .view import APPLICATION_ID, viewer_available
 
 
 def _columns(rows: list[dict]) -> dict[str, np.ndarray]:
-    """Buffered payloads (with their log time under ``__t``) to column arrays."""
-    keys = dict.fromkeys(rows[0])
-    for r in rows[1:]:
-        if r.keys() != rows[0].keys():
-            keys.update(dict.fromkeys(r))
+    """Buffered payloads (with their log time under ``__t``) to column arrays, as the reader gives
+    them (``t`` = log time, a payload field ``t`` becomes ``t_payload``)."""
+    k0 = rows[0].keys()
+    keys = list(k0)
+    same = all(r.keys() == k0 for r in rows)
     out: dict[str, np.ndarray] = {}
-    for k in keys:
-        vals = [r.get(k) for r in rows]
-        try:
-            out[k] = np.array([np.nan if v is None else v for v in vals], dtype=float)
+    if same:
+        try:  # all numbers: one 2-D array, one pass over the rows
+            a = np.array([list(r.values()) for r in rows], dtype=float)
+            out = {k: a[:, j] for j, k in enumerate(keys)}
         except (TypeError, ValueError):
-            out[k] = np.array(vals, dtype=object)
-    if "t" in out:  # as in the reader: ``t`` is the log time, a payload field t is ``t_payload``
+            out = {}
+    if not out:
+        if not same:
+            keys = list(dict.fromkeys(k for r in rows for k in r))
+        for k in keys:
+            vals = [r.get(k) for r in rows]
+            try:
+                out[k] = np.array([np.nan if v is None else v for v in vals], dtype=float)
+            except (TypeError, ValueError):
+                out[k] = np.array(vals, dtype=object)
+    if "t" in out:
         out["t_payload"] = out.pop("t")
     out["t"] = out.pop("__t")
     return out

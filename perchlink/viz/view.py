@@ -61,9 +61,10 @@ def _shipped_aircraft_by_sha() -> dict[str, Path]:
     return out
 
 
-def aircraft_from_log(log, notes: list[str]):
+def aircraft_from_log(log, notes: list[str], workdir: str | os.PathLike | None = None):
     """The aircraft a log was flown with: the shipped file with the same hash, else its attachment
-    (airfoils looked up in the shipped airfoil folder), else the shipped default (with a note)."""
+    (written to ``workdir``, which must outlive the aircraft's use; airfoils from the shipped airfoil
+    folder), else the shipped default (with a note)."""
     from .. import SIM_DIR
     from ..errors import InputError
     from ..geometry.aircraft import default_aircraft_path, load_aircraft
@@ -76,7 +77,7 @@ def aircraft_from_log(log, notes: list[str]):
     if sha and sha in shipped:
         return load_aircraft(shipped[sha])
     if text is not None:
-        tmp = Path(tempfile.mkdtemp(prefix="perchlink-view-"))
+        tmp = Path(tempfile.mkdtemp(prefix="perchlink-view-", dir=workdir))
         try:
             (tmp / "aircraft").mkdir()
             f = tmp / "aircraft" / "from_log.toml"
@@ -90,8 +91,6 @@ def aircraft_from_log(log, notes: list[str]):
             return ac
         except InputError as e:
             notes.append(f"the log's aircraft.toml does not load ({e}); showing the shipped aircraft")
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
     else:
         notes.append("the log has no aircraft.toml attachment; showing the shipped aircraft")
     return load_aircraft(default_aircraft_path())
@@ -193,8 +192,6 @@ def log_to_rerun(paths: str | os.PathLike | Sequence[str | os.PathLike], aircraf
                  predict_hz: float = 2.0, quiet: bool = False) -> dict:
     """Convert MCAP logs to one rerun recording: saved to ``save`` (.rrd), else shown in a spawned
     viewer, else (no display) saved next to the first log. Returns a summary (JSON-able)."""
-    from .predict import Predictor
-
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     paths = [Path(p) for p in paths]
@@ -226,9 +223,23 @@ def log_to_rerun(paths: str | os.PathLike | Sequence[str | os.PathLike], aircraf
     runs = []
     t_read = time.perf_counter() - t_start
     models: dict[str, object] = {}
+    workdir = tempfile.TemporaryDirectory(prefix="perchlink-view-")
+    try:
+        _log_runs(rec, logs, paths, names, runs, models, workdir.name, ac_given, predict, model, predict_hz, scale)
+    finally:
+        workdir.cleanup()
+    rec.flush()
+    rec.disconnect()
+    return {"out": str(save) if target == "file" else "viewer", "runs": runs, "read_s": t_read,
+            "wall_s": time.perf_counter() - t_start}
+
+
+def _log_runs(rec, logs, paths, names, runs, models, workdir, ac_given, predict, model, predict_hz, scale):
+    from .predict import Predictor
+
     for i, (log, p, name) in enumerate(zip(logs, paths, names)):
         notes: list[str] = []
-        ac = ac_given or aircraft_from_log(log, notes)
+        ac = ac_given or aircraft_from_log(log, notes, workdir)
         predictor = None
         if predict:
             m = model
@@ -245,7 +256,3 @@ def log_to_rerun(paths: str | os.PathLike | Sequence[str | os.PathLike], aircraf
                      "entities": dict(lg.rows), "convert_s": time.perf_counter() - t1,
                      "trim_evaluations": predictor.evaluations if predictor else 0, "notes": notes,
                      "warnings": list(log.warnings)})
-    rec.flush()
-    rec.disconnect()
-    return {"out": str(save) if target == "file" else "viewer", "runs": runs, "read_s": t_read,
-            "wall_s": time.perf_counter() - t_start}
