@@ -29,15 +29,21 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 from .. import __version__  # noqa: E402
 from ..dynamics.model import ACTUATORS  # noqa: E402
 from ..errors import InputError  # noqa: E402
+from .telemetry import (  # noqa: E402
+    COMPONENT_ID,
+    DEFAULT_HOME,
+    DEFAULT_SERVOS,
+    N_SERVOS,
+    PWM_MAX,
+    PWM_MIN,
+    SYSTEM_ID,
+    TelemetryEncoder,
+    clamp_int,
+    next_due,
+    si_to_pwm,
+    truth_measurement,
+)
 
-SYSTEM_ID = 1
-COMPONENT_ID = 1
-
-#: Servo channel -> actuator, the default of the SERVOn_FUNCTION parameters (MAV_CMD_DO_SET_SERVO,
-#: SERVO_OUTPUT_RAW, RC_CHANNELS_OVERRIDE).
-DEFAULT_SERVOS = {1: "delta_a", 2: "delta_e", 3: "throttle", 9: "iota", 10: "theta_b", 11: "theta_t"}
-N_SERVOS = 16
-PWM_MIN, PWM_MAX = 1000, 2000
 #: Parameter-name prefix of each actuator.
 PARAM_PREFIX = {"iota": "IOTA", "theta_b": "THETA_B", "theta_t": "THETA_T", "delta_e": "DELTA_E",
                 "delta_a": "DELTA_A", "throttle": "THROTTLE"}
@@ -56,9 +62,6 @@ REQUESTABLE.update({mavlink.MAVLINK_MSG_ID_HEARTBEAT: "HEARTBEAT",
                     mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION",
                     mavlink.MAVLINK_MSG_ID_HOME_POSITION: "HOME_POSITION"})
 
-EARTH_RADIUS = 6378137.0
-#: Default home: where x = 0 (x points north), the field at earth z = 0.
-DEFAULT_HOME = (47.397742, 8.545594)
 #: Limits on the work one poll may do: datagrams read per link, frames queued.
 MAX_DATAGRAMS_PER_POLL = 64
 MAX_INBOX = 512
@@ -408,16 +411,6 @@ class ParamStore:
 
 # ------------------------------------------------------------------ the adapter
 
-def _deg(a: float) -> float:
-    return math.degrees(a)
-
-
-def _clamp_int(v: float, lo: int, hi: int) -> int:
-    if not math.isfinite(v):
-        return 0
-    return int(min(max(round(v), lo), hi))
-
-
 def _param_id(raw) -> str:
     if isinstance(raw, (bytes, bytearray)):
         raw = bytes(raw).split(b"\x00", 1)[0].decode("ascii", "replace")
@@ -493,6 +486,8 @@ class MavlinkAdapter:
         self.drop_rate = 0.0
         self.log: list[tuple[float, str, str]] = []  # events (also recorded) for API users
         self._unsupported_seen: set[int] = set()
+        self.encoder = TelemetryEncoder(self.limits, home=home, field_elevation=field_elevation,
+                                        servo_map=self.servo_map)
         self.params = ParamStore()
         self._build_params()
 
@@ -890,10 +885,13 @@ class MavlinkAdapter:
         lo, hi = self.core.lo[k], self.core.hi[k]
         return lo + (pwm - PWM_MIN) / (PWM_MAX - PWM_MIN) * (hi - lo)
 
-    def si_to_pwm(self, name: str, v: float) -> int:
+    def limits(self, name: str) -> tuple[float, float]:
+        """Current command limits of an actuator (SI; the <ACT>_MIN/_MAX parameters)."""
         k = self.core.index[name]
-        lo, hi = self.core.lo[k], self.core.hi[k]
-        return _clamp_int(PWM_MIN + (v - lo) / (hi - lo) * (PWM_MAX - PWM_MIN), PWM_MIN, PWM_MAX)
+        return float(self.core.lo[k]), float(self.core.hi[k])
+
+    def si_to_pwm(self, name: str, v: float) -> int:
+        return si_to_pwm(v, *self.limits(name))
 
     def apply_commands(self, values: dict[str, float], source: str) -> None:
         """Set validated SI commands on the core (all were checked: none raises)."""
@@ -1093,7 +1091,7 @@ class MavlinkAdapter:
             if self.sensors is not None:
                 self._meas_cache = self.sensors.measure(r["t"], r)
             else:
-                self._meas_cache = _truth_measurement(r, self.field_elevation)
+                self._meas_cache = truth_measurement(r, self.field_elevation)
         return self._record_cache, self._meas_cache
 
     def emit_streams(self) -> int:
@@ -1110,7 +1108,7 @@ class MavlinkAdapter:
                     continue
                 # next one at the next multiple of the interval: the schedule sits on the
                 # simulation-time grid, whenever the stream started
-                st[1] = iv * (math.floor((t + half) / iv) + 1)
+                st[1] = next_due(t, iv, half)
                 link.mav.send(self.encode(name, link))
                 n += 1
         return n
@@ -1144,9 +1142,9 @@ class MavlinkAdapter:
         def u16(x):
             return min(int(x), 65535)
 
-        load = _clamp_int(self.loop_stats.get("load", 0.0) * 1000, 0, 1000)
+        load = clamp_int(self.loop_stats.get("load", 0.0) * 1000, 0, 1000)
         return mavlink.MAVLink_sys_status_message(
-            _SENSORS, _SENSORS, _HEALTH, load, 16800, -1, -1, _clamp_int(self.drop_rate * 10000, 0, 10000),
+            _SENSORS, _SENSORS, _HEALTH, load, 16800, -1, -1, clamp_int(self.drop_rate * 10000, 0, 10000),
             u16(c.bad_packets), u16(v["bad_crc"] + v["malformed"] + v["junk"] + v["truncated"]),
             u16(v["unknown_id"]), u16(c.signing_drops), u16(v["missed_deadlines"]), 0, 0, 0)
 
@@ -1180,71 +1178,13 @@ class MavlinkAdapter:
         if name == "HOME_POSITION":
             lat0, lon0 = self.home
             return mavlink.MAVLink_home_position_message(
-                _clamp_int(lat0 * 1e7, -900000000, 900000000), _clamp_int(lon0 * 1e7, -1800000000, 1800000000),
-                _clamp_int(self.field_elevation * 1000, -2**31, 2**31 - 1), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                clamp_int(lat0 * 1e7, -900000000, 900000000), clamp_int(lon0 * 1e7, -1800000000, 1800000000),
+                clamp_int(self.field_elevation * 1000, -2**31, 2**31 - 1), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
                 0.0, 0.0, 0.0, int(round(t * 1e6)))
-        ms = int(t * 1000.0 + 1e-6) & 0xFFFFFFFF
-        us = int(round(t * 1e6))
-        if name == "SYSTEM_TIME":
-            return mavlink.MAVLink_system_time_message(int(time.time() * 1e6), ms)
-        if name == "ACTUATOR_OUTPUT_STATUS":
-            vals = [float(a) for a in core.act] + [float(c) for c in core.cmd]
-            return mavlink.MAVLink_actuator_output_status_message(us, (1 << len(vals)) - 1,
-                                                                  vals + [0.0] * (32 - len(vals)))
-        if name == "SERVO_OUTPUT_RAW":
-            pwm = [0] * N_SERVOS
-            for s, a in self.servo_map.items():
-                if a is not None:
-                    pwm[s - 1] = self.si_to_pwm(a, float(core.act[core.index[a]]))
-            return mavlink.MAVLink_servo_output_raw_message(us & 0xFFFFFFFF, 0, *pwm)
         r, m = self._rec()
-        theta = r["theta"]
-        ct, st = math.cos(theta), math.sin(theta)
-        vn = r["u"] * ct + r["w"] * st  # earth x (north) velocity
-        vd = -r["u"] * st + r["w"] * ct  # earth z (down) velocity
-        if name == "ATTITUDE":
-            return mavlink.MAVLink_attitude_message(ms, 0.0, theta, 0.0, 0.0, m["gyro_y"], 0.0)
-        if name == "GLOBAL_POSITION_INT":
-            lat0, lon0 = self.home
-            lat = lat0 + math.degrees(r["x"] / EARTH_RADIUS)
-            alt = r["altitude"]
-            return mavlink.MAVLink_global_position_int_message(
-                ms, _clamp_int(lat * 1e7, -900000000, 900000000), _clamp_int(lon0 * 1e7, -1800000000, 1800000000),
-                _clamp_int((self.field_elevation + alt) * 1000, -2**31, 2**31 - 1),
-                _clamp_int(alt * 1000, -2**31, 2**31 - 1),
-                _clamp_int(vn * 100, -32768, 32767), 0, _clamp_int(vd * 100, -32768, 32767), 0)
-        if name == "LOCAL_POSITION_NED":
-            return mavlink.MAVLink_local_position_ned_message(ms, r["x"], 0.0, r["z"], vn, 0.0, vd)
-        if name == "VFR_HUD":
-            return mavlink.MAVLink_vfr_hud_message(m["airspeed"], abs(vn), 0 if vn >= 0 else 180,
-                                                   _clamp_int(r["throttle"] * 100, 0, 100),
-                                                   self.field_elevation + m["baro_alt"], -vd)
-        if name == "AOA_SSA":
-            return mavlink.MAVLink_aoa_ssa_message(us, _deg(m["alpha"]), 0.0)
-        if name == "SCALED_PRESSURE":
-            return mavlink.MAVLink_scaled_pressure_message(ms, m["pressure"] / 100.0, m["diff_pressure"] / 100.0,
-                                                           _clamp_int((m["temperature"] - 273.15) * 100,
-                                                                      -32768, 32767), 0)
-        if name == "HIGHRES_IMU":
-            # Earth field (north, down) of about 0.48 gauss at 64 deg inclination, in body axes.
-            bn, bd = 0.21, 0.43
-            return mavlink.MAVLink_highres_imu_message(
-                us, m["accel_x"], 0.0, m["accel_z"], 0.0, m["gyro_y"], 0.0,
-                bn * ct - bd * st, 0.0, bn * st + bd * ct, m["pressure"] / 100.0, m["diff_pressure"] / 100.0,
-                self.field_elevation + m["baro_alt"], m["temperature"] - 273.15, 0x1FFF, 0)
-        raise KeyError(name)
-
-
-def _truth_measurement(r: dict, field_elevation: float) -> dict:
-    """Measurements without a sensor model: the truth, in the shape SensorModel.measure returns."""
-    from ..dynamics.environment import isa
-
-    rho, p, temp = isa(field_elevation + r["altitude"])
-    return {"t": r["t"], "gyro_y": r["q"], "accel_x": r["fx"] / r["mass"], "accel_z": r["fz"] / r["mass"],
-            "airspeed": r["V"], "baro_alt": r["altitude"], "pressure": p, "temperature": temp,
-            "diff_pressure": 0.5 * rho * r["V"] ** 2, "alpha": r["alpha"]}
+        return self.encoder.encode(name, t, r, m)
 
 
 __all__ = ["MavlinkAdapter", "Link", "ParamStore", "Param", "Counters", "COUNTERS", "parse_link", "split_frames",
-           "load_signing_key", "DEFAULT_SERVOS", "GCS_STREAMS", "OFFBOARD_STREAMS", "SYSTEM_ID", "COMPONENT_ID",
-           "mavlink"]
+           "load_signing_key", "DEFAULT_SERVOS", "DEFAULT_HOME", "GCS_STREAMS", "OFFBOARD_STREAMS", "SYSTEM_ID",
+           "COMPONENT_ID", "PWM_MIN", "PWM_MAX", "N_SERVOS", "mavlink"]
