@@ -227,7 +227,8 @@ def test_tlog_replay(flight, tmp_path):
 
 
 @pytest.mark.parametrize("content", [b"", b"hello, this is a text file\n" * 20, bytes(range(256)) * 8,
-                                     b"\x89MCAP0\r\n" + b"\x00" * 5])
+                                     b"\x89MCAP0\r\n" + b"\x00" * 5],
+                         ids=["empty", "text", "binary", "cut-mcap"])
 def test_bad_files_give_clear_errors(tmp_path, content):
     p = tmp_path / "flight.tlog"
     p.write_bytes(content)
