@@ -61,6 +61,8 @@ class FlightModel:
         self.table = derived_channels(db, ref.x, ref.chord)  # static + Datcom slope channels on the database grid
         names = list(self.table.names)
         self._i = {n: names.index(n) for n in names}
+        self._k = [self._i[n] for n in ("wing_body.CL", "tail.CL", "wing_body.CD", "tail.CD", "wing_body.Cm",
+                                        "tail.Cm")]
         tail = [s for s in aircraft.surfaces if s.component == "tail"]
         if tail:
             st = tail[0].stations
@@ -76,12 +78,14 @@ class FlightModel:
 
     def iy_rate(self, config: dict[str, float], rates: dict[str, float]) -> float:
         """dI_y/dt from the configuration's rate of change (Eq. 3's dI/dt term)."""
-        if not any(rates.get(k, 0.0) for k in ("theta_b", "theta_t", "iota")):
+        rb, rt = rates.get("theta_b", 0.0), rates.get("theta_t", 0.0)
+        if rb == 0.0 and rt == 0.0:  # only the boom and the tail move mass
             return 0.0
         h = 1e-4
-        cp = {k: v + h * rates.get(k, 0.0) for k, v in config.items()}
-        cm = {k: v - h * rates.get(k, 0.0) for k, v in config.items()}
-        return (self.mass(cp)[3] - self.mass(cm)[3]) / (2 * h)
+        tb, tt = config.get("theta_b", 0.0), config.get("theta_t", 0.0)
+        ip = self.mass({"theta_b": tb + h * rb, "theta_t": tt + h * rt})[3]
+        im = self.mass({"theta_b": tb - h * rb, "theta_t": tt - h * rt})[3]
+        return (ip - im) / (2 * h)
 
     def tail_arm(self, config: dict[str, float], x_cg: float) -> float:
         """Horizontal distance from the cg to the tail's quarter-chord centre (m, tail aft positive)."""
@@ -98,21 +102,27 @@ class FlightModel:
                      mass: tuple[float, float, float, float] | None = None) -> tuple[float, float, float, dict]:
         """(CL, CD, Cm about the cg, aux) at angle of attack ``alpha`` and the normalized rates
         ``qhat = q c/(2V)``, ``adhat = alphadot c/(2V)``. ``aux`` carries the Datcom derivatives."""
-        m, x_cg, z_cg, _ = mass or self.mass(config)
-        v = self.lookup(alpha, config)
-        i = self._i
-        CL = v[i["wing_body.CL"]] + v[i["tail.CL"]]
-        CD = (v[i["wing_body.CD"]] + v[i["tail.CD"]] + self._cd_parasite) * self.drag_scale
-        cm_ref = v[i["wing_body.Cm"]] + v[i["tail.Cm"]]
+        mp = mass or self.mass(config)
+        CL, CD, cm_cg, d = self._coefficients(alpha, config, mp)
+        CL += d["CL_q"] * qhat + d["CL_alphadot"] * adhat
+        cm_cg += d["Cm_q"] * qhat + d["Cm_alphadot"] * adhat
+        return CL, CD, cm_cg, d
+
+    def _coefficients(self, alpha: float, config: dict[str, float], mp) -> tuple[float, float, float, dict]:
+        """Static CL, CD, Cm about the cg and the Datcom derivatives: one table look-up, floats only."""
+        _, x_cg, z_cg, _ = mp
+        v = self.lookup(alpha, config).tolist()
+        k = self._k
+        CL = v[k[0]] + v[k[1]]
+        CD = (v[k[2]] + v[k[3]] + self._cd_parasite) * self.drag_scale
+        cm_ref = v[k[4]] + v[k[5]]
         # Transfer from the table's reference point to the cg (body axes, x forward, z down).
         ca, sa = math.cos(alpha), math.sin(alpha)
         cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
         dx, dz = -(self.x_ref - x_cg) / self.c, -(self.z_ref - z_cg) / self.c
         cm_cg = cm_ref + dz * cx - dx * cz
-        d = datcom_derivatives(v, i, self.geom, x_cg, self.tail_arm(config, x_cg))
-        CL += d["CL_q"] * qhat + d["CL_alphadot"] * adhat
-        cm_cg += d["Cm_q"] * qhat + d["Cm_alphadot"] * adhat
-        return float(CL), float(CD), float(cm_cg), d
+        d = datcom_derivatives(v, self._i, self.geom, x_cg, self.tail_arm(config, x_cg))
+        return CL, CD, cm_cg, d
 
     # ------------------------------------------------------------------ Eqs. (5)-(10)
     def derivatives(self, t: float, y, act: np.ndarray, act_rate: np.ndarray) -> tuple[np.ndarray, Loads]:
@@ -122,9 +132,9 @@ class FlightModel:
         The alpha-dot terms make the equations implicit in alpha-dot; they are linear in it, so it is
         solved for exactly rather than lagged.
         """
-        u, w, q, theta, _, z = (float(v) for v in y)
-        config = dict(zip(ACTUATORS, (float(a) for a in act)))
-        rates = dict(zip(ACTUATORS, (float(a) for a in act_rate)))
+        u, w, q, theta, _, z = y.tolist() if isinstance(y, np.ndarray) else (float(v) for v in y)
+        config = dict(zip(ACTUATORS, act.tolist() if isinstance(act, np.ndarray) else act))
+        rates = dict(zip(ACTUATORS, act_rate.tolist() if isinstance(act_rate, np.ndarray) else act_rate))
         env = self.env
         g = env.g
         st, ct = math.sin(theta), math.cos(theta)
@@ -140,7 +150,9 @@ class FlightModel:
         mp = self.mass(config)
         m, x_cg, z_cg, iy = mp
         qhat = q * self.c / (2 * V)
-        CL, CD, Cm, d = self.coefficients(alpha, config, qhat, 0.0, mp)
+        CL, CD, Cm, d = self._coefficients(alpha, config, mp)
+        CL += d["CL_q"] * qhat
+        Cm += d["Cm_q"] * qhat
         sa, ca = math.sin(alpha), math.cos(alpha)
         L, D = qbar * self.S * CL, qbar * self.S * CD
         tmax, xp, zp, eps_t = self._prop

@@ -69,7 +69,11 @@ class SimResult:
         return np.array([r[name] for r in self.records])
 
 
-def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-7, atol: float = 1e-9,
+#: Absolute tolerances per state (u, w, q, theta, x, z) for ``atol = 1``: SI units, scaled by ``atol``.
+ATOL_SCALE = np.array([10.0, 10.0, 1.0, 0.1, 1000.0, 1000.0])
+
+
+def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol: float = 1e-6,
              output_rate: float | None = None, y0: np.ndarray | None = None,
              schedules: dict[str, PiecewiseLinear] | None = None) -> SimResult:
     """Fly a scenario open-loop: Eqs. (5)-(10) integrated by RK45 from its initial trim."""
@@ -91,28 +95,14 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-7, atol
 
     rate = output_rate or scenario.output_rate
     t_eval = np.linspace(0.0, T, int(round(T * rate)) + 1)
-    # Actuator corners are where the right-hand side has kinks: stop there so RK45 need not find them.
-    breaks = np.unique(np.concatenate([[0.0], paths.t[(paths.t > 0) & (paths.t < T)], [T]]))
-    sol_t, sol_y, nfev = [], [], 0
-    y = y0
-    for a, b in zip(breaks[:-1], breaks[1:]):
-        if b - a < 1e-9:
-            continue
-        te = t_eval[(t_eval >= a) & (t_eval < b)]
-        sol = solve_ivp(f, (a, b), y, method="RK45", t_eval=te if len(te) else None, rtol=rtol, atol=atol,
-                        dense_output=False)
-        if sol.status < 0:
-            raise InputError(f"integration failed at t = {sol.t[-1]:.3f} s: {sol.message}", file=scenario.source)
-        nfev += sol.nfev
-        if len(te):
-            sol_t.append(sol.t)
-            sol_y.append(sol.y.T)
-        y = sol.y[:, -1] if not len(te) else _endpoint(f, sol, b)
-    sol_t.append(np.array([T]))
-    sol_y.append(y[None, :])
-    t = np.concatenate(sol_t)
-    Y = np.concatenate(sol_y)
-    A = np.array([paths.at(tk)[0] for tk in t])
+    # One solve over the whole run: the actuator corners are kinks, not jumps, in the right-hand side,
+    # and the step is bounded by the short period's stability limit anyway (|h lambda| < ~3).
+    sol = solve_ivp(f, (0.0, T), y0, method="RK45", t_eval=t_eval, rtol=rtol, atol=atol * ATOL_SCALE)
+    if sol.status < 0:
+        raise InputError(f"integration failed at t = {sol.t[-1]:.3f} s: {sol.message}", file=scenario.source)
+    nfev = sol.nfev
+    t, Y = sol.t, sol.y.T
+    A = np.stack([np.interp(t, paths.t, paths.p[:, k]) for k in range(len(ACTUATORS))], axis=1)
     C = np.stack([np.interp(t, sched[n].t, sched[n].v) if len(sched[n].t) > 1 else np.full(len(t), sched[n].v[0])
                   for n in ACTUATORS], axis=1)
     events = [(0.0, "phase", f"start: trim at alpha {math.degrees(tp0.alpha):.2f} deg, V {tp0.V:.2f} m/s")]
@@ -123,15 +113,6 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-7, atol
         events.append((c.t_start, "command", f"{c.kind} on {c.actuator}"))
     events.sort(key=lambda e: e[0])
     return SimResult(t, Y, A, C, tp0, scenario, events, nfev, model, paths)
-
-
-def _endpoint(f, sol, b):
-    """State at the segment end b (t_eval stops short of it): one more short solve from the last sample."""
-    a = sol.t[-1]
-    if b - a < 1e-12:
-        return sol.y[:, -1]
-    s = solve_ivp(f, (a, b), sol.y[:, -1], method="RK45", rtol=1e-9, atol=1e-11)
-    return s.y[:, -1]
 
 
 class FlightCore:
