@@ -116,9 +116,13 @@ class AeroDatabase:
         d = len(self._n)
         self._corner_bits = (np.arange(2**d)[:, None] >> np.arange(d)[None, :]) & 1  # (2^d, d)
         self._offsets = self._corner_bits @ np.array([s if n > 1 else 0 for s, n in zip(self._strides, self._n)])
+        if d != 6:
+            raise InputError(f"the table needs the 6 axes {', '.join(AXES)}, has {', '.join(self._axis_names)}")
         self.out_of_table = 0
         self.out_of_table_axes = {k: 0 for k in self._axis_names}
         self._warned: set[str] = set()
+        self._calls = 0  # look-ups so far, so one look-up leaving on two axes counts once
+        self._last_out_call = -1
 
     # ------------------------------------------------------------ look-ups
     def _outside(self, k: int, v: float) -> None:
@@ -135,38 +139,49 @@ class AeroDatabase:
 
     def lookup(self, alpha: float, iota: float, theta_b: float, tail_incidence: float, delta_a: float,
                delta_e: float) -> np.ndarray:
-        """Channels (n_out,) at one point, multilinear; fast for scalar calls inside an ODE right-hand side."""
+        """Channels (n_out,) at one point, multilinear; fast for scalar calls inside an ODE right-hand side.
+
+        Plain Python floats for the cell search, one gather of the 64 cell corners, and two small dot
+        products with the corner weights of axes 0-2 and 3-5 (built by doubling).
+        """
         base = 0
-        ts = []
-        out = False
-        for k, v in enumerate((alpha, iota, theta_b, tail_incidence, delta_a, delta_e)):
+        wa = [1.0]
+        wb = [1.0]
+        k = 0
+        for v in (alpha, iota, theta_b, tail_incidence, delta_a, delta_e):
             v = float(v)
             lo = self._lo[k]
-            if v < lo - 1e-9 or v > self._hi[k] + 1e-9 or v != v:
-                if not out:
-                    out = True
-                    self.out_of_table += 1
-                self._outside(k, v)
-                v = lo if (v != v or v < lo) else self._hi[k]
+            if not (lo - 1e-9 <= v <= self._hi[k] + 1e-9):  # also catches NaN
+                v = self._clamp(k, v)
             n = self._n[k]
-            if n == 1:
-                ts.append(0.0)
-                continue
-            x = (v - lo) * self._inv[k]
-            i = int(x)
-            if i >= n - 1:
-                i = n - 2
-            elif i < 0:
-                i = 0
-            ts.append(x - i)
-            base += i * self._strides[k]
-        # Weights of the 2^d corners: the product over axes of (1 - t) or t, built by doubling
-        # (axis k ends up in bit k of the corner index, as in _offsets).
-        w = [1.0]
-        for t in ts:
+            t = 0.0
+            if n > 1:
+                x = (v - lo) * self._inv[k]
+                i = int(x)
+                if i >= n - 1:
+                    i = n - 2
+                elif i < 0:
+                    i = 0
+                t = x - i
+                base += i * self._strides[k]
             u = 1.0 - t
-            w = [a * u for a in w] + [a * t for a in w]
-        return np.dot(w, self._flat[base + self._offsets])
+            if k < 3:
+                wa = [a * u for a in wa] + [a * t for a in wa]
+            else:
+                wb = [a * u for a in wb] + [a * t for a in wb]
+            k += 1
+        self._calls += 1
+        # Corner c = a + 8 b (a: bits of axes 0-2, b: bits of axes 3-5) -> rows[b, a, :].
+        rows = self._flat.take(self._offsets + base, axis=0).reshape(8, 8, -1)
+        return np.dot(wb, np.dot(wa, rows))
+
+    def _clamp(self, k: int, v: float) -> float:
+        """Count, warn (once per axis) or raise for a value outside axis k; return the edge value."""
+        if self._calls != self._last_out_call:
+            self._last_out_call = self._calls
+            self.out_of_table += 1
+        self._outside(k, v)
+        return self._lo[k] if (v != v or v < self._lo[k]) else self._hi[k]
 
     def lookup_many(self, points: np.ndarray) -> np.ndarray:
         """Channels (n, n_out) at points (n, 6) in axis order; same clamping, counting and warnings."""
@@ -327,6 +342,37 @@ class _InProcess(Executor):
         return f
 
 
+#: Environment of the pool's workers: one BLAS thread each (the workers already use every core;
+#: threaded BLAS on these small matrices only oversubscribes).
+_WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def _local_pool() -> ProcessPoolExecutor:
+    """A process pool of one worker per core (at most 2: this is a 2-core target), started with
+    "spawn" so each worker imports numpy with :data:`_WORKER_ENV` in place; start the workers now,
+    while that environment is set."""
+    import multiprocessing as mp
+
+    n = max(1, min(2, os.cpu_count() or 1))
+    saved = {k: os.environ.get(k) for k in _WORKER_ENV}
+    os.environ.update(_WORKER_ENV)
+    try:
+        pool = ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"))
+        for f in [pool.submit(_noop) for _ in range(n)]:
+            f.result()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return pool
+
+
+def _noop() -> None:
+    return None
+
+
 def _show_progress(progress: bool | None) -> bool:
     if progress is not None:
         return bool(progress)
@@ -339,7 +385,7 @@ def _show_progress(progress: bool | None) -> bool:
 def build_database(aircraft: Aircraft, *, panels: int = DEFAULT_PANELS, executor: Executor | None = None,
                    scheduler: str | None = None, progress: bool | None = None,
                    axes: dict[str, tuple[float, float, float]] | None = None, chunk: int = CHUNK,
-                   relax: float = 0.8, tol: float = 1e-5, max_iter: int = 100) -> AeroDatabase:
+                   relax: float = 1.0, tol: float = 1e-4, max_iter: int = 80) -> AeroDatabase:
     """Tabulate the Weissinger loads of ``aircraft`` over its ``[database]`` grid.
 
     ``axes`` overrides grid axes (degrees: min, max, step), e.g. for a small test grid. ``executor``
@@ -370,7 +416,7 @@ def build_database(aircraft: Aircraft, *, panels: int = DEFAULT_PANELS, executor
         executor = client.get_executor()
     if executor is None:
         if total >= POOL_MIN_CASES and (os.cpu_count() or 1) > 1:
-            own_pool = executor = ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1))
+            own_pool = executor = _local_pool()
         else:
             executor = _InProcess()
     tag = f"{aircraft.sha256 or id(aircraft)}:{aircraft.name}:{panels}"

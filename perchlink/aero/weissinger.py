@@ -35,7 +35,7 @@ import numpy as np
 import scipy.linalg
 
 from ..geometry.aircraft import COMPONENTS, Aircraft, surface_placement
-from ..geometry.airfoil import interp_uniform
+from ..geometry.airfoil import ALPHA_GRID, interp_uniform
 from .lattice import Lattice, build_lattice, core_radii, horseshoe_velocity, strip_incidence, trefftz_velocity
 
 #: Step for the case's lift-curve slope (central difference of the nonlinear solution), rad.
@@ -53,6 +53,7 @@ class System:
     aic: np.ndarray  # folded normal-wash matrix at the control points (per unit Gamma)
     trefftz: np.ndarray  # folded Trefftz-plane normal-wash at the strip midpoints (per unit Gamma)
     folded: bool
+    cl_gain: np.ndarray  # G = -diag(2/c) A^-1: strip cl per radian of right-hand side (see solve)
 
     @property
     def n(self) -> int:
@@ -74,7 +75,11 @@ def assemble(lattice: Lattice) -> System:
         aic = aic[:, rows] + aic[:, lat.mirror[rows]]
         tre = tre[:, rows] + tre[:, lat.mirror[rows]]
     weight = np.full(len(rows), 2.0 if fold else 1.0)
-    return System(lat, rows, weight, scipy.linalg.lu_factor(aic), aic, tre, fold)
+    lu = scipy.linalg.lu_factor(aic)
+    # All right-hand sides of this geometry go through one factorization: solving it for the identity
+    # once makes every later batch of columns one matrix product (BLAS-3, read-only, thread-safe).
+    cl_gain = -(2.0 / lat.chord[rows])[:, None] * scipy.linalg.lu_solve(lu, np.eye(len(rows)))
+    return System(lat, rows, weight, lu, aic, tre, fold, cl_gain)
 
 
 def strip_inputs(system: System, alpha: np.ndarray, surface_incidence: np.ndarray,
@@ -108,40 +113,68 @@ class Solution:
     residual: np.ndarray  # (m,) max |cl_polar(alpha_e) - cl| over strips
 
 
-def solve(system: System, geo: np.ndarray, flap: np.ndarray, *, relax: float = 0.8, tol: float = 1e-5,
-          max_iter: int = 100) -> Solution:
+#: Lift response of a strip's neighbourhood assumed by the iteration step (cl_3D / cl_2D of the mean
+#: lifting-line mode, ~0.5 at these aspect ratios); see :func:`solve`.
+LAMBDA_STEP = 0.5
+
+
+def solve(system: System, geo: np.ndarray, flap: np.ndarray, *, relax: float = 1.0, tol: float = 1e-4,
+          max_iter: int = 80) -> Solution:
     """DeYoung-Harper effective-incidence iteration, vectorized over the cases (columns).
 
     ``geo`` (n, m): geometric section angles; ``flap`` (n, m): flap deflections (the polar sees
-    ``tau * flap`` more). Step: ``Delta += relax * (cl_polar(alpha_e) - cl) / a0`` (exact Newton for a
-    linear section when relax = 1). Columns that meet ``tol`` leave the active set.
+    ``tau * flap`` more). The linear system gives ``cl = G (geo + tau flap - alpha0 + Delta)`` with
+    ``G = -diag(2/c) A^-1`` (one LU, applied to all columns), the angle the linear section needed is
+    ``alpha_e = alpha0 + cl/a0 - Delta``, and the residual ``R = cl_polar(alpha_e) - cl``. Step:
+    ``Delta += relax * R / D`` with ``D = a0 (L + (1 - L) clip(s / a0, 0, 1))``, ``s`` the polar's local
+    slope and ``L`` = :data:`LAMBDA_STEP`: the exact Newton step of a strip whose surroundings respond
+    like the mean lifting-line mode. It is exact for linear strips (s = a0: D = a0, one step) and
+    1/L faster than ``R / a0`` on stalled strips (s ~ 0), which otherwise stall the iteration. Past stall
+    (s < 0) lifting-line solutions are not unique; the iteration finds one, and columns that do not
+    meet ``tol`` (max |R| over strips, in cl) after ``max_iter`` are reported, not hidden.
     """
     lat, r = system.lattice, system.rows
-    a0, al0, c = lat.a0[r][:, None], lat.alpha0[r][:, None], lat.chord[r][:, None]
-    table = lat.cl[r]
-    shifted = geo + lat.tau[r][:, None] * flap
-    n, m = shifted.shape
-    delta = np.zeros((n, m))
-    gamma = np.empty((n, m))
+    a0, al0 = lat.a0[r][:, None], lat.alpha0[r][:, None]
+    n = len(r)
+    g_cl = system.cl_gain
+    tab = lat.cl[r]
+    ng = tab.shape[1]
+    da = ALPHA_GRID[1] - ALPHA_GRID[0]
+    flat = tab.ravel()
+    slope = (np.diff(tab, axis=1, append=tab[:, -1:]) / da).ravel()
+    row0 = (np.arange(n) * ng)[:, None]
+    base = geo + lat.tau[r][:, None] * flap - al0
+    m = base.shape[1]
+    cl_all = np.empty((n, m))
     alpha_e = np.empty((n, m))
     its = np.zeros(m, dtype=int)
     res = np.full(m, np.inf)
-    active = np.arange(m)
+    # The unfinished columns, kept compact (no gather/scatter per iteration).
+    cols = np.arange(m)
+    b = base
+    d = np.zeros((n, m))
     for it in range(1, max_iter + 1):
-        sh = shifted[:, active]
-        d = delta[:, active]
-        g = scipy.linalg.lu_solve(system.lu, -(sh - al0 + d), check_finite=False)
-        cl = 2.0 * g / c
+        cl = g_cl @ (b + d)
         ae = al0 + cl / a0 - d  # the angle the linear section needed: geometric + induced (+ flap shift)
-        err = interp_uniform(table, ae) - cl
-        gamma[:, active], alpha_e[:, active] = g, ae
+        # Uniform-grid linear interpolation of the polar and its slope (clamped at the grid ends).
+        x = (np.clip(ae, ALPHA_GRID[0], ALPHA_GRID[-1]) - ALPHA_GRID[0]) / da
+        i = np.minimum(x.astype(np.intp), ng - 2)
+        idx = i + row0
+        s = slope[idx]
+        err = flat[idx] + (x - i) * da * s - cl
         e = np.max(np.abs(err), axis=0)
-        res[active], its[active] = e, it
+        d += relax * err / (a0 * LAMBDA_STEP + (1 - LAMBDA_STEP) * np.clip(s, 0.0, a0))
         done = e < tol
-        delta[:, active] = d + relax * err / a0
-        active = active[~done]
-        if active.size == 0:
-            break
+        if it == max_iter:
+            done[:] = True
+        if done.any():
+            k = cols[done]
+            cl_all[:, k], alpha_e[:, k], res[k], its[k] = cl[:, done], ae[:, done], e[done], it
+            keep = ~done
+            cols, b, d = cols[keep], b[:, keep], d[:, keep]
+            if cols.size == 0:
+                break
+    gamma = 0.5 * lat.chord[r][:, None] * cl_all
     return Solution(gamma, alpha_e, its, res < tol, res)
 
 
@@ -260,7 +293,7 @@ class Weissinger:
     """
 
     def __init__(self, aircraft: Aircraft, config: dict[str, float] | None = None, *, panels: int = 40,
-                 relax: float = 0.8, tol: float = 1e-5, max_iter: int = 100):
+                 relax: float = 1.0, tol: float = 1e-4, max_iter: int = 80):
         self.aircraft = aircraft
         self.lattice = build_lattice(aircraft, config, panels=panels)
         self.config = self.lattice.config
