@@ -307,3 +307,46 @@ def test_view_without_display_saves_next_to_the_log(logs, monkeypatch, capsys):
     assert str(out) in capsys.readouterr().err
     verify(out)
     assert main(["view", str(logs["dir"] / "missing.mcap")]) == 2
+
+
+def test_reference_recordings_are_reproduced(model, tmp_path):
+    """scripts/make_recordings.py remakes recordings/ exactly: same topics, counts, values (1e-9)."""
+    from perchlink import SIM_DIR
+    from perchlink.viz import recordings as R
+
+    shipped = SIM_DIR.parent / "recordings"
+    files = [shipped / f"{s.scenario}.mcap" for s in R.SPECS]
+    assert all(f.is_file() for f in files), "run: python scripts/make_recordings.py"
+    for f in files:
+        assert f.stat().st_size < 2_000_000, f
+    R.make(tmp_path)
+    diffs = [d for f in files for d in R.compare(f, tmp_path / f.name)]
+    assert not diffs, "\n".join(diffs)
+    doublet = read_log(shipped / "doublet.mcap").topics
+    assert doublet["/sim/state"] == int(45 * R.OUTPUT_RATE_HZ) + 1  # 50 Hz output
+    if R.noise_available():
+        assert any(t.startswith("/mavlink/1/1/") for t in doublet)
+    # and the comparison does see a difference
+    bad = tmp_path / "bad"
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.workflows import simulate_to_log
+
+    sc = load_scenario(resolve_scenario("cruise"))
+    sc.output_rate = R.OUTPUT_RATE_HZ
+    sc.altitude0 += 1.0
+    bad.mkdir()
+    simulate_to_log(model, sc, bad / "cruise.mcap")
+    assert any("altitude" in d for d in R.compare(shipped / "cruise.mcap", bad / "cruise.mcap"))
+
+
+def test_shipped_recordings_overlay_in_one_view(tmp_path):
+    from perchlink import SIM_DIR
+    from perchlink.viz.view import log_to_rerun
+
+    rec = SIM_DIR.parent / "recordings"
+    out = tmp_path / "perch_vs_pitch_up.rrd"
+    s = log_to_rerun([rec / "perch.mcap", rec / "pitch_up.mcap"], save=out, predict=False)
+    verify(out)
+    ents, _ = read_rrd(out)
+    for r in s["runs"]:
+        assert ents[f"/{r['run']}/plot/alpha/measured"]["rows"] == r["topics"]["/sim/state"]
