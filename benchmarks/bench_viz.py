@@ -9,7 +9,8 @@
 3. Baseline in the same process: the same /sim/state entities logged row by row with
    ``set_time`` + ``rr.log`` (what a naive converter does); reports the ratio to send_columns.
 4. Live sink: the /sim/state payloads fed through ``RerunSink.write`` as the Recorder does, plus
-   ``close``; reports the cost per message (and versus the 4 ms step budget of a 250 Hz loop).
+   ``close``; reports the cost per message on the caller's thread (what the loop pays; the worst
+   single write too), and including the sender's drain at close, threaded and not.
 """
 
 from __future__ import annotations
@@ -136,16 +137,24 @@ def main(argv=None) -> int:
             p["t"] = p.pop("t_payload", float(cols["t"][i]))
             p["_seq"] = i
             payloads.append(p)
-        for label, model_arg in (("live_sink", None), ("live_sink_with_predictions", model)):
-            sink = RerunSink.save(d / f"{label}.rrd", model.aircraft, name="perch", model=model_arg)
+        for label, model_arg, threaded in (("live_sink", None, True), ("live_sink_unthreaded", None, False),
+                                           ("live_sink_with_predictions", model, True)):
+            sink = RerunSink.save(d / f"{label}.rrd", model.aircraft, name="perch", model=model_arg,
+                                  threaded=threaded)
+            worst = 0.0
             t0 = time.perf_counter()
             for i, p in enumerate(payloads):
+                a = time.perf_counter()
                 sink.write("/sim/state", float(cols["t"][i]), p, "perchlink.SimState")
+                worst = max(worst, time.perf_counter() - a)
+            t_loop = time.perf_counter() - t0
             sink.close()
-            dt = time.perf_counter() - t0
-            out[f"{label}_us_per_message"] = dt / n * 1e6
+            t_all = time.perf_counter() - t0
+            out[f"{label}_caller_us_per_message"] = t_loop / n * 1e6
+            out[f"{label}_worst_write_ms"] = worst * 1e3
+            out[f"{label}_total_us_per_message"] = t_all / n * 1e6
             out[f"{label}_flushes"] = sink.flushes
-            out[f"{label}_fraction_of_250Hz_step"] = dt / n / (1.0 / 250.0)
+        out["live_sink_caller_fraction_of_250Hz_step"] = out["live_sink_caller_us_per_message"] * 1e-6 * 250.0
 
     if args.json:
         print(json.dumps(out, indent=2))
@@ -157,9 +166,12 @@ def main(argv=None) -> int:
         print(f"send_columns: {out['send_columns_s']:.3f} s   per-row rr.log: {out['per_row_log_s']:.2f} s   "
               f"ratio {out['speedup_send_columns_vs_per_row']:.0f}x")
         print(f"send_columns with meshes and predictions: {out['send_columns_with_mesh_and_predictions_s']:.3f} s")
-        print(f"live sink: {out['live_sink_us_per_message']:.1f} us/message "
-              f"({100 * out['live_sink_fraction_of_250Hz_step']:.2f} % of a 250 Hz step); with predictions "
-              f"{out['live_sink_with_predictions_us_per_message']:.1f} us/message")
+        for label in ("live_sink", "live_sink_unthreaded", "live_sink_with_predictions"):
+            print(f"{label}: caller {out[label + '_caller_us_per_message']:.1f} us/message (worst write "
+                  f"{out[label + '_worst_write_ms']:.2f} ms), including the drain at close "
+                  f"{out[label + '_total_us_per_message']:.1f} us/message, {out[label + '_flushes']} batches")
+        print(f"live sink on the caller: {100 * out['live_sink_caller_fraction_of_250Hz_step']:.2f} % "
+              "of a 250 Hz step")
     return 0
 
 

@@ -9,17 +9,20 @@
     with Recorder.mcap("perch.mcap", extra_sinks=[sink]) as rec:
         ...
 
-The sink must not slow the loop: ``write`` only appends the payload to a buffer (a few hundred
-nanoseconds); every ``batch_rows`` messages, or ``batch_seconds`` of wall time, the buffer goes out
-column-wise through the same code as ``perchlink view`` (:class:`perchlink.viz.entities.RunLogger`),
-so a live recording and a converted log hold the same entities. Predicted trims and poles need
-``model=`` (a FlightModel); without it they are left out.
+The sink must not slow the loop: ``write`` only appends the payload to a buffer (about a
+microsecond); every ``batch_rows`` messages, or ``batch_seconds`` of wall time, the buffer is handed
+to a sender thread that converts it column-wise through the same code as ``perchlink view``
+(:class:`perchlink.viz.entities.RunLogger`) and sends it with ``send_columns``, so a live recording
+and a converted log hold the same entities. ``threaded=False`` sends on the caller's thread.
+Predicted trims and poles need ``model=`` (a FlightModel); without it they are left out.
 """
 
 from __future__ import annotations
 
 import os
+import queue
 import sys
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -66,7 +69,7 @@ class RerunSink:
 
     def __init__(self, rec: rr.RecordingStream, aircraft=None, *, name: str = "run", model=None,
                  predict_hz: float = 2.0, batch_rows: int = 250, batch_seconds: float = 0.2, scale: float = 10.0,
-                 target: str = ""):
+                 target: str = "", threaded: bool = True):
         from .predict import Predictor
 
         self.rec = rec
@@ -82,7 +85,14 @@ class RerunSink:
         self.flushes = 0
         self.flush_seconds = 0.0
         self._closed = False
+        self._error: BaseException | None = None
         self.run_logger.log_static()
+        self._queue: queue.Queue | None = None
+        self._worker: threading.Thread | None = None
+        if threaded:  # batches are converted and sent off the caller's thread
+            self._queue = queue.Queue()
+            self._worker = threading.Thread(target=self._work, name="perchlink-rerun-sink", daemon=True)
+            self._worker.start()
 
     # ------------------------------------------------------------ constructors
 
@@ -142,9 +152,31 @@ class RerunSink:
         self.raw_frames += 1  # wire frames are not shown; their decoded topics are
 
     def flush(self) -> None:
-        """Send what is buffered (column-wise) to the recording."""
-        t0 = time.perf_counter()
+        """Hand what is buffered to the sender (the worker thread, or this thread if not threaded)."""
         buf, self._buf, self._n = self._buf, {}, 0
+        self._t_flush = time.perf_counter()
+        if not buf:
+            return
+        if self._queue is not None:
+            self._queue.put(buf)
+        else:
+            self._send(buf)
+
+    def _work(self) -> None:
+        while True:
+            buf = self._queue.get()
+            if buf is None:
+                return
+            if self._error is not None:
+                continue  # keep draining; the first error is raised by close()
+            try:
+                self._send(buf)
+            except BaseException as e:  # noqa: BLE001 - reported by close()
+                self._error = e
+
+    def _send(self, buf: dict[str, list[dict]]) -> None:
+        """One batch, column-wise, to the recording."""
+        t0 = time.perf_counter()
         lg = self.run_logger
         for topic, rows in buf.items():
             cols = _columns(rows)
@@ -159,10 +191,8 @@ class RerunSink:
                 lg.log_events(cols["t"], [str(k) for k in kinds], [str(x) for x in texts])
             else:
                 lg.log_topic(topic, cols)
-        self._t_flush = time.perf_counter()
-        if buf:
-            self.flushes += 1
-            self.flush_seconds += self._t_flush - t0
+        self.flushes += 1
+        self.flush_seconds += time.perf_counter() - t0
 
     def log_identified_poles(self, t: float, modes) -> None:
         """Poles identified from the flight (see :func:`perchlink.viz.entities.log_identified_poles`)."""
@@ -171,13 +201,20 @@ class RerunSink:
         log_identified_poles(self, t, modes)
 
     def close(self) -> None:
+        """Send the rest, wait for the sender, finish the recording (raises the sender's error, if any)."""
         if self._closed:
             return
         self.flush()
-        self.run_logger.finish()
         self._closed = True
+        if self._worker is not None:
+            self._queue.put(None)
+            self._worker.join()
+        if self._error is None:
+            self.run_logger.finish()
         self.rec.flush()
         self.rec.disconnect()
+        if self._error is not None:
+            raise self._error
 
     @property
     def rows(self) -> dict[str, int]:
