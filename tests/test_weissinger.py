@@ -215,3 +215,20 @@ def test_ruddervator_effectiveness_falls_at_high_deflection(ares):
 def test_alpha_grid_covers_database_sections():
     # The effective-angle iteration reads polars on ALPHA_GRID; it must span stall on both sides.
     assert np.rad2deg(ALPHA_GRID[0]) <= -20 and np.rad2deg(ALPHA_GRID[-1]) >= 25
+
+
+def test_cli_coeffs_json_and_errors(capsys):
+    import json
+
+    from perchlink.cli import main
+
+    assert main(["aero", "coeffs", "--alpha", "0,4", "--set", "iota=-5", "--panels", "20", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [r["alpha_deg"] for r in out["rows"]] == [0.0, 4.0]
+    assert out["config_deg"]["iota"] == pytest.approx(-5.0)
+    r = out["rows"][1]
+    assert r["CL"] == pytest.approx(r["wing_body.CL"] + r["tail.CL"])
+    assert out["rows"][1]["CL"] > out["rows"][0]["CL"] and 3.0 < r["CL_alpha_per_rad"] < 6.5
+    assert main(["aero", "coeffs", "--set", "nope=1"]) == 2
+    assert "unknown actuator 'nope'" in capsys.readouterr().err
+    assert main(["aero", "build", "--out", "x.txt"]) == 2
