@@ -36,7 +36,7 @@ def simulate_to_log(model, scenario, out, *, noise: bool = False, seed: int = 0,
     if rerun:
         from .viz.rerun_sink import RerunSink
 
-        sinks.append(RerunSink.live(model.aircraft, name=scenario.name))
+        sinks.append(RerunSink.live(model.aircraft, name=scenario.name, model=model))
     telemetry = None
     with Recorder.mcap(out, metadata=meta, attachments=att, extra_sinks=sinks) as rec:
         if noise:
