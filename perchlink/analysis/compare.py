@@ -170,7 +170,8 @@ def compare_log(path, model, tol: Tolerances | None = None) -> Comparison:
             r = identify.fit_short_period(q_t, q_y, est.t, est.alpha, de_edges, (act["t"], act["delta_e"]),
                                           cfg0.get("delta_e", 0.0), rate_de,
                                           tr.t_input, sigma_q=max(est.noise.get("gyro", 1e-3), 1e-4),
-                                          sigma_a=max(float(np.median(est.sigma["alpha"])), 1e-4))
+                                          sigma_a=max(est.noise.get("alpha", 0.0),
+                                                      3 * float(np.median(est.sigma["alpha"])), 1e-4))
             if r is not None:
                 modes.append(_mode_record(model, r, a_ref, cfg0, tol, bad))
                 idents.append(r)

@@ -6,7 +6,8 @@ transient (ruddervator doublet or step)::
     d/dt [alpha, q] = [[Z_a, 1], [M_a, M_q]] [alpha, q] + [Z_d, M_d] (delta_e - delta_e0)
 
 driven by the logged ruddervator, fitted (scipy ``least_squares``) to the measured pitch rate (gyro)
-and the estimated angle of attack, with output offsets. The actuator messages come at ~10 Hz while a
+and the estimated angle of attack, with output offsets and a fitted initial state (the window need not start at rest).
+The actuator messages come at ~10 Hz while a
 ruddervator edge lasts a few ms, so the time of each edge inside its sample interval is a fitted
 parameter too (the edge is a ramp at the actuator's rate limit). Several starting points (natural
 frequency 3/8/20 rad/s, damping 0.3/0.8) are tried; the best fit wins. wn and zeta are those of the
@@ -123,7 +124,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         M[:2, 2] = [Zd, Md]
         E = expm(M * dt)
         Ad, Bd = E[:2, :2], E[:2, 2]
-        u = u_of(p[7:7 + ne])
+        u = u_of(p[9:9 + ne])
         # x_{k+1} = Ad x_k + Bd u_k from rest, each output as a causal IIR filter of the input.
         den = np.array([1.0, -np.trace(Ad), np.linalg.det(Ad)])
         X = np.empty((len(tg), 2))
@@ -133,6 +134,14 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
             cb = Bd[i]
             c1 = -(adj @ Bd)[i]
             X[:, i] = lfilter([0.0, cb, c1], den, u)
+        # Free response from the fitted initial state x0 = (p[7], p[8]) (the window need not start at rest):
+        # x_k = Ad^k x0, an impulse through Ad x0.
+        b0 = Ad @ np.array([p[7], p[8]])
+        imp = np.zeros(len(tg))
+        imp[0] = 1.0
+        for i in range(2):
+            X[:, i] += lfilter([0.0, b0[i], -(adj @ b0)[i]], den, imp)
+        X[0] += [p[7], p[8]]
         return X
 
     def resid(p):
@@ -150,9 +159,9 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
             Za0 = -2.0
             Mq0 = -2 * z0 * wn0 - Za0
             Ma0 = -(wn0 ** 2) + Za0 * Mq0
-            p0 = np.concatenate([[Za0, Ma0, Mq0, 0.0, -wn0 ** 2], [q0, a0], 0.5 * (lo_t + hi_t)])
-            lo = np.concatenate([[-200, -5000, -200, -200, -5000, -1, -1], lo_t])
-            hi = np.concatenate([[50, 500, 50, 200, 5000, 1, 1], hi_t + 1e-9])
+            p0 = np.concatenate([[Za0, Ma0, Mq0, 0.0, -wn0 ** 2], [q0, a0, 0.0, 0.0], 0.5 * (lo_t + hi_t)])
+            lo = np.concatenate([[-200, -5000, -200, -200, -5000, -1, -1, -0.5, -2], lo_t])
+            hi = np.concatenate([[50, 500, 50, 200, 5000, 1, 1, 0.5, 2], hi_t + 1e-9])
             p0 = np.clip(p0, lo + 1e-9, hi - 1e-9)
             try:
                 r = least_squares(resid, p0, bounds=(lo, hi), x_scale="jac", max_nfev=200)
