@@ -432,7 +432,12 @@ def test_lockstep_morph_response_matches_flightcore(model):
         off.mav.hil_actuator_controls_send(1000, [NAN] * 16, 0, 0)
         imu = off.wait("HIGHRES_IMU", timeout=2)
         assert imu.time_usec == t_us
-        gcs.collect(0.5)
+        # paused: heartbeats still come on the wall clock, telemetry does not move on
+        n_seen = len(gcs.seen)
+        paused = gcs.collect(1.3)
+        assert paused["HEARTBEAT"]
+        assert all(m.time_boot_ms <= t_us // 1000 for _, m in paused["ATTITUDE"])
+        gcs.seen = gcs.seen[:n_seen] + [x for x in gcs.seen[n_seen:] if x[1].get_type() != "HEARTBEAT"]
         gcs.close()
         off.close()
     assert srv.core.steps == frames
@@ -470,6 +475,50 @@ def test_lockstep_morph_response_matches_flightcore(model):
     # and the morph did something: iota moved at its rate limit and the aircraft pitched
     assert truth[frames][1][0] < truth[k_cmd][1][0] - math.radians(3)
     assert abs(truth[frames][0]["theta"] - truth[k_cmd][0]["theta"]) > math.radians(0.5)
+
+
+def test_ground_station_leaves_and_comes_back(model, monkeypatch):
+    import perchlink.sitl.adapter as adapter_mod
+
+    monkeypatch.setattr(adapter_mod, "PEER_TIMEOUT_S", 0.4)
+    srv = SitlServer(model, gcs="udpin:127.0.0.1:0", speedup=2.0)
+    port = srv.addresses["gcs"][1]
+    with srv.background():
+        a = Client(port)
+        a.hello()
+        assert a.wait("ATTITUDE") is not None
+        a_addr = a.conn.port.getsockname()
+        a.close()  # gone without a word
+        t_gone = srv.core.t
+        time.sleep(0.8)
+        b = Client(port, compid=191)  # another GCS, another port
+        b.hello()
+        att = b.wait("ATTITUDE")
+        assert att is not None and att.time_boot_ms / 1000 > t_gone + 1.0  # the physics went on meanwhile
+        ack, _ = b.command(M.MAV_CMD_DO_SET_SERVO, 3, 1800)
+        assert ack.result == M.MAV_RESULT_ACCEPTED and ack.target_component == 191
+        time.sleep(1.2)  # the silent peer is forgotten at the next second tick
+        peers = list(srv.adapter.links[0].peers)
+        assert len(peers) == 1 and peers[0][1] != a_addr[1]
+        b.close()
+    texts = [text for _, kind, text in srv.adapter.log if kind == "link"]
+    assert any("connected" in t for t in texts) and any("lost" in t for t in texts)
+
+
+def test_noise_and_log_keep_truth_and_measurements_apart(model, tmp_path):
+    from perchlink.recording import read_log
+
+    log = tmp_path / "noisy.mcap"
+    srv = SitlServer(model, gcs="udpin:127.0.0.1:0", speedup=4.0, noise=True, seed=11, log=log)
+    stats = srv.run(wall_timeout=0.6)
+    lg = read_log(log)
+    state, sens = lg.arrays("/sim/state"), lg.arrays("/sim/sensors")
+    assert len(state["t"]) == len(sens["t"]) == stats.steps + 1
+    err = sens["gyro_y"] - state["q"]
+    assert 0.5 * math.radians(0.3) < np.std(err) < 2 * math.radians(0.3)  # typical gyro noise
+    assert np.max(np.abs(state["q"])) < 1e-6  # the truth: trimmed flight, no noise
+    assert lg.metadata["sitl"]["lockstep"] == "False" and "noise" in lg.metadata["sitl"]
+    assert lg.summary is not None  # closed cleanly
 
 
 # ------------------------------------------------------------------ signing

@@ -171,7 +171,7 @@ def split_frames(data: bytes) -> tuple[list[bytes], int, int]:
 COUNTERS = ("rx_datagrams", "rx_bytes", "rx_packets", "tx_packets", "tx_errors", "junk", "truncated", "bad_crc",
             "malformed", "unknown_id", "unsigned", "bad_signature", "replay", "dropped_flood", "kernel_drops",
             "not_for_us", "commands", "commands_accepted", "commands_denied", "commands_unsupported",
-            "param_sets", "param_denied", "lockstep_frames", "lockstep_stale", "rc_failsafes",
+            "param_sets", "param_denied", "ftp_naks", "lockstep_frames", "lockstep_stale", "rc_failsafes",
             "missed_deadlines", "lag_resyncs")
 
 
@@ -998,6 +998,7 @@ class MavlinkAdapter:
         err = FTP_ERR_FILE_NOT_FOUND if opcode in (FTP_OP_OPEN_RO, FTP_OP_LIST_DIR) else FTP_ERR_UNKNOWN_COMMAND
         hdr = struct.pack("<HBBBBBBI", (seq + 1) % 65536, session, FTP_OP_NAK, 1, opcode, 0, 0, 0)
         payload = list(hdr + bytes([err])) + [0] * (251 - 13)
+        self.counters.inc("ftp_naks")
         self._send(link, mavlink.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(),
                                                                         msg.get_srcComponent(), payload), addr)
 

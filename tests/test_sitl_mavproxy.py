@@ -1,0 +1,147 @@
+"""A real MAVProxy (PyPI mavproxy) flies the SITL: connects, fetches, shows and sets parameters, and
+gets ACCEPTED/DENIED for `servo set` and `long DO_SET_ACTUATOR`. Loopback only, bounded in time."""
+
+from __future__ import annotations
+
+import math
+import queue
+import shutil
+import socket
+import subprocess
+import threading
+import time
+
+import pytest
+
+from perchlink.sitl import SitlServer
+
+MAVPROXY = shutil.which("mavproxy.py")
+pytestmark = pytest.mark.skipif(MAVPROXY is None, reason="mavproxy.py (PyPI mavproxy) is not installed")
+
+
+@pytest.fixture(scope="module")
+def model():
+    from perchlink.dynamics import load_model
+
+    return load_model()
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class MavProxy:
+    """mavproxy.py as a subprocess: commands on stdin, lines of stdout in a queue."""
+
+    def __init__(self, port: int, basedir, ftp: bool = False):
+        args = [MAVPROXY, f"--master=udpin:127.0.0.1:{port}", f"--state-basedir={basedir}"]
+        if not ftp:
+            args.append("--cmd=set param_ftp 0")
+        self.proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, bufsize=1, cwd=str(basedir))
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.all: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.put(line.rstrip("\n"))
+
+    def expect(self, *needles: str, timeout: float = 10.0) -> str:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                line = self.lines.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.all.append(line)
+            if all(n in line for n in needles):
+                return line
+        raise AssertionError(f"MAVProxy never printed {needles!r}; last output:\n" + "\n".join(self.all[-30:]))
+
+    def send(self, cmd: str) -> None:
+        self.proc.stdin.write(cmd + "\n")
+        self.proc.stdin.flush()
+
+    def close(self) -> None:
+        try:
+            if self.proc.poll() is None:
+                self.send("exit")
+                self.proc.wait(timeout=1.5)
+        except (OSError, subprocess.TimeoutExpired, ValueError):
+            pass
+        for stop in (self.proc.terminate, self.proc.kill):
+            if self.proc.poll() is None:
+                stop()
+                try:
+                    self.proc.wait(timeout=3)
+                except subprocess.TimeoutExpired:
+                    pass
+
+
+def test_mavproxy_params_and_servo_commands(model, tmp_path):
+    port = free_udp_port()
+    srv = SitlServer(model, gcs=f"udpout:127.0.0.1:{port}")
+    core = srv.core
+    n_params = len(srv.adapter.params)
+    mp = None
+    with srv.background():
+        try:
+            mp = MavProxy(port, tmp_path)
+            mp.expect("online system 1", timeout=30)
+            mp.expect(f"Received {n_params} parameters", timeout=15)
+            mp.send("param show IOTA*")
+            line = mp.expect("IOTA_MIN")
+            assert float(line.split()[-1]) == pytest.approx(-15.0)
+            mp.send("param set IOTA_MIN -10")
+            end = time.monotonic() + 5
+            while srv.adapter.params["IOTA_MIN"].value != -10.0 and time.monotonic() < end:
+                time.sleep(0.05)
+            assert srv.adapter.params["IOTA_MIN"].value == -10.0
+            assert math.degrees(core.lo[0]) == pytest.approx(-10.0)
+            mp.send("param show IOTA_MIN")
+            assert float(mp.expect("IOTA_MIN").split()[-1]) == pytest.approx(-10.0)
+            # servo 9 = iota, PWM over the (narrowed) limits [-10, 0] deg
+            mp.send("servo set 9 1700")
+            mp.expect("Got COMMAND_ACK", "DO_SET_SERVO", "ACCEPTED")
+            assert math.degrees(core.cmd[0]) == pytest.approx(-3.0, abs=1e-6)
+            mp.send("servo set 9 2500")
+            mp.expect("Got COMMAND_ACK", "DO_SET_SERVO", "DENIED")
+            assert math.degrees(core.cmd[0]) == pytest.approx(-3.0, abs=1e-6)
+            mp.send("long DO_SET_ACTUATOR 0.25 nan nan nan nan nan 0")
+            mp.expect("Got COMMAND_ACK", "DO_SET_ACTUATOR", "ACCEPTED")
+            assert math.degrees(core.cmd[0]) == pytest.approx(-10 + 0.625 * 10, abs=1e-6)
+            mp.send("long DO_SET_ACTUATOR nan 3 nan nan nan nan 0")
+            mp.expect("Got COMMAND_ACK", "DO_SET_ACTUATOR", "DENIED")
+            mp.send("param set IOTA_MIN -20")  # outside the aircraft's limits: refused
+            mp.expect("IOTA_MIN", "outside")
+            assert srv.adapter.params["IOTA_MIN"].value == -10.0
+        finally:
+            if mp is not None:
+                mp.close()
+    assert mp.proc.returncode is not None
+    assert srv.stats.counters["commands_accepted"] >= 2 and srv.stats.counters["commands_denied"] >= 2
+
+
+def test_mavproxy_falls_back_from_mavftp_at_once(model, tmp_path):
+    """Without `set param_ftp 0`, MAVProxy asks for @PARAM/param.pck by MAVFTP; the NAK sends it to
+    PARAM_REQUEST_LIST straight away."""
+    port = free_udp_port()
+    srv = SitlServer(model, gcs=f"udpout:127.0.0.1:{port}")
+    n_params = len(srv.adapter.params)
+    mp = None
+    with srv.background():
+        try:
+            mp = MavProxy(port, tmp_path, ftp=True)
+            mp.expect("online system 1", timeout=30)
+            t0 = time.monotonic()
+            mp.expect(f"Received {n_params} parameters", timeout=10)
+            assert time.monotonic() - t0 < 4.0
+        finally:
+            if mp is not None:
+                mp.close()
+    assert srv.stats.counters["ftp_naks"] >= 1
