@@ -223,3 +223,27 @@ def test_perch_vs_pitch_up_trends(model):
     assert de["pitch_up"] > 2 * de["perch"]
     peak = {n: math.degrees(r.column("alpha").max()) for n, r in out.items()}
     assert peak["pitch_up"] > peak["perch"]
+
+
+def test_scenario_steps_and_doublets_are_steps(model):
+    """Commanded steps jump at their time (the actuator then moves at its rate limit), not ramps."""
+    from perchlink.simulation.scenario import command_schedules
+
+    sc = _scenario("doublet")
+    sched, tp0 = command_schedules(model, sc)
+    de = sched["delta_e"]
+    v0 = tp0.delta_e
+    assert de(1.999) == pytest.approx(v0)
+    assert de(2.0) == pytest.approx(v0 + D(2.0))
+    assert de(2.5) == pytest.approx(v0 - D(2.0))
+    assert de(9.99) == pytest.approx(v0)
+    assert de(10.0) == pytest.approx(v0 - D(1.0))
+    assert de(13.0) == pytest.approx(v0)
+    sc.duration = 3.0
+    res = simulate(model, sc, output_rate=1000.0)
+    act = res.column("delta_e")
+    k = int(np.searchsorted(res.t, 2.0))
+    rate = model.aircraft.actuators["delta_e"].rate
+    assert act[k - 5] == pytest.approx(v0)  # held until the step
+    # after the step the surface moves at exactly its rate limit until it arrives
+    assert (act[k + 5] - act[k]) / (res.t[k + 5] - res.t[k]) == pytest.approx(rate, rel=1e-3)

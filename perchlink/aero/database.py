@@ -25,6 +25,7 @@ import sys
 import time
 import warnings
 from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -347,6 +348,19 @@ class _InProcess(Executor):
 _WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
+def _spawn_safe() -> bool:
+    """Whether "spawn" workers can start: they re-import the main script, which must then be
+    guarded by ``if __name__ == "__main__":`` (a user's top-level script often is not)."""
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if not path:
+        return True  # interactive or -c: nothing to re-import
+    try:
+        return "__main__" in Path(path).read_text(errors="ignore")
+    except OSError:
+        return False
+
+
 def _local_pool() -> ProcessPoolExecutor:
     """A process pool of one worker per core (at most 2: this is a 2-core target), started with
     "spawn" so each worker imports numpy with :data:`_WORKER_ENV` in place; start the workers now,
@@ -415,10 +429,12 @@ def build_database(aircraft: Aircraft, *, panels: int = DEFAULT_PANELS, executor
             raise InputError(f"cannot reach the Dask scheduler at {scheduler} ({e})") from None
         executor = client.get_executor()
     if executor is None:
-        if total >= POOL_MIN_CASES and (os.cpu_count() or 1) > 1:
-            own_pool = executor = _local_pool()
-        else:
-            executor = _InProcess()
+        executor = _InProcess()
+        if total >= POOL_MIN_CASES and (os.cpu_count() or 1) > 1 and _spawn_safe():
+            try:
+                own_pool = executor = _local_pool()
+            except BrokenProcessPool:  # workers could not start: build here instead
+                own_pool, executor = None, _InProcess()
     tag = f"{aircraft.sha256 or id(aircraft)}:{aircraft.name}:{panels}"
     futures = []
     try:

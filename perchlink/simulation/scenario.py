@@ -154,10 +154,8 @@ def resolve_scenario(arg: str | Path) -> Path:
 # ------------------------------------------------------------------ schedules
 
 def _limits(f: PiecewiseLinear, t: float) -> tuple[float, float]:
-    """Left and right limits of a schedule at t."""
-    i = int(np.searchsorted(f.t, t, side="left"))
-    left = f(t - 1e-12) if i > 0 else f(t)
-    return left, f(t)
+    """Left and right limits of a schedule at t (before its first knot a schedule holds its first value)."""
+    return f(t - 1e-9), f(t)
 
 
 def add_schedules(a: PiecewiseLinear, b: PiecewiseLinear) -> PiecewiseLinear:

@@ -69,6 +69,8 @@ class SimResult:
         return np.array([r[name] for r in self.records])
 
 
+#: Longest RK45 step, s: |h lambda| stays inside RK45's stability region for the short period.
+MAX_STEP = 0.1
 #: Absolute tolerances per state (u, w, q, theta, x, z) for ``atol = 1``: SI units, scaled by ``atol``.
 ATOL_SCALE = np.array([10.0, 10.0, 1.0, 0.1, 1000.0, 1000.0])
 
@@ -97,7 +99,10 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
     t_eval = np.linspace(0.0, T, int(round(T * rate)) + 1)
     # One solve over the whole run: the actuator corners are kinks, not jumps, in the right-hand side,
     # and the step is bounded by the short period's stability limit anyway (|h lambda| < ~3).
-    sol = solve_ivp(f, (0.0, T), y0, method="RK45", t_eval=t_eval, rtol=rtol, atol=atol * ATOL_SCALE)
+    # Steps are held near the short period's stability limit: longer trial steps only get rejected,
+    # after evaluating wild stage states (and counting spurious out-of-table look-ups).
+    sol = solve_ivp(f, (0.0, T), y0, method="RK45", t_eval=t_eval, rtol=rtol, atol=atol * ATOL_SCALE,
+                    first_step=min(0.01, T / 100), max_step=MAX_STEP)
     if sol.status < 0:
         raise InputError(f"integration failed at t = {sol.t[-1]:.3f} s: {sol.message}", file=scenario.source)
     nfev = sol.nfev
