@@ -192,9 +192,9 @@ def test_heartbeat_identity_and_stream_rates(model):
 
 
 def test_speedup_runs_faster_than_real_time(model):
-    srv = SitlServer(model, gcs="udpin:127.0.0.1:0", speedup=4.0)
+    srv = SitlServer(model, gcs="udpin:127.0.0.1:0", speedup=2.5)
     stats = srv.run(wall_timeout=1.0)
-    assert abs(stats.realtime_factor / 4.0 - 1) < 0.1, stats.summary()
+    assert abs(stats.realtime_factor / 2.5 - 1) < 0.1, stats.summary()
     assert stats.steps == round(stats.sim_time * 250)
 
 

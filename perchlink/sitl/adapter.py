@@ -505,7 +505,10 @@ class MavlinkAdapter:
         if len(self.log) > 1000:
             del self.log[:500]
         if self.recorder is not None:
-            self.recorder.event(t, kind, text, **fields)
+            try:
+                self.recorder.event(t, kind, text, **fields)
+            except Exception:  # noqa: BLE001 - the server notices a failing log on /sim/state
+                pass
 
     def _record_out(self, msg, *args, **kwargs) -> None:
         try:
@@ -517,7 +520,10 @@ class MavlinkAdapter:
         if self.recorder is not None:
             p = dict(payload)
             p["source"] = source
-            self.recorder.command(self.core.t, p)
+            try:
+                self.recorder.command(self.core.t, p)
+            except Exception:  # noqa: BLE001
+                pass
 
     # -------------------------------------------------------------- parameters
     def _build_params(self) -> None:
@@ -1162,7 +1168,10 @@ class MavlinkAdapter:
         if snap != getattr(self, "_last_snapshot", None):
             self._last_snapshot = snap
             if self.recorder is not None:
-                self.recorder.event(self.core.t, "counters", "link and loop counters", **snap)
+                try:
+                    self.recorder.event(self.core.t, "counters", "link and loop counters", **snap)
+                except Exception:  # noqa: BLE001
+                    pass
 
     def encode(self, name: str, link: Link):
         """One telemetry message from the current step (SI -> MAVLink units)."""

@@ -158,6 +158,7 @@ class SitlServer:
                 attachments=att)
             self._own_recorder = True
         self.recorder = recorder
+        self._owned = recorder if self._own_recorder else None
         gcs_list = [gcs] if isinstance(gcs, str) else list(gcs)
         env = self.model.env
         try:
@@ -176,6 +177,7 @@ class SitlServer:
         self._stop = threading.Event()
         self.ready = threading.Event()
         self.halted: str | None = None
+        self.log_error: str | None = None
         self.stats = SitlStats()
         self._closed = False
         self._thread: threading.Thread | None = None
@@ -195,7 +197,7 @@ class SitlServer:
                 f"{math.degrees(tp.alpha):.2f} deg, {self.altitude0:g} m; {1 / self.core.dt:g} Hz physics, {mode}; "
                 + "; ".join(self.adapter.describe())
                 + ("; signing on" if self.adapter.key is not None else "")
-                + (f"; log {self.recorder.sinks[0].path}" if self._own_recorder else ""))
+                + (f"; log {self._owned.sinks[0].path}" if self._owned is not None else ""))
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -236,9 +238,21 @@ class SitlServer:
         m = self.sensors.measure(r["t"], r) if noisy else None
         self.adapter.set_step_data(r, m)
         if rec is not None and core.steps % self.log_every == 0:
-            rec.state(r["t"], r)
-            if m is not None:
-                rec.message(SENSORS_TOPIC, r["t"], m)
+            try:
+                rec.state(r["t"], r)
+                if m is not None:
+                    rec.message(SENSORS_TOPIC, r["t"], m)
+            except Exception as e:  # noqa: BLE001 - e.g. a full disk: fly on without the log
+                self._log_failed(e)
+
+    def _log_failed(self, e: Exception) -> None:
+        self.recorder = None
+        self.adapter.recorder = None
+        for link in self.adapter.links:
+            link.mav.set_send_callback(None)
+        self.log_error = f"{type(e).__name__}: {e}"
+        self.adapter.event("error", f"logging stopped: {self.log_error}")
+        self.adapter.statustext(f"log failed, logging off: {self.log_error}"[:100], mavlink.MAV_SEVERITY_ERROR)
 
     def _step(self) -> None:
         core = self.core
@@ -430,8 +444,11 @@ class SitlServer:
                 s.close()
             except OSError:
                 pass
-        if self._own_recorder and self.recorder is not None:
-            self.recorder.close()
+        if self._own_recorder and self._owned is not None:
+            try:
+                self._owned.close()
+            except Exception as e:  # noqa: BLE001 - the run is over; say so instead of raising
+                self.log_error = self.log_error or f"{type(e).__name__}: {e}"
 
     def close(self) -> None:
         """Release the sockets and the log without running (run() does this itself)."""
