@@ -1,8 +1,7 @@
 """perchlink compare: flight vs model on seeded noisy logs of the doublet scenario.
 
-The logs' telemetry is written here from the /sim/state truth with the shared SensorModel (typical
-noise levels, seeded) as real pymavlink messages through the Recorder: HIGHRES_IMU and ATTITUDE at
-50 Hz, VFR_HUD, AOA_SSA and ACTUATOR_OUTPUT_STATUS at 10 Hz (the SITL's offboard stream rates).
+The logs' telemetry is what `perchlink simulate --noise` writes: the SITL's encoder and sensor model
+(typical noise levels, seeded), with some message types left out for the missing-message cases.
 """
 
 from __future__ import annotations
@@ -16,50 +15,22 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
-from perchlink.dynamics.model import ACTUATORS  # noqa: E402
 
 RATES = {"HIGHRES_IMU": 50.0, "ATTITUDE": 50.0, "VFR_HUD": 10.0, "AOA_SSA": 10.0, "ACTUATOR_OUTPUT_STATUS": 10.0}
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def write_log(model, result, scenario, out, seed=0, drop=()):
+    """The doublet's log with the SITL's own telemetry (batch_telemetry), some message types left out."""
     from perchlink.recording.recorder import Recorder
     from perchlink.simulation.run import record_result, run_metadata
-    from perchlink.simulation.sensors import SensorLevels, SensorModel
+    from perchlink.sitl.telemetry import BATCH_RATES, batch_telemetry
 
-    sm = SensorModel(SensorLevels.typical(), seed)
-    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    nxt = {k: 0.0 for k in RATES if k not in drop}
-
-    def tel(t, r):
-        m = sm.measure(t, r)
-        us, ms = int(round(t * 1e6)), int(t * 1000 + 1e-6)
-        for name in list(nxt):
-            if t + 1e-9 < nxt[name]:
-                continue
-            nxt[name] += 1.0 / RATES[name]
-            if name == "HIGHRES_IMU":
-                msg = mavlink.MAVLink_highres_imu_message(
-                    us, m["accel_x"], 0.0, m["accel_z"], 0.0, m["gyro_y"], 0.0, 0.2, 0.0, 0.4, m["pressure"] / 100,
-                    m["diff_pressure"] / 100, m["baro_alt"], m["temperature"] - 273.15, 0x1FFF, 0)
-            elif name == "ATTITUDE":
-                msg = mavlink.MAVLink_attitude_message(ms, 0.0, r["theta"], 0.0, 0.0, m["gyro_y"], 0.0)
-            elif name == "VFR_HUD":
-                msg = mavlink.MAVLink_vfr_hud_message(m["airspeed"], r["V"], 0, int(round(r["throttle"] * 100)),
-                                                      m["baro_alt"], 0.0)
-            elif name == "AOA_SSA":
-                msg = mavlink.MAVLink_aoa_ssa_message(us, math.degrees(m["alpha"]), 0.0)
-            else:
-                vals = [r[n] for n in ACTUATORS] + [r[n + "_cmd"] for n in ACTUATORS]
-                msg = mavlink.MAVLink_actuator_output_status_message(us, (1 << 12) - 1, vals + [0.0] * 20)
-            msg.pack(mav)
-            rec.mavlink(t, msg, "out")
-
+    rates = {k: (0.0 if k in drop else v) for k, v in BATCH_RATES.items()}
     meta, att = run_metadata(model, scenario, seed=seed, kind="simulate")
     with Recorder.mcap(out, metadata=meta, attachments=att) as rec:
-        record_result(rec, result, telemetry=tel)
+        record_result(rec, result, telemetry=batch_telemetry(rec, model, seed=seed, rates=rates))
     return out
 
 
@@ -77,7 +48,8 @@ def logs(model, doublet, tmp_path_factory):
     d = tmp_path_factory.mktemp("compare")
     sc, res = doublet
     return {k: write_log(model, res, sc, d / f"{k}.mcap", seed=3, drop=drop)
-            for k, drop in (("full", ()), ("no_aoa", ("AOA_SSA",)), ("no_act", ("ACTUATOR_OUTPUT_STATUS",)))}
+            for k, drop in (("full", ()), ("no_aoa", ("AOA_SSA",)),
+                            ("no_act", ("ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW")))}
 
 
 @pytest.fixture(scope="module")
@@ -110,9 +82,12 @@ def test_doublet_modes_and_trim_consistent(model, nominal):
 
     c = nominal
     assert c.verdict == "consistent", c.disagreements
-    names = {m["name"] for m in c.modes}
-    assert {"short_period", "phugoid"} <= names
+    identified = [m for m in c.modes if m["verdict"] != "not identified"]
+    assert {"short_period", "phugoid"} <= {m["name"] for m in identified}
     for m in c.modes:
+        if m["verdict"] == "not identified":  # e.g. the 1 deg steps: said so, not held against the model
+            assert m["note"] and "wn_rel_error" not in m
+    for m in identified:
         # the prediction is linear_modes at the trim for the segment's alpha and configuration
         cfg = {}
         tp = trim(model, math.radians(m["trim_alpha_deg"]), cfg)

@@ -196,6 +196,19 @@ def compare_log(path, model, tol: Tolerances | None = None) -> Comparison:
                       {k: getattr(tol, k) for k in DEFAULT_TOL}, est, tel, idents)
 
 
+#: Share of the measured response's variance a mode fit must explain to count as an identification.
+MIN_FIT_R2 = 0.6
+
+
+def fit_r2(r) -> float:
+    """Coefficient of determination of an identification's fit to its measured signal."""
+    if not r.fit or "measured" not in r.fit or "fitted" not in r.fit:
+        return math.nan
+    y, f = np.asarray(r.fit["measured"], float), np.asarray(r.fit["fitted"], float)
+    ss = float(np.sum((y - np.mean(y)) ** 2))
+    return 1.0 - float(np.sum((y - f) ** 2)) / ss if ss > 0 else math.nan
+
+
 def _mode_record(model, r, alpha_ref, cfg, tol: Tolerances, bad: list[str]) -> dict:
     from ..dynamics.modes import linear_modes
 
@@ -207,6 +220,16 @@ def _mode_record(model, r, alpha_ref, cfg, tol: Tolerances, bad: list[str]) -> d
            "note": r.note}
     if not tp.trimmable:
         rec["verdict"] = "no prediction (model not trimmable)"
+        return rec
+    # A fit that does not explain the response identifies nothing: a weakly excited window (a small
+    # step on top of another mode's motion), or real fitted roots. Reported, never held against the model.
+    r2 = fit_r2(r)
+    rec["identified"]["fit_r2"] = r2
+    if not math.isfinite(r.zeta) or (math.isfinite(r2) and r2 < MIN_FIT_R2):
+        why = ("no oscillatory mode in the window" if not math.isfinite(r.zeta)
+               else f"weak excitation, the fit explains {100 * max(r2, 0):.0f} % of the response")
+        rec["verdict"] = "not identified"
+        rec["note"] = (rec["note"] + "; " if rec["note"] else "") + why
         return rec
     pm = {m.name: m for m in linear_modes(model, tp)[0]}
     p = pm.get(r.mode)
