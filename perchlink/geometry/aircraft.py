@@ -310,17 +310,24 @@ class _Fields:
         return [_Fields(t, self.file, f"{self.path(key)}[{i}]") for i, t in enumerate(v)]
 
 
-def load_aircraft(path: str | Path) -> Aircraft:
-    """Read and validate an aircraft file. Every error names the file, the field and the reason."""
+def read_toml(path: str | Path, what: str) -> tuple[_Fields, bytes]:
+    """A TOML input file as typed fields (and its bytes); a missing or malformed file is an InputError."""
     path = Path(path)
     if not path.is_file():
-        raise InputError("aircraft file not found", file=path)
+        raise InputError(f"{what} file not found", file=path)
     raw = path.read_bytes()
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise InputError(f"not valid TOML: {e}", file=path) from None
-    top = _Fields(data, path, "")
+    return _Fields(data, path, ""), raw
+
+
+def load_aircraft(path: str | Path) -> Aircraft:
+    """Read and validate an aircraft file. Every error names the file, the field and the reason."""
+    path = Path(path)
+    top, raw = read_toml(path, "aircraft")
+    data = top.d
 
     r = top.table("reference")
     ref = Reference(r.num("area_m2", positive=True), r.num("span_m", positive=True),

@@ -9,7 +9,6 @@ actuator.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from ..dynamics.environment import Environment, Gust
 from ..dynamics.model import ACTUATORS, FlightModel
 from ..dynamics.trim import TrimPoint, trim
 from ..errors import InputError
-from ..geometry.aircraft import _Fields
+from ..geometry.aircraft import _Fields, read_toml
 
 COMMAND_KINDS = ("step", "ramp", "doublet")
 
@@ -83,14 +82,8 @@ def _config_table(t: _Fields) -> dict[str, float]:
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file; errors name the file, the field and the reason."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError("scenario file not found", file=path)
-    text = path.read_text()
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"not valid TOML: {e}", file=path) from None
-    top = _Fields(data, path, "")
+    top, raw = read_toml(path, "scenario")
+    data, text = top.d, raw.decode("utf-8")
     ini = top.table("initial", required=False)
     envt = top.table("environment", required=False)
     gusts = tuple(Gust(g.num("t_start_s"), g.num("duration_s", positive=True), g.num("wx_m_s", 0.0),
