@@ -60,7 +60,11 @@ def run(args) -> int:
     if args.plot:
         from ..report import plot_eigen_migration
 
-        plot_eigen_migration({"modes": recs}, args.plot)
+        label = (f"along {args.morph_path}" if args.morph_path
+                 else "trim alpha " + ", ".join(f"{a:g}" for a in args.alpha) + " deg")
+        plot_eigen_migration({label: recs}, args.plot,
+                             "Eigenvalue migration along the maneuver (Fig. 13)" if args.morph_path
+                             else "Eigenvalue migration as trim alpha varies (Fig. 10)")
     if args.json:
         print_json(recs)
         return 0
