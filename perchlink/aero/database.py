@@ -115,10 +115,21 @@ class AeroDatabase:
         # The 2^d cell corners: bit k of a corner's index is its side along axis k (the order in which
         # lookup() builds the weights); a single-point axis contributes offset 0 on both sides.
         d = len(self._n)
-        self._corner_bits = (np.arange(2**d)[:, None] >> np.arange(d)[None, :]) & 1  # (2^d, d)
-        self._offsets = self._corner_bits @ np.array([s if n > 1 else 0 for s, n in zip(self._strides, self._n)])
         if d != 6:
             raise InputError(f"the table needs the 6 axes {', '.join(AXES)}, has {', '.join(self._axis_names)}")
+        self._corner_bits = (np.arange(2**d)[:, None] >> np.arange(d)[None, :]) & 1  # (2^d, d)
+        eff = [s if n > 1 else 0 for s, n in zip(self._strides, self._n)]
+        self._offsets = self._corner_bits @ np.array(eff)
+        # Scalar path (lookup_list): offsets of the 16 slow-axis corners (axes 1-4, bit j = axis 1 + j)
+        # for each of the 4 fast corners (alpha side * 2 + delta_e side): shape (4, 16).
+        slow = ((np.arange(16)[:, None] >> np.arange(4)[None, :]) & 1) @ np.array(eff[1:5])
+        fast = np.array([0, eff[5], eff[0], eff[0] + eff[5]])
+        self._off2 = fast[:, None] + slow[None, :]  # (4 fast, 16 slow)
+        self._skey: tuple | None = None
+        self._sbase = 0
+        self._sw = [1.0] * 16
+        self._blocks: dict[tuple[int, int], list] = {}
+        self._rows: dict[int, np.ndarray] = {}
         self.out_of_table = 0
         self.out_of_table_axes = {k: 0 for k in self._axis_names}
         self._warned: set[str] = set()
@@ -140,41 +151,94 @@ class AeroDatabase:
 
     def lookup(self, alpha: float, iota: float, theta_b: float, tail_incidence: float, delta_a: float,
                delta_e: float) -> np.ndarray:
-        """Channels (n_out,) at one point, multilinear; fast for scalar calls inside an ODE right-hand side.
+        """Channels (n_out,) at one point, multilinear; fast for scalar calls inside an ODE right-hand side
+        (see :meth:`lookup_list`, which this wraps)."""
+        return np.array(self.lookup_list(alpha, iota, theta_b, tail_incidence, delta_a, delta_e))
 
-        Plain Python floats for the cell search, one gather of the 64 cell corners, and two small dot
-        products with the corner weights of axes 0-2 and 3-5 (built by doubling).
+    def lookup_list(self, alpha: float, iota: float, theta_b: float, tail_incidence: float, delta_a: float,
+                    delta_e: float) -> list[float]:
+        """:meth:`lookup` as a list of Python floats: the scalar path of ODE right-hand sides.
+
+        Multilinear interpolation is separable, so it is done in two stages. The four slow axes
+        (iota, theta_b, tail incidence, delta_a: the morphing shape and the aileron) are reduced
+        first, with their 16 corner weights, to the 2 x 2 corners of the current (alpha, delta_e)
+        cell; that block is cached while the slow values stay exactly the same (they change only
+        while the aircraft morphs), and the gathered 64 table rows are cached by cell. What is
+        left per call is the bounds check and a bilinear blend of 4 corners on Python floats.
+        The result is the same multilinear value (summation order differs: ~1e-16 relative).
         """
-        base = 0
-        wa = [1.0]
-        wb = [1.0]
-        k = 0
-        for v in (alpha, iota, theta_b, tail_incidence, delta_a, delta_e):
-            v = float(v)
-            lo = self._lo[k]
-            if not (lo - 1e-9 <= v <= self._hi[k] + 1e-9):  # also catches NaN
-                v = self._clamp(k, v)
-            n = self._n[k]
-            t = 0.0
-            if n > 1:
-                x = (v - lo) * self._inv[k]
-                i = int(x)
-                if i >= n - 1:
-                    i = n - 2
-                elif i < 0:
-                    i = 0
-                t = x - i
-                base += i * self._strides[k]
-            u = 1.0 - t
-            if k < 3:
-                wa = [a * u for a in wa] + [a * t for a in wa]
-            else:
-                wb = [a * u for a in wb] + [a * t for a in wb]
-            k += 1
+        lo, hi = self._lo, self._hi
+        alpha, iota, theta_b = float(alpha), float(iota), float(theta_b)
+        tail_incidence, delta_a, delta_e = float(tail_incidence), float(delta_a), float(delta_e)
+        # Bounds in axis order (strict mode raises on the first axis out), as NaN-safe comparisons.
+        if not (lo[0] - 1e-9 <= alpha <= hi[0] + 1e-9):
+            alpha = self._clamp(0, alpha)
+        if not (lo[1] - 1e-9 <= iota <= hi[1] + 1e-9):
+            iota = self._clamp(1, iota)
+        if not (lo[2] - 1e-9 <= theta_b <= hi[2] + 1e-9):
+            theta_b = self._clamp(2, theta_b)
+        if not (lo[3] - 1e-9 <= tail_incidence <= hi[3] + 1e-9):
+            tail_incidence = self._clamp(3, tail_incidence)
+        if not (lo[4] - 1e-9 <= delta_a <= hi[4] + 1e-9):
+            delta_a = self._clamp(4, delta_a)
+        if not (lo[5] - 1e-9 <= delta_e <= hi[5] + 1e-9):
+            delta_e = self._clamp(5, delta_e)
         self._calls += 1
-        # Corner c = a + 8 b (a: bits of axes 0-2, b: bits of axes 3-5) -> rows[b, a, :].
-        rows = self._flat.take(self._offsets + base, axis=0).reshape(8, 8, -1)
-        return np.dot(wb, np.dot(wa, rows))
+        key = (iota, theta_b, tail_incidence, delta_a)
+        if key != self._skey:
+            self._set_slow(key)
+        ia, ta = self._cell_of(0, alpha)
+        ie, te = self._cell_of(5, delta_e)
+        ck = (ia, ie)
+        blk = self._blocks.get(ck)
+        if blk is None:
+            blk = self._blocks[ck] = self._block(ia, ie)
+        r00, r01, r10, r11 = blk  # corners (alpha side, delta_e side)
+        ua, ue = 1.0 - ta, 1.0 - te
+        w00, w01, w10, w11 = ua * ue, ua * te, ta * ue, ta * te
+        return [w00 * a + w01 * b + w10 * c + w11 * d for a, b, c, d in zip(r00, r01, r10, r11)]
+
+    def _cell_of(self, k: int, v: float) -> tuple[int, float]:
+        """(cell index, fraction) of an in-range value on axis k (a single-point axis: (0, 0.0))."""
+        n = self._n[k]
+        if n == 1:
+            return 0, 0.0
+        x = (v - self._lo[k]) * self._inv[k]
+        i = int(x)
+        if i >= n - 1:
+            i = n - 2
+        elif i < 0:
+            i = 0
+        return i, x - i
+
+    def _set_slow(self, key: tuple[float, float, float, float]) -> None:
+        """Cell and 16 corner weights of the slow axes 1-4 (corner bit j = side along axis 1 + j)."""
+        i1, t1 = self._cell_of(1, key[0])
+        i2, t2 = self._cell_of(2, key[1])
+        i3, t3 = self._cell_of(3, key[2])
+        i4, t4 = self._cell_of(4, key[3])
+        st = self._strides
+        self._sbase = i1 * st[1] + i2 * st[2] + i3 * st[3] + i4 * st[4]
+        u1, u2, u3, u4 = 1.0 - t1, 1.0 - t2, 1.0 - t3, 1.0 - t4
+        w12 = (u1 * u2, t1 * u2, u1 * t2, t1 * t2)
+        w34 = (u3 * u4, t3 * u4, u3 * t4, t3 * t4)
+        self._sw = [a * b for b in w34 for a in w12]
+        self._skey = key
+        self._blocks = {}
+
+    def _block(self, ia: int, ie: int) -> tuple[list[float], list[float], list[float], list[float]]:
+        """The 4 (alpha, delta_e) corners of the cell, reduced over the slow axes with the current weights."""
+        base = self._sbase + ia * self._strides[0] + ie * self._strides[5]
+        rows = self._rows.get(base)
+        if rows is None:
+            if len(self._rows) > 4096:
+                self._rows.clear()
+            # (16 slow corners, 4 fast corners x n_out), contiguous for one dot per block.
+            rows = np.ascontiguousarray(self._flat.take(self._off2.T + base, axis=0).reshape(16, -1))
+            self._rows[base] = rows
+        v = np.dot(self._sw, rows).tolist()
+        n = len(self.names)
+        return v[:n], v[n:2 * n], v[2 * n:3 * n], v[3 * n:]
 
     def _clamp(self, k: int, v: float) -> float:
         """Count, warn (once per axis) or raise for a value outside axis k; return the edge value."""
