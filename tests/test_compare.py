@@ -156,3 +156,62 @@ def test_missing_actuators(model, logs):
     for s in c.trims:
         assert "delta_e" not in s["quantities"]
         assert "thrust" in s["quantities"]  # from the VFR_HUD throttle
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    import struct
+
+    b = path.read_bytes()
+    assert b[:8] == b"\x89PNG\r\n\x1a\n" and b[12:16] == b"IHDR", path
+    return struct.unpack(">II", b[16:24])
+
+
+def test_report_figures_and_page(nominal, tmp_path):
+    from perchlink.analysis.report import write_report
+
+    files = write_report(nominal, tmp_path / "rep", log_name="full.mcap")
+    assert set(files) == {"states", "modes", "poles", "markdown"}
+    for k in ("states", "modes", "poles"):
+        p = Path(files[k])
+        w, h = _png_size(p)
+        assert w >= 600 and h >= 300 and p.stat().st_size > 20_000, (k, w, h)
+    md = Path(files["markdown"]).read_text()
+    assert "**verdict: consistent**" in md
+    for k in ("states.png", "modes.png", "poles.png", "short_period", "phugoid"):
+        assert k in md
+    assert md.count("| yes |") == sum(len(s["quantities"]) for s in nominal.trims)
+
+
+def test_rerun_overlays(model, nominal, logs, tmp_path):
+    from rerun.chunk import RrdReader
+
+    from perchlink.analysis.report import comparison_to_rerun
+
+    out = tmp_path / "full.compare.rrd"
+    r = comparison_to_rerun(nominal, logs["full"], model, save=out, run="full")
+    assert r["out"] == str(out) and out.stat().st_size > 10_000
+    rows: dict[str, int] = {}
+    for ch in RrdReader(str(out)).stream():
+        rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
+    n_ident = sum(1 for m in nominal.modes if m["verdict"] != "not identified")
+    assert rows.get("/full/poles/identified", 0) == n_ident >= 2
+    n = len(nominal.estimate.t)
+    for k in ("alpha", "q", "theta", "V"):  # every estimate sample, plus the static series style
+        assert rows.get(f"/full/plot/{k}/estimated", 0) == n + 1, k
+    assert rows.get("/full/poles/predicted", 0) > 0
+    assert "/full/plot/alpha/measured" in rows  # the log itself, as perchlink view shows it
+
+
+def test_cli_report_and_rerun(logs, tmp_path, capsys):
+    import json
+
+    from perchlink.cli import main
+
+    rrd = tmp_path / "no_act.rrd"
+    assert main(["compare", str(logs["no_act"]), "--report", str(tmp_path / "r"), "--rerun-save", str(rrd),
+                 "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert "not implemented" not in json.dumps(s)
+    assert Path(s["outputs"]["report"]["states"]).is_file() and rrd.is_file()
+    assert "modes" not in s["outputs"]["report"]  # no actuator messages: no mode fits to draw
+    assert s["outputs"]["rerun"]["out"] == str(rrd)

@@ -83,6 +83,9 @@ def compare_log(path, model, tol: Tolerances | None = None) -> Comparison:
                          file=path)
     est = estimate(tel)
     notes = list(est.notes)
+    if tel.imu is None:
+        cannot.append("filtered state (no HIGHRES_IMU): no Kalman filter, alpha/q/theta/V are the raw ATTITUDE, "
+                      "VFR_HUD and AOA_SSA messages without fusion; no sensor bias estimates")
     if tel.alpha is None:
         cannot.append("vane angle of attack (no AOA_SSA): alpha comes from the estimator only")
     act = tel.actuators
@@ -91,8 +94,6 @@ def compare_log(path, model, tol: Tolerances | None = None) -> Comparison:
                       "no mode identification from inputs; trim predicted for the default configuration")
     edges = segments.actuator_edges(act)
     segs = segments.trim_segments(est, act, edges)
-    if act is None and tel.throttle is not None:
-        pass
     tmax = model._prop[0]
     trims = []
     bad: list[str] = []

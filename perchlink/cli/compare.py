@@ -26,8 +26,12 @@ def register(sub) -> None:
     p.add_argument("--tol-thrust", type=float, default=DEFAULT_TOL["thrust"], help="trim thrust model tolerance, N")
     p.add_argument("--tol-theta", type=float, default=math.degrees(DEFAULT_TOL["theta"]),
                    help="trim pitch angle model tolerance, deg (0.3)")
-    p.add_argument("--report", metavar="DIR", help="not yet implemented: figures directory")
-    p.add_argument("--rerun", action="store_true", help="not yet implemented: rerun overlays")
+    p.add_argument("--report", metavar="DIR",
+                   help="write figures (states.png, modes.png, poles.png) and report.md into DIR")
+    p.add_argument("--rerun", action="store_true",
+                   help="the log plus estimated states and identified poles in rerun (a viewer where there "
+                        "is a display, else FLIGHT.compare.rrd next to the log or --rerun-save)")
+    p.add_argument("--rerun-save", metavar="OUT.rrd", default=None, help="with --rerun: save the recording here")
     add_json_arg(p)
     p.set_defaults(func=run)
 
@@ -41,10 +45,19 @@ def run(args) -> int:
                      delta_e=math.radians(args.tol_delta_e), V=args.tol_v, thrust=args.tol_thrust,
                      theta=math.radians(args.tol_theta))
     c = compare_log(args.log, model, tol)
-    if args.report or args.rerun:
-        c.notes.append("--report/--rerun are not implemented yet: no figures or overlays written")
+    outputs: dict[str, object] = {}
+    if args.report:
+        from pathlib import Path
+
+        from ..analysis.report import write_report
+
+        outputs["report"] = write_report(c, args.report, log_name=Path(args.log).name)
+    if args.rerun or args.rerun_save:
+        from ..analysis.report import comparison_to_rerun
+
+        outputs["rerun"] = comparison_to_rerun(c, args.log, model, save=args.rerun_save, quiet=args.json)
     if args.json:
-        print_json(c.as_record())
+        print_json({**c.as_record(), **({"outputs": outputs} if outputs else {})})
         return 0
     print(f"estimator: {c.estimator['method']}, {c.estimator['samples']} samples")
     for s in c.trims:
@@ -64,4 +77,10 @@ def run(args) -> int:
     print(f"verdict: {c.verdict}")
     for d in c.disagreements:
         print(f"    {d}")
+    for k, v in (outputs.get("report") or {}).items():
+        print(f"report {k}: {v}")
+    if "rerun" in outputs:
+        r = outputs["rerun"]
+        where = "a rerun viewer" if r["out"] == "viewer" else r["out"]
+        print(f"rerun: {where} ({len(r['entities'])} overlay entities)")
     return 0
