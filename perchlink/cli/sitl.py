@@ -31,7 +31,14 @@ def register(sub) -> None:
                     "protocol: docs/sitl.md. Ctrl-C or SIGTERM ends it cleanly.")
     add_aircraft_arg(p)
     p.add_argument("--scenario", default=None, metavar="NAME|FILE",
-                   help="start point and environment from a scenario (default: cruise)")
+                   help="fly a scenario: its start point, environment and timed commands (maneuver, steps, "
+                        "ramps, doublets) on simulation time; an actuator a ground station commands is the "
+                        "ground station's from then on (default: cruise, nothing commanded)")
+    p.add_argument("--start-only", action="store_true",
+                   help="take only the scenario's start point and environment, not its timed commands")
+    p.add_argument("--rerun", action="store_true",
+                   help="stream the run live to a rerun viewer (no display: save NAME.rrd here, or to "
+                        "$PERCHLINK_RERUN_SAVE, and say where)")
     p.add_argument("--out", action="append", default=None, metavar="LINK",
                    help="ground-station link, udpout:HOST:PORT or udpin:HOST:PORT; repeat for several "
                         "(default udpout:127.0.0.1:14550)")
@@ -66,7 +73,7 @@ def run(args) -> int:
     server = SitlServer(model, scenario=args.scenario, gcs=args.out or ["udpout:127.0.0.1:14550"],
                         offboard=args.offboard, rate_hz=args.rate, speedup=args.speedup, lockstep=args.lockstep,
                         lock_steps=args.lock_steps, log=args.log, signing_key=key, noise=args.noise or None,
-                        seed=args.seed)
+                        seed=args.seed, play=not args.start_only, rerun=True if args.rerun else None)
 
     def on_signal(signum, frame):
         server.stop()

@@ -78,6 +78,8 @@ _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSO
 # for a vehicle that reports no fence.
 _HEALTH = _SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
 
+INT16_MAX = 32767
+INT32_MAX = 2**31 - 1
 FTP_OP_NAK = 129
 FTP_ERR_FILE_NOT_FOUND = 10
 FTP_ERR_UNKNOWN_COMMAND = 7
@@ -172,7 +174,7 @@ COUNTERS = ("rx_datagrams", "rx_bytes", "rx_packets", "tx_packets", "tx_errors",
             "malformed", "unknown_id", "unsigned", "bad_signature", "replay", "dropped_flood", "kernel_drops",
             "not_for_us", "commands", "commands_accepted", "commands_denied", "commands_unsupported",
             "param_sets", "param_denied", "ftp_naks", "lockstep_frames", "lockstep_stale", "rc_failsafes",
-            "missed_deadlines", "lag_resyncs")
+            "manual_control", "missed_deadlines", "lag_resyncs")
 
 
 @dataclass
@@ -485,7 +487,9 @@ class MavlinkAdapter:
         self._rx_window = [0, 0]  # datagrams received, dropped, in the current second
         self.drop_rate = 0.0
         self.log: list[tuple[float, str, str]] = []  # events (also recorded) for API users
-        self._unsupported_seen: set[int] = set()
+        self._unsupported_seen: set[tuple[str, int]] = set()
+        #: Set by the server when it plays a scenario (a ScenarioPlayer): commands take actuators from it.
+        self.player = None
         self.encoder = TelemetryEncoder(self.limits, home=home, field_elevation=field_elevation,
                                         servo_map=self.servo_map)
         self.params = ParamStore()
@@ -791,7 +795,7 @@ class MavlinkAdapter:
         elif t == "COMMAND_INT":
             if self._for_us(msg):
                 self.counters.inc("commands")
-                self._ack(link, addr, msg, msg.command, mavlink.MAV_RESULT_UNSUPPORTED)
+                self._command_int(link, addr, msg)
         elif t == "HIL_ACTUATOR_CONTROLS":
             return self._hil_controls(link, addr, msg)
         elif t == "PARAM_REQUEST_LIST":
@@ -825,9 +829,38 @@ class MavlinkAdapter:
         elif t == "RC_CHANNELS_OVERRIDE":
             if self._for_us(msg):
                 self._rc_override(link, addr, msg)
+        elif t == "MANUAL_CONTROL":
+            if msg.target in (0, SYSTEM_ID):
+                self._manual_control(link, addr, msg)
+            else:
+                self.counters.inc("not_for_us")
         elif t == "HEARTBEAT":
             pass  # peers are tracked from every valid packet
         return False
+
+    def _command_int(self, link, addr, msg) -> None:
+        """COMMAND_INT: DO_SET_ACTUATOR and DO_SET_SERVO as in COMMAND_LONG, with param5/param6 from
+        the integers x/y (INT32_MAX = unset, i.e. NaN: unchanged) and param7 = z; the frame is
+        ignored. Everything else: UNSUPPORTED."""
+        cmd = msg.command
+        if cmd in (mavlink.MAV_CMD_DO_SET_ACTUATOR, mavlink.MAV_CMD_DO_SET_SERVO):
+            p = [msg.param1, msg.param2, msg.param3, msg.param4,
+                 math.nan if msg.x == INT32_MAX else float(msg.x), math.nan if msg.y == INT32_MAX else float(msg.y),
+                 msg.z]
+            if cmd == mavlink.MAV_CMD_DO_SET_ACTUATOR:
+                self._do_set_actuator(link, addr, msg, p, "mavlink:COMMAND_INT:DO_SET_ACTUATOR")
+            else:
+                self._do_set_servo(link, addr, msg, p, "mavlink:COMMAND_INT:DO_SET_SERVO")
+            return
+        self._unsupported(link, addr, msg, cmd, "COMMAND_INT ")
+
+    def _unsupported(self, link, addr, msg, cmd: int, how: str = "") -> None:
+        C = mavlink
+        if (how, cmd) not in self._unsupported_seen:
+            self._unsupported_seen.add((how, cmd))
+            name = C.enums["MAV_CMD"][cmd].name if cmd in C.enums["MAV_CMD"] else str(cmd)
+            self.event("command", f"unsupported command {how}{name} (answered UNSUPPORTED)")
+        self._ack(link, addr, msg, cmd, C.MAV_RESULT_UNSUPPORTED)
 
     def _command_long(self, link, addr, msg) -> None:
         cmd = msg.command
@@ -871,11 +904,7 @@ class MavlinkAdapter:
             self.on_reset()
             self.statustext("simulation reset to the initial trim", C.MAV_SEVERITY_NOTICE)
         else:
-            if cmd not in self._unsupported_seen:
-                self._unsupported_seen.add(cmd)
-                name = C.enums["MAV_CMD"][cmd].name if cmd in C.enums["MAV_CMD"] else str(cmd)
-                self.event("command", f"unsupported command {name} (answered UNSUPPORTED)")
-            self._ack(link, addr, msg, cmd, C.MAV_RESULT_UNSUPPORTED)
+            self._unsupported(link, addr, msg, cmd)
 
     #: Set by the server: called on MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN(1) to restart from the trim.
     on_reset: Callable[[], None] | None = None
@@ -900,7 +929,10 @@ class MavlinkAdapter:
         return si_to_pwm(v, *self.limits(name))
 
     def apply_commands(self, values: dict[str, float], source: str) -> None:
-        """Set validated SI commands on the core (all were checked: none raises)."""
+        """Set validated SI commands on the core (all were checked: none raises). The actuators are
+        the commander's from now on (no longer driven by a scenario being played)."""
+        if values and self.player is not None:
+            self.player.take(values, source.removeprefix("mavlink:"))
         for name, v in values.items():
             self.core.set_command(name, v)
             if name in self._rc_saved and not source.startswith("RC"):
@@ -908,7 +940,7 @@ class MavlinkAdapter:
         if values:
             self._record_command(values, source)
 
-    def _do_set_actuator(self, link, addr, msg, p) -> None:
+    def _do_set_actuator(self, link, addr, msg, p, source: str = "mavlink:DO_SET_ACTUATOR") -> None:
         cmd = mavlink.MAV_CMD_DO_SET_ACTUATOR
         idx = p[6]
         if not math.isfinite(idx) or idx != 0:
@@ -924,10 +956,10 @@ class MavlinkAdapter:
                           f"param{k + 1} ({name}) {v:g} not in -1..1")
                 return
             out[name] = self.normalized_to_si(name, v)
-        self.apply_commands(out, "mavlink:DO_SET_ACTUATOR")
+        self.apply_commands(out, source)
         self._ack(link, addr, msg, cmd, mavlink.MAV_RESULT_ACCEPTED)
 
-    def _do_set_servo(self, link, addr, msg, p) -> None:
+    def _do_set_servo(self, link, addr, msg, p, source: str = "mavlink:DO_SET_SERVO") -> None:
         cmd = mavlink.MAV_CMD_DO_SET_SERVO
         s, pwm = p[0], p[1]
         if not math.isfinite(s) or s != int(s) or not (1 <= s <= N_SERVOS) or self.servo_map.get(int(s)) is None:
@@ -938,7 +970,7 @@ class MavlinkAdapter:
                       f"param2 (PWM) {pwm:g} not in {PWM_MIN}..{PWM_MAX}")
             return
         name = self.servo_map[int(s)]
-        self.apply_commands({name: self.pwm_to_si(name, pwm)}, "mavlink:DO_SET_SERVO")
+        self.apply_commands({name: self.pwm_to_si(name, pwm)}, source)
         self._ack(link, addr, msg, cmd, mavlink.MAV_RESULT_ACCEPTED)
 
     def _set_interval(self, link, addr, msg, p) -> None:
@@ -1056,22 +1088,49 @@ class MavlinkAdapter:
                 continue
             if PWM_MIN <= v <= PWM_MAX:
                 out[name] = self.pwm_to_si(name, v)
+        self._rc_apply(out, "RC_CHANNELS_OVERRIDE")
+        self._rc_release(release)
+        self._rc_last = self.core.t
+
+    def _rc_apply(self, out: dict[str, float], source: str) -> None:
+        """Override commands (RC_CHANNELS_OVERRIDE, MANUAL_CONTROL): the command from before is kept
+        for the release or the failsafe; a scenario's schedule is suspended meanwhile."""
+        if out and self.player is not None:
+            self.player.suspend(out, source)
         for name in out:
             if name not in self._rc_saved:
                 self._rc_saved[name] = float(self.core.cmd[self.core.index[name]])
         for name, v in out.items():
             self.core.set_command(name, v)
         if out:
-            self._record_command(out, "mavlink:RC_CHANNELS_OVERRIDE")
-        self._rc_release(release)
-        self._rc_last = self.core.t
+            self._record_command(out, "mavlink:" + source)
+
+    def _manual_control(self, link, addr, msg) -> None:
+        """MANUAL_CONTROL: x (pitch stick, -1000..1000, + forward) -> delta_e normalized over
+        [DELTA_E_MIN, DELTA_E_MAX] (+1000 = MAX, trailing edge down: nose down); z (0..1000) -> throttle
+        over [THROTTLE_MIN, THROTTLE_MAX]; INT16_MAX = axis unused; values beyond the range are clamped.
+        Same override semantics and RC_TIMEOUT failsafe as RC_CHANNELS_OVERRIDE."""
+        self.counters.inc("manual_control")
+        out = {}
+        if msg.x != INT16_MAX:
+            out["delta_e"] = self.normalized_to_si("delta_e", min(max(msg.x, -1000), 1000) / 1000.0)
+        if msg.z != INT16_MAX:
+            out["throttle"] = self.normalized_to_si("throttle", min(max(msg.z, 0), 1000) / 500.0 - 1.0)
+        self._rc_apply(out, "MANUAL_CONTROL")
+        if out:
+            self._rc_last = self.core.t
 
     def _rc_release(self, names) -> None:
-        back = {n: self._rc_saved.pop(n) for n in list(names) if n in self._rc_saved}
+        names = [n for n in names if n in self._rc_saved]
+        if self.player is not None:
+            for n in self.player.resume(names):  # back on the scenario's schedule
+                self._rc_saved.pop(n, None)
+        back = {n: self._rc_saved.pop(n) for n in names if n in self._rc_saved}
         if back:
             for n, v in back.items():
                 self.core.set_command(n, v)
-            self._record_command(back, "RC release")
+        if names:
+            self._record_command({n: float(self.core.cmd[self.core.index[n]]) for n in names}, "RC release")
 
     def check_rc_timeout(self) -> None:
         """Failsafe: overrides end RC_TIMEOUT s (simulation time) after the last RC_CHANNELS_OVERRIDE."""

@@ -34,10 +34,11 @@ import numpy as np
 from ..dynamics.model import ACTUATORS
 from ..dynamics.trim import TrimPoint, trim
 from ..errors import InputError
-from ..simulation.scenario import Scenario, initial_trim, load_scenario, resolve_scenario
+from ..simulation.scenario import Scenario, command_schedules, initial_trim, load_scenario, resolve_scenario
 from ..simulation.sensors import SensorLevels, SensorModel
 from ..simulation.simulator import FlightCore, trim_state
 from .adapter import DEFAULT_HOME, MavlinkAdapter, mavlink
+from .scenario_player import ScenarioPlayer, scenario_phases
 
 #: The default start when no scenario file is at hand: level trim at this angle of attack.
 DEFAULT_ALPHA_DEG = 4.0
@@ -112,7 +113,11 @@ class SitlServer:
     offboard client's HIL_ACTUATOR_CONTROLS (``lock_steps`` physics steps per frame);
     ``log``: an MCAP path (or pass a ``recorder``); ``signing_key``: 32 bytes;
     ``noise``: SensorLevels (or True for :meth:`SensorLevels.typical`), ``seed`` its random seed;
-    ``log_every``: record ``/sim/state`` every N physics steps.
+    ``log_every``: record ``/sim/state`` every N physics steps;
+    ``play``: fly the timed commands of a ``scenario`` given here (None: only when one is given;
+    the default start, ``cruise``, has none); ``rerun``: stream the run live to rerun through the
+    recorder (True: a viewer, or ``NAME.rrd`` when there is no display; a path: save there; or a
+    RerunSink).
     """
 
     def __init__(self, model, *, scenario: Scenario | str | Path | None = None,
@@ -120,7 +125,7 @@ class SitlServer:
                  rate_hz: float = 250.0, speedup: float = 1.0, lockstep: bool = False, lock_steps: int = 1,
                  log: str | Path | None = None, recorder=None, signing_key: bytes | None = None,
                  noise: SensorLevels | bool | None = None, seed: int = 0, home: tuple[float, float] = DEFAULT_HOME,
-                 log_every: int = 1):
+                 log_every: int = 1, play: bool | None = None, rerun=None):
         if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= 100000.0):
             raise InputError(f"physics rate {rate_hz} Hz: expected 1..100000")
         if not lockstep and not (math.isfinite(speedup) and speedup > 0):
@@ -132,6 +137,10 @@ class SitlServer:
         if self.scenario is not None:
             self.model.env = self.scenario.environment
         self.core = FlightCore(self.model, self.trim0, altitude=self.altitude0, rate_hz=rate_hz)
+        play = (scenario is not None) if play is None else play
+        self.schedules = None
+        if play and self.scenario is not None:
+            self.schedules, _ = command_schedules(self.model, self.scenario, self.trim0)
         if noise is True:
             noise = SensorLevels.typical()
         self.sensors = SensorModel(noise or SensorLevels(), seed, field_elevation=self.model.env.altitude_m)
@@ -154,9 +163,26 @@ class SitlServer:
                 "sitl": {"rate_hz": rate_hz, "speedup": self.speedup, "lockstep": lockstep,
                          "lock_steps": lock_steps, "gcs": gcs if isinstance(gcs, str) else list(gcs),
                          "offboard": offboard or "", "signing": signing_key is not None,
-                         "noise": self.sensors.levels.as_dict(), "trim": self.trim0.as_record()}},
+                         "noise": self.sensors.levels.as_dict(), "trim": self.trim0.as_record(),
+                         "scenario": self.scenario.name if self.scenario is not None else "",
+                         "play": self.schedules is not None, "rerun": rerun is not None and rerun is not False}},
                 attachments=att)
             self._own_recorder = True
+        self.rerun_sink = None
+        if rerun is not None and rerun is not False:
+            try:
+                self.rerun_sink = self._make_rerun_sink(rerun)
+            except Exception:
+                if self._own_recorder:
+                    recorder.close()
+                raise
+            if recorder is None:
+                from ..recording import Recorder
+
+                recorder = Recorder([self.rerun_sink])
+                self._own_recorder = True
+            else:
+                recorder.sinks.append(self.rerun_sink)
         self.recorder = recorder
         self._owned = recorder if self._own_recorder else None
         gcs_list = [gcs] if isinstance(gcs, str) else list(gcs)
@@ -169,8 +195,16 @@ class SitlServer:
         except Exception:
             if self._own_recorder:
                 recorder.close()
+            elif self.rerun_sink is not None:
+                recorder.sinks.remove(self.rerun_sink)
+                self.rerun_sink.close()
             raise
         self.adapter.on_reset = self.reset
+        self.player = None
+        if self.schedules is not None:
+            self.player = ScenarioPlayer(self.core, self.schedules, scenario_phases(self.scenario),
+                                         name=self.scenario.name, announce=self._announce)
+            self.adapter.player = self.player
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
@@ -182,6 +216,21 @@ class SitlServer:
         self._closed = False
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
+
+    def _make_rerun_sink(self, rerun):
+        from ..viz.rerun_sink import RerunSink
+
+        if hasattr(rerun, "write") and hasattr(rerun, "close"):
+            return rerun
+        name = self.scenario.name if self.scenario is not None else "sitl"
+        save_to = None if rerun is True else rerun
+        return RerunSink.live(self.model.aircraft, name=name, model=self.model, save_to=save_to)
+
+    def _announce(self, kind: str, text: str) -> None:
+        """A scenario phase or a hand-over of an actuator: STATUSTEXT on every link and a log event."""
+        self.adapter.event(kind, text)
+        self.adapter.statustext(text[:200], mavlink.MAV_SEVERITY_NOTICE if kind == "override"
+                                else mavlink.MAV_SEVERITY_INFO)
 
     # ------------------------------------------------------------------ info
     @property
@@ -197,7 +246,10 @@ class SitlServer:
                 f"{math.degrees(tp.alpha):.2f} deg, {self.altitude0:g} m; {1 / self.core.dt:g} Hz physics, {mode}; "
                 + "; ".join(self.adapter.describe())
                 + ("; signing on" if self.adapter.key is not None else "")
-                + (f"; log {self._owned.sinks[0].path}" if self._owned is not None else ""))
+                + (f"; log {self._owned.sinks[0].path}" if self._owned is not None
+                   and hasattr(self._owned.sinks[0], "path") else "")
+                + (f"; rerun {self.rerun_sink.target}" if self.rerun_sink is not None else "")
+                + (f"; flying the {self.scenario.name} scenario's commands" if self.player is not None else ""))
 
     # ------------------------------------------------------------------ control
     def stop(self) -> None:
@@ -257,6 +309,8 @@ class SitlServer:
     def _step(self) -> None:
         core = self.core
         try:
+            if self.player is not None:
+                self.player.before_step()
             core.step()
             if not np.all(np.isfinite(core.y)):
                 raise FloatingPointError("the state is no longer finite")
@@ -448,6 +502,14 @@ class SitlServer:
             try:
                 self._owned.close()
             except Exception as e:  # noqa: BLE001 - the run is over; say so instead of raising
+                self.log_error = self.log_error or f"{type(e).__name__}: {e}"
+        elif self.rerun_sink is not None:  # added to the caller's recorder: ours to finish
+            rec = self.recorder or getattr(self.adapter, "recorder", None)
+            if rec is not None and self.rerun_sink in rec.sinks:
+                rec.sinks.remove(self.rerun_sink)
+            try:
+                self.rerun_sink.close()
+            except Exception as e:  # noqa: BLE001
                 self.log_error = self.log_error or f"{type(e).__name__}: {e}"
 
     def close(self) -> None:

@@ -1,0 +1,285 @@
+"""SITL flying a scenario (against the batch simulator), ground-station overrides of single actuators,
+MANUAL_CONTROL, COMMAND_INT, and live rerun streaming from the CLI. Real sockets on 127.0.0.1."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import shutil
+import subprocess
+import sys
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from test_sitl import NAN, ROOT, Client, M, free_udp_port  # noqa: E402
+
+from perchlink.sitl import SitlServer  # noqa: E402
+
+DE, THR = 3, 5  # ACTUATORS order: iota, theta_b, theta_t, delta_e, delta_a, throttle
+
+
+@pytest.fixture(scope="module")
+def model():
+    from perchlink.dynamics import load_model
+
+    return load_model()
+
+
+class Lockstep:
+    """An offboard client stepping a lockstep server frame by frame (NaN controls: commands nothing)."""
+
+    def __init__(self, srv: SitlServer, gcs: Client | None = None):
+        self.off = Client(srv.addresses["offboard"][1], sysid=2, compid=1)
+        self.gcs = gcs  # read on the way, so that its socket buffer never overflows
+        self.dt_us = round(srv.core.dt * srv.adapter.lock_steps * 1e6)
+        self.t_us = 0
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.off.mav.hil_actuator_controls_send(self.t_us, [NAN] * 16, 0, 0)
+            want = self.t_us + self.dt_us
+            imu = self.off.wait("HIGHRES_IMU", lambda m, w=want: m.time_usec == w, timeout=3)
+            assert imu is not None, f"no frame for t = {want} us"
+            self.t_us = imu.time_usec
+            while self.gcs is not None:
+                m = self.gcs.conn.recv_match(blocking=False)
+                if m is None:
+                    break
+                if m.get_type() != "BAD_DATA":
+                    self.gcs.seen.append((0.0, m))
+
+    def until(self, t: float) -> None:
+        self.step(max(0, round((t * 1e6 - self.t_us) / self.dt_us)))
+
+
+def msgs_of(client: Client, mtype: str) -> list:
+    return [m for _, m in client.seen if m.get_type() == mtype]
+
+
+def texts(client: Client) -> str:
+    """Every STATUSTEXT seen, chunks joined (a long text comes in 50-character chunks)."""
+    return "".join(m.text for m in msgs_of(client, "STATUSTEXT"))
+
+
+def sync(client: Client) -> None:
+    """PING round trip on the client's socket: everything it sent before has been handled."""
+    client.mav.ping_send(123, 7, 0, 0)
+    assert client.wait("PING", lambda m: m.seq == 7) is not None
+
+
+def test_doublet_scenario_in_lockstep_matches_batch_simulate(model):
+    """The SITL flies the doublet scenario's schedule (RK4, 250 Hz, 5 steps a frame) as the batch
+    simulator does (RK45): pitch angle and airspeed agree over the first 5 s, through the doublet."""
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.simulation.simulator import simulate
+
+    sc = dataclasses.replace(load_scenario(resolve_scenario("doublet")), duration=5.0)
+    batch = simulate(model, sc)
+    srv = SitlServer(model, scenario=sc, gcs="udpin:127.0.0.1:0", offboard="udpin:127.0.0.1:0", lockstep=True,
+                     lock_steps=5)
+    assert srv.player is not None and "flying the doublet scenario" in srv.describe()
+    with srv.background():
+        gcs = Client(srv.addresses["gcs"][1])
+        gcs.hello()
+        assert gcs.wait("HEARTBEAT") is not None
+        ls = Lockstep(srv, gcs)
+        ls.until(5.0)
+        gcs.collect(0.3)
+        gcs.close()
+        ls.off.close()
+    assert srv.core.t == pytest.approx(5.0)
+    att = msgs_of(gcs, "ATTITUDE")
+    assert len(att) >= 240
+    t = np.array([m.time_boot_ms / 1000.0 for m in att])
+    pitch = np.array([m.pitch for m in att])
+    ref = np.interp(t, batch.t, batch.column("theta"))
+    # the doublet moved the pitch angle by degrees, and the SITL followed it to a few thousandths
+    assert np.ptp(ref) > math.radians(2.0)
+    np.testing.assert_allclose(pitch, ref, atol=math.radians(0.02))
+    # airspeed: VFR_HUD goes out in the same pass as that step's ACTUATOR_OUTPUT_STATUS
+    msgs = [m for _, m in gcs.seen]
+    pairs = []
+    for i, m in enumerate(msgs):
+        if m.get_type() == "VFR_HUD":
+            nxt = next((x for x in msgs[i:] if x.get_type() == "ACTUATOR_OUTPUT_STATUS"), None)
+            if nxt is not None:
+                pairs.append((nxt.time_usec / 1e6, m.airspeed, nxt))
+    assert len(pairs) >= 45
+    tv = np.array([p[0] for p in pairs])
+    np.testing.assert_allclose([p[1] for p in pairs], np.interp(tv, batch.t, batch.column("V")), atol=2e-3)
+    # the commanded ruddervator is the schedule's: trim + 1 deg in the first half, trim - 1 deg in the
+    # second (a record at t carries the command held over the step that ended at t)
+    de0 = srv.trim0.config["delta_e"]
+    for tt, _, aos in pairs:
+        want = de0 + math.radians(1.0) * (1 if 2.0 < tt <= 2.4 else -1 if 2.4 < tt <= 2.8 else 0)
+        assert aos.actuator[6 + DE] == pytest.approx(want, abs=1e-6), tt
+    # phases announced to the ground station and logged
+    txt = texts(gcs)
+    assert "doublet t=2s: delta_e doublet 1 deg" in txt and "delta_e doublet end" in txt
+    assert [e for e in srv.adapter.log if e[1] == "phase" and "doublet t=2s" in e[2]][0][0] == pytest.approx(2.0)
+
+
+SCENARIO = """
+name = "two_inputs"
+duration_s = 3.0
+[initial]
+alpha_deg = 3.0
+altitude_m = 100.0
+[[command]]
+actuator = "throttle"
+kind = "step"
+t_s = 1.0
+value = 0.6
+[[command]]
+actuator = "delta_e"
+kind = "doublet"
+t_start_s = 1.0
+half_period_s = 0.2
+amplitude_deg = 2.0
+"""
+
+
+def test_gcs_command_takes_one_actuator_from_the_scenario(model, tmp_path):
+    """DO_SET_SERVO on the ruddervator takes it from the schedule (the doublet is not flown) while the
+    throttle step still comes; a MANUAL_CONTROL throttle override suspends the schedule only until its
+    failsafe, then the throttle is back on the schedule."""
+    path = tmp_path / "two_inputs.toml"
+    path.write_text(SCENARIO)
+    srv = SitlServer(model, scenario=str(path), gcs="udpin:127.0.0.1:0", offboard="udpin:127.0.0.1:0",
+                     lockstep=True, lock_steps=5)
+    core = srv.core
+    lo, hi = core.lo[DE], core.hi[DE]
+    thr0 = srv.trim0.config["throttle"]
+    assert abs(thr0 - 0.6) > 0.05
+    with srv.background():
+        gcs = Client(srv.addresses["gcs"][1])
+        gcs.hello()
+        assert gcs.wait("HEARTBEAT") is not None
+        gcs.mav.param_set_send(1, 1, b"RC_TIMEOUT", 0.2, M.MAV_PARAM_TYPE_REAL32)
+        assert gcs.wait("PARAM_VALUE", lambda m: m.param_id == "RC_TIMEOUT") is not None
+        ls = Lockstep(srv, gcs)
+        ls.until(0.5)
+        ack, _ = gcs.command(M.MAV_CMD_DO_SET_SERVO, 2, 1420)  # near the trim (-3.9 deg), not the doublet
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        de_gcs = lo + 0.42 * (hi - lo)
+        ls.until(1.5)
+        assert core.cmd[DE] == pytest.approx(de_gcs) and core.cmd[THR] == pytest.approx(0.6)
+        gcs.mav.manual_control_send(1, 32767, 0, 200, 0, 0)  # x unused, z = 20 % throttle
+        sync(gcs)
+        ls.until(1.54)
+        assert core.cmd[THR] == pytest.approx(0.2) and core.cmd[DE] == pytest.approx(de_gcs)
+        ls.until(2.0)  # no more MANUAL_CONTROL: after RC_TIMEOUT the schedule has the throttle again
+        assert core.cmd[THR] == pytest.approx(0.6)
+        gcs.collect(0.3)
+        gcs.close()
+        ls.off.close()
+    aos = msgs_of(gcs, "ACTUATOR_OUTPUT_STATUS")
+    during = [m for m in aos if 1.0 < m.time_usec / 1e6 <= 1.4]
+    assert during and all(m.actuator[6 + DE] == pytest.approx(de_gcs, abs=1e-6) for m in during)
+    assert all(m.actuator[6 + THR] == pytest.approx(0.6, abs=1e-6) for m in during)
+    before = [m for m in aos if m.time_usec / 1e6 <= 1.0]
+    assert before and all(m.actuator[6 + THR] == pytest.approx(thr0, abs=1e-6) for m in before)
+    txt = texts(gcs)
+    assert "DO_SET_SERVO has delta_e:" in txt
+    assert [e[2] for e in srv.adapter.log if e[1] == "override"][0].startswith("DO_SET_SERVO has delta_e:")
+    assert "MANUAL_CONTROL overrides throttle" in txt and "throttle back on the two_inputs schedule" in txt
+    assert "RC override lost" in txt
+    assert srv.stats.counters["rc_failsafes"] == 1 and srv.stats.counters["manual_control"] == 1
+
+
+def test_manual_control_and_command_int(model):
+    srv = SitlServer(model, gcs="udpin:127.0.0.1:0", speedup=4.0)
+    core = srv.core
+    assert srv.player is None  # the default start (cruise) is not played
+    with srv.background():
+        c = Client(srv.addresses["gcs"][1])
+        c.hello()
+        assert c.wait("HEARTBEAT") is not None
+        c.mav.param_set_send(1, 1, b"RC_TIMEOUT", 2.0, M.MAV_PARAM_TYPE_REAL32)
+        assert c.wait("PARAM_VALUE", lambda m: m.param_id == "RC_TIMEOUT") is not None
+        de0, thr0 = float(core.cmd[DE]), float(core.cmd[THR])
+        # MANUAL_CONTROL: x = -100 (stick a little back) -> delta_e at 45 % of its range; z = 750 -> throttle 0.75
+        c.mav.manual_control_send(1, -100, 0, 750, 0, 0)
+        aos = c.wait("ACTUATOR_OUTPUT_STATUS", lambda m: abs(m.actuator[6 + THR] - 0.75) < 1e-6)
+        assert aos is not None
+        lo, hi = core.lo[DE], core.hi[DE]
+        de_mc = lo + 0.45 * (hi - lo)
+        assert aos.actuator[6 + DE] == pytest.approx(de_mc, abs=1e-6)
+        # clamped beyond the range, INT16_MAX leaves an axis alone
+        c.mav.manual_control_send(1, 32767, 0, 5000, 0, 0)
+        aos = c.wait("ACTUATOR_OUTPUT_STATUS", lambda m: abs(m.actuator[6 + THR] - 1.0) < 1e-6)
+        assert aos is not None and aos.actuator[6 + DE] == pytest.approx(de_mc, abs=1e-6)
+        # addressed to another system: ignored
+        c.mav.manual_control_send(7, 0, 0, 0, 0, 0)
+        # failsafe: without MANUAL_CONTROL for RC_TIMEOUT both go back to the commands from before
+        txt = c.wait("STATUSTEXT", lambda m: "RC override lost" in m.text, timeout=3)
+        assert txt is not None
+        aos = c.wait("ACTUATOR_OUTPUT_STATUS")
+        assert aos.actuator[6 + DE] == pytest.approx(de0, abs=1e-6)
+        assert aos.actuator[6 + THR] == pytest.approx(thr0, abs=1e-6)
+
+        def command_int(cmd, p1=0.0, p2=0.0, p3=0.0, p4=0.0, x=0, y=0, z=0.0):
+            c.mav.command_int_send(1, 1, 0, cmd, 0, 0, p1, p2, p3, p4, x, y, z)
+            return c.wait("COMMAND_ACK", lambda m: m.command == cmd)
+
+        # DO_SET_ACTUATOR as COMMAND_INT: param4 delta_e, x/y (param5/6) INT32_MAX = unchanged
+        i32 = 2**31 - 1
+        ack = command_int(M.MAV_CMD_DO_SET_ACTUATOR, NAN, NAN, NAN, -0.1, i32, i32, 0.0)
+        assert ack.result == M.MAV_RESULT_ACCEPTED
+        aos = c.wait("ACTUATOR_OUTPUT_STATUS", lambda m: abs(m.actuator[6 + DE] - de_mc) < 1e-6)
+        assert aos is not None and aos.actuator[6 + THR] == pytest.approx(thr0, abs=1e-6)
+        # y = param6 = throttle: +1 = full
+        assert command_int(M.MAV_CMD_DO_SET_ACTUATOR, NAN, NAN, NAN, NAN, i32, 1, 0.0).result == M.MAV_RESULT_ACCEPTED
+        assert c.wait("ACTUATOR_OUTPUT_STATUS", lambda m: abs(m.actuator[6 + THR] - 1.0) < 1e-6) is not None
+        # the same checks as COMMAND_LONG: index (z) must be 0, values in -1..1
+        assert command_int(M.MAV_CMD_DO_SET_ACTUATOR, NAN, NAN, NAN, 0.0, i32, i32, 1.0).result == M.MAV_RESULT_DENIED
+        assert command_int(M.MAV_CMD_DO_SET_ACTUATOR, NAN, NAN, NAN, NAN, 2, i32, 0.0).result == M.MAV_RESULT_DENIED
+        # DO_SET_SERVO as COMMAND_INT
+        assert command_int(M.MAV_CMD_DO_SET_SERVO, 3, 1250).result == M.MAV_RESULT_ACCEPTED
+        assert c.wait("ACTUATOR_OUTPUT_STATUS", lambda m: abs(m.actuator[6 + THR] - 0.25) < 1e-6) is not None
+        assert command_int(M.MAV_CMD_DO_SET_SERVO, 4, 1500).result == M.MAV_RESULT_DENIED  # unmapped
+        # everything else is UNSUPPORTED in COMMAND_INT, even what COMMAND_LONG does
+        assert command_int(M.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, 473977420, 85455940, 120.0).result == \
+            M.MAV_RESULT_UNSUPPORTED
+        assert command_int(M.MAV_CMD_GET_HOME_POSITION).result == M.MAV_RESULT_UNSUPPORTED
+        c.close()
+    cnt = srv.stats.counters
+    assert cnt["manual_control"] == 2 and cnt["not_for_us"] >= 1 and cnt["rc_failsafes"] == 1
+    assert cnt["commands_unsupported"] == 2 and cnt["commands_denied"] == 3
+
+
+def _rerun_exe() -> list[str]:
+    exe = shutil.which("rerun")
+    return [exe] if exe else [sys.executable, "-m", "rerun"]
+
+
+def test_cli_rerun_without_display_saves_a_verified_rrd(tmp_path):
+    pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
+    from perchlink.recording import read_log
+
+    port = free_udp_port()
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "PERCHLINK_RERUN_SAVE")}
+    env["PYTHONPATH"] = ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")
+    r = subprocess.run([sys.executable, "-m", "perchlink", "sitl", "--scenario", "doublet", "--rerun", "--speedup", "4",
+                        "--duration", "1", "--out", f"udpin:127.0.0.1:{port}", "--log", "run.mcap"],
+                       capture_output=True, text=True, env=env, cwd=str(tmp_path), timeout=60)
+    assert r.returncode == 0, r.stderr
+    rrd = tmp_path / "doublet.rrd"
+    assert rrd.is_file() and "doublet.rrd" in r.stderr, r.stderr
+    v = subprocess.run(_rerun_exe() + ["rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=60)
+    assert v.returncode == 0, v.stdout + v.stderr
+    rows: dict[str, int] = {}
+    for ch in RrdReader(str(rrd)).stream():
+        if "sim_time" in ch.to_record_batch().schema.names:
+            rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
+    n_state = read_log(tmp_path / "run.mcap").topics["/sim/state"]
+    assert n_state == 251  # the start and 250 steps
+    for ent in ("/doublet/plot/theta/measured", "/doublet/plot/V/measured", "/doublet/world/pos",
+                "/doublet/plot/actuators/delta_e/cmd"):
+        assert rows.get(ent) == n_state, (ent, rows.get(ent))
+    assert rows.get("/doublet/events", 0) >= 2  # start and stop at least
