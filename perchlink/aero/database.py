@@ -151,13 +151,48 @@ class AeroDatabase:
 
     def lookup(self, alpha: float, iota: float, theta_b: float, tail_incidence: float, delta_a: float,
                delta_e: float) -> np.ndarray:
-        """Channels (n_out,) at one point, multilinear; fast for scalar calls inside an ODE right-hand side
-        (see :meth:`lookup_list`, which this wraps)."""
-        return np.array(self.lookup_list(alpha, iota, theta_b, tail_incidence, delta_a, delta_e))
+        """Channels (n_out,) at one point, multilinear.
+
+        Plain Python floats for the cell search, one gather of the 64 cell corners, and two small dot
+        products with the corner weights of axes 0-2 and 3-5 (built by doubling). Trim and the linear
+        models use this path; ODE right-hand sides use :meth:`lookup_list` (the same values to
+        ~1e-16 relative, in a different summation order, ~4x faster).
+        """
+        base = 0
+        wa = [1.0]
+        wb = [1.0]
+        k = 0
+        for v in (alpha, iota, theta_b, tail_incidence, delta_a, delta_e):
+            v = float(v)
+            lo = self._lo[k]
+            if not (lo - 1e-9 <= v <= self._hi[k] + 1e-9):  # also catches NaN
+                v = self._clamp(k, v)
+            n = self._n[k]
+            t = 0.0
+            if n > 1:
+                x = (v - lo) * self._inv[k]
+                i = int(x)
+                if i >= n - 1:
+                    i = n - 2
+                elif i < 0:
+                    i = 0
+                t = x - i
+                base += i * self._strides[k]
+            u = 1.0 - t
+            if k < 3:
+                wa = [a * u for a in wa] + [a * t for a in wa]
+            else:
+                wb = [a * u for a in wb] + [a * t for a in wb]
+            k += 1
+        self._calls += 1
+        # Corner c = a + 8 b (a: bits of axes 0-2, b: bits of axes 3-5) -> rows[b, a, :].
+        rows = self._flat.take(self._offsets + base, axis=0).reshape(8, 8, -1)
+        return np.dot(wb, np.dot(wa, rows))
 
     def lookup_list(self, alpha: float, iota: float, theta_b: float, tail_incidence: float, delta_a: float,
                     delta_e: float) -> list[float]:
-        """:meth:`lookup` as a list of Python floats: the scalar path of ODE right-hand sides.
+        """:meth:`lookup` as a list of Python floats: the scalar path of ODE right-hand sides (same
+        bounds handling, counting, warnings and strict errors).
 
         Multilinear interpolation is separable, so it is done in two stages. The four slow axes
         (iota, theta_b, tail incidence, delta_a: the morphing shape and the aileron) are reduced

@@ -8,6 +8,7 @@ piecewise-linear command schedule (batch runs), built from the same segment rule
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,6 +87,11 @@ class ActuatorPaths:
         dt = np.diff(grid)
         with np.errstate(divide="ignore", invalid="ignore"):
             self.slope = np.where(dt[:, None] > 0, np.diff(self.p, axis=0) / dt[:, None], 0.0)
+        # The same knots as Python floats, for at_list (the ODE right-hand side's path).
+        self._tl = self.t.tolist()
+        self._pl = self.p.tolist()
+        self._sl = self.slope.tolist()
+        self._zero = [0.0] * len(names)
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(positions, rates) at time t, in the order of ``names``."""
@@ -96,3 +102,14 @@ class ActuatorPaths:
             return self.p[-1], np.zeros(len(self.names))
         s = self.slope[i]
         return self.p[i] + s * (t - self.t[i]), s
+
+    def at_list(self, t: float) -> tuple[list[float], list[float]]:
+        """:meth:`at` on plain floats (lists), for right-hand sides called thousands of times."""
+        i = bisect_right(self._tl, t) - 1
+        if i < 0:
+            return self._pl[0], self._zero
+        if i >= len(self._tl) - 1:
+            return self._pl[-1], self._zero
+        s = self._sl[i]
+        dt = t - self._tl[i]
+        return [p + r * dt for p, r in zip(self._pl[i], s)], s

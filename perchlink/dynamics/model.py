@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.aircraft import Aircraft, mass_properties, tail_incidence, tail_pivot
-from .derivatives import DatcomGeometry, datcom_derivatives, derived_channels
+from .derivatives import K_WING_CMQ, DatcomGeometry, datcom_derivatives, derived_channels
 from .environment import Environment
 
 #: Actuator order used in state vectors and actuator arrays.
@@ -71,6 +71,17 @@ class FlightModel:
             self._tail_ac = None
         p = aircraft.propulsion
         self._prop = (p.max_thrust, p.x, p.z, p.angle)
+        self._cos_eps, self._sin_eps = math.cos(p.angle), math.sin(p.angle)
+        self._kd = [self._i[n] for n in ("a_t", "deps_dalpha", "CLa_wb", "xac_wb")]
+        # wing_terms' constants: Cm_q,w = k1 (A (2 x^2 + x/2) / (A + 2 cos L) + k3), x = x_bar/c.
+        g = self.geom
+        cL = math.cos(g.sweep_qc)
+        self._wing_k = (-K_WING_CMQ * g.cl_alpha_section * cL, g.aspect, g.aspect + 2.0 * cL,
+                        g.aspect ** 3 * math.tan(g.sweep_qc) ** 2 / (24.0 * (g.aspect + 6.0 * cL)) + 0.125)
+        self._shape_key: tuple[float, float] | None = None
+        self._shape_val = None
+        self._env_seen = None
+        self._still, self._rho = False, None
 
     # ------------------------------------------------------------------ pieces
     def mass(self, config: dict[str, float]) -> tuple[float, float, float, float]:
@@ -132,48 +143,109 @@ class FlightModel:
         The alpha-dot terms make the equations implicit in alpha-dot; they are linear in it, so it is
         solved for exactly rather than lagged.
         """
-        u, w, q, theta, _, z = y.tolist() if isinstance(y, np.ndarray) else (float(v) for v in y)
-        config = dict(zip(ACTUATORS, act.tolist() if isinstance(act, np.ndarray) else act))
-        rates = dict(zip(ACTUATORS, act_rate.tolist() if isinstance(act_rate, np.ndarray) else act_rate))
+        dy, loads = self._rhs(t, _floats(y), _floats(act), _floats(act_rate), True)
+        return np.array(dy), loads
+
+    def rhs(self, t: float, y, act, act_rate) -> list[float]:
+        """:meth:`derivatives` without the loads, on and to plain floats (sequences of 6): what the
+        integrators call. Same arithmetic: both are :meth:`_rhs`."""
+        return self._rhs(t, y, act, act_rate, False)[0]
+
+    def _shape_terms(self, tb: float, tt: float) -> tuple[float, float, float, float, float]:
+        """(m, x_cg, z_cg, I_y, tail arm) of the boom and tail angles, cached for the last pair."""
+        key = (tb, tt)
+        if key != self._shape_key:
+            m, x_cg, z_cg, iy = mp = self.mass({"theta_b": tb, "theta_t": tt})
+            self._shape_val = (m, x_cg, z_cg, iy, self.tail_arm({"theta_b": tb, "theta_t": tt}, x_cg), mp)
+            self._shape_key = key
+        return self._shape_val
+
+    def _rhs(self, t: float, y, act, act_rate, want_loads: bool) -> tuple[list[float], Loads | None]:
+        u, w, q, theta, _, z = y
+        iota, tb, tt, de, da, throttle = act
         env = self.env
+        if env is not self._env_seen:  # constants of the environment, refreshed if it is replaced
+            self._env_seen = env
+            self._still = env.wind_x == 0.0 and env.wind_z == 0.0 and not env.gusts
+            self._rho = env.density(0.0) if env.constant_density else None
         g = env.g
         st, ct = math.sin(theta), math.cos(theta)
-        wx, wz = env.wind(t)
-        ua = u - (wx * ct - wz * st)
-        wa = w - (wx * st + wz * ct)
+        if self._still:
+            ua, wa = u, w
+        else:
+            wx, wz = env.wind(t)
+            ua = u - (wx * ct - wz * st)
+            wa = w - (wx * st + wz * ct)
         V = math.hypot(ua, wa)
         if V < 1e-3:
             raise FloatingPointError("airspeed fell to zero: the model is not valid at rest")
         alpha = math.atan2(wa, ua)
-        rho = env.density(z)
+        rho = self._rho if self._rho is not None else env.density(z)
         qbar = 0.5 * rho * V * V
-        mp = self.mass(config)
-        m, x_cg, z_cg, iy = mp
-        qhat = q * self.c / (2 * V)
-        CL, CD, Cm, d = self._coefficients(alpha, config, mp)
-        CL += d["CL_q"] * qhat
-        Cm += d["Cm_q"] * qhat
+        m, x_cg, z_cg, iy, l_t, _ = self._shape_terms(tb, tt)
+        c = self.c
+        qhat = q * c / (2 * V)
+        # Static coefficients (as _coefficients), from one look-up on floats.
+        v = self.table.lookup_list(alpha, iota, tb, tt - tb, da, de)
+        k = self._k
+        CL = v[k[0]] + v[k[1]]
+        CD = (v[k[2]] + v[k[3]] + self._cd_parasite) * self.drag_scale
+        cm_ref = v[k[4]] + v[k[5]]
         sa, ca = math.sin(alpha), math.cos(alpha)
-        L, D = qbar * self.S * CL, qbar * self.S * CD
+        cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
+        dx, dz = -(self.x_ref - x_cg) / c, -(self.z_ref - z_cg) / c
+        Cm = cm_ref + dz * cx - dx * cz
+        # Datcom derivatives (datcom_derivatives, only the four terms used here).
+        i_at, i_deps, i_cla, i_xac = self._kd
+        deps = v[i_deps]
+        xbar_c = (v[i_xac] - x_cg) / c
+        lc = l_t / c
+        clq_t = 2.0 * v[i_at] * lc
+        cmq_t = -clq_t * lc
+        wk1, wa_, wd, wk3 = self._wing_k
+        CL_q = clq_t + (0.5 + 2.0 * xbar_c) * v[i_cla]
+        Cm_q = cmq_t + wk1 * (wa_ * (2.0 * xbar_c * xbar_c + 0.5 * xbar_c) / wd + wk3)
+        CL_ad, Cm_ad = clq_t * deps, cmq_t * deps
+        CL += CL_q * qhat
+        Cm += Cm_q * qhat
+        qS = qbar * self.S
+        L, D = qS * CL, qS * CD
         tmax, xp, zp, eps_t = self._prop
-        T = config["throttle"] * tmax
-        tx, tz = T * math.cos(eps_t), -T * math.sin(eps_t)
+        T = throttle * tmax
+        tx, tz = T * self._cos_eps, -T * self._sin_eps
         fx = tx + L * sa - D * ca
         fz = tz - L * ca - D * sa
         rpx, rpz = -(xp - x_cg), -(zp - z_cg)
-        my = qbar * self.S * self.c * Cm + rpz * tx - rpx * tz
+        my = qS * c * Cm + rpz * tx - rpx * tz
         udot0 = fx / m - w * q - g * st  # Eq. (5), dm/dt = 0 (electric)
         wdot0 = fz / m + u * q + g * ct  # Eq. (6)
         # Alpha-dot lift and moment (Datcom), solved implicitly.
-        k = qbar * self.S * d["CL_alphadot"] * self.c / (2 * V)
-        adot = ((ua * wdot0 - wa * udot0) / (V * V)) / (1.0 + k / (m * V))
-        dl = k * adot
+        kad = qS * CL_ad * c / (2 * V)
+        adot = ((ua * wdot0 - wa * udot0) / (V * V)) / (1.0 + kad / (m * V))
+        dl = kad * adot
         udot, wdot = udot0 + dl * sa / m, wdot0 - dl * ca / m
+        my += qS * c * Cm_ad * adot * c / (2 * V)
+        rb, rt = act_rate[1], act_rate[2]
+        if rb == 0.0 and rt == 0.0:  # only the boom and the tail move mass (iy_rate)
+            qdot = my / iy  # Eq. (9)
+        else:
+            qdot = (my - self._iy_rate(tb, tt, rb, rt) * q) / iy
+        dy = [udot, wdot, qdot, q,  # Eq. (10): theta_dot = q
+              u * ct + w * st,  # Eq. (7)
+              -u * st + w * ct]  # Eq. (8)
+        if not want_loads:
+            return dy, None
         fx += dl * sa
         fz -= dl * ca
-        my += qbar * self.S * self.c * d["Cm_alphadot"] * adot * self.c / (2 * V)
-        qdot = (my - self.iy_rate(config, rates) * q) / iy  # Eq. (9)
-        dy = np.array([udot, wdot, qdot, q,  # Eq. (10): theta_dot = q
-                       u * ct + w * st,  # Eq. (7)
-                       -u * st + w * ct])  # Eq. (8)
-        return dy, Loads(V, alpha, CL + d["CL_alphadot"] * adot * self.c / (2 * V), CD, Cm, fx, fz, my, T, qbar)
+        return dy, Loads(V, alpha, CL + CL_ad * adot * c / (2 * V), CD, Cm, fx, fz, my, T, qbar)
+
+    def _iy_rate(self, tb: float, tt: float, rb: float, rt: float) -> float:
+        """:meth:`iy_rate` on floats (same central difference)."""
+        h = 1e-4
+        ip = self.mass({"theta_b": tb + h * rb, "theta_t": tt + h * rt})[3]
+        im = self.mass({"theta_b": tb - h * rb, "theta_t": tt - h * rt})[3]
+        return (ip - im) / (2 * h)
+
+
+def _floats(v) -> list[float]:
+    return v.tolist() if isinstance(v, np.ndarray) else [float(x) for x in v]

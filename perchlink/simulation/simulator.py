@@ -1,7 +1,7 @@
 """The nonlinear 3-DOF simulator: one right-hand side (``FlightModel.derivatives``), two integrators.
 
-* :func:`simulate` — batch: scipy ``solve_ivp`` RK45 (dense output) with the actuators' exact
-  rate-limited paths as functions of time.
+* :func:`simulate` — batch: RK45 (Dormand-Prince 5(4), dense output; :mod:`.dopri`, or scipy's
+  ``solve_ivp`` on request) with the actuators' exact rate-limited paths as functions of time.
 * :class:`FlightCore` — fixed-step RK4 for the real-time loop (SITL, lockstep, model replay):
   commands change between steps, actuators advance by the same rate-limit rule.
 
@@ -19,6 +19,7 @@ from ..dynamics.actuators import ActuatorPaths, PiecewiseLinear, advance, rate_l
 from ..dynamics.model import ACTUATORS, STATE, FlightModel, Loads
 from ..dynamics.trim import TrimPoint
 from ..errors import InputError
+from .dopri import dopri45
 from .scenario import Scenario, command_schedules
 
 
@@ -77,8 +78,13 @@ ATOL_SCALE = np.array([10.0, 10.0, 1.0, 0.1, 1000.0, 1000.0])
 
 def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol: float = 1e-6,
              output_rate: float | None = None, y0: np.ndarray | None = None,
-             schedules: dict[str, PiecewiseLinear] | None = None) -> SimResult:
-    """Fly a scenario open-loop: Eqs. (5)-(10) integrated by RK45 from its initial trim."""
+             schedules: dict[str, PiecewiseLinear] | None = None, integrator: str = "dopri") -> SimResult:
+    """Fly a scenario open-loop: Eqs. (5)-(10) integrated by RK45 from its initial trim.
+
+    ``integrator``: ``"dopri"`` (default), the float-level Dormand-Prince 5(4) of
+    :mod:`perchlink.simulation.dopri`, which takes scipy's RK45 steps without its per-step numpy
+    overhead; ``"scipy"``: ``solve_ivp(method="RK45")`` itself (same tolerances, same right-hand side).
+    """
     sched, tp0 = command_schedules(model, scenario) if schedules is None else (schedules, None)
     if tp0 is None:
         from .scenario import initial_trim
@@ -91,9 +97,11 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
                                                         else sched[n](0.0), acts[n].rate, 0.0, T)
                                       for n in ACTUATORS])
 
+    rhs, at = model.rhs, paths.at_list
+
     def f(t, y):
-        p, r = paths.at(t)
-        return model.derivatives(t, y, p, r)[0]
+        p, r = at(t)
+        return rhs(t, y, p, r)
 
     rate = output_rate or scenario.output_rate
     t_eval = np.linspace(0.0, T, int(round(T * rate)) + 1)
@@ -101,8 +109,14 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
     # and the step is bounded by the short period's stability limit anyway (|h lambda| < ~3).
     # Steps are held near the short period's stability limit: longer trial steps only get rejected,
     # after evaluating wild stage states (and counting spurious out-of-table look-ups).
-    sol = solve_ivp(f, (0.0, T), y0, method="RK45", t_eval=t_eval, rtol=rtol, atol=atol * ATOL_SCALE,
-                    first_step=min(0.01, T / 100), max_step=MAX_STEP)
+    if integrator == "dopri":
+        sol = dopri45(f, (0.0, T), y0.tolist(), t_eval=t_eval, rtol=rtol, atol=(atol * ATOL_SCALE).tolist(),
+                      first_step=min(0.01, T / 100), max_step=MAX_STEP)
+    elif integrator == "scipy":
+        sol = solve_ivp(lambda t, y: f(t, y.tolist()), (0.0, T), y0, method="RK45", t_eval=t_eval, rtol=rtol,
+                        atol=atol * ATOL_SCALE, first_step=min(0.01, T / 100), max_step=MAX_STEP)
+    else:
+        raise InputError(f"unknown integrator '{integrator}' (dopri, scipy)")
     if sol.status < 0:
         raise InputError(f"integration failed at t = {sol.t[-1]:.3f} s: {sol.message}", file=scenario.source)
     nfev = sol.nfev
@@ -155,25 +169,31 @@ class FlightCore:
             raise InputError(f"{name}: command {value:.4g} outside [{self.lo[k]:.4g}, {self.hi[k]:.4g}]")
         self.cmd[k] = value
 
-    def _act_at(self, h: float) -> np.ndarray:
-        return np.array([advance(p, c, r, h) for p, c, r in zip(self.act, self.cmd, self.rate)])
+    def _act_at(self, h: float) -> list[float]:
+        return [advance(p, c, r, h) for p, c, r in zip(self._act_l, self._cmd_l, self._rate_l)]
 
     def step(self) -> None:
-        dt, t, y = self.dt, self.t, self.y
-        a0 = self.act
-        am, a1 = self._act_at(0.5 * dt), self._act_at(dt)
-        r0 = (am - a0) / (0.5 * dt)
-        r1 = (a1 - am) / (0.5 * dt)
-        f = self.model.derivatives
-        k1, _ = f(t, y, a0, r0)
-        k2, _ = f(t + 0.5 * dt, y + 0.5 * dt * k1, am, r0)
-        k3, _ = f(t + 0.5 * dt, y + 0.5 * dt * k2, am, r1)
-        k4, self.loads = f(t + dt, y + dt * k3, a1, r1)
-        self.y = y + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        self.act = a1
+        dt, t = self.dt, self.t
+        y = self.y.tolist()
+        self._act_l = a0 = self.act.tolist()
+        self._cmd_l = self.cmd.tolist()
+        self._rate_l = self.rate.tolist()  # the SITL sets rate limits at run time
+        hd = 0.5 * dt
+        am, a1 = self._act_at(hd), self._act_at(dt)
+        r0 = [(m - a) / hd for m, a in zip(am, a0)]
+        r1 = [(b - m) / hd for b, m in zip(a1, am)]
+        f = self.model.rhs
+        k1 = f(t, y, a0, r0)
+        k2 = f(t + hd, [a + hd * b for a, b in zip(y, k1)], am, r0)
+        k3 = f(t + hd, [a + hd * b for a, b in zip(y, k2)], am, r1)
+        y4 = [a + dt * b for a, b in zip(y, k3)]
+        k4, self.loads = self.model._rhs(t + dt, y4, a1, r1, True)
+        d6 = dt / 6.0
+        self.y = np.array([a + d6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(y, k1, k2, k3, k4)])
+        self.act = np.array(a1)
         self.steps += 1
         self.t = self.t0 + self.steps * dt  # on the step grid, no accumulated rounding
-        self._rate = r1
+        self._rate = np.array(r1)
 
     def record(self) -> dict:
         """The ``/sim/state`` payload of the current step (loads evaluated at the step's end)."""
