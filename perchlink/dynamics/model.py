@@ -242,9 +242,8 @@ class FlightModel:
     def _iy_rate(self, tb: float, tt: float, rb: float, rt: float) -> float:
         """:meth:`iy_rate` on floats (same central difference)."""
         h = 1e-4
-        ip = self.mass({"theta_b": tb + h * rb, "theta_t": tt + h * rt})[3]
-        im = self.mass({"theta_b": tb - h * rb, "theta_t": tt - h * rt})[3]
-        return (ip - im) / (2 * h)
+        at = self.aircraft.__dict__["_mass_model"].at  # built by the mass() call of _shape_terms
+        return (at(tb + h * rb, tt + h * rt)[3] - at(tb - h * rb, tt - h * rt)[3]) / (2 * h)
 
 
 def _floats(v) -> list[float]:

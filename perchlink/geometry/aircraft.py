@@ -216,11 +216,19 @@ class _MassModel:
         return s[0] * hx + mx, s[0] * hz + mz, s[0] * (hx * hx + hz * hz) + 2.0 * (hx * mx + hz * mz) + s[3]
 
     def at(self, theta_b: float, theta_t: float) -> tuple[float, float, float, float]:
+        # _rot and _carried written out (same operations, same order): this runs in the ODE right-hand side.
         b = self.boom
-        dx, dz = _rot(b.length, 0.0, theta_b)
-        px, pz = b.hinge_x + dx, b.hinge_z + dz
-        bx, bz, b2 = self._carried(self.boom_s, b.hinge_x, b.hinge_z, theta_b)
-        tx, tz, t2 = self._carried(self.tail_s, px, pz, theta_b - theta_t)
+        hx, hz = b.hinge_x, b.hinge_z
+        cb, sb = math.cos(theta_b), math.sin(theta_b)
+        px, pz = hx + b.length * cb, hz + b.length * sb  # _rot(length, 0, theta_b): dz * s and dz * c vanish
+        s = self.boom_s
+        mx, mz = s[1] * cb - s[2] * sb, s[1] * sb + s[2] * cb
+        bx, bz, b2 = s[0] * hx + mx, s[0] * hz + mz, s[0] * (hx * hx + hz * hz) + 2.0 * (hx * mx + hz * mz) + s[3]
+        phi = theta_b - theta_t
+        c, sn = math.cos(phi), math.sin(phi)
+        s = self.tail_s
+        mx, mz = s[1] * c - s[2] * sn, s[1] * sn + s[2] * c
+        tx, tz, t2 = s[0] * px + mx, s[0] * pz + mz, s[0] * (px * px + pz * pz) + 2.0 * (px * mx + pz * mz) + s[3]
         f = self.fixed
         m = self.total
         xc, zc = (f[1] + bx + tx) / m, (f[2] + bz + tz) / m
