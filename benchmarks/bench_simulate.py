@@ -1,7 +1,9 @@
-"""Batch simulation speed: simulated seconds per wall second for a 60 s perch (RK45 + table look-ups).
+"""Batch simulation speed: simulated seconds per wall second (RK45 + table look-ups), perch and doublet.
 
-Baseline in the same process: the same right-hand side integrated with fixed-step RK4 at 250 Hz
-(the SITL core), and the cost of one right-hand-side call next to one bare table look-up.
+In the same process, as a baseline: the previous path (scipy ``solve_ivp`` RK45 around the same
+right-hand side, same tolerances); the cost of one right-hand-side call; the scalar look-up of the
+right-hand side (``lookup_list``, cached slow axes) against the previous one (``lookup``); and
+FlightCore (fixed-step RK4 of the SITL) steps per second. Best of several runs (shared machine).
 Run: python benchmarks/bench_simulate.py
 """
 
@@ -17,38 +19,55 @@ from perchlink.simulation.scenario import command_schedules, load_scenario, reso
 from perchlink.simulation.simulator import FlightCore, simulate, trim_state
 
 
+def best(fn, repeat: int = 5) -> float:
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return min(out)
+
+
 def main() -> None:
     model = load_model(progress=True)
+    for name in ("perch", "doublet"):
+        sc = load_scenario(resolve_scenario(name))
+        res = simulate(model, sc)  # warm caches
+        w_new = best(lambda sc=sc: simulate(model, sc))
+        w_old = best(lambda sc=sc: simulate(model, sc, integrator="scipy"))
+        print(f"batch RK45 {name} {sc.duration:g} s: {sc.duration / w_new:.0f} simulated s per wall s "
+              f"(dopri45, {res.nfev} RHS calls, {w_new / res.nfev * 1e6:.1f} us per call); "
+              f"solve_ivp baseline {sc.duration / w_old:.0f} s/s; ratio {w_old / w_new:.2f}")
     sc = load_scenario(resolve_scenario("perch"))
-    simulate(model, sc)  # warm caches
-    t0 = time.perf_counter()
-    res = simulate(model, sc)
-    w = time.perf_counter() - t0
-    print(f"batch RK45 perch 60 s: {w:.3f} s wall, {sc.duration / w:.0f} simulated s per wall s, "
-          f"{res.nfev} RHS calls, {w / res.nfev * 1e6:.1f} us per call")
     sched, tp0 = command_schedules(model, sc)
     core = FlightCore(model, tp0, rate_hz=250.0)
-    t0 = time.perf_counter()
-    for _ in range(int(10 * 250)):
-        for n in ACTUATORS:
-            core.set_command(n, sched[n](core.t))
-        core.step()
-    wf = time.perf_counter() - t0
-    print(f"fixed-step RK4 250 Hz: {10 / wf:.0f} simulated s per wall s; "
-          f"batch/fixed ratio {(sc.duration / w) / (10 / wf):.2f}")
+    n_steps = 2500
+
+    def fly():
+        for _ in range(n_steps):
+            for n in ACTUATORS:
+                core.set_command(n, sched[n](core.t))
+            core.step()
+
+    wf = best(fly, 3)
+    print(f"FlightCore RK4 250 Hz: {n_steps / wf:.0f} steps/s ({wf / n_steps * 1e3:.3f} ms per step, "
+          f"with set_command), {n_steps / 250 / wf:.0f} simulated s per wall s")
     y = trim_state(tp0)
     act = np.array([tp0.config[n] for n in ACTUATORS])
     z = np.zeros(6)
     n = 3000
-    t0 = time.perf_counter()
-    for _ in range(n):
-        model.derivatives(0.0, y, act, z)
-    rhs = (time.perf_counter() - t0) / n
-    t0 = time.perf_counter()
-    for _ in range(n):
-        model.lookup(0.05, tp0.config)
-    lk = (time.perf_counter() - t0) / n
-    print(f"one RHS call {rhs * 1e6:.1f} us, one table look-up {lk * 1e6:.1f} us (ratio {rhs / lk:.1f})")
+    yl, al, zl = y.tolist(), act.tolist(), z.tolist()
+    rhs = best(lambda: [model.rhs(0.0, yl, al, zl) for _ in range(n)]) / n
+    der = best(lambda: [model.derivatives(0.0, y, act, z) for _ in range(n)]) / n
+    print(f"one RHS call: rhs() {rhs * 1e6:.1f} us, derivatives() (arrays + loads) {der * 1e6:.1f} us")
+    db, c = model.table, tp0.config
+    pt = (0.05, c["iota"], c["theta_b"], c["theta_t"] - c["theta_b"], c["delta_a"], c["delta_e"])
+    old = best(lambda: [db.lookup(*pt) for _ in range(n)]) / n
+    hit = best(lambda: [db.lookup_list(*pt) for _ in range(n)]) / n
+    morph = [(0.05, c["iota"], c["theta_b"] - 1e-5 * k, pt[3], pt[4], pt[5]) for k in range(n)]
+    miss = best(lambda: [db.lookup_list(*p) for p in morph]) / n
+    print(f"table look-up: previous lookup() {old * 1e6:.1f} us; lookup_list {hit * 1e6:.1f} us (shape unchanged), "
+          f"{miss * 1e6:.1f} us (morphing: new slow-axis weights every call)")
 
 
 if __name__ == "__main__":
