@@ -233,9 +233,11 @@ def test_scenario_steps_and_doublets_are_steps(model):
     sched, tp0 = command_schedules(model, sc)
     de = sched["delta_e"]
     v0 = tp0.delta_e
+    amp = next(c.delta for c in sc.commands if c.kind == "doublet")
+    assert amp > 0
     assert de(1.999) == pytest.approx(v0)
-    assert de(2.0) == pytest.approx(v0 + D(2.0))
-    assert de(2.5) == pytest.approx(v0 - D(2.0))
+    assert de(2.0) == pytest.approx(v0 + amp)
+    assert de(2.5) == pytest.approx(v0 - amp)
     assert de(9.99) == pytest.approx(v0)
     assert de(10.0) == pytest.approx(v0 - D(1.0))
     assert de(13.0) == pytest.approx(v0)
