@@ -86,6 +86,15 @@ def compare_log(path, model, tol: Tolerances | None = None) -> Comparison:
     if tel.imu is None:
         cannot.append("filtered state (no HIGHRES_IMU): no Kalman filter, alpha/q/theta/V are the raw ATTITUDE, "
                       "VFR_HUD and AOA_SSA messages without fusion; no sensor bias estimates")
+    # Without the filter nothing separates the vane's bias from alpha: the trim comparison carries the
+    # bias prior in the alpha uncertainty (wide, honest), and says so.
+    sa_bias = 0.0
+    if tel.imu is None and tel.alpha is not None:
+        from .estimator import BIAS_PRIOR
+
+        sa_bias = BIAS_PRIOR["alpha"]
+        cannot.append(f"vane bias (no HIGHRES_IMU): trim residuals carry a {math.degrees(sa_bias):.1f} deg "
+                      "alpha uncertainty, so they only catch large disagreements")
     if tel.alpha is None:
         cannot.append("vane angle of attack (no AOA_SSA): alpha comes from the estimator only")
     act = tel.actuators
@@ -101,7 +110,7 @@ def compare_log(path, model, tol: Tolerances | None = None) -> Comparison:
         m = (est.t >= s.t0) & (est.t <= s.t1)
         n = int(m.sum())
         a_m = float(np.mean(est.alpha[m]))
-        sa = float(np.mean(est.sigma["alpha"][m]))
+        sa = math.hypot(float(np.mean(est.sigma["alpha"][m])), sa_bias)
         cfg = dict(s.config)
         tp = _trim_pred(model, a_m, cfg)
         rec = {"t0_s": s.t0, "t1_s": s.t1, "samples": n, "alpha_deg": math.degrees(a_m),

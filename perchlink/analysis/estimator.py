@@ -103,7 +103,8 @@ def _cols(log, topic: str) -> dict[str, np.ndarray]:
     a = log.arrays(topic)
     if "_dir" in a and a["_dir"].dtype == object:
         keep = np.array([d != "in" for d in a["_dir"]])
-        a = {k: v[keep] for k, v in a.items()}
+        if keep.any():  # a vehicle's own log: its outgoing frames; a ground station's tlog: all "in"
+            a = {k: v[keep] for k, v in a.items()}
     return a
 
 
@@ -155,7 +156,69 @@ def load_telemetry(log, aircraft=None) -> Telemetry:
                 tel.notes.append("actuator positions from SERVO_OUTPUT_RAW (PWM, 1 us = "
                                  f"{(aircraft.actuators['delta_e'].max - aircraft.actuators['delta_e'].min) / 1000:.2e}"
                                  " rad of ruddervator)")
+    _vehicle_clock(log, tops, tel)
     return tel
+
+
+#: Largest relative difference between the log's clock and the vehicle's before times are remapped.
+CLOCK_TOL = 0.002
+
+
+def _vehicle_clock(log, tops: dict[str, str], tel: Telemetry) -> None:
+    """Put every channel on the vehicle's clock when the log's clock runs at another rate.
+
+    A ground station stamps messages with its wall clock when they arrive (tlog), which is the
+    vehicle's clock only in real time: a SITL run with ``--speedup K`` arrives K times faster. The
+    vehicle's own ``time_boot_ms`` (ATTITUDE) gives the map (a least-squares line from log time to
+    boot time); a channel with its own ``time_boot_ms``/``time_usec`` on that clock uses it (no link
+    jitter), the others (VFR_HUD) go through the line."""
+    if "ATTITUDE" not in tops:
+        return
+    a = _cols(log, tops["ATTITUDE"])
+    tb = a.get("time_boot_ms")
+    if tb is None or len(a["t"]) < 20 or np.ptp(a["t"]) <= 0:
+        return
+    tb = np.asarray(tb, float) / 1000.0
+    slope, icpt = np.polyfit(a["t"], tb, 1)
+    if not (np.isfinite(slope) and slope > 0) or abs(slope - 1.0) <= CLOCK_TOL:
+        return
+    t0 = icpt + slope * float(a["t"][0])  # vehicle time at the first ATTITUDE sample -> log time of that sample
+
+    def own(name: str) -> np.ndarray | None:
+        if name not in tops:
+            return None
+        c = _cols(log, tops[name])
+        for key, f in (("time_boot_ms", 1e-3), ("time_usec", 1e-6)):
+            v = c.get(key)
+            if v is not None and len(v) == len(c["t"]):
+                tv = np.asarray(v, float) * f
+                if np.median(np.abs(tv - (icpt + slope * c["t"]))) < 1.0:  # the same clock
+                    return tv - t0 + float(a["t"][0])
+        return None
+
+    def mapped(t: np.ndarray) -> np.ndarray:
+        return icpt + slope * np.asarray(t, float) - t0 + float(a["t"][0])
+
+    baro_msg = "HIGHRES_IMU" if tel.imu is not None and tel.baro is not None and tel.baro["t"] is tel.imu["t"] \
+        else "VFR_HUD"
+    for attr, msg in (("imu", "HIGHRES_IMU"), ("attitude", "ATTITUDE"), ("airspeed", "VFR_HUD"),
+                      ("baro", None), ("alpha", "AOA_SSA"), ("throttle", "VFR_HUD"), ("actuators", None)):
+        ch = getattr(tel, attr)
+        if ch is None:
+            continue
+        if attr == "actuators":
+            msg = "ACTUATOR_OUTPUT_STATUS" if "ACTUATOR_OUTPUT_STATUS" in tops else "SERVO_OUTPUT_RAW"
+        if attr == "baro":
+            msg = baro_msg
+        tv = own(msg)
+        new = dict(ch)
+        new["t"] = tv if tv is not None and len(tv) == len(ch["t"]) else mapped(ch["t"])
+        order = np.argsort(new["t"], kind="stable")
+        if np.any(np.diff(order) != 1):
+            new = {k: v[order] for k, v in new.items()}
+        setattr(tel, attr, new)
+    tel.notes.append(f"the log's clock runs at {1 / slope:.3g}x the vehicle's (e.g. a SITL with --speedup): "
+                     "times put on the vehicle's clock (time_boot_ms/time_usec, else a fitted line)")
 
 
 @dataclass
@@ -268,8 +331,13 @@ def _raw_states(tel: Telemetry) -> Estimate:
     alpha = nan if alpha is None else alpha
     h = _interp(tel.baro, "h", t)
     noise = {}
+    # each channel's noise from its own samples (interpolated onto the ATTITUDE grid, a 10 Hz channel
+    # would look smooth)
+    raw = {"theta": tel.attitude and tel.attitude["theta"], "gyro": tel.attitude and tel.attitude["q"],
+           "airspeed": tel.airspeed and tel.airspeed["V"], "alpha": tel.alpha and tel.alpha["alpha"]}
     for name, arr in (("theta", theta), ("gyro", q), ("airspeed", V), ("alpha", alpha)):
-        noise[name] = noise_level(arr, NOISE_FLOOR.get(name, 0.0))
+        src_arr = raw[name] if raw[name] is not None else arr
+        noise[name] = noise_level(src_arr, NOISE_FLOOR.get(name, 0.0))
     sig = {"V": np.full(len(t), noise["airspeed"]), "alpha": np.full(len(t), noise["alpha"]),
            "q": np.full(len(t), noise["gyro"]), "theta": np.full(len(t), noise["theta"])}
     sig["u"], sig["w"], sig["h"] = sig["V"], sig["V"], np.full(len(t), np.nan)

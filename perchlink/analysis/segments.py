@@ -128,7 +128,11 @@ def trim_segments(est, act: dict[str, np.ndarray] | None, edges: list[Edge] | No
             if name == "alpha":
                 continue
             return []
-        ok &= _rolling_std(t, x, WINDOW_S) < STD_MAX[name]
+        thr = STD_MAX[name]
+        if getattr(est, "method", "") == "raw":  # unfiltered channels: their own white noise on top
+            ch = {"q": "gyro", "alpha": "alpha", "V": "airspeed"}[name]
+            thr = float(np.hypot(thr, 2.0 * est.noise.get(ch, 0.0)))
+        ok &= _rolling_std(t, x, WINDOW_S) < thr
     for e in (edges if edges is not None else actuator_edges(act)):
         ok &= ~((t > e.t0 - 0.5 * WINDOW_S) & (t < e.t1 + SETTLE_S))
     ok[t < t[0] + 0.5 * WINDOW_S] = False  # the filter settles
