@@ -9,6 +9,11 @@
 2. Flat-out speedup at 250 Hz (simulated s per wall s), telemetry and logging on.
 3. Lockstep: an offboard client in another process sends HIL_ACTUATOR_CONTROLS and waits for each
    HIGHRES_IMU frame; simulated s per wall s for 1 and 5 physics steps per frame.
+4. Live rerun streaming (``--rerun``): the loop's step cost without and with a RerunSink among the
+   recorder's sinks (saving a .rrd, as without a display; a viewer costs the loop the same, the
+   sink only buffers and hands batches to its sender thread): wall time per physics step flat out
+   at 250 Hz, and loop busy time and late steps in real time at 250 Hz, each with MCAP logging on.
+   ``--rerun-only`` runs just this part.
 """
 
 from __future__ import annotations
@@ -20,6 +25,9 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
+
+import numpy as np
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -76,6 +84,63 @@ def run_realtime(model, rate: float, seconds: float, speedup: float, tmp: str) -
             "max_lateness_ms": st.max_lateness_s * 1e3}
 
 
+def run_with_rerun(model, rerun: bool, seconds: float, speedup: float, tmp: str, k: int) -> dict:
+    from perchlink.sitl import SitlServer
+
+    s, port = sink_socket()
+    try:
+        srv = SitlServer(model, gcs=f"udpout:127.0.0.1:{port}", speedup=speedup,
+                         log=os.path.join(tmp, f"rr_{k}_{int(rerun)}.mcap"),
+                         rerun=os.path.join(tmp, f"rr_{k}.rrd") if rerun else None)
+        costs: list[float] = []
+        step = srv._step
+        clock = time.perf_counter
+
+        def timed_step():  # one physics step as the loop does it: physics, record (all sinks), streams
+            t0 = clock()
+            step()
+            costs.append(clock() - t0)
+
+        srv._step = timed_step
+        st = srv.run(wall_timeout=seconds)
+    finally:
+        s.close()
+    sink = srv.rerun_sink
+    c = np.array(costs) * 1e6
+    return {"rerun": rerun, "speedup": speedup, "steps": st.steps, "wall_s": st.wall_time,
+            "step_mean_us": float(c.mean()), "step_p50_us": float(np.percentile(c, 50)),
+            "step_p99_us": float(np.percentile(c, 99)), "step_max_us": float(c.max()),
+            "us_per_step": 1e6 * st.wall_time / max(st.steps, 1), "busy": st.busy_fraction,
+            "realtime_factor": st.realtime_factor, "late_fraction": st.counters["missed_deadlines"] / max(st.steps, 1),
+            "sender_s": sink.flush_seconds if sink is not None else 0.0,
+            "flushes": sink.flushes if sink is not None else 0}
+
+
+def rerun_comparison(model, seconds: float, tmp: str, repeats: int = 2) -> dict:
+    """Step cost without/with --rerun, alternating (repeats of each), flat out and in real time."""
+    out: dict = {"flat_out": [], "realtime": []}
+    k = 0
+    for _ in range(repeats):
+        for rerun in (False, True):
+            out["flat_out"].append(run_with_rerun(model, rerun, seconds, 1000.0, tmp, k))
+            k += 1
+    for _ in range(repeats):
+        for rerun in (False, True):
+            out["realtime"].append(run_with_rerun(model, rerun, seconds, 1.0, tmp, k))
+            k += 1
+
+    def best(rows, rerun):
+        return min(r["us_per_step"] for r in rows if r["rerun"] == rerun)
+
+    out["us_per_step_without"] = best(out["flat_out"], False)
+    out["us_per_step_with"] = best(out["flat_out"], True)
+    for key in ("step_mean_us", "step_p99_us"):
+        for rerun in (False, True):
+            out[f"realtime_{key}_{'with' if rerun else 'without'}"] = min(r[key] for r in out["realtime"]
+                                                                          if r["rerun"] == rerun)
+    return out
+
+
 def run_lockstep(model, lock_steps: int, sim_seconds: float, tmp: str) -> dict:
     from perchlink.sitl import SitlServer
 
@@ -106,12 +171,44 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=2.0, help="wall seconds per real-time trial")
     ap.add_argument("--rates", default="250,500,750,1000,1500,2000,3000", help="physics rates to try (Hz)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--rerun-only", action="store_true", help="only the --rerun step-cost comparison")
     args = ap.parse_args(argv)
     from perchlink.dynamics import load_model
 
     model = load_model()
     out: dict = {"cpu_count": os.cpu_count(), "load_avg": os.getloadavg()}
     with tempfile.TemporaryDirectory() as tmp:
+        try:
+            import rerun  # noqa: F401
+        except ImportError:
+            rr = None
+        else:
+            rr = rerun_comparison(model, args.seconds, tmp)
+        out["rerun"] = rr
+        if not args.json:
+            if rr is None:
+                print("rerun not installed: no --rerun comparison")
+            else:
+                for r in rr["flat_out"]:
+                    print(f"flat out at 250 Hz, {'with' if r['rerun'] else 'without'} --rerun: "
+                          f"{r['us_per_step']:.0f} us per step ({r['steps']} steps; rerun sender "
+                          f"{r['sender_s']:.2f} s in {r['flushes']} batches)", flush=True)
+                for r in rr["realtime"]:
+                    print(f"real time at 250 Hz, {'with' if r['rerun'] else 'without'} --rerun: step "
+                          f"{r['step_mean_us']:.0f} us mean, {r['step_p50_us']:.0f} median, {r['step_p99_us']:.0f} "
+                          f"p99, {r['step_max_us'] / 1e3:.1f} ms max; loop busy {100 * r['busy']:.1f} %, "
+                          f"{100 * r['late_fraction']:.2f} % late steps, {r['realtime_factor']:.3f}x", flush=True)
+                print(f"step cost in real time at 250 Hz (best run): {rr['realtime_step_mean_us_without']:.0f} us "
+                      f"mean / {rr['realtime_step_p99_us_without']:.0f} us p99 without --rerun, "
+                      f"{rr['realtime_step_mean_us_with']:.0f} / {rr['realtime_step_p99_us_with']:.0f} us with; "
+                      f"flat out: {rr['us_per_step_without']:.0f} us per step without, "
+                      f"{rr['us_per_step_with']:.0f} us with (the sender thread then has 25x the data per "
+                      f"wall second to convert)", flush=True)
+        if args.rerun_only:
+            if args.json:
+                json.dump(out, sys.stdout, indent=2)
+                print()
+            return 0
         trials = []
         for r in (float(x) for x in args.rates.split(",")):
             res = run_realtime(model, r, args.seconds, 1.0, tmp)

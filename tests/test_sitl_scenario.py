@@ -265,8 +265,8 @@ def test_cli_rerun_without_display_saves_a_verified_rrd(tmp_path):
     port = free_udp_port()
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "PERCHLINK_RERUN_SAVE")}
     env["PYTHONPATH"] = ROOT + os.pathsep + os.environ.get("PYTHONPATH", "")
-    r = subprocess.run([sys.executable, "-m", "perchlink", "sitl", "--scenario", "doublet", "--rerun", "--speedup", "4",
-                        "--duration", "1", "--out", f"udpin:127.0.0.1:{port}", "--log", "run.mcap"],
+    r = subprocess.run([sys.executable, "-m", "perchlink", "sitl", "--scenario", "doublet", "--rerun", "--speedup", "8",
+                        "--duration", "2.5", "--out", f"udpin:127.0.0.1:{port}", "--log", "run.mcap"],
                        capture_output=True, text=True, env=env, cwd=str(tmp_path), timeout=60)
     assert r.returncode == 0, r.stderr
     rrd = tmp_path / "doublet.rrd"
@@ -277,8 +277,14 @@ def test_cli_rerun_without_display_saves_a_verified_rrd(tmp_path):
     for ch in RrdReader(str(rrd)).stream():
         if "sim_time" in ch.to_record_batch().schema.names:
             rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
-    n_state = read_log(tmp_path / "run.mcap").topics["/sim/state"]
-    assert n_state == 251  # the start and 250 steps
+    log = read_log(tmp_path / "run.mcap")
+    n_state = log.topics["/sim/state"]
+    assert n_state == 626  # the start and 625 steps
+    # the CLI flew the scenario: the doublet's first half was commanded and announced
+    de = log.arrays("/sim/state")["delta_e_cmd"]
+    assert math.degrees(de.max() - de.min()) == pytest.approx(2.0, abs=1e-6)
+    assert any(e["kind"] == "phase" and "delta_e doublet 1 deg" in e["text"] for e in log.events)
+    assert "flying the doublet scenario" in r.stdout
     for ent in ("/doublet/plot/theta/measured", "/doublet/plot/V/measured", "/doublet/world/pos",
                 "/doublet/plot/actuators/delta_e/cmd"):
         assert rows.get(ent) == n_state, (ent, rows.get(ent))

@@ -73,7 +73,8 @@ def run(args) -> int:
     server = SitlServer(model, scenario=args.scenario, gcs=args.out or ["udpout:127.0.0.1:14550"],
                         offboard=args.offboard, rate_hz=args.rate, speedup=args.speedup, lockstep=args.lockstep,
                         lock_steps=args.lock_steps, log=args.log, signing_key=key, noise=args.noise or None,
-                        seed=args.seed, play=not args.start_only, rerun=True if args.rerun else None)
+                        seed=args.seed, play=bool(args.scenario) and not args.start_only,
+                        rerun=True if args.rerun else None)
 
     def on_signal(signum, frame):
         server.stop()

@@ -50,6 +50,9 @@ MIN_RX_FRACTION = 0.15
 SENSORS_TOPIC = "/sim/sensors"
 #: Late physics steps are announced by STATUSTEXT at most this often (every second in the log).
 DEADLINE_TEXT_INTERVAL_S = 10.0
+#: Live rerun streaming: messages per batch handed to the sink's sender thread, and wall seconds.
+RERUN_BATCH_ROWS = 2000
+RERUN_BATCH_S = 0.5
 
 
 def initial_point(model, scenario: Scenario | str | Path | None = None
@@ -224,7 +227,10 @@ class SitlServer:
             return rerun
         name = self.scenario.name if self.scenario is not None else "sitl"
         save_to = None if rerun is True else rerun
-        return RerunSink.live(self.model.aircraft, name=name, model=self.model, save_to=save_to)
+        # larger batches than the batch simulator's: the sender thread's cost is mostly per batch and
+        # per entity, and it shares the interpreter with the loop (the view lags by up to 0.5 s)
+        return RerunSink.live(self.model.aircraft, name=name, model=self.model, save_to=save_to,
+                              batch_rows=RERUN_BATCH_ROWS, batch_seconds=RERUN_BATCH_S)
 
     def _announce(self, kind: str, text: str) -> None:
         """A scenario phase or a hand-over of an actuator: STATUSTEXT on every link and a log event."""
