@@ -256,7 +256,6 @@ def estimate(tel: Telemetry, *, filterpy: bool = True) -> Estimate:
         return _raw_states(tel)
     imu = tel.imu
     t = imu["t"]
-    n = len(t)
     noise = {"gyro": noise_level(imu["gyro"], NOISE_FLOOR["gyro"]),
              "accel": max(noise_level(imu["ax"], NOISE_FLOOR["accel"]), noise_level(imu["az"], NOISE_FLOOR["accel"]))}
     # Measurement streams merged onto the IMU grid: each sample is used at the first IMU step at or after it.
@@ -273,12 +272,7 @@ def estimate(tel: Telemetry, *, filterpy: bool = True) -> Estimate:
     if tel.attitude is not None:
         noise["theta"] = noise_level(tel.attitude["theta"], NOISE_FLOOR["theta"])
         streams.append(("theta", tel.attitude["t"], tel.attitude["theta"], noise["theta"]))
-    per_step: list[list[tuple[str, float, float]]] = [[] for _ in range(n)]
-    for name, ts, vs, s in streams:
-        idx = np.searchsorted(t, ts - 1e-9, side="left")
-        ok = (idx < n) & np.isfinite(vs)
-        for i, v in zip(idx[ok], vs[ok]):
-            per_step[i].append((name, float(v), s))
+    sched = _schedule(t, streams)
     # Initial state from the first measurements.
     V0 = float(tel.airspeed["V"][0]) if tel.airspeed is not None else 12.0
     a0 = float(np.median(tel.alpha["alpha"][:5])) if tel.alpha is not None else 0.0
@@ -287,7 +281,7 @@ def estimate(tel: Telemetry, *, filterpy: bool = True) -> Estimate:
     x0 = np.array([V0 * math.cos(a0), V0 * math.sin(a0), th0, h0, 0.0, 0.0])
     P0 = np.diag([1.0, 1.0, math.radians(3.0) ** 2, 4.0, BIAS_PRIOR["gyro"] ** 2, BIAS_PRIOR["alpha"] ** 2])
     run = _run_filterpy if filterpy else _run_numpy
-    X, Ps = run(t, imu["ax"], imu["az"], imu["gyro"], per_step, x0, P0, noise)
+    X, Ps = run(t, imu["ax"], imu["az"], imu["gyro"], sched, x0, P0, noise)
     u, w, th, h, bg = X[:, 0], X[:, 1], X[:, 2], X[:, 3], X[:, 4]
     V = np.hypot(u, w)
     alpha = np.arctan2(w, u)
@@ -349,114 +343,168 @@ def _raw_states(tel: Telemetry) -> Estimate:
                     {}, noise, "raw", notes)
 
 
-def _model(x, ax, az, gm, dt, qn):
-    """One Euler step of the kinematic model and its Jacobian F, process noise Q."""
+#: Measurement kinds, in the order of their codes in a schedule.
+KINDS = ("V", "alpha", "h", "theta")
+
+
+@dataclass
+class Schedule:
+    """The measurements merged onto the IMU grid, as flat arrays: step k uses ``z[start[k]:end[k]]`` of
+    kinds ``code[...]`` (indices into :data:`KINDS`); ``R`` holds one noise matrix per kind combination."""
+
+    start: np.ndarray
+    end: np.ndarray
+    z: np.ndarray
+    code: np.ndarray
+    key: list  # per step: the kind combination (bytes) or None
+    R: dict
+    sigma: np.ndarray  # per kind
+
+
+def _schedule(t: np.ndarray, streams) -> Schedule:
+    """Each sample is used at the first IMU step at or after it (vectorized merge of the streams)."""
+    n = len(t)
+    idx, code, val = [], [], []
+    sigma = np.full(len(KINDS), np.nan)
+    for name, ts, vs, s in streams:
+        c = KINDS.index(name)
+        sigma[c] = s
+        i = np.searchsorted(t, np.asarray(ts) - 1e-9, side="left")
+        ok = (i < n) & np.isfinite(vs)
+        idx.append(i[ok])
+        code.append(np.full(int(ok.sum()), c, np.int8))
+        val.append(np.asarray(vs, float)[ok])
+    idx = np.concatenate(idx) if idx else np.zeros(0, int)
+    code = np.concatenate(code) if code else np.zeros(0, np.int8)
+    val = np.concatenate(val) if val else np.zeros(0)
+    order = np.lexsort((code, idx))  # by step, then kind (the order the updates are stacked in)
+    idx, code, val = idx[order], code[order], val[order]
+    start = np.searchsorted(idx, np.arange(n), side="left")
+    end = np.searchsorted(idx, np.arange(n), side="right")
+    key: list = [None] * n
+    R: dict = {}
+    cb = code.tobytes()
+    for k in np.nonzero(end > start)[0]:
+        kk = cb[start[k]:end[k]]
+        key[k] = kk
+        if kk not in R:
+            R[kk] = np.diag(sigma[np.frombuffer(kk, np.int8)] ** 2)
+    return Schedule(start, end, val, code, key, R, sigma)
+
+
+def _model(x, ax, az, gm, dt, qn, F, Q):
+    """One Euler step of the kinematic model; its Jacobian and process noise written into F and Q
+    (whose constant entries the caller set up: identity F, zero Q)."""
     u, w, th, h, bg, ba = x
     q = gm - bg
     s, c = math.sin(th), math.cos(th)
     xn = np.array([u + dt * (ax - q * w - G * s), w + dt * (az + q * u + G * c), th + dt * q,
                    h + dt * (u * s - w * c), bg, ba])
-    F = np.array([[1.0, -dt * q, -dt * G * c, 0.0, dt * w, 0.0],
-                  [dt * q, 1.0, -dt * G * s, 0.0, -dt * u, 0.0],
-                  [0.0, 0.0, 1.0, 0.0, -dt, 0.0],
-                  [dt * s, -dt * c, dt * (u * c + w * s), 1.0, 0.0, 0.0],
-                  [0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
-                  [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]])
+    F[0, 1], F[0, 2], F[0, 4] = -dt * q, -dt * G * c, dt * w
+    F[1, 0], F[1, 2], F[1, 4] = dt * q, -dt * G * s, -dt * u
+    F[2, 4] = -dt
+    F[3, 0], F[3, 1], F[3, 2] = dt * s, -dt * c, dt * (u * c + w * s)
     sa, sg, wg, wa = qn
     # Per-sample white noise on the accelerometers and the gyro enters through the Euler step.
     ga = (dt * sa) ** 2
     gg = (dt * sg) ** 2
-    Q = np.diag([ga + gg * w * w, ga + gg * u * u, gg, 0.0, wg * wg * dt, wa * wa * dt])
+    Q[0, 0], Q[1, 1], Q[2, 2], Q[4, 4], Q[5, 5] = ga + gg * w * w, ga + gg * u * u, gg, wg * wg * dt, wa * wa * dt
     Q[0, 1] = Q[1, 0] = -gg * u * w
     Q[0, 2] = Q[2, 0] = gg * w
     Q[1, 2] = Q[2, 1] = -gg * u
-    return xn, F, Q
+    return xn
 
 
-def _meas(x, items):
-    """Predicted measurements and their Jacobian rows for the items present at this step."""
+def _meas_all(x, H4):
+    """All four predicted measurements (V, vane alpha, h, theta); their Jacobian rows into H4 (whose
+    constant rows for h and theta the caller set up)."""
     u, w = x[0], x[1]
     V2 = u * u + w * w
     V = math.sqrt(V2)
-    hx, H = [], []
-    for name, _v, _s in items:
-        if name == "V":
-            hx.append(V)
-            H.append([u / V, w / V, 0, 0, 0, 0])
-        elif name == "alpha":
-            hx.append(math.atan2(w, u) + x[5])
-            H.append([-w / V2, u / V2, 0, 0, 0, 1])
-        elif name == "h":
-            hx.append(x[3])
-            H.append([0, 0, 0, 1, 0, 0])
-        else:  # theta
-            hx.append(x[2])
-            H.append([0, 0, 1, 0, 0, 0])
-    return np.array(hx), np.array(H, float)
+    H4[0, 0], H4[0, 1] = u / V, w / V
+    H4[1, 0], H4[1, 1] = -w / V2, u / V2
+    return np.array([V, math.atan2(w, u) + x[5], x[3], x[2]])
 
 
-def _steps(t, ax, az, gyro, per_step, noise):
+def _buffers():
+    F = np.eye(6)
+    Q = np.zeros((6, 6))
+    H4 = np.zeros((4, 6))
+    H4[1, 5] = H4[2, 3] = H4[3, 2] = 1.0
+    return F, Q, H4
+
+
+def _steps(t, noise):
     qn = (noise["accel"], noise["gyro"], BIAS_WALK["gyro"], BIAS_WALK["alpha"])
     dts = np.diff(t, prepend=t[0])
     return qn, dts
 
 
-def _run_filterpy(t, ax, az, gyro, per_step, x0, P0, noise):
+def _run_filterpy(t, ax, az, gyro, sched: Schedule, x0, P0, noise):
     from filterpy.kalman import ExtendedKalmanFilter
 
     n = len(t)
     ekf = ExtendedKalmanFilter(dim_x=6, dim_z=1)
     ekf.x = x0.copy()
     ekf.P = P0.copy()
-    qn, dts = _steps(t, ax, az, gyro, per_step, noise)
+    qn, dts = _steps(t, noise)
     X = np.empty((n, 6))
     Ps = np.empty((n, 6, 6))
+    F, Q, H4 = _buffers()
     cache: dict = {}
+    ekf.F, ekf.Q = F, Q
+    ax, az, gyro, dts = ax.tolist(), az.tolist(), gyro.tolist(), dts.tolist()
 
-    def hj(x, items):
+    def hj(x):
         return cache["H"]
 
-    def hx(x, items):
+    def hx(x):
         return cache["hx"]
 
+    start, end, z_all, code_all, keys, Rs = sched.start, sched.end, sched.z, sched.code, sched.key, sched.R
     for k in range(n):
         if k > 0:
-            xn, F, Q = _model(ekf.x, ax[k - 1], az[k - 1], gyro[k - 1], dts[k], qn)
-            ekf.F, ekf.Q = F, Q
+            xn = _model(ekf.x, ax[k - 1], az[k - 1], gyro[k - 1], dts[k], qn, F, Q)
             ekf.P = F @ ekf.P @ F.T + Q  # predict with the nonlinear state step (predict_x is linear)
             ekf.x = xn
-        items = per_step[k]
-        if items:
-            z = np.array([v for _, v, _ in items])
-            R = np.diag([s * s for _, _, s in items])
-            cache["hx"], cache["H"] = _meas(ekf.x, items)
-            ekf.dim_z = len(items)
-            ekf.update(z, hj, hx, R=R, args=(items,), hx_args=(items,))
+        kk = keys[k]
+        if kk is not None:
+            a, b = start[k], end[k]
+            codes = code_all[a:b]
+            h4 = _meas_all(ekf.x, H4)
+            cache["hx"], cache["H"] = h4[codes], H4[codes]
+            ekf.dim_z = b - a
+            ekf.update(z_all[a:b], hj, hx, R=Rs[kk])
         X[k] = ekf.x
         Ps[k] = ekf.P
     return X, Ps
 
 
-def _run_numpy(t, ax, az, gyro, per_step, x0, P0, noise):
+def _run_numpy(t, ax, az, gyro, sched: Schedule, x0, P0, noise):
     """The same filter as a plain numpy loop (the benchmark's baseline)."""
     n = len(t)
     x, P = x0.copy(), P0.copy()
-    qn, dts = _steps(t, ax, az, gyro, per_step, noise)
+    qn, dts = _steps(t, noise)
     X = np.empty((n, 6))
     Ps = np.empty((n, 6, 6))
     eye = np.eye(6)
+    F, Q, H4 = _buffers()
+    ax, az, gyro, dts = ax.tolist(), az.tolist(), gyro.tolist(), dts.tolist()
+    start, end, z_all, code_all, keys, Rs = sched.start, sched.end, sched.z, sched.code, sched.key, sched.R
     for k in range(n):
         if k > 0:
-            x, F, Q = _model(x, ax[k - 1], az[k - 1], gyro[k - 1], dts[k], qn)
+            x = _model(x, ax[k - 1], az[k - 1], gyro[k - 1], dts[k], qn, F, Q)
             P = F @ P @ F.T + Q
-        items = per_step[k]
-        if items:
-            z = np.array([v for _, v, _ in items])
-            R = np.diag([s * s for _, _, s in items])
-            hx, H = _meas(x, items)
+        kk = keys[k]
+        if kk is not None:
+            a, b = start[k], end[k]
+            codes = code_all[a:b]
+            R = Rs[kk]
+            h4 = _meas_all(x, H4)
+            hx, H = h4[codes], H4[codes]
             PHT = P @ H.T
             K = PHT @ np.linalg.inv(H @ PHT + R)
-            x = x + K @ (z - hx)
+            x = x + K @ (z_all[a:b] - hx)
             IKH = eye - K @ H
             P = IKH @ P @ IKH.T + K @ R @ K.T
         X[k] = x
