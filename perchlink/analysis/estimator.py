@@ -100,6 +100,20 @@ def _mav_topics(log) -> dict[str, str]:
 
 
 def _cols(log, topic: str) -> dict[str, np.ndarray]:
+    cache = _COLS_CACHE.get(id(log))
+    if cache is not None and cache[0] is log and topic in cache[1]:
+        return cache[1][topic]
+    a = _cols_read(log, topic)
+    if cache is not None and cache[0] is log:
+        cache[1][topic] = a
+    return a
+
+
+#: Topic columns already read while one load_telemetry runs (id(log) -> (log, topic -> columns)).
+_COLS_CACHE: dict[int, tuple[object, dict]] = {}
+
+
+def _cols_read(log, topic: str) -> dict[str, np.ndarray]:
     a = log.arrays(topic)
     if "_dir" in a and a["_dir"].dtype == object:
         keep = np.array([d != "in" for d in a["_dir"]])
@@ -110,6 +124,14 @@ def _cols(log, topic: str) -> dict[str, np.ndarray]:
 
 def load_telemetry(log, aircraft=None) -> Telemetry:
     """Telemetry channels of a :class:`perchlink.recording.reader.Log` (``aircraft`` maps PWM to SI)."""
+    _COLS_CACHE[id(log)] = (log, {})
+    try:
+        return _load_telemetry(log, aircraft)
+    finally:
+        _COLS_CACHE.pop(id(log), None)
+
+
+def _load_telemetry(log, aircraft) -> Telemetry:
     tops = _mav_topics(log)
     tel = Telemetry()
     if "HIGHRES_IMU" in tops:

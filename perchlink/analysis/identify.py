@@ -95,10 +95,8 @@ def _sp_eig(p) -> complex:
     return complex(lam[np.argmax(lam.imag)])
 
 
-#: Short-period multi-start: evaluations per starting point before the screening, and how far behind
-#: the best screened cost a start may be to be run to convergence.
+#: Short-period multi-start: evaluations per starting point before the screening.
 SCREEN_NFEV = 8
-PROMOTE = 3.0
 
 
 def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alpha: np.ndarray | None,
@@ -175,8 +173,8 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
 
     q0 = float(np.median(yq[tq < edges[0].t0])) if np.any(tq < edges[0].t0) else 0.0
     a0 = float(np.median(ya[ta < edges[0].t0])) if use_a and np.any(ta < edges[0].t0) else 0.0
-    # Multi-start in two stages: a few iterations from every starting point, then the fits that are
-    # ahead (within a factor PROMOTE of the best cost) run to convergence. Same minimum, ~3x fewer calls.
+    # Multi-start in two stages: a few iterations from every starting point, then the best screened fit
+    # runs to convergence, and any other only while its screened cost is below the converged best's.
     lo = np.concatenate([[-200, -5000, -200, -200, -5000, -1, -1, -0.5, -2], lo_t])
     hi = np.concatenate([[50, 500, 50, 200, 5000, 1, 1, 0.5, 2], hi_t + 1e-9])
     trials = []
@@ -193,10 +191,9 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
                 continue
     best = None
     if trials:
-        c_min = min(r.cost for r in trials)
         for r0 in sorted(trials, key=lambda r: r.cost):
-            if r0.cost > PROMOTE * c_min:
-                break
+            if best is not None and r0.cost >= best.cost:
+                break  # already worse than the converged best (costs only go down)
             try:
                 r = r0 if r0.status != 0 else least_squares(resid, np.clip(r0.x, lo + 1e-12, hi - 1e-12),
                                                             bounds=(lo, hi), x_scale="jac", max_nfev=200)
