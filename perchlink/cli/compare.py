@@ -69,7 +69,8 @@ def run(args) -> int:
         i, p = m["identified"], m.get("predicted", {})
         print(f"{m['name']:<13} {m['t0_s']:6.1f}-{m['t1_s']:6.1f} s  wn {i['wn_rad_s']:.3f} +- {i['wn_sigma']:.3f} "
               f"(model {p.get('wn_rad_s', float('nan')):.3f}) rad/s  zeta {i['zeta']:.3f} +- {i['zeta_sigma']:.3f} "
-              f"(model {p.get('zeta', float('nan')):.3f})  [{m['verdict']}]")
+              f"(model {p.get('zeta', float('nan')):.3f})  [{m['verdict']}]"
+              + (f"  ({m['note']})" if m.get("note") and m["verdict"] == "not identified" else ""))
     for x in c.cannot:
         print(f"cannot estimate: {x}")
     for x in c.notes:
