@@ -88,8 +88,11 @@ def run_demo(out_dir="perchlink-demo", *, progress=print, viewer: bool | None = 
         say(f"[1/5] aero database: cached ({db})")
     else:
         say(f"[1/5] aero database: not found, building it once (lifting line over the morph grid) -> {db}")
-    model = load_model(aircraft, progress=not db.is_file())
+    built = not db.is_file()
+    model = load_model(aircraft, progress=built)
     timings["database_s"] = time.perf_counter() - t
+    if built:
+        say(f"      aero database built in {timings['database_s']:.1f} s (cached for the next runs)")
 
     flights = {}
     for i, (name, noise) in enumerate(DEMO_FLIGHTS):
@@ -133,6 +136,9 @@ def run_demo(out_dir="perchlink-demo", *, progress=print, viewer: bool | None = 
     for m in c.modes:
         i_, p = m["identified"], m.get("predicted") or {}
         pred = (f" (model {p['wn_rad_s']:.2f} rad/s, zeta {p['zeta']:.2f})" if p else "")
+        if m["verdict"] == "not identified":
+            say(f"      {m['name']:<13} {m['t0_s']:5.1f}-{m['t1_s']:5.1f} s: not identified ({m['note']})")
+            continue
         say(f"      {m['name']:<13} {m['t0_s']:5.1f}-{m['t1_s']:5.1f} s: wn {i_['wn_rad_s']:.2f} rad/s, "
             f"zeta {i_['zeta']:.2f}{pred} [{m['verdict']}]")
     for s in c.trims:

@@ -88,7 +88,8 @@ def _modes_figure(c, path: Path) -> bool:
     fig, axes = plt.subplots(len(fits), 1, figsize=(10, 3.0 * len(fits)), squeeze=False)
     for ax, (r, m) in zip(axes[:, 0], fits):
         label, unit, f = SIGNALS.get(r.fit.get("signal", ""), (r.fit.get("signal", "signal"), "SI", 1.0))
-        ax.plot(r.fit["t"], np.asarray(r.fit["measured"]) * f, color="0.5", lw=0.8, label="measured")
+        src = "gyro" if r.fit.get("signal") == "q" else "estimated"
+        ax.plot(r.fit["t"], np.asarray(r.fit["measured"]) * f, color="0.5", lw=0.8, label=f"measured ({src})")
         ax.plot(r.fit["t"], np.asarray(r.fit["fitted"]) * f, color="C1", lw=1.5,
                 label=f"fitted {r.mode.replace('_', ' ')}: wn {r.wn:.3f} rad/s, zeta {r.zeta:.3f}")
         ax.set_ylabel(f"{label} [{unit}]")
