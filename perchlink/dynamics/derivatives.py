@@ -29,6 +29,10 @@ class DatcomGeometry:
     sweep_qc: float  # quarter-chord sweep of the outer wing, rad
     cl_alpha_section: float  # mean section lift slope, per rad
 
+    @property
+    def wing(self) -> tuple[float, float, float, float]:
+        return wing_constants(self.cl_alpha_section, self.aspect, self.sweep_qc)
+
     @staticmethod
     def from_aircraft(aircraft) -> "DatcomGeometry":
         ref = aircraft.reference
@@ -73,47 +77,55 @@ def derived_channels(db, x_ref: float, c: float):
     return db.with_channels(list(SLOPES), extra)
 
 
-def tail_terms(a_t: float, l_t: float, c: float, deps_dalpha: float) -> dict[str, float]:
-    """Tail contributions (Datcom 7.4.4.1 / 7.4.4.3; Roskam Part VI 10.2.4-10.2.7).
+def wing_constants(cl_alpha_section: float, aspect: float, sweep: float) -> tuple[float, float, float, float]:
+    """Configuration-independent factors of Datcom 7.1.1.2's wing Cm_q (see :func:`rotary_terms`)."""
+    cL = math.cos(sweep)
+    return (-K_WING_CMQ * cl_alpha_section * cL, aspect, aspect + 2.0 * cL,
+            aspect ** 3 * math.tan(sweep) ** 2 / (24.0 * (aspect + 6.0 * cL)) + 0.125)
 
-    ``a_t`` is the tail lift slope referred to the wing area S, i.e. a_t,own * eta_t * S_t / S, so
-    that V_H a_t,own eta_t = (l_t / c) a_t:
-        CL_q = 2 a_t (l_t/c),  Cm_q = -2 a_t (l_t/c)^2,
-        CL_alphadot = CL_q d(eps)/d(alpha),  Cm_alphadot = Cm_q d(eps)/d(alpha).
+
+def rotary_terms(a_t: float, cla_w: float, xbar_c: float, lc: float, wing: tuple[float, float, float, float]
+                 ) -> tuple[float, float, float, float]:
+    """(CL_q tail, Cm_q tail, CL_q wing, Cm_q wing), per rad, about the cg; plain floats (this runs in
+    the ODE right-hand side).
+
+    Tail (Datcom 7.4.4.1; Roskam Part VI 10.2.4-10.2.7), ``a_t`` the tail lift slope referred to the
+    wing area S (a_t,own eta_t S_t / S, so that V_H a_t,own eta_t = (l_t/c) a_t), ``lc = l_t / c``:
+        CL_q = 2 a_t (l_t/c),  Cm_q = -2 a_t (l_t/c)^2.
+    Wing at M ~ 0, ``xbar_c`` = x_bar / c from the cg to the wing ac, positive aft:
+        Datcom 7.1.1.1  CL_q = (1/2 + 2 x_bar/c) CL_alpha,w
+        Datcom 7.1.1.2  Cm_q = -K cl_alpha cos(L) { A [2 (x_bar/c)^2 + x_bar/(2c)] / (A + 2 cos L)
+                                                  + A^3 tan^2(L) / [24 (A + 6 cos L)] + 1/8 }
+    with the bracket's configuration-independent factors from :func:`wing_constants`.
+    The alpha-dot terms (Datcom 7.4.4.3) are the tail's q terms times d(epsilon)/d(alpha).
     """
-    lc = l_t / c
-    clq = 2.0 * a_t * lc
-    cmq = -clq * lc
+    clq_t = 2.0 * a_t * lc
+    k1, A, wd, k3 = wing
+    return (clq_t, -clq_t * lc, (0.5 + 2.0 * xbar_c) * cla_w,
+            k1 * (A * (2.0 * xbar_c * xbar_c + 0.5 * xbar_c) / wd + k3))
+
+
+def tail_terms(a_t: float, l_t: float, c: float, deps_dalpha: float) -> dict[str, float]:
+    """Tail contributions as a dict (textbook form of :func:`rotary_terms`' tail part)."""
+    clq, cmq, _, _ = rotary_terms(a_t, 0.0, 0.0, l_t / c, (0.0, 1.0, 1.0, 0.0))
     return {"CL_q": clq, "Cm_q": cmq, "CL_alphadot": clq * deps_dalpha, "Cm_alphadot": cmq * deps_dalpha}
 
 
 def wing_terms(cla_w: float, cl_alpha_section: float, aspect: float, sweep: float, xbar_c: float
                ) -> dict[str, float]:
-    """Wing contributions at M ~ 0; x_bar from the cg to the wing ac, positive aft, over c.
-
-    Datcom 7.1.1.1:  CL_q = (1/2 + 2 x_bar/c) CL_alpha,w
-    Datcom 7.1.1.2:  Cm_q = -K cl_alpha cos(L) { A [2 (x_bar/c)^2 + x_bar/(2c)] / (A + 2 cos L)
-                                               + A^3 tan^2(L) / [24 (A + 6 cos L)] + 1/8 }
-    """
-    cL = math.cos(sweep)
-    clq = (0.5 + 2.0 * xbar_c) * cla_w
-    cmq = -K_WING_CMQ * cl_alpha_section * cL * (
-        aspect * (2.0 * xbar_c * xbar_c + 0.5 * xbar_c) / (aspect + 2.0 * cL)
-        + aspect ** 3 * math.tan(sweep) ** 2 / (24.0 * (aspect + 6.0 * cL)) + 0.125)
+    """Wing contributions as a dict (textbook form of :func:`rotary_terms`' wing part)."""
+    _, _, clq, cmq = rotary_terms(0.0, cla_w, xbar_c, 0.0, wing_constants(cl_alpha_section, aspect, sweep))
     return {"CL_q": clq, "Cm_q": cmq}
 
 
-def datcom_derivatives(v: np.ndarray, i: dict[str, int], g: DatcomGeometry, x_cg: float, l_t: float
-                       ) -> dict[str, float]:
+def datcom_derivatives(v, i: dict[str, int], g: DatcomGeometry, x_cg: float, l_t: float) -> dict[str, float]:
     """Whole-aircraft CL_q, Cm_q, CL_alphadot, Cm_alphadot (per rad, about the cg) for one looked-up
     table row ``v`` (channel indices ``i``), cg ``x_cg`` and tail arm ``l_t`` (geometry frame)."""
     deps = float(v[i["deps_dalpha"]])
     cla = float(v[i["CLa_wb"]])
+    a_t = float(v[i["a_t"]])
     xbar_c = (float(v[i["xac_wb"]]) - x_cg) / g.c
-    t = tail_terms(float(v[i["a_t"]]), l_t, g.c, deps)
-    w = wing_terms(cla, g.cl_alpha_section, g.aspect, g.sweep_qc, xbar_c)
-    return {"CL_q": t["CL_q"] + w["CL_q"], "Cm_q": t["Cm_q"] + w["Cm_q"],
-            "CL_alphadot": t["CL_alphadot"], "Cm_alphadot": t["Cm_alphadot"],
-            "CL_q_tail": t["CL_q"], "Cm_q_tail": t["Cm_q"], "CL_q_wing": w["CL_q"], "Cm_q_wing": w["Cm_q"],
-            "deps_dalpha": deps, "a_t": float(v[i["a_t"]]), "l_t": l_t, "x_bar": xbar_c * g.c,
-            "CL_alpha_wb": cla}
+    clq_t, cmq_t, clq_w, cmq_w = rotary_terms(a_t, cla, xbar_c, l_t / g.c, g.wing)
+    return {"CL_q": clq_t + clq_w, "Cm_q": cmq_t + cmq_w, "CL_alphadot": clq_t * deps, "Cm_alphadot": cmq_t * deps,
+            "CL_q_tail": clq_t, "Cm_q_tail": cmq_t, "CL_q_wing": clq_w, "Cm_q_wing": cmq_w,
+            "deps_dalpha": deps, "a_t": a_t, "l_t": l_t, "x_bar": xbar_c * g.c, "CL_alpha_wb": cla}

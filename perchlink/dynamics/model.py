@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.aircraft import Aircraft, mass_properties, tail_incidence, tail_pivot
-from .derivatives import K_WING_CMQ, DatcomGeometry, datcom_derivatives, derived_channels
+from .derivatives import DatcomGeometry, datcom_derivatives, derived_channels, rotary_terms
 from .environment import Environment
 
 #: Actuator order used in state vectors and actuator arrays.
@@ -73,11 +73,7 @@ class FlightModel:
         self._prop = (p.max_thrust, p.x, p.z, p.angle)
         self._cos_eps, self._sin_eps = math.cos(p.angle), math.sin(p.angle)
         self._kd = [self._i[n] for n in ("a_t", "deps_dalpha", "CLa_wb", "xac_wb")]
-        # wing_terms' constants: Cm_q,w = k1 (A (2 x^2 + x/2) / (A + 2 cos L) + k3), x = x_bar/c.
-        g = self.geom
-        cL = math.cos(g.sweep_qc)
-        self._wing_k = (-K_WING_CMQ * g.cl_alpha_section * cL, g.aspect, g.aspect + 2.0 * cL,
-                        g.aspect ** 3 * math.tan(g.sweep_qc) ** 2 / (24.0 * (g.aspect + 6.0 * cL)) + 0.125)
+        self._wing_k = self.geom.wing  # Datcom 7.1.1.2's configuration-independent factors
         self._shape_key: tuple[float, float] | None = None
         self._shape_val = None
         self._env_seen = None
@@ -119,10 +115,8 @@ class FlightModel:
         cm_cg += d["Cm_q"] * qhat + d["Cm_alphadot"] * adhat
         return CL, CD, cm_cg, d
 
-    def _coefficients(self, alpha: float, config: dict[str, float], mp) -> tuple[float, float, float, dict]:
-        """Static CL, CD, Cm about the cg and the Datcom derivatives: one table look-up, floats only."""
-        _, x_cg, z_cg, _ = mp
-        v = self.lookup(alpha, config).tolist()
+    def _static(self, v, alpha: float, x_cg: float, z_cg: float) -> tuple[float, float, float]:
+        """Static (CL, CD, Cm about the cg) from one looked-up table row ``v`` (a list of floats)."""
         k = self._k
         CL = v[k[0]] + v[k[1]]
         CD = (v[k[2]] + v[k[3]] + self._cd_parasite) * self.drag_scale
@@ -131,7 +125,13 @@ class FlightModel:
         ca, sa = math.cos(alpha), math.sin(alpha)
         cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
         dx, dz = -(self.x_ref - x_cg) / self.c, -(self.z_ref - z_cg) / self.c
-        cm_cg = cm_ref + dz * cx - dx * cz
+        return CL, CD, cm_ref + dz * cx - dx * cz
+
+    def _coefficients(self, alpha: float, config: dict[str, float], mp) -> tuple[float, float, float, dict]:
+        """Static CL, CD, Cm about the cg and the Datcom derivatives: one table look-up, floats only."""
+        _, x_cg, z_cg, _ = mp
+        v = self.lookup(alpha, config).tolist()
+        CL, CD, cm_cg = self._static(v, alpha, x_cg, z_cg)
         d = datcom_derivatives(v, self._i, self.geom, x_cg, self.tail_arm(config, x_cg))
         return CL, CD, cm_cg, d
 
@@ -185,27 +185,14 @@ class FlightModel:
         m, x_cg, z_cg, iy, l_t, _ = self._shape_terms(tb, tt)
         c = self.c
         qhat = q * c / (2 * V)
-        # Static coefficients (as _coefficients), from one look-up on floats.
         v = self.table.lookup_list(alpha, iota, tb, tt - tb, da, de)
-        k = self._k
-        CL = v[k[0]] + v[k[1]]
-        CD = (v[k[2]] + v[k[3]] + self._cd_parasite) * self.drag_scale
-        cm_ref = v[k[4]] + v[k[5]]
-        sa, ca = math.sin(alpha), math.cos(alpha)
-        cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
-        dx, dz = -(self.x_ref - x_cg) / c, -(self.z_ref - z_cg) / c
-        Cm = cm_ref + dz * cx - dx * cz
-        # Datcom derivatives (datcom_derivatives, only the four terms used here).
+        CL, CD, Cm = self._static(v, alpha, x_cg, z_cg)
         i_at, i_deps, i_cla, i_xac = self._kd
         deps = v[i_deps]
-        xbar_c = (v[i_xac] - x_cg) / c
-        lc = l_t / c
-        clq_t = 2.0 * v[i_at] * lc
-        cmq_t = -clq_t * lc
-        wk1, wa_, wd, wk3 = self._wing_k
-        CL_q = clq_t + (0.5 + 2.0 * xbar_c) * v[i_cla]
-        Cm_q = cmq_t + wk1 * (wa_ * (2.0 * xbar_c * xbar_c + 0.5 * xbar_c) / wd + wk3)
+        clq_t, cmq_t, clq_w, cmq_w = rotary_terms(v[i_at], v[i_cla], (v[i_xac] - x_cg) / c, l_t / c, self._wing_k)
+        CL_q, Cm_q = clq_t + clq_w, cmq_t + cmq_w
         CL_ad, Cm_ad = clq_t * deps, cmq_t * deps
+        sa, ca = math.sin(alpha), math.cos(alpha)
         CL += CL_q * qhat
         Cm += Cm_q * qhat
         qS = qbar * self.S
