@@ -239,7 +239,8 @@ def _mode_record(model, r, alpha_ref, cfg, tol: Tolerances, bad: list[str]) -> d
         why = ("no oscillatory mode in the window" if not math.isfinite(r.zeta)
                else f"weak excitation, the fit explains {100 * max(r2, 0):.0f} % of the response")
         rec["verdict"] = "not identified"
-        rec["note"] = (rec["note"] + "; " if rec["note"] else "") + why
+        if not rec["note"]:  # the fit's own note, when it has one, already says why
+            rec["note"] = why
         return rec
     pm = {m.name: m for m in linear_modes(model, tp)[0]}
     p = pm.get(r.mode)
