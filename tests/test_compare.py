@@ -215,3 +215,21 @@ def test_cli_report_and_rerun(logs, tmp_path, capsys):
     assert Path(s["outputs"]["report"]["states"]).is_file() and rrd.is_file()
     assert "modes" not in s["outputs"]["report"]  # no actuator messages: no mode fits to draw
     assert s["outputs"]["rerun"]["out"] == str(rrd)
+
+
+@pytest.mark.parametrize("seed", [1, 5])
+def test_noisy_doublet_consistent_for_other_seeds(model, tmp_path, seed):
+    """The `perchlink simulate doublet --noise` path itself, other noise draws: still within 10 %."""
+    from perchlink.analysis.compare import compare_log
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.workflows import simulate_to_log
+
+    out = tmp_path / f"d{seed}.mcap"
+    simulate_to_log(model, load_scenario(resolve_scenario("doublet")), out, noise=True, seed=seed)
+    c = compare_log(out, model)
+    assert c.verdict == "consistent", c.disagreements
+    ident = {m["name"]: m for m in c.modes if m["verdict"] == "consistent"}
+    assert set(ident) == {"short_period", "phugoid"}
+    for m in ident.values():
+        assert abs(m["wn_rel_error"]) < 0.10
+        assert abs(m["zeta_abs_error"]) <= max(0.10 * m["predicted"]["zeta"], 0.02)
