@@ -40,6 +40,22 @@ def angle_list(text: str) -> list[float]:
     return out
 
 
+def number(*, positive: bool = False, what: str = "a number"):
+    """An argparse type: a finite float (and > 0 with ``positive``), with a message naming ``what``."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not {what}") from None
+        if not math.isfinite(v) or (positive and v <= 0):
+            raise argparse.ArgumentTypeError(f"'{text}' must be {'a positive' if positive else 'a finite'} "
+                                             f"{what.removeprefix('a ').removeprefix('an ')}")
+        return v
+
+    return parse
+
+
 def add_aircraft_arg(p: argparse.ArgumentParser, positional: bool = False) -> None:
     help_ = "aircraft file (TOML) or the name of a shipped one (default: ares_c)"
     if positional:

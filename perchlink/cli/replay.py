@@ -8,7 +8,7 @@ import math
 import sys
 
 from ..errors import InputError
-from ._common import add_json_arg, print_json, print_table
+from ._common import add_json_arg, number, print_json, print_table
 
 _HELP_KEYS = "p = pause/resume, s T = seek to log second T, + / - = faster / slower, x K = speed K, q = quit"
 
@@ -20,14 +20,7 @@ def _rerun_available() -> bool:
         return False
 
 
-def _seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number of log seconds") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"'{text}' is not a finite number of log seconds")
-    return v
+_seconds = number(what="a number of log seconds")
 
 
 def register(sub) -> None:

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import math
 import time
 
-from ._common import add_aircraft_arg, add_json_arg, print_json
+from ._common import add_aircraft_arg, add_json_arg, number, print_json
 
 
 def register(sub) -> None:
@@ -18,7 +17,8 @@ def register(sub) -> None:
     p.add_argument("--out", "-o", default=None, metavar="MCAP", help="log file to write (default: SCENARIO.mcap)")
     p.add_argument("--noise", action="store_true", help="add seeded sensor noise and bias to the telemetry")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="override the scenario's duration")
+    p.add_argument("--duration", type=number(positive=True, what="a number of seconds"), default=None, metavar="S",
+                   help="override the scenario's duration")
     p.add_argument("--rerun", action="store_true", help="also stream the run to a rerun viewer")
     add_json_arg(p)
     p.set_defaults(func=run)
@@ -31,10 +31,6 @@ def run(args) -> int:
 
     sc = load_scenario(resolve_scenario(args.scenario))
     if args.duration is not None:
-        from ..errors import InputError
-
-        if not (args.duration > 0 and math.isfinite(args.duration)):
-            raise InputError(f"--duration must be a positive number of seconds, got {args.duration}")
         sc.duration = args.duration
     model = load_model(args.aircraft, env=sc.environment, progress=True)
     out = args.out or f"{sc.name}.mcap"

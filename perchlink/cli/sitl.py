@@ -3,23 +3,12 @@ your own pymavlink autopilot."""
 
 from __future__ import annotations
 
-import math
 import signal
 import sys
 
-from ._common import add_aircraft_arg
+from ._common import add_aircraft_arg, number
 
-
-def _positive(text: str) -> float:
-    import argparse
-
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"'{text}' must be a positive number")
-    return v
+_positive = number(positive=True)
 
 
 def register(sub) -> None:
