@@ -55,8 +55,15 @@ def _wz(lam1: complex) -> tuple[float, float]:
 def _cov_sigma(res, f, p) -> tuple[float, float]:
     """1-sigma of the scalars f(p) (wn, zeta) from the least-squares Jacobian."""
     J = res.jac
-    dof = max(len(res.fun) - len(p), 1)
-    s2 = float(res.fun @ res.fun) / dof
+    r = res.fun
+    dof = max(len(r) - len(p), 1)
+    s2 = float(r @ r) / dof
+    # Residuals of smooth (filtered, or model-error) signals are correlated sample to sample; the
+    # white-noise covariance would then be far too confident. Inflate by N / N_eff from the lag-1
+    # autocorrelation (N_eff = N (1 - rho) / (1 + rho)).
+    if len(r) > 3 and float(r @ r) > 0:
+        rho = float(np.clip(np.dot(r[1:], r[:-1]) / float(r @ r), 0.0, 0.99))
+        s2 *= (1.0 + rho) / (1.0 - rho)
     try:
         cov = np.linalg.pinv(J.T @ J) * s2
     except np.linalg.LinAlgError:
