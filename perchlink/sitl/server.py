@@ -431,9 +431,7 @@ class SitlServer:
         while not self._stop.is_set():
             now = clock()
             wake = self._housekeeping(now)
-            if wall_end is not None and now >= wall_end:
-                break
-            if end_t is not None and core.t >= end_t - 0.5 * core.dt:
+            if self._finished(now, end_t, wall_end):
                 break
             if self.halted is None and now >= next_step:
                 late = now - next_step
@@ -456,8 +454,14 @@ class SitlServer:
             self._busy += clock() - t0
             self._wait(target - clock())
 
+    def _finished(self, now: float, end_t: float | None, wall_end: float | None) -> bool:
+        """The run's end: its wall-clock limit, or its simulated duration (to the nearest step)."""
+        if wall_end is not None and now >= wall_end:
+            return True
+        return end_t is not None and self.core.t >= end_t - 0.5 * self.core.dt
+
     def _loop_lockstep(self, end_t: float | None, wall_end: float | None) -> None:
-        a, core = self.adapter, self.core
+        a = self.adapter
         clock = time.perf_counter
         now = clock()
         self._init_timers(now)
@@ -466,9 +470,7 @@ class SitlServer:
         while not self._stop.is_set():
             now = clock()
             wake = self._housekeeping(now)
-            if wall_end is not None and now >= wall_end:
-                break
-            if end_t is not None and core.t >= end_t - 0.5 * core.dt:
+            if self._finished(now, end_t, wall_end):
                 break
             t0 = clock()
             if a.poll(now + 0.005, stop_on_frame=True):
