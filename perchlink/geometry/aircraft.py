@@ -116,6 +116,51 @@ class Propulsion:
     angle: float  # thrust-line incidence, rad, positive nose-up
 
 
+AERO_MODELS = ("surfaces", "coefficients")
+DYNAMIC_PRESSURES = ("tas", "eas")
+INDUCED_ON = ("linear", "total")
+#: Morphing actuators: a coefficient aircraft holds them at 0 (min = max = 0).
+MORPH_ACTUATORS = ("iota", "theta_b", "theta_t")
+
+
+@dataclass(frozen=True)
+class CoefficientAero:
+    """Aerodynamics given as stability derivatives (per rad, on S and c_bar), read from
+    ``[aerodynamics] model = "coefficients"``. Formulas: :mod:`perchlink.aero.coefficients`.
+
+    Lift ``CL = blend(alpha) + CL_q q_hat + CL_alphadot alphadot_hat + CL_delta_e delta_e + CL_delta_a delta_a``,
+    drag ``CD = CD0 + CD_alpha alpha + k CLx^2 + CD_q q_hat + CD_delta_e |delta_e| + CD_delta_a |delta_a|``
+    with ``CLx`` the linear ``CL0 + CL_alpha alpha`` (``induced_on = "linear"``, ArduPilot) or the whole
+    CL (``"total"``, the textbook polar), moment about the reference point
+    ``Cm = Cm0 + Cm_alpha alpha + Cm_q q_hat + Cm_alphadot alphadot_hat + Cm_delta_e delta_e + Cm_delta_a delta_a``.
+    """
+
+    CL0: float = 0.0
+    CL_alpha: float = 0.0
+    CL_q: float = 0.0
+    CL_alphadot: float = 0.0
+    CL_delta_e: float = 0.0
+    CL_delta_a: float = 0.0
+    stall_M: float | None = None  # Beard-McLain sigmoid sharpness (None: linear lift everywhere)
+    stall_alpha0: float = 0.0  # rad, blend centre
+    alpha_clamp: float | None = None  # rad: ArduPilot clamps alpha to alpha0 +- this in its lift only
+    CD0: float = 0.0
+    CD_alpha: float = 0.0
+    k_induced: float = 0.0  # CD = ... + k CLx^2
+    induced_on: str = "linear"
+    CD_q: float = 0.0
+    CD_delta_e: float = 0.0
+    CD_delta_a: float = 0.0
+    Cm0: float = 0.0
+    Cm_alpha: float = 0.0
+    Cm_q: float = 0.0
+    Cm_alphadot: float = 0.0
+    Cm_delta_e: float = 0.0
+    Cm_delta_a: float = 0.0
+    dynamic_pressure: str = "tas"  # "tas": 0.5 rho V^2, q c/(2V); "eas": ArduPilot's 0.5 rho EAS^2, q c/(2 EAS)
+    source_note: str = ""
+
+
 @dataclass(frozen=True)
 class Aircraft:
     name: str
@@ -131,6 +176,13 @@ class Aircraft:
     source: str = ""  # file it came from
     sha256: str = ""  # of that file's bytes
     text: str = ""  # the file's text, kept so logs can attach it
+    kind: str = "surfaces"  # "surfaces" (lifting line + aero database) or "coefficients" (stability derivatives)
+    coefficients: "CoefficientAero | None" = None  # the derivative table of a "coefficients" aircraft
+
+    @property
+    def is_coefficient(self) -> bool:
+        """True for an aircraft given by stability derivatives (no surfaces, no aero database)."""
+        return self.kind == "coefficients"
 
     @property
     def mass(self) -> float:
@@ -331,11 +383,49 @@ def read_toml(path: str | Path, what: str) -> tuple[_Fields, bytes]:
     return _Fields(data, path, ""), raw
 
 
+def _read_actuators(top: _Fields, path: Path, *, fixed: tuple[str, ...] = ()) -> dict[str, Actuator]:
+    """The ``[actuators.NAME]`` tables. Names in ``fixed`` (a coefficient aircraft's morph degrees of
+    freedom and its flaperon) may be omitted, and are then held at 0 (min = max = 0); a morph actuator
+    given anyway must be min = max = 0."""
+    acts: dict[str, Actuator] = {}
+    at = top.table("actuators")
+    for name in at.d:
+        a = at.table(name)
+        kind = a.text("kind", choices=ACTUATOR_KINDS)
+        if kind == "throttle":
+            lo, hi, rate, dflt = a.num("min", 0.0), a.num("max", 1.0), a.num("rate_per_s", positive=True), \
+                a.num("default", 0.0)
+        else:
+            rad = math.radians
+            lo, hi = rad(a.num("min_deg")), rad(a.num("max_deg"))
+            rate, dflt = rad(a.num("rate_deg_s", positive=True)), rad(a.num("default_deg", 0.0))
+        if name in fixed and name in MORPH_ACTUATORS:
+            if lo != 0.0 or hi != 0.0 or dflt != 0.0:
+                raise InputError(f"a coefficient aircraft does not morph: '{name}' must have min_deg = max_deg = "
+                                 "default_deg = 0 (or be left out)", file=path, field=a.prefix)
+        elif not lo < hi:
+            raise InputError("min must be below max", file=path, field=a.prefix)
+        if not lo <= dflt <= hi:
+            raise InputError("default outside [min, max]", file=path, field=a.prefix)
+        acts[name] = Actuator(name, kind, lo, hi, rate, dflt, a.text("description", ""))
+    for name in fixed:
+        if name not in acts:
+            kind = "morph" if name in MORPH_ACTUATORS else "control"
+            acts[name] = Actuator(name, kind, 0.0, 0.0, 1.0, 0.0, "held at 0: not in this aircraft's file")
+    for name in REQUIRED_ACTUATORS:
+        if name not in acts:
+            raise InputError(f"missing actuator '{name}' (required: {', '.join(REQUIRED_ACTUATORS)})",
+                             file=path, field=f"actuators.{name}")
+    return acts
+
+
 def load_aircraft(path: str | Path) -> Aircraft:
     """Read and validate an aircraft file. Every error names the file, the field and the reason."""
     path = Path(path)
     top, raw = read_toml(path, "aircraft")
     data = top.d
+    if top.table("aerodynamics", required=False).text("model", "surfaces", AERO_MODELS) == "coefficients":
+        return _load_coefficient_aircraft(top, raw, path)
 
     r = top.table("reference")
     ref = Reference(r.num("area_m2", positive=True), r.num("span_m", positive=True),
@@ -381,27 +471,7 @@ def load_aircraft(path: str | Path) -> Aircraft:
     if not surfaces:
         raise InputError("needs at least one [[surface]]", file=path, field="surface")
 
-    acts: dict[str, Actuator] = {}
-    at = top.table("actuators")
-    for name in at.d:
-        a = at.table(name)
-        kind = a.text("kind", choices=ACTUATOR_KINDS)
-        if kind == "throttle":
-            lo, hi, rate, dflt = a.num("min", 0.0), a.num("max", 1.0), a.num("rate_per_s", positive=True), \
-                a.num("default", 0.0)
-        else:
-            rad = math.radians
-            lo, hi = rad(a.num("min_deg")), rad(a.num("max_deg"))
-            rate, dflt = rad(a.num("rate_deg_s", positive=True)), rad(a.num("default_deg", 0.0))
-        if not lo < hi:
-            raise InputError("min must be below max", file=path, field=a.prefix)
-        if not lo <= dflt <= hi:
-            raise InputError("default outside [min, max]", file=path, field=a.prefix)
-        acts[name] = Actuator(name, kind, lo, hi, rate, dflt, a.text("description", ""))
-    for name in REQUIRED_ACTUATORS:
-        if name not in acts:
-            raise InputError(f"missing actuator '{name}' (required: {', '.join(REQUIRED_ACTUATORS)})",
-                             file=path, field=f"actuators.{name}")
+    acts = _read_actuators(top, path)
     for s in surfaces:
         for c in s.controls:
             if c.actuator not in acts:
@@ -438,6 +508,106 @@ def load_aircraft(path: str | Path) -> Aircraft:
                 except InputError as e:
                     raise InputError(e.reason, file=path, field=f"surface '{s.name}' station[{i}].airfoil") from None
     return ac
+
+
+#: Keys of the ``[aerodynamics.*]`` tables of a coefficient aircraft (per rad, on S and c_bar).
+_COEFF_KEYS = {
+    "lift": ("CL0", "CL_alpha", "CL_q", "CL_alphadot", "CL_delta_e", "CL_delta_a"),
+    "stall": ("M", "alpha0_rad", "alpha0_deg", "alpha_clamp_rad", "alpha_clamp_deg"),
+    "drag": ("CD0", "CD_alpha", "k", "oswald", "induced_on", "CD_q", "CD_delta_e", "CD_delta_a"),
+    "moment": ("Cm0", "Cm_alpha", "Cm_q", "Cm_alphadot", "Cm_delta_e", "Cm_delta_a"),
+}
+
+
+def _angle(t: _Fields, stem: str, default: float | None = None, *, positive: bool = False) -> float | None:
+    """An angle given as ``STEM_rad`` or ``STEM_deg`` (exactly one), in rad."""
+    has_r, has_d = t.has(stem + "_rad"), t.has(stem + "_deg")
+    if has_r and has_d:
+        raise InputError(f"give {stem}_rad or {stem}_deg, not both", file=t.file, field=t.path(stem))
+    if has_r:
+        return t.num(stem + "_rad", positive=positive)
+    if has_d:
+        return math.radians(t.num(stem + "_deg", positive=positive))
+    if default is None:
+        return None
+    return default
+
+
+def _read_coefficients(top: _Fields, path: Path, ref: Reference) -> CoefficientAero:
+    aero = top.table("aerodynamics")
+    for k in aero.d:
+        if k not in ("model", "dynamic_pressure", "note", *_COEFF_KEYS):
+            raise InputError(f"unknown field (known: model, dynamic_pressure, note, "
+                             f"{', '.join(_COEFF_KEYS)})", file=path, field=aero.path(k))
+    tabs = {}
+    for name, keys in _COEFF_KEYS.items():
+        t = aero.table(name, required=name == "lift")
+        for k in t.d:
+            if k not in keys:
+                raise InputError(f"unknown coefficient (known here: {', '.join(keys)})", file=path, field=t.path(k))
+        tabs[name] = t
+    lift, stall, drag, mom = tabs["lift"], tabs["stall"], tabs["drag"], tabs["moment"]
+    vals = {k: lift.num(k, 0.0) for k in _COEFF_KEYS["lift"]}
+    vals |= {k: mom.num(k, 0.0) for k in _COEFF_KEYS["moment"]}
+    vals |= {k: drag.num(k, 0.0) for k in ("CD0", "CD_alpha", "CD_q", "CD_delta_e", "CD_delta_a")}
+    if drag.has("k") and drag.has("oswald"):
+        raise InputError("give k (CD = CD0 + k CL^2) or oswald (k = 1/(pi e A)), not both", file=path,
+                         field=drag.prefix)
+    if drag.has("oswald"):
+        k = 1.0 / (math.pi * drag.num("oswald", positive=True) * ref.span ** 2 / ref.area)
+    else:
+        k = drag.num("k", 0.0, nonneg=True)
+    M = None
+    alpha0 = 0.0
+    clamp = None
+    if stall.d:
+        M = stall.num("M", positive=True)
+        alpha0 = _angle(stall, "alpha0", positive=True)
+        if alpha0 is None:
+            raise InputError("missing required field (alpha0_rad or alpha0_deg)", file=path, field=stall.path("alpha0"))
+        clamp = _angle(stall, "alpha_clamp", positive=True)
+    return CoefficientAero(**vals, stall_M=M, stall_alpha0=alpha0, alpha_clamp=clamp, k_induced=k,
+                           induced_on=drag.text("induced_on", "linear", INDUCED_ON),
+                           dynamic_pressure=aero.text("dynamic_pressure", "tas", DYNAMIC_PRESSURES),
+                           source_note=aero.text("note", ""))
+
+
+def _load_coefficient_aircraft(top: _Fields, raw: bytes, path: Path) -> Aircraft:
+    """An aircraft given by its stability derivatives: ``[aerodynamics] model = "coefficients"``.
+
+    No surfaces and no aero database: ``[reference]`` (x_m, z_m: the point the moment coefficients
+    are about), one ``[mass]`` (mass, cg, I_y about the cg), ``[propulsion]`` and ``[actuators]``; the
+    morph actuators are held at 0. Schema: ``sim/aircraft/README.md``.
+    """
+    for k in ("surface", "boom", "database", "parasite"):
+        if k in top.d:
+            raise InputError(f"a coefficient aircraft has no [{k}] (its aerodynamics are the "
+                             "[aerodynamics] derivatives)", file=path, field=k)
+    r = top.table("reference")
+    ref = Reference(r.num("area_m2", positive=True), r.num("span_m", positive=True),
+                    r.num("chord_m", positive=True), r.num("x_m"), r.num("z_m", 0.0),
+                    r.num("speed_m_s", 15.0, positive=True))
+    coeffs = _read_coefficients(top, path, ref)
+    mass_raw = top.d.get("mass")
+    if isinstance(mass_raw, dict):
+        mts = [top.table("mass")]
+    else:
+        mts = top.tables("mass")
+    masses = tuple(MassItem(m.text("name", "aircraft"), m.num("mass_kg", positive=True), m.num("x_m"),
+                            m.num("z_m", 0.0), m.num("iyy_kg_m2", positive=True if len(mts) == 1 else False,
+                                                     nonneg=True), "body") for m in mts)
+    if not masses:
+        raise InputError("needs a [mass] table (mass_kg, x_m, z_m, iyy_kg_m2)", file=path, field="mass")
+    for m in mts:
+        if m.text("frame", "body") != "body":
+            raise InputError("a coefficient aircraft carries its masses in the body frame only", file=path,
+                             field=m.path("frame"))
+    pt = top.table("propulsion")
+    prop = Propulsion(pt.num("max_thrust_n", positive=True), pt.num("x_m", 0.0), pt.num("z_m", 0.0),
+                      math.radians(pt.num("angle_deg", 0.0)))
+    acts = _read_actuators(top, path, fixed=(*MORPH_ACTUATORS, "delta_a"))
+    return Aircraft(top.text("name"), ref, (), acts, masses, Boom(0.0, 0.0, 0.0), prop, (), 0.0, {},
+                    str(path), hashlib.sha256(raw).hexdigest(), raw.decode("utf-8"), "coefficients", coeffs)
 
 
 def default_aircraft_path() -> Path:
