@@ -1,8 +1,9 @@
-"""Telemetry extraction and state estimation from the MAVLink messages of a log (never /sim/state).
+"""State estimation from the telemetry of a log (never /sim/state).
 
-:func:`load_telemetry` pulls the channels a longitudinal analysis needs out of the ``/mavlink/...``
-topics of a log, in SI units, and says which ones are missing. :func:`estimate` runs an extended
-Kalman filter (filterpy ``ExtendedKalmanFilter``, hand-written Jacobians) over them.
+:func:`load_telemetry` (defined in :mod:`perchlink.recording.sources`, re-exported here) pulls the
+channels a longitudinal analysis needs out of any source (MAVLink, ArduPilot DataFlash, PX4 ULog), in
+SI units, and says which ones are missing. :func:`estimate` runs an extended Kalman filter (filterpy
+``ExtendedKalmanFilter``, hand-written Jacobians) over them.
 
 Filter (still air assumed; body axes x forward, z down):
 
@@ -30,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..dynamics.model import ACTUATORS
+from ..recording.sources import CLOCK_TOL, Telemetry, load_telemetry  # noqa: F401  (moved there; re-exported)
 
 G = 9.80665
 
@@ -51,196 +52,6 @@ def noise_level(x: np.ndarray, floor: float = 0.0) -> float:
     d2 = x[2:] - 2 * x[1:-1] + x[:-2]
     s = 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
     return max(s, floor)
-
-
-@dataclass
-class Telemetry:
-    """The channels of one log that the analysis uses (SI; each a (t, values) pair or None)."""
-
-    imu: dict[str, np.ndarray] | None = None  # t, ax, az, gyro, h (baro altitude)
-    attitude: dict[str, np.ndarray] | None = None  # t, theta, q
-    airspeed: dict[str, np.ndarray] | None = None  # t, V
-    baro: dict[str, np.ndarray] | None = None  # t, h (used when the IMU carries none)
-    alpha: dict[str, np.ndarray] | None = None  # t, alpha (vane)
-    actuators: dict[str, np.ndarray] | None = None  # t, one array per ACTUATORS name (actual positions)
-    throttle: dict[str, np.ndarray] | None = None  # t, throttle 0..1 (VFR_HUD, when no actuator message)
-    source: str = ""
-    notes: list[str] = field(default_factory=list)
-
-    @property
-    def has_actuators(self) -> bool:
-        return self.actuators is not None
-
-    def missing(self) -> list[str]:
-        out = []
-        if self.imu is None:
-            out.append("HIGHRES_IMU")
-        if self.attitude is None:
-            out.append("ATTITUDE")
-        if self.airspeed is None:
-            out.append("VFR_HUD")
-        if self.alpha is None:
-            out.append("AOA_SSA")
-        if self.actuators is None:
-            out.append("ACTUATOR_OUTPUT_STATUS/SERVO_OUTPUT_RAW")
-        return out
-
-
-def _mav_topics(log) -> dict[str, str]:
-    """MAVLink message name -> topic, preferring the vehicle (most messages) and outgoing frames."""
-    best: dict[str, tuple[int, str]] = {}
-    for topic, n in log.topics.items():
-        parts = topic.split("/")
-        if len(parts) != 5 or parts[1] != "mavlink" or parts[2] == "raw":
-            continue
-        name = parts[4]
-        if name not in best or n > best[name][0]:
-            best[name] = (n, topic)
-    return {k: v[1] for k, v in best.items()}
-
-
-def _cols(log, topic: str) -> dict[str, np.ndarray]:
-    cache = _COLS_CACHE.get(id(log))
-    if cache is not None and cache[0] is log and topic in cache[1]:
-        return cache[1][topic]
-    a = _cols_read(log, topic)
-    if cache is not None and cache[0] is log:
-        cache[1][topic] = a
-    return a
-
-
-#: Topic columns already read while one load_telemetry runs (id(log) -> (log, topic -> columns)).
-_COLS_CACHE: dict[int, tuple[object, dict]] = {}
-
-
-def _cols_read(log, topic: str) -> dict[str, np.ndarray]:
-    a = log.arrays(topic)
-    if "_dir" in a and a["_dir"].dtype == object:
-        keep = np.array([d != "in" for d in a["_dir"]])
-        if keep.any():  # a vehicle's own log: its outgoing frames; a ground station's tlog: all "in"
-            a = {k: v[keep] for k, v in a.items()}
-    return a
-
-
-def load_telemetry(log, aircraft=None) -> Telemetry:
-    """Telemetry channels of a :class:`perchlink.recording.reader.Log` (``aircraft`` maps PWM to SI)."""
-    _COLS_CACHE[id(log)] = (log, {})
-    try:
-        return _load_telemetry(log, aircraft)
-    finally:
-        _COLS_CACHE.pop(id(log), None)
-
-
-def _load_telemetry(log, aircraft) -> Telemetry:
-    tops = _mav_topics(log)
-    tel = Telemetry()
-    if "HIGHRES_IMU" in tops:
-        a = _cols(log, tops["HIGHRES_IMU"])
-        if len(a["t"]) > 10:
-            tel.imu = {"t": a["t"], "ax": a["xacc"], "az": a["zacc"], "gyro": a["ygyro"],
-                       "h": a.get("pressure_alt", np.full(len(a["t"]), np.nan))}
-            tel.source = tops["HIGHRES_IMU"]
-    if "ATTITUDE" in tops:
-        a = _cols(log, tops["ATTITUDE"])
-        if len(a["t"]) > 10:
-            tel.attitude = {"t": a["t"], "theta": a["pitch"], "q": a["pitchspeed"]}
-    if "VFR_HUD" in tops:
-        a = _cols(log, tops["VFR_HUD"])
-        if len(a["t"]) > 3:
-            tel.airspeed = {"t": a["t"], "V": a["airspeed"]}
-            tel.baro = {"t": a["t"], "h": a["alt"]}
-            tel.throttle = {"t": a["t"], "throttle": a["throttle"] / 100.0}
-    if tel.imu is not None and np.all(np.isfinite(tel.imu["h"])):
-        tel.baro = {"t": tel.imu["t"], "h": tel.imu["h"]}
-    if "AOA_SSA" in tops:
-        a = _cols(log, tops["AOA_SSA"])
-        if len(a["t"]) > 3:
-            tel.alpha = {"t": a["t"], "alpha": np.radians(a["AOA"])}
-    if "ACTUATOR_OUTPUT_STATUS" in tops:
-        a = _cols(log, tops["ACTUATOR_OUTPUT_STATUS"])
-        v = a.get("actuator")
-        if v is not None and v.ndim == 2 and v.shape[1] >= len(ACTUATORS) and len(a["t"]) > 1:
-            tel.actuators = {"t": a["t"], **{n: v[:, k] for k, n in enumerate(ACTUATORS)}}
-    if tel.actuators is None and "SERVO_OUTPUT_RAW" in tops and aircraft is not None:
-        from ..sitl.adapter import DEFAULT_SERVOS, PWM_MAX, PWM_MIN
-
-        a = _cols(log, tops["SERVO_OUTPUT_RAW"])
-        if len(a["t"]) > 1:
-            act = {"t": a["t"]}
-            for ch, name in DEFAULT_SERVOS.items():
-                lim = aircraft.actuators[name]
-                pwm = a.get(f"servo{ch}_raw")
-                if pwm is None:
-                    break
-                act[name] = lim.min + (pwm - PWM_MIN) / (PWM_MAX - PWM_MIN) * (lim.max - lim.min)
-            else:
-                tel.actuators = act
-                tel.notes.append("actuator positions from SERVO_OUTPUT_RAW (PWM, 1 us = "
-                                 f"{(aircraft.actuators['delta_e'].max - aircraft.actuators['delta_e'].min) / 1000:.2e}"
-                                 " rad of ruddervator)")
-    _vehicle_clock(log, tops, tel)
-    return tel
-
-
-#: Largest relative difference between the log's clock and the vehicle's before times are remapped.
-CLOCK_TOL = 0.002
-
-
-def _vehicle_clock(log, tops: dict[str, str], tel: Telemetry) -> None:
-    """Put every channel on the vehicle's clock when the log's clock runs at another rate.
-
-    A ground station stamps messages with its wall clock when they arrive (tlog), which is the
-    vehicle's clock only in real time: a SITL run with ``--speedup K`` arrives K times faster. The
-    vehicle's own ``time_boot_ms`` (ATTITUDE) gives the map (a least-squares line from log time to
-    boot time); a channel with its own ``time_boot_ms``/``time_usec`` on that clock uses it (no link
-    jitter), the others (VFR_HUD) go through the line."""
-    if "ATTITUDE" not in tops:
-        return
-    a = _cols(log, tops["ATTITUDE"])
-    tb = a.get("time_boot_ms")
-    if tb is None or len(a["t"]) < 20 or np.ptp(a["t"]) <= 0:
-        return
-    tb = np.asarray(tb, float) / 1000.0
-    slope, icpt = np.polyfit(a["t"], tb, 1)
-    if not (np.isfinite(slope) and slope > 0) or abs(slope - 1.0) <= CLOCK_TOL:
-        return
-    t0 = icpt + slope * float(a["t"][0])  # vehicle time at the first ATTITUDE sample -> log time of that sample
-
-    def own(name: str) -> np.ndarray | None:
-        if name not in tops:
-            return None
-        c = _cols(log, tops[name])
-        for key, f in (("time_boot_ms", 1e-3), ("time_usec", 1e-6)):
-            v = c.get(key)
-            if v is not None and len(v) == len(c["t"]):
-                tv = np.asarray(v, float) * f
-                if np.median(np.abs(tv - (icpt + slope * c["t"]))) < 1.0:  # the same clock
-                    return tv - t0 + float(a["t"][0])
-        return None
-
-    def mapped(t: np.ndarray) -> np.ndarray:
-        return icpt + slope * np.asarray(t, float) - t0 + float(a["t"][0])
-
-    baro_msg = "HIGHRES_IMU" if tel.imu is not None and tel.baro is not None and tel.baro["t"] is tel.imu["t"] \
-        else "VFR_HUD"
-    for attr, msg in (("imu", "HIGHRES_IMU"), ("attitude", "ATTITUDE"), ("airspeed", "VFR_HUD"),
-                      ("baro", None), ("alpha", "AOA_SSA"), ("throttle", "VFR_HUD"), ("actuators", None)):
-        ch = getattr(tel, attr)
-        if ch is None:
-            continue
-        if attr == "actuators":
-            msg = "ACTUATOR_OUTPUT_STATUS" if "ACTUATOR_OUTPUT_STATUS" in tops else "SERVO_OUTPUT_RAW"
-        if attr == "baro":
-            msg = baro_msg
-        tv = own(msg)
-        new = dict(ch)
-        new["t"] = tv if tv is not None and len(tv) == len(ch["t"]) else mapped(ch["t"])
-        order = np.argsort(new["t"], kind="stable")
-        if np.any(np.diff(order) != 1):
-            new = {k: v[order] for k, v in new.items()}
-        setattr(tel, attr, new)
-    tel.notes.append(f"the log's clock runs at {1 / slope:.3g}x the vehicle's (e.g. a SITL with --speedup): "
-                     "times put on the vehicle's clock (time_boot_ms/time_usec, else a fitted line)")
 
 
 @dataclass
@@ -318,12 +129,13 @@ def estimate(tel: Telemetry, *, filterpy: bool = True) -> Estimate:
            "q": np.sqrt(noise["gyro"] ** 2 + Ps[:, 4, 4])}
     notes = list(tel.notes)
     if tel.alpha is None:
-        notes.append("no AOA_SSA: angle of attack from the estimator only (kinematics, airspeed, baro, pitch); "
+        notes.append(f"no {tel.name('alpha')}: angle of attack from the estimator only (kinematics, airspeed, "
+                     "baro, pitch); "
                      "no vane bias estimate")
     if tel.attitude is None:
         notes.append("no ATTITUDE: pitch angle from the integrated gyro and the accelerometers")
     if tel.airspeed is None:
-        notes.append("no VFR_HUD: airspeed from the integrated accelerometers only (drifts)")
+        notes.append(f"no {tel.name('airspeed')}: airspeed from the integrated accelerometers only (drifts)")
     return Estimate(t, u, w, q, th, alpha, V, h, sig,
                     {"gyro": float(X[-1, 4]), "alpha": float(X[-1, 5]) if tel.alpha is not None else math.nan},
                     noise, "EKF (filterpy)" if filterpy else "EKF (numpy)", notes)
@@ -334,7 +146,8 @@ def _raw_states(tel: Telemetry) -> Estimate:
     if src is None:
         from ..errors import InputError
 
-        raise InputError("the log has no HIGHRES_IMU, ATTITUDE or VFR_HUD messages: nothing to estimate from")
+        raise InputError(f"the log has no {tel.name('imu')}, {tel.name('attitude')} or {tel.name('airspeed')} "
+                         "messages: nothing to estimate from")
     t = src["t"]
     nan = np.full(len(t), np.nan)
     theta = _interp(tel.attitude, "theta", t)
@@ -357,10 +170,10 @@ def _raw_states(tel: Telemetry) -> Estimate:
     sig = {"V": np.full(len(t), noise["airspeed"]), "alpha": np.full(len(t), noise["alpha"]),
            "q": np.full(len(t), noise["gyro"]), "theta": np.full(len(t), noise["theta"])}
     sig["u"], sig["w"], sig["h"] = sig["V"], sig["V"], np.full(len(t), np.nan)
-    notes = list(tel.notes) + ["no HIGHRES_IMU: no Kalman filter; states are the raw messages "
-                               "(ATTITUDE, VFR_HUD, AOA_SSA) without fusion"]
+    notes = list(tel.notes) + [f"no {tel.name('imu')}: no Kalman filter; states are the raw messages "
+                               f"({tel.name('attitude')}, {tel.name('airspeed')}, {tel.name('alpha')}) without fusion"]
     if tel.alpha is None:
-        notes.append("no AOA_SSA and no IMU: angle of attack cannot be estimated")
+        notes.append(f"no {tel.name('alpha')} and no IMU: angle of attack cannot be estimated")
     return Estimate(t, V * np.cos(alpha), V * np.sin(alpha), q, theta, alpha, V, nan if h is None else h, sig,
                     {}, noise, "raw", notes)
 
