@@ -83,6 +83,10 @@ class FlightModel:
     def mass(self, config: dict[str, float]) -> tuple[float, float, float, float]:
         return mass_properties(self.aircraft, config)
 
+    def aero_density(self, z: float = 0.0) -> float:
+        """The density in the dynamic pressure 0.5 rho V^2 (trim and the modes use this one)."""
+        return self.env.density(z)
+
     def iy_rate(self, config: dict[str, float], rates: dict[str, float]) -> float:
         """dI_y/dt from the configuration's rate of change (Eq. 3's dI/dt term)."""
         rb, rt = rates.get("theta_b", 0.0), rates.get("theta_t", 0.0)

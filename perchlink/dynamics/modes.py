@@ -46,7 +46,7 @@ def stability_derivatives(model: FlightModel, tp: TrimPoint) -> dict[str, float]
     m, x_cg, z_cg, iy = model.mass(cfg)
     mp = (m, x_cg, z_cg, iy)
     V, a0 = tp.V, tp.alpha
-    rho = model.env.density(0.0)
+    rho = model.aero_density(0.0)
     S, c = model.S, model.c
     Q = 0.5 * rho * V * V
     tmax, xp, zp, eps_t = model._prop

@@ -73,7 +73,7 @@ def trim(model: FlightModel, alpha: float, config: dict[str, float], gamma: floa
     theta = alpha + gamma
     m, x_cg, z_cg, _ = model.mass(cfg)
     W = m * model.env.g
-    rho = model.env.density(0.0)
+    rho = model.aero_density(0.0)
     S, c = model.S, model.c
     tmax, xp, zp, eps_t = model._prop
     de_lo, de_hi = ac.actuators["delta_e"].min, ac.actuators["delta_e"].max

@@ -45,7 +45,10 @@ def clamp_int(v: float, lo: int, hi: int) -> int:
 
 
 def si_to_pwm(v: float, lo: float, hi: float) -> int:
-    """An actuator position over [lo, hi] to PWM 1000..2000 (linear, clamped)."""
+    """An actuator position over [lo, hi] to PWM 1000..2000 (linear, clamped); a fixed actuator
+    (lo = hi, e.g. the morph of an aircraft given by coefficients) sits at the centre, 1500."""
+    if not hi > lo:
+        return (PWM_MIN + PWM_MAX) // 2
     return clamp_int(PWM_MIN + (v - lo) / (hi - lo) * (PWM_MAX - PWM_MIN), PWM_MIN, PWM_MAX)
 
 
