@@ -1,9 +1,10 @@
-"""``perchlink log``: inspect, export, import and recover recordings (MCAP files and tlogs)."""
+"""``perchlink log``: inspect, export, import and recover recordings (MCAP files, tlogs, DataFlash, ULog)."""
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 import os
 import sys
@@ -16,8 +17,9 @@ from ._common import add_json_arg, print_json, print_table, require_file
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("log", help="inspect, export, import (tlog) and recover recordings",
-                              description="Tools for perchlink's MCAP recordings and MAVLink tlogs.")
+    p = subparsers.add_parser("log", help="inspect, export, import (tlog, DataFlash, ULog) and recover recordings",
+                              description="Tools for perchlink's MCAP recordings and for importing flight logs "
+                                          "(MAVLink tlogs, ArduPilot DataFlash .bin/.log, PX4 ULog .ulg).")
     sub = p.add_subparsers(dest="log_command", metavar="ACTION")
     p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
 
@@ -37,9 +39,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_json_arg(q)
     q.set_defaults(func=_export)
 
-    q = sub.add_parser("import", help="convert a MAVLink .tlog (MAVProxy, QGroundControl) to MCAP")
-    q.add_argument("file", help="tlog file")
+    q = sub.add_parser("import", help="convert a flight log (tlog, DataFlash .bin/.log, ULog .ulg) to MCAP",
+                       description="Convert a flight log to MCAP, every message type and field kept. The "
+                                   "format is found from the file's content, not its name; a file that is not "
+                                   "what --format says is refused.")
+    q.add_argument("file", help="flight log: MAVLink tlog, ArduPilot DataFlash (binary or text), PX4 ULog")
     q.add_argument("-o", "--output", required=True, help="MCAP file to write")
+    q.add_argument("--format", choices=("auto", "tlog", "dataflash", "ulog"), default="auto",
+                   help="what the file must be (default: auto = detect from the content)")
     add_json_arg(q)
     q.set_defaults(func=_import)
 
@@ -73,7 +80,48 @@ def _info_dict(log) -> dict:
         "attachments": {k: {"bytes": len(v), "media_type": log.attachment_media_types.get(k)}
                         for k, v in log.attachments.items()},
         "metadata": log.metadata, "events": len(log.events), "warnings": list(log.warnings),
+        "source": _source(log), "events_by_kind": _kinds(log.events),
+        "modes": [{"t": e["t"], "mode": e.get("mode", e.get("text"))} for e in log.events
+                  if e.get("kind") == "mode"],
     }
+
+
+def _source(log) -> dict | None:
+    """What an imported log came from (the ``perchlink.import`` metadata record), or None."""
+    md = log.metadata.get("perchlink.import")
+    if md is None:
+        return None
+    out = {k: md[k] for k in ("source_format", "source_file", "sha256", "vehicle", "firmware", "clock")
+           if k in md}
+    out.setdefault("source_format", "tlog" if "first_epoch_us" in md else "?")
+    if "stats" in md:
+        try:
+            st = json.loads(md["stats"])
+            out["complete"] = st.get("complete")
+            out["stopped_at"] = st.get("stopped_at")
+            out["skipped_bytes"] = st.get("skipped_bytes")
+            out["time_outliers"] = st.get("time_outliers")
+        except ValueError:
+            pass
+    return out
+
+
+def _kinds(events: list[dict]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for e in events:
+        k = str(e.get("kind", "event"))
+        out[k] = out.get(k, 0) + 1
+    return out
+
+
+_FORMAT_NAMES = {"tlog": "MAVLink tlog", "dataflash_bin": "ArduPilot DataFlash binary log",
+                 "dataflash_text": "ArduPilot DataFlash text log", "ulog": "PX4 ULog"}
+_MAX_EVENTS = 30
+_MAX_KEYS = 40
+
+
+def _num(v) -> str:
+    return f"{v:.3f}" if isinstance(v, (int, float)) else "?"
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -89,6 +137,24 @@ def _info(args: argparse.Namespace) -> int:
     print(f"written:   {d['library'] or '?'}")
     print(f"duration:  {d['duration']:.3f} s (log time {d['t_start']:.3f} .. {d['t_end']:.3f} s), "
           f"{d['messages']} messages, {d['events']} events")
+    src = d["source"]
+    if src:
+        print(f"imported:  {_FORMAT_NAMES.get(src['source_format'], src['source_format'])} "
+              f"{src.get('source_file', '')}" + (f" (sha256 {src['sha256'][:16]}...)" if src.get("sha256") else ""))
+        if src.get("vehicle") or src.get("firmware"):
+            print(f"vehicle:   {src.get('vehicle') or '?'}; firmware: {src.get('firmware') or '?'}")
+        if src.get("clock"):
+            print(f"clock:     {src['clock']}")
+        if src.get("complete") is False:
+            stop = src.get("stopped_at") or {}
+            print("source:    INCOMPLETE: " + "; ".join(x for x in (
+                stop.get("reason") and f"stopped at byte {stop.get('offset')} "
+                f"(t = {_num(stop.get('time'))} s): {stop['reason']}",
+                src.get("skipped_bytes") and f"{src['skipped_bytes']} damaged bytes skipped") if x))
+        if src.get("time_outliers"):
+            print(f"note:      {len(src['time_outliers'])} messages stamped far outside the rest of the log "
+                  "(they stretch the duration): " + ", ".join(f"{tp} at {t:.3f} s" for tp, t in
+                                                               src["time_outliers"][:5]))
     if d["topics"]:
         print()
         print_table(d["topics"], [("topic", "topic", "{}"), ("messages", "messages", "{}"),
@@ -98,9 +164,24 @@ def _info(args: argparse.Namespace) -> int:
         print("\nattachments:")
         for k, v in d["attachments"].items():
             print(f"  {k} ({v['bytes']} bytes, {v['media_type']})")
+    if d["modes"]:
+        print("\nflight modes:")
+        for i, m in enumerate(d["modes"]):
+            end = d["modes"][i + 1]["t"] if i + 1 < len(d["modes"]) else d["t_end"]
+            print(f"  {m['t']:10.3f} s  {m['mode']}  ({end - m['t']:.1f} s)")
+    other = [e for e in log.events if e.get("kind") != "mode"]
+    if other:
+        print(f"\nevents ({', '.join(f'{k}: {n}' for k, n in d['events_by_kind'].items())}):")
+        for e in other[:_MAX_EVENTS]:
+            print(f"  {e['t']:10.3f} s  [{e.get('kind', 'event')}] {e.get('text', '')}")
+        if len(other) > _MAX_EVENTS:
+            print(f"  ... {len(other) - _MAX_EVENTS} more (--json lists them all in the metadata summary)")
     if d["metadata"]:
         print("\nmetadata:")
         for name, md in d["metadata"].items():
+            if len(md) > _MAX_KEYS:
+                print(f"  {name}: {len(md)} entries (see --json)")
+                continue
             print(f"  {name}:")
             for k, v in md.items():
                 v = v if len(v) <= 100 else v[:97] + "..."
@@ -229,12 +310,53 @@ def _export(args: argparse.Namespace) -> int:
 def _import(args: argparse.Namespace) -> int:
     from ..recording import convert
 
-    require_file(args.file, "tlog")
+    require_file(args.file, "flight log")
     _check_out(args.output, args.file)
-    res = convert.import_tlog(args.file, args.output)
+    res = convert.import_log(args.file, args.output, args.format)
     if args.json:
         print_json(res)
         return 0
+    if res["source_format"] == "tlog":
+        _print_tlog(res)
+    else:
+        _print_import(res)
+    return 0
+
+
+def _print_import(res: dict) -> None:
+    name = _FORMAT_NAMES.get(res["source_format"], res["source_format"])
+    span = ""
+    if res.get("first_time") is not None:
+        span = f", log time {res['first_time']:.3f} .. {res['last_time']:.3f} s"
+    print(f"wrote {res['output']}: {name}, {res['messages']} messages of {res['types']} types on "
+          f"{res['topics']} topics{span}")
+    print(f"  vehicle: {res.get('vehicle') or '?'}; firmware: {res.get('firmware') or '?'}")
+    print(f"  parameters: {res.get('parameters', 0)}"
+          + (f" ({res['parameter_changes']} changed in flight)" if res.get("parameter_changes") else "")
+          + f"; events: {res.get('events', 0)}")
+    if res.get("modes"):
+        print("  modes: " + ", ".join(f"{m} at {t:.1f} s" for t, m in res["modes"][:12])
+              + (" ..." if len(res["modes"]) > 12 else ""))
+    if res.get("skipped_bytes"):
+        regs = res.get("skipped_regions") or []
+        print(f"  DAMAGED: {res['skipped_bytes']} bytes skipped in {res.get('skipped_regions_total', len(regs))} "
+              "places (" + ", ".join(f"{n} at byte {o}" for o, n in regs[:5]) + ")")
+    if res.get("bad_records"):
+        print(f"  records that could not be decoded (skipped): {res['bad_records']}")
+    if res.get("time_outliers"):
+        print(f"  {len(res['time_outliers'])} messages stamped far outside the rest of the log (kept as "
+              "stamped): " + ", ".join(f"{tp} at {t:.3f} s" for tp, t in res["time_outliers"][:5]))
+    if res.get("dropouts"):
+        print(f"  logging dropouts: {res['dropouts']} ({res.get('dropout_ms', 0)} ms)")
+    stop = res.get("stopped_at")
+    if stop:
+        print(f"  INCOMPLETE: read {res.get('bytes_read')} of {res.get('bytes')} bytes; stopped at byte "
+              f"{stop.get('offset')} (last good log time {_num(stop.get('time'))} s): {stop.get('reason')}")
+    else:
+        print(f"  complete: read all {res.get('bytes')} bytes")
+
+
+def _print_tlog(res: dict) -> None:
     print(f"wrote {res['output']}: {res['records']} records, {res['decoded']} decoded "
           f"(MAVLink 1: {res['mavlink1']}, 2: {res['mavlink2']}, signed: {res['signed']})")
     print(f"  unknown message ids (kept raw): {res['unknown_total']}"
@@ -245,7 +367,6 @@ def _import(args: argparse.Namespace) -> int:
         span = (res["last_us"] - res["first_us"]) / 1e6
         print(f"  time: {span:.3f} s from epoch {res['first_us']} us; link-level loss by MAVLink "
               f"sequence: {res['link_lost']} frames")
-    return 0
 
 
 def _recover(args: argparse.Namespace) -> int:

@@ -11,6 +11,8 @@ frame.
   rebuilt exactly. The first record's epoch time is in the ``perchlink.import`` metadata record.
   Frames of unknown message ids are kept raw and counted; frames with a bad CRC are dropped and
   counted; bytes that do not parse are skipped (the reader resynchronises on the next record).
+* :func:`import_log` chooses the importer by the file's content (:mod:`.formats`): tlog
+  (:func:`import_tlog`), DataFlash binary or text (:mod:`.dataflash`), PX4 ULog (:mod:`.ulog`).
 * :func:`export_tlog` writes the raw frames of a recording back out as a .tlog, in file order.
 * :func:`recover` copies everything readable from a damaged or unfinished MCAP file into a new,
   complete, indexed one.
@@ -132,6 +134,15 @@ def import_tlog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
     data = src.read_bytes()
     if not data:
         raise InputError("empty file, not a tlog", file=src)
+    from .formats import DESCRIPTION, _is_tlog, sniff
+
+    kind = sniff(data[:65536])
+    if kind is not None and kind != "tlog":
+        raise InputError(f"not a tlog: its content is {DESCRIPTION[kind]} (import it with --format auto)",
+                         file=src)
+    if kind is None and not _is_tlog(data[:65536]):
+        raise InputError("not a tlog: the start of the file does not parse as tlog records (8-byte "
+                         "big-endian microsecond time, then a MAVLink frame, per record)", file=src)
     dialect = _mavlink()
     mav = dialect.MAVLink(None)
     mav.robust_parsing = True
@@ -211,6 +222,34 @@ def import_tlog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
     finally:
         sink.close()
     return result
+
+
+def import_log(src: str | os.PathLike, dst: str | os.PathLike, fmt: str = "auto") -> dict:
+    """Convert a flight log to MCAP, choosing the reader by content (``fmt`` = ``auto``, ``tlog``,
+    ``dataflash`` or ``ulog``: a file that is not what ``fmt`` says is refused with the reason).
+    Returns the importer's statistics with ``source_format`` set."""
+    from .formats import check_format
+
+    src, dst = Path(src), Path(dst)
+    kind = check_format(src, fmt)
+    if kind == "mcap":
+        raise InputError("already an MCAP recording: nothing to import (use it as it is, or 'log recover')",
+                         file=src)
+    if dst.exists() and src.resolve() == dst.resolve():
+        raise InputError("the output would overwrite the input", file=dst)
+    if kind == "tlog":
+        res = import_tlog(src, dst)
+        res["source_format"] = "tlog"
+        return res
+    if kind == "ulog":
+        from .ulog import import_ulog
+
+        return import_ulog(src, dst)
+    from . import dataflash
+
+    if kind == "dataflash_bin":
+        return dataflash.import_dataflash_bin(src, dst)
+    return dataflash.import_dataflash_text(src, dst)
 
 
 def _msgid(frame: bytes) -> int:

@@ -1,0 +1,269 @@
+"""PX4 ULog (``.ulg``) to MCAP, losslessly, read with PyPI ``pyulog``.
+
+* Topic ``/px4/<topic>/<multi_id>`` for every logged uORB topic instance (``/px4/sensor_accel/0``,
+  ``/px4/sensor_accel/1``, ...).
+* Fields as pyulog names them (arrays flattened: ``accelerometer_m_s2[0]``; nested types with
+  dots), values as pyulog's numpy arrays hold them (``bool`` as 0/1; padding fields dropped, as
+  pyulog does), plus ``_seq``. JSON Schema ``px4.<topic>`` from the log's own format definition:
+  the C type of every field (the ULog format has no units; PX4 puts them in field names, e.g.
+  ``_m_s2``, ``_rad``).
+* Log time: the message's ``timestamp`` (us since the PX4 boot).
+* Parameters: initial values -> metadata ``perchlink.parameters``; in-flight changes (ULog
+  parameter messages after the definitions) -> events (kind ``parameter``). Defaults (if logged) ->
+  metadata ``perchlink.parameter_defaults``.
+* Logged text messages (and tagged ones) -> events (kind ``message``, with ``level``); dropouts ->
+  events (kind ``dropout``, ``duration_ms``) and statistics; flight-mode changes
+  (``vehicle_status.nav_state``, else ``commander_state.main_state``) -> events (kind ``mode``).
+* Info messages (sys_name, ver_hw, ver_sw, sys_uuid, ...) -> metadata ``perchlink.ulog_info``;
+  multi-part info (boot console output, perf counters) -> attachments ``ulog/<key>.txt``.
+* Metadata ``perchlink.import``: source format, file, sha256, vehicle, firmware, statistics.
+
+Damaged and truncated files: pyulog reads what it can (it resynchronises on sync markers and stops
+at an incomplete message); the importer also walks the file's message framing to say where the
+readable data ends (``stopped_at``: byte offset, the last good log time).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from . import schemas as S
+from .dataflash import sha256_file
+from .mcap_sink import McapSink
+
+TOPIC_PREFIX = "/px4/"
+ULOG_MAGIC = b"ULog\x01\x12\x35"
+
+#: vehicle_status.nav_state (PX4 msg/vehicle_status.msg)
+NAV_STATE = {0: "MANUAL", 1: "ALTCTL", 2: "POSCTL", 3: "AUTO_MISSION", 4: "AUTO_LOITER", 5: "AUTO_RTL",
+             6: "AUTO_RCRECOVER", 7: "AUTO_RTGS", 8: "AUTO_LANDENGFAIL", 9: "AUTO_LANDGPSFAIL", 10: "ACRO",
+             11: "UNUSED", 12: "DESCEND", 13: "TERMINATION", 14: "OFFBOARD", 15: "STAB", 16: "RATTITUDE",
+             17: "AUTO_TAKEOFF", 18: "AUTO_LAND", 19: "AUTO_FOLLOW_TARGET", 20: "AUTO_PRECLAND", 21: "ORBIT",
+             22: "AUTO_VTOL_TAKEOFF"}
+#: commander_state.main_state (PX4 msg/commander_state.msg, v1.11)
+MAIN_STATE = {0: "MANUAL", 1: "ALTCTL", 2: "POSCTL", 3: "AUTO_MISSION", 4: "AUTO_LOITER", 5: "AUTO_RTL",
+              6: "ACRO", 7: "OFFBOARD", 8: "STAB", 9: "RATTITUDE", 10: "AUTO_TAKEOFF", 11: "AUTO_LAND",
+              12: "AUTO_FOLLOW_TARGET", 13: "AUTO_PRECLAND", 14: "ORBIT"}
+
+_INT = {"int8_t": (-(2**7), 2**7 - 1), "uint8_t": (0, 2**8 - 1), "int16_t": (-(2**15), 2**15 - 1),
+        "uint16_t": (0, 2**16 - 1), "int32_t": (-(2**31), 2**31 - 1), "uint32_t": (0, 2**32 - 1),
+        "int64_t": (-(2**63), 2**63 - 1), "uint64_t": (0, 2**64 - 1), "char": (0, 255), "bool": (0, 1)}
+_VALID_TYPES = set(b"BFIMPQADLCORS")
+_HDR = struct.Struct("<HB")
+
+
+def _schema(name: str, fields: list[tuple[str, str]]) -> dict:
+    props: dict[str, dict] = {}
+    for f, t in fields:
+        if t in ("float", "double"):
+            props[f] = {"type": "number", "description": f"{t}; null = NaN"}
+        elif t in _INT:
+            lo, hi = _INT[t]
+            props[f] = {"type": "integer", "minimum": lo, "maximum": hi, "description": t}
+        else:
+            props[f] = {"description": t}
+    props["_seq"] = dict(S._SEQ)
+    return {
+        "$schema": S.JSON_SCHEMA_DRAFT,
+        "title": f"px4.{name}",
+        "description": f"PX4 uORB topic {name} from a ULog, fields as pyulog names them (arrays flattened "
+                       "as name[i]); C types from the log's format definition (ULog has no units: PX4 puts "
+                       "them in the field names). timestamp = us since boot.",
+        "type": "object",
+        "properties": props,
+        "required": [f for f, _ in fields] + ["_seq"],
+    }
+
+
+def walk_framing(data: bytes) -> dict:
+    """Walk the ULog message framing (uint16 size, uint8 type, payload) from the end of the 16-byte
+    header: where the readable data ends and why."""
+    n = len(data)
+    p = 16
+    count = 0
+    while p + 3 <= n:
+        size, mtype = _HDR.unpack_from(data, p)
+        if mtype not in _VALID_TYPES:
+            return {"end": p, "messages": count, "reason": f"byte {p}: not a ULog message header "
+                                                          f"(type 0x{mtype:02x}) - damaged data"}
+        if p + 3 + size > n:
+            return {"end": p, "messages": count, "reason": f"file ends inside a message at byte {p} "
+                                                          f"({n - p} of {size + 3} bytes)"}
+        p += 3 + size
+        count += 1
+    if p < n:
+        return {"end": p, "messages": count, "reason": f"file ends inside a message header at byte {p}"}
+    return {"end": p, "messages": count, "reason": None}
+
+
+def _mav_type_name(v: Any) -> str | None:
+    try:
+        from pymavlink import mavutil
+
+        e = mavutil.mavlink.enums["MAV_TYPE"].get(int(v))
+        return e.name[len("MAV_TYPE_"):] if e is not None else None
+    except Exception:  # noqa: BLE001 - only a label
+        return None
+
+
+def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
+    """Convert a PX4 ULog to MCAP; returns the statistics (also in the ``perchlink.import`` metadata)."""
+    from pyulog import ULog
+
+    src, dst = Path(src), Path(dst)
+    if not src.is_file():
+        raise InputError("log not found", file=src)
+    if dst.exists() and src.resolve() == dst.resolve():
+        raise InputError("the output would overwrite the input", file=dst)
+    data = src.read_bytes()
+    if not data.startswith(ULOG_MAGIC):
+        raise InputError(f"not a ULog (starts with {data[:8]!r}, expected {ULOG_MAGIC!r})", file=src)
+    try:
+        u = ULog(str(src))
+    except Exception as e:  # noqa: BLE001 - pyulog raises anything on a bad file
+        raise InputError(f"pyulog cannot read it: {type(e).__name__}: {e}", file=src) from None
+    frame = walk_framing(data)
+    start_us = int(u.start_timestamp)
+
+    # every (timestamp, topic, row), merged into log-time order
+    topics: list[tuple[str, str, list[str], list[list]]] = []
+    times: list[np.ndarray] = []
+    for d in sorted(u.data_list, key=lambda d: (d.name, d.multi_id)):
+        names = [f.field_name for f in d.field_data]
+        types = [(f.field_name, f.type_str) for f in d.field_data]
+        ts = d.data["timestamp"]
+        sname = f"px4.{d.name}"
+        S.register(sname, _schema(d.name, types))
+        cols = [d.data[k].tolist() for k in names]
+        topics.append((f"{TOPIC_PREFIX}{d.name}/{d.multi_id}", sname, names, cols))
+        times.append(np.asarray(ts, dtype=np.int64))
+    n_all = sum(len(t) for t in times)
+    meta = {"perchlink": {"source": "ulog import", "source_file": src.name}}
+    sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False)
+    stats: dict[str, Any] = {"messages": n_all, "topics": len(topics),
+                             "types": len({d.name for d in u.data_list}), "bytes": len(data),
+                             "bytes_read": frame["end"], "file_corruption": bool(u.file_corruption),
+                             "dropouts": len(u.dropouts),
+                             "dropout_ms": int(sum(x.duration for x in u.dropouts))}
+    try:
+        if n_all:
+            t_all = np.concatenate(times)
+            k_all = np.concatenate([np.full(len(t), i, np.int32) for i, t in enumerate(times)])
+            r_all = np.concatenate([np.arange(len(t), dtype=np.int64) for t in times])
+            order = np.argsort(t_all, kind="stable")
+            t_s = (t_all[order] / 1e6).tolist()
+            rows: list[list[dict]] = []
+            for _tp, _sn, names, cols in topics:
+                keys = [*names, "_seq"]
+                rows.append([dict(zip(keys, r)) for r in zip(*cols, range(len(cols[0]) if cols else 0))])
+            write = sink.write
+            for t, k, r in zip(t_s, k_all[order].tolist(), r_all[order].tolist()):
+                tp = topics[k]
+                write(tp[0], t, rows[k][r], tp[1])
+            stats["first_time"], stats["last_time"] = t_s[0], t_s[-1]
+            stats["time_outliers"] = _outliers(t_all, k_all, topics, start_us)
+        else:
+            stats["first_time"] = stats["last_time"] = None
+        events = _events(u)
+        for i, (t, kind, text, fields) in enumerate(sorted(events, key=lambda e: e[0])):
+            p = {"kind": kind, "text": text, **fields, "_seq": i}
+            sink.write(S.EVENT_TOPIC, max(t, 0) / 1e6, p, S.SCHEMA_EVENT)
+        params = {k: v for k, v in u.initial_parameters.items()}
+        sink.add_metadata("perchlink.parameters", {k: repr(v) if isinstance(v, float) else str(v)
+                                                   for k, v in params.items()})
+        if u.has_default_parameters:
+            try:
+                dp = u.get_default_parameters(0)
+                sink.add_metadata("perchlink.parameter_defaults", {k: repr(v) for k, v in dp.items()})
+            except Exception:  # noqa: BLE001 - optional
+                pass
+        info = {k: (v if isinstance(v, str) else str(v)) for k, v in u.msg_info_dict.items()}
+        sink.add_metadata("perchlink.ulog_info", info)
+        for key, parts in u.msg_info_multiple_dict.items():
+            text = "\n".join("".join(str(x) for x in p) for p in parts)
+            sink.add_attachment(f"ulog/{key}.txt", text)
+        stopped = None
+        if frame["reason"] is not None or u.file_corruption:
+            stopped = {"offset": frame["end"], "time": stats.get("last_time"),
+                       "reason": frame["reason"] or "pyulog found corrupt data and resynchronised"}
+        stats["stopped_at"] = stopped
+        stats["complete"] = stopped is None
+        stats["changed_parameters"] = sum(1 for e in events if e[1] == "parameter")
+        stats["logged_messages"] = sum(1 for e in events if e[1] == "message")
+        vehicle = " ".join(x for x in (info.get("sys_name"), info.get("ver_hw")) if x)
+        mt = _mav_type_name(params.get("MAV_TYPE")) if "MAV_TYPE" in params else None
+        if mt:
+            vehicle += f" ({mt})"
+        firmware = " ".join(x for x in (info.get("sys_name"), info.get("ver_sw_branch"), info.get("ver_sw"))
+                            if x)
+        modes = [(t / 1e6, f["mode"]) for t, k, _x, f in sorted(events, key=lambda e: e[0]) if k == "mode"]
+        per_topic = {tp[0]: (len(tp[3][0]) if tp[3] else 0) for tp in topics}
+        imp = {"source_format": "ulog", "source_file": src.name, "sha256": sha256_file(src),
+               "vehicle": vehicle, "firmware": firmware, "sys_uuid": info.get("sys_uuid", ""),
+               "clock": "timestamp (us since boot)",
+               "log_time": "each message's timestamp (s since the PX4 boot)",
+               "start_timestamp_us": str(start_us), "last_timestamp_us": str(int(u.last_timestamp)),
+               "parameters": str(len(params)), "modes": json.dumps([[round(t, 6), m] for t, m in modes]),
+               "imported_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+               "stats": json.dumps(stats)}
+        sink.add_metadata("perchlink.import", imp)
+    finally:
+        sink.close()
+    res = dict(stats)
+    res.update(source=str(src), output=str(dst), source_format="ulog", vehicle=vehicle, firmware=firmware,
+               message_types=per_topic, parameters=len(params), modes=modes, events=len(events))
+    return res
+
+
+def _outliers(t_all: np.ndarray, k_all: np.ndarray, topics: list, start_us: int) -> list:
+    """Messages stamped far outside the span where the log's data lies (latched uORB messages
+    published long before logging started, or a field that is not boot time): [topic, time s], at
+    most 20. They are imported as stamped; this only says why the duration may look long."""
+    if len(t_all) < 10:
+        return []
+    lo, hi = np.percentile(t_all, [0.1, 99.9])
+    margin = max(10e6, 0.1 * (hi - lo))
+    bad = np.nonzero((t_all < min(lo, start_us) - margin) | (t_all > hi + margin))[0]
+    return [[topics[int(k_all[i])][0], float(t_all[i]) / 1e6] for i in bad[:20]]
+
+
+def _events(u: Any) -> list[tuple[int, str, str, dict]]:
+    out: list[tuple[int, str, str, dict]] = []
+    for m in u.logged_messages:
+        out.append((int(m.timestamp), "message", str(m.message), {"level": m.log_level_str()}))
+    for tag, msgs in (u.logged_messages_tagged or {}).items():
+        for m in msgs:
+            out.append((int(m.timestamp), "message", str(m.message), {"level": m.log_level_str(), "tag": tag}))
+    initial = u.initial_parameters
+    last = dict(initial)
+    for ts, name, value in u.changed_parameters:
+        old = last.get(name)
+        last[name] = value
+        out.append((int(ts), "parameter", f"{name} = {value} (was {old})",
+                    {"name": name, "value": value, "old_value": old}))
+    for d in u.dropouts:
+        out.append((int(d.timestamp), "dropout", f"logging dropout: {d.duration} ms lost",
+                    {"duration_ms": int(d.duration)}))
+    src = [d for d in u.data_list if d.name == "vehicle_status" and "nav_state" in d.data]
+    table, field = NAV_STATE, "nav_state"
+    if not src:
+        src = [d for d in u.data_list if d.name == "commander_state" and "main_state" in d.data]
+        table, field = MAIN_STATE, "main_state"
+    if src:
+        d = min(src, key=lambda d: d.multi_id)
+        prev = None
+        for ts, v in zip(d.data["timestamp"].tolist(), d.data[field].tolist()):
+            if v != prev:
+                name = table.get(int(v), f"UNKNOWN({v})")
+                out.append((int(ts), "mode", f"mode {name} ({v})",
+                            {"mode": name, "mode_number": int(v), "source": f"{d.name}.{field}"}))
+                prev = v
+    return out
