@@ -49,8 +49,6 @@ def stability_derivatives(model: FlightModel, tp: TrimPoint) -> dict[str, float]
     rho = model.aero_density(0.0)
     S, c = model.S, model.c
     Q = 0.5 * rho * V * V
-    tmax, xp, zp, eps_t = model._prop
-    T0 = tp.thrust
 
     def coef(alpha, de):
         k = dict(cfg, delta_e=de)
@@ -64,15 +62,15 @@ def stability_derivatives(model: FlightModel, tp: TrimPoint) -> dict[str, float]
     CLd, CDd, Cmd = cd
     d = tp.datcom or model.coefficients(a0, cfg, mass=mp)[3]
     k = c / (2 * V)
-    te = a0 + eps_t  # thrust direction relative to the stability x-axis
     return {
         # u: coefficients independent of airspeed, thrust constant with airspeed
         "X_u": -rho * V * S * CD0 / m,
         "Z_u": -rho * V * S * CL0 / m,
         "M_u": rho * V * S * c * Cm0 / iy,  # Cm0: aerodynamic part, balancing the thrust moment
-        # alpha: the wind axes rotate with alpha relative to the stability axes
-        "X_alpha": (Q * S * (CL0 - CDa) - T0 * math.sin(te)) / m,
-        "Z_alpha": (-Q * S * (CLa + CD0) - T0 * math.cos(te)) / m,
+        # alpha: lift and drag rotate with the wind axes relative to the (body-fixed) stability axes;
+        # the thrust is fixed in the body, so it has no alpha derivative there (it enters the trim only)
+        "X_alpha": Q * S * (CL0 - CDa) / m,
+        "Z_alpha": -Q * S * (CLa + CD0) / m,
         "M_alpha": Q * S * c * Cma / iy,
         "Z_alphadot": -Q * S * d["CL_alphadot"] * k / m,
         "M_alphadot": Q * S * c * d["Cm_alphadot"] * k / iy,
