@@ -14,7 +14,8 @@ from ..errors import PerchlinkError
 
 #: Subcommand modules, in the order ``perchlink --help`` lists them. A module that is missing
 #: (a feature not installed) is skipped rather than breaking every other subcommand.
-SUBCOMMANDS = ("demo", "aero", "trim", "modes", "simulate", "report", "sitl", "log", "view", "compare", "replay")
+SUBCOMMANDS = ("demo", "aero", "trim", "modes", "simulate", "report", "sitl", "log", "view", "compare", "identify",
+               "replay")
 
 
 def build_parser() -> argparse.ArgumentParser:
