@@ -477,6 +477,13 @@ def load_telemetry(log, aircraft=None, *, elevator_range=None, elevator_rate: fl
     else:
         tel = _load_mavlink(log, aircraft)
         _mavlink_extras(rd, tel, elevator_range)
+        for attr, label in (("imu", "pitch rate, accelerations"), ("attitude", "pitch"), ("airspeed", "airspeed"),
+                            ("alpha", "angle of attack"), ("actuators", "elevator"), ("throttle", "throttle")):
+            if getattr(tel, attr) is not None and label not in tel.channels:
+                tel.channels[label] = {"imu": "HIGHRES_IMU ygyro, xacc, zacc", "attitude": "ATTITUDE pitch",
+                                       "airspeed": "VFR_HUD airspeed", "alpha": "AOA_SSA AOA",
+                                       "actuators": "ACTUATOR_OUTPUT_STATUS / SERVO_OUTPUT_RAW",
+                                       "throttle": "VFR_HUD throttle (%)"}[attr]
     tel.kind = kind
     if not tel.modes:
         tel.modes = _event_modes(log)
@@ -592,6 +599,8 @@ def _load_ardupilot(rd: _Reader, elevator_range) -> Telemetry:
             if el is not None:
                 e, how = el
                 tel.elevator = {"t": a["t"], "e": e}
+                if how.endswith("FUNCTION 19)"):
+                    tel.elevator["pwm"] = pwm[int(how[5:how.index(" ")])]
                 ch["elevator"] = f"RCOU {how}"
                 de_t, de = a["t"], deflection(e, elevator_range)
             thr = [c for c in pwm if P.get(f"SERVO{c}_FUNCTION") == AP_THROTTLE]
@@ -816,6 +825,32 @@ def _mavlink_extras(rd: _Reader, tel: Telemetry, elevator_range) -> None:
                 best[parts[4]] = (n, topic)
     tops = {k: v[1] for k, v in best.items()}
     ch = tel.channels
+    if "PARAM_VALUE" in tops and not tel.parameters:
+        a = rd.cols(tops["PARAM_VALUE"])
+        seen: dict[str, float] = {}
+        for t, name, val in zip(a["t"], a.get("param_id", []), a.get("param_value", [])):
+            if not isinstance(name, str) or _num(val) is None:
+                continue
+            if name in seen and seen[name] != float(val) and not name.startswith("STAT_"):
+                tel.notes.append(f"parameter {name} changed to {float(val):g} at {t:.1f} s (PARAM_VALUE)")
+            elif name not in seen and not name.startswith("STAT_") and len(a["t"]) < 100:
+                tel.notes.append(f"parameter {name} = {float(val):g} sent at {t:.1f} s (PARAM_VALUE)")
+            seen[name] = float(val)
+        tel.parameters = seen
+    if tel.imu is None:
+        for name in ("SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3"):
+            if name in tops:
+                a = rd.cols(tops[name])
+                if _ok(a, "xacc", "zacc", "ygyro", n=10):
+                    g0 = 9.80665e-3
+                    tel.imu = {"t": a["t"], "ax": _finite(a, "xacc") * g0, "az": _finite(a, "zacc") * g0,
+                               "gyro": _finite(a, "ygyro") * 1e-3, "h": np.full(len(a["t"]), np.nan)}
+                    tel.source = tops[name]
+                    ch["pitch rate, accelerations"] = f"{name} ygyro (mrad/s), xacc, zacc (mg)"
+                    tel.notes.append(f"IMU from {name} (mg, mrad/s; no HIGHRES_IMU)")
+                    if tel.attitude is not None:
+                        tel.attitude["q"] = np.interp(tel.attitude["t"], tel.imu["t"], tel.imu["gyro"])
+                    break
     if "GPS_RAW_INT" in tops:
         a = rd.cols(tops["GPS_RAW_INT"])
         if _ok(a, "alt", "vel", "cog"):
@@ -853,6 +888,14 @@ def _mavlink_extras(rd: _Reader, tel: Telemetry, elevator_range) -> None:
             tel.servo_pwm = {"t": a["t"], **{str(k): v for k, v in sorted(pwm.items())}}
             P = tel.parameters or log_parameters(rd.log)
             tel.parameters = P
+            ap = "HEARTBEAT" in tops and np.any(_finite(rd.cols(tops["HEARTBEAT"]), "autopilot") == 3)
+            if ap and not any(k.startswith(("SERVO", "RC")) for k in P):
+                # No servo parameters in the log: ArduPlane's defaults (SERVO2 elevator, SERVO3 throttle).
+                P = dict(P, SERVO2_FUNCTION=AP_ELEVATOR, SERVO3_FUNCTION=AP_THROTTLE, SERVO2_MIN=1100.0,
+                         SERVO2_MAX=1900.0, SERVO2_TRIM=1500.0, SERVO3_MIN=1100.0, SERVO3_MAX=1900.0)
+                tel.notes.append("the log holds no SERVOn parameters: ArduPlane's defaults assumed (output 2 "
+                                 "elevator, 1100/1500/1900 us, not reversed; output 3 throttle): the elevator's "
+                                 "sign and scale are not known from the log")
             el = elevator_from_pwm(pwm, P) if P else None
             if el is not None and tel.actuators is None:
                 e, how = el
