@@ -53,6 +53,7 @@ ENV_BIN = "ARDUPLANE_BIN"
 #: Where the binary is looked for when $ARDUPLANE_BIN is unset, relative to the project root.
 DEFAULT_RELATIVE_BIN = Path("..") / "shared" / "ardupilot" / "arduplane"
 MAVLINK_PORT = 5760
+JSON_PORT = 9002
 GCS_SYSTEM, GCS_COMPONENT = 255, mavlink.MAV_COMP_ID_MISSIONPLANNER
 #: RC override resend interval on the vehicle's (simulation) clock, and the wall-clock floor.
 RC_RESEND_SIM_S = 0.2
@@ -104,6 +105,27 @@ def port_free(port: int, host: str = "127.0.0.1") -> bool:
         s.close()
 
 
+def udp_port_free(port: int, host: str = "127.0.0.1") -> bool:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind((host, port))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def free_instance(first: int = 0, last: int = 40) -> int:
+    """The first SITL instance number (``-I``) whose ports look free: MAVLink TCP 5760/5762/5763 + 10 I
+    and the JSON physics UDP 9002 + 10 I (for several SITLs on one machine). Raises if none is."""
+    for i in range(first, last + 1):
+        b = 10 * i
+        if all(port_free(MAVLINK_PORT + b + k) for k in (0, 2, 3)) and udp_port_free(JSON_PORT + b):
+            return i
+    raise ArduPlaneError(f"no free SITL instance in {first}..{last}")
+
+
 def offset_position(lat: float, lon: float, north: float, east: float) -> tuple[float, float]:
     """Latitude/longitude (deg) of a point ``north``/``east`` metres from (lat, lon): flat earth, the
     same spherical radius as perchlink's telemetry."""
@@ -115,13 +137,14 @@ def offset_position(lat: float, lon: float, north: float, east: float) -> tuple[
 def straight_mission(home: Sequence[float], legs: Iterable[tuple[float, float]], heading_deg: float = 0.0
                      ) -> list[tuple[float, float, float]]:
     """Waypoints on a straight track from ``home`` (lat, lon, ...) along ``heading_deg`` (0 = north):
-    ``legs`` = (distance from home m, altitude above home m) pairs. Returns (lat, lon, alt) tuples
-    for :meth:`ArduPlane.upload_mission` (no take-off item: an air start flies straight into it)."""
+    ``legs`` = (distance from home m, altitude above the home *origin* m) pairs. Returns (lat, lon, alt
+    AMSL) tuples for :meth:`ArduPlane.upload_mission` (no take-off item: an air start flies straight
+    into it). AMSL, not relative: ArduPlane moves its home to where it is armed, in the air for an air start."""
     h = math.radians(heading_deg)
     out = []
     for d, alt in legs:
         lat, lon = offset_position(home[0], home[1], d * math.cos(h), d * math.sin(h))
-        out.append((lat, lon, float(alt)))
+        out.append((lat, lon, float(alt) + (home[2] if len(home) > 2 else 0.0)))
     return out
 
 
@@ -445,6 +468,18 @@ class ArduPlane:
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0, timeout=timeout)
         self.wait_for(lambda: not self.armed, timeout, "the disarmed heartbeat")
 
+    def air_start(self, throttle_pwm: int, settle_s: float = 5.0, mode: str = "FBWA", channel: int = 3) -> None:
+        """Arm in flight: ``mode`` (FBWA: wings and pitch level on the sticks' centre) with the throttle
+        stick held at ``throttle_pwm`` (RC override on ``channel``), arm, then fly ``settle_s`` simulated
+        seconds. An air-started JSON physics holds its trim until the throttle is live, so this lets
+        ArduPlane's loops settle before a mode such as AUTO or FBWB takes over (arming straight into
+        AUTO leaves the throttle suppressed for seconds while ArduPlane decides it is flying, and the
+        aircraft dives). The throttle override stays on: call ``rc_override`` to change it."""
+        self.set_mode(mode)
+        self.rc_override({channel: int(throttle_pwm)})
+        self.arm()
+        self.run_for(settle_s)
+
     def set_servo(self, channel: int, pwm: int, timeout: float = 10.0) -> int:
         """MAV_CMD_DO_SET_SERVO (ArduPlane moves channels whose SERVOn_FUNCTION is 0 or 1)."""
         return self.command(mavlink.MAV_CMD_DO_SET_SERVO, channel, pwm, timeout=timeout)
@@ -472,11 +507,14 @@ class ArduPlane:
             self._send_rc()
 
     # ------------------------------------------------------------------ missions
-    def upload_mission(self, waypoints: Sequence[tuple[float, float, float]], timeout: float = 20.0) -> None:
+    def upload_mission(self, waypoints: Sequence[tuple[float, float, float]], timeout: float = 20.0,
+                       relative: bool = False) -> None:
         """Replace the mission: item 0 = home (ArduPilot's convention), then NAV_WAYPOINTs at
-        (lat, lon, alt above home m), MAV_FRAME_GLOBAL_RELATIVE_ALT_INT. Waits for MISSION_ACK accepted."""
-        items = [(self.home[0], self.home[1], 0.0, mavlink.MAV_FRAME_GLOBAL)]
-        items += [(la, lo, al, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) for la, lo, al in waypoints]
+        (lat, lon, alt AMSL m), MAV_FRAME_GLOBAL (``relative=True``: altitudes above ArduPlane's home,
+        MAV_FRAME_GLOBAL_RELATIVE_ALT). Waits for MISSION_ACK accepted."""
+        frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT if relative else mavlink.MAV_FRAME_GLOBAL
+        items = [(self.home[0], self.home[1], self.home[2], mavlink.MAV_FRAME_GLOBAL)]
+        items += [(la, lo, al, frame) for la, lo, al in waypoints]
         n_ack = self.count("MISSION_ACK")
         self.send("mission_count", 1, 1, len(items), mavlink.MAV_MISSION_TYPE_MISSION)
         deadline = time.monotonic() + timeout
@@ -570,4 +608,4 @@ class ArduPlane:
 
 
 __all__ = ["ArduPlane", "ArduPlaneError", "ArduPlaneNotFound", "find_arduplane", "straight_mission",
-           "offset_position", "port_free", "HOME"]
+           "offset_position", "port_free", "free_instance", "HOME", "JSON_PORT"]

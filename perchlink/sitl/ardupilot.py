@@ -1,0 +1,805 @@
+"""ArduPilot's SITL JSON physics backend: a real ArduPlane (``--model JSON:127.0.0.1``) flies the
+perchlink model. The physics is the same :class:`~perchlink.simulation.simulator.FlightCore` as the
+standalone SITL, stepped in lockstep by ArduPilot's servo packets.
+
+::
+
+    from perchlink.dynamics import load_model
+    from perchlink.sitl.ardupilot import JsonBackend
+
+    JsonBackend(load_model(), port=9002, log="run.mcap").run()          # blocking
+    with JsonBackend(model).background() as be: ...                     # a thread, for scripts/tests
+
+Protocol (ArduPilot's libraries/SITL/SIM_JSON.cpp):
+
+* ArduPilot sends, for every physics frame, a UDP packet ``<HHI16H``: magic 18458, frame_rate (Hz),
+  frame_count, 16 PWM values (magic 29569 and ``<HHI32H`` with 32 values when SERVO_32_ENABLE is set).
+* The physics answers each frame, to the address the packet came from, with one datagram
+  ``"\\n" + compact JSON + "\\n"``: ``timestamp`` (s; the physics owns the clock, ArduPilot advances by
+  its differences), ``imu.gyro`` [p, q, r] rad/s and ``imu.accel_body`` (specific force, body FRD,
+  [0, 0, -9.81] level at rest), ``position`` [N, E, D] m and ``velocity`` [vN, vE, vD] m/s from
+  home, ``attitude`` [roll, pitch, yaw] rad and ``airspeed`` (equivalent airspeed, m/s).
+  ArduPilot's parser is strstr + sscanf: vectors are written ``[a,b,c]`` and no key is a prefix of
+  an earlier one.
+* A packet whose frame_count equals the last one is ArduPilot resending after a lost reply: it gets
+  the last reply again and the physics does not step. A frame_count that goes back means ArduPilot
+  restarted: the run starts again from the start trim at t = 0 (a ``restart`` event).
+* Bad packets (wrong magic, wrong length, frame rate 0 or absurd) are counted and ignored; the state
+  is kept.
+
+Each frame advances the physics by 1/frame_rate s, in ``n`` equal FlightCore steps (``n`` = 1 unless
+the frame rate is below ``min_physics_hz``).
+
+**Roll and yaw are held at 0**: the model is longitudinal (pitch plane). The aircraft flies north
+from home at the altitude of the start trim. Meaningful ArduPlane modes: MANUAL, FBWA, FBWB/CRUISE
+and AUTO on a straight track north; LOITER, RTL, GUIDED and turns need roll.
+
+**Air start**: the model starts in flight at its start trim and *holds* it (attitude, speed and
+altitude frozen, position moving along at the trim velocity, time running) until ArduPlane is armed
+and flying it: the throttle channel above its ``pwm_min + LIVE_THROTTLE_US`` for ``LIVE_FRAMES``
+frames in a row (disarmed, ArduPlane outputs the throttle minimum). Then the servo outputs drive the
+actuators. ``start_free=True`` skips the hold (the servos drive the model from the first frame).
+
+**Servo mapping** (:class:`ServoMap`): which output channel drives which actuator, with its PWM
+range, trim and sign; several channels on one actuator are averaged (a V-tail's two ruddervators
+give the symmetric elevator; their difference is rudder, and yaw is held). A channel reading PWM 0
+(not output by ArduPilot) leaves its actuator where it is. Read from ``--servo-map FILE`` or from an
+``[ardupilot]`` table in the aircraft file (the same format: docs/sitl.md, sim/aircraft/README.md);
+else :func:`default_servo_map` (elevator 2, throttle 3, morph on 9, 10, 11).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import select
+import socket
+import struct
+import threading
+import time
+import tomllib
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..dynamics.environment import isa
+from ..dynamics.model import ACTUATORS
+from ..errors import InputError
+from ..simulation.scenario import Scenario
+from ..simulation.simulator import FlightCore, state_record, trim_state
+
+DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 9002
+MAGIC_16, MAGIC_32 = 18458, 29569
+PACKET_16 = struct.Struct("<HHI16H")
+PACKET_32 = struct.Struct("<HHI32H")
+MAX_FRAME_RATE = 20000
+#: The physics steps at least this often (more steps per frame at lower frame rates).
+MIN_PHYSICS_HZ = 200.0
+#: Air start: the throttle is live once above its pwm_min by this many microseconds ...
+LIVE_THROTTLE_US = 20
+#: ... for this many frames in a row.
+LIVE_FRAMES = 10
+#: Log every k-th frame so that /sim/state stays near this rate (Hz).
+LOG_RATE_HZ = 250.0
+HELD_AXES = "roll and yaw are held at 0 (longitudinal model, flying north): meaningful ArduPlane modes are " \
+            "MANUAL, FBWA, FBWB/CRUISE and AUTO on a straight track north"
+RHO0 = isa(0.0)[0]
+SHIPPED_DIR = Path(__file__).resolve().parents[2] / "sim" / "ardupilot"
+
+
+class BadPacket(ValueError):
+    """A datagram that is not an ArduPilot servo packet (the reason is the message)."""
+
+
+def parse_packet(data: bytes) -> tuple[int, int, tuple[int, ...]]:
+    """(frame_rate, frame_count, pwm values) of a servo packet; raises :class:`BadPacket`."""
+    if len(data) < 2:
+        raise BadPacket(f"short packet ({len(data)} bytes)")
+    magic = struct.unpack_from("<H", data)[0]
+    if magic == MAGIC_16:
+        s = PACKET_16
+    elif magic == MAGIC_32:
+        s = PACKET_32
+    else:
+        raise BadPacket(f"wrong magic {magic}")
+    if len(data) != s.size:
+        raise BadPacket(f"{len(data)} bytes for magic {magic} (expected {s.size})")
+    v = s.unpack(data)
+    rate, count = v[1], v[2]
+    if not 1 <= rate <= MAX_FRAME_RATE:
+        raise BadPacket(f"frame rate {rate} Hz outside 1..{MAX_FRAME_RATE}")
+    return rate, count, v[3:]
+
+
+def pack_packet(frame_rate: int, frame_count: int, pwm, channels: int = 16) -> bytes:
+    """A servo packet as ArduPilot sends it (for tests and fake peers)."""
+    vals = list(pwm) + [0] * (channels - len(pwm))
+    if channels == 16:
+        return PACKET_16.pack(MAGIC_16, frame_rate, frame_count, *vals)
+    if channels == 32:
+        return PACKET_32.pack(MAGIC_32, frame_rate, frame_count, *vals)
+    raise ValueError("channels must be 16 or 32")
+
+
+def _vec(v) -> str:
+    return "[" + ",".join(repr(float(x)) for x in v) + "]"
+
+
+def encode_reply(timestamp: float, gyro, accel_body, position, velocity, attitude, airspeed: float) -> bytes:
+    """The reply datagram: newline, compact JSON in a fixed key order, newline."""
+    body = (f'{{"timestamp":{float(timestamp)!r},"imu":{{"gyro":{_vec(gyro)},"accel_body":{_vec(accel_body)}}},'
+            f'"position":{_vec(position)},"velocity":{_vec(velocity)},"attitude":{_vec(attitude)},'
+            f'"airspeed":{float(airspeed)!r}}}')
+    return ("\n" + body + "\n").encode()
+
+
+# ------------------------------------------------------------------ servo mapping
+
+@dataclass(frozen=True)
+class ServoChannel:
+    """One output channel: PWM ``pwm_min``/``pwm_trim``/``pwm_max`` -> actuator ``at_min``/``at_trim``/
+    ``at_max`` (SI: rad, throttle 0..1), piecewise linear through the trim, clamped to the PWM range."""
+
+    channel: int
+    actuator: str
+    pwm_min: int = 1000
+    pwm_trim: int = 1500
+    pwm_max: int = 2000
+    at_min: float = 0.0
+    at_trim: float = 0.0
+    at_max: float = 0.0
+    #: ArduPilot's SERVOn_FUNCTION this channel expects (written to generated parameter files).
+    function: int = 0
+
+    def value(self, pwm: float) -> float:
+        p = min(max(pwm, self.pwm_min), self.pwm_max)
+        if p >= self.pwm_trim:
+            span = self.pwm_max - self.pwm_trim
+            return self.at_trim + (p - self.pwm_trim) / span * (self.at_max - self.at_trim) if span else self.at_trim
+        span = self.pwm_trim - self.pwm_min
+        return self.at_trim + (self.pwm_trim - p) / span * (self.at_min - self.at_trim) if span else self.at_trim
+
+    def pwm(self, value: float) -> int:
+        """The PWM that gives ``value`` (the inverse of :meth:`value`, clamped)."""
+        for (p0, v0), (p1, v1) in (((self.pwm_min, self.at_min), (self.pwm_trim, self.at_trim)),
+                                   ((self.pwm_trim, self.at_trim), (self.pwm_max, self.at_max))):
+            lo, hi = min(v0, v1), max(v0, v1)
+            if lo - 1e-12 <= value <= hi + 1e-12 and v1 != v0:
+                return int(round(p0 + (value - v0) / (v1 - v0) * (p1 - p0)))
+        ends = [(abs(value - self.at_min), self.pwm_min), (abs(value - self.at_max), self.pwm_max)]
+        return min(ends)[1]
+
+
+@dataclass(frozen=True)
+class ServoMap:
+    channels: tuple[ServoChannel, ...]
+    source: str = "default"
+
+    def __post_init__(self):
+        seen = set()
+        for c in self.channels:
+            if c.channel in seen:
+                raise InputError(f"servo map ({self.source}): channel {c.channel} given twice")
+            seen.add(c.channel)
+
+    @property
+    def throttle(self) -> ServoChannel | None:
+        return next((c for c in self.channels if c.actuator == "throttle"), None)
+
+    def for_actuator(self, name: str) -> list[ServoChannel]:
+        return [c for c in self.channels if c.actuator == name]
+
+    def commands(self, pwm) -> dict[str, float]:
+        """Actuator commands from one packet's PWM values (channel 1 = pwm[0]); channels reading 0 or
+        beyond the packet are skipped; several channels on one actuator are averaged."""
+        acc: dict[str, list[float]] = {}
+        n = len(pwm)
+        for c in self.channels:
+            if c.channel > n:
+                continue
+            p = pwm[c.channel - 1]
+            if p == 0:
+                continue
+            acc.setdefault(c.actuator, []).append(c.value(p))
+        return {k: sum(v) / len(v) for k, v in acc.items()}
+
+    def describe(self) -> str:
+        parts = []
+        for c in sorted(self.channels, key=lambda c: c.channel):
+            unit = (lambda v: f"{v:g}") if c.actuator == "throttle" else (lambda v: f"{math.degrees(v):g} deg")
+            parts.append(f"{c.channel}->{c.actuator} ({c.pwm_min}/{c.pwm_trim}/{c.pwm_max} us = "
+                         f"{unit(c.at_min)}/{unit(c.at_trim)}/{unit(c.at_max)})")
+        return f"servo map ({self.source}): " + ", ".join(parts)
+
+
+#: ArduPilot output functions (SERVOn_FUNCTION) by actuator: elevator 19, throttle 70, flap 3 (symmetric
+#: flaperons), the morph degrees of freedom 0 (disabled: ArduPlane's DO_SET_SERVO then drives them).
+DEFAULT_FUNCTIONS = {"delta_e": 19, "throttle": 70, "delta_a": 3, "iota": 0, "theta_b": 0, "theta_t": 0}
+
+
+def _channel(aircraft, ch: int, actuator: str, *, reverse: bool = False, pwm_min: int = 1000, pwm_max: int = 2000,
+             pwm_trim: int | None = None, at_min: float | None = None, at_max: float | None = None,
+             at_trim: float | None = None, function: int | None = None) -> ServoChannel:
+    a = aircraft.actuators[actuator]
+    if function is None:
+        function = DEFAULT_FUNCTIONS.get(actuator, 0)
+    if at_min is None or at_max is None:
+        if a.kind == "control":
+            # ArduPilot's positive output (PWM above trim) is nose up / flap down: a perchlink elevator
+            # (trailing edge down positive) runs the other way, a flap (flaperon, delta_a) the same way.
+            lim = min(abs(a.min), abs(a.max))
+            lo, hi = (lim, -lim) if actuator == "delta_e" else (-lim, lim)
+        else:  # throttle, morph: the actuator's range, like the standalone SITL's servo commands
+            lo, hi = a.min, a.max
+        at_min = lo if at_min is None else at_min
+        at_max = hi if at_max is None else at_max
+    if reverse:
+        at_min, at_max = at_max, at_min
+    if pwm_trim is None:
+        pwm_trim = (pwm_min + pwm_max) // 2
+    if at_trim is None:
+        at_trim = at_min + (pwm_trim - pwm_min) / (pwm_max - pwm_min) * (at_max - at_min)
+    return ServoChannel(ch, actuator, pwm_min, pwm_trim, pwm_max, at_min, at_trim, at_max, function)
+
+
+def default_servo_map(aircraft) -> ServoMap:
+    """A conventional setup: elevator on 2 and throttle on 3 (ArduPlane's defaults; aileron 1 and
+    rudder 4 unused: roll and yaw are held), the morph degrees of freedom iota, theta_b, theta_t on
+    9, 10, 11 (give them SERVOn_FUNCTION 0 so a ground station's DO_SET_SERVO moves them)."""
+    chans = [_channel(aircraft, 2, "delta_e"), _channel(aircraft, 3, "throttle")]
+    chans += [_channel(aircraft, n, a) for n, a in ((9, "iota"), (10, "theta_b"), (11, "theta_t"))]
+    return ServoMap(tuple(chans), "default: elevator 2, throttle 3, morph 9-11")
+
+
+def parse_servo_map(data: dict, aircraft, source: str) -> ServoMap:
+    """An ``[ardupilot]`` table (``[[ardupilot.servo]]`` entries) as a ServoMap; errors name the field."""
+    ap = data.get("ardupilot")
+    if not isinstance(ap, dict):
+        raise InputError("no [ardupilot] table", file=source)
+    entries = ap.get("servo")
+    if not isinstance(entries, list) or not entries or not all(isinstance(e, dict) for e in entries):
+        raise InputError("expected [[ardupilot.servo]] entries", file=source, field="ardupilot.servo")
+    known = {"channel", "actuator", "pwm_min", "pwm_trim", "pwm_max", "reversed", "at_min_deg", "at_max_deg",
+             "at_trim_deg", "at_min", "at_max", "at_trim", "function"}
+    chans = []
+    for i, e in enumerate(entries):
+        where = f"ardupilot.servo[{i}]"
+        bad = sorted(set(e) - known)
+        if bad:
+            raise InputError(f"unknown field(s) {', '.join(bad)} (known: {', '.join(sorted(known))})", file=source,
+                             field=where)
+
+        def integer(k, default=None, lo=0, hi=65535, e=e, where=where):
+            v = e.get(k, default)
+            if v is None:
+                raise InputError("missing required field", file=source, field=f"{where}.{k}")
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise InputError(f"must be an integer in {lo}..{hi}, got {v!r}", file=source, field=f"{where}.{k}")
+            return v
+
+        ch = integer("channel", lo=1, hi=32)
+        act = e.get("actuator")
+        if act not in aircraft.actuators:
+            raise InputError(f"unknown actuator {act!r} (known: {', '.join(aircraft.actuators)})", file=source,
+                             field=f"{where}.actuator")
+        thr = aircraft.actuators[act].kind == "throttle"
+        vals = {}
+        for k in ("at_min", "at_max", "at_trim"):
+            kk = k if thr else k + "_deg"
+            other = k + "_deg" if thr else k
+            if other in e:
+                raise InputError(f"use {kk} for a {'throttle' if thr else 'angle'} actuator", file=source,
+                                 field=f"{where}.{other}")
+            if kk in e:
+                v = e[kk]
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise InputError(f"must be a finite number, got {v!r}", file=source, field=f"{where}.{kk}")
+                vals[k] = float(v) if thr else math.radians(v)
+        pmin, pmax = integer("pwm_min", 1000), integer("pwm_max", 2000)
+        if not pmin < pmax:
+            raise InputError(f"pwm_min {pmin} must be below pwm_max {pmax}", file=source, field=where)
+        ptrim = integer("pwm_trim", (pmin + pmax) // 2)
+        if not pmin <= ptrim <= pmax:
+            raise InputError(f"pwm_trim {ptrim} outside [{pmin}, {pmax}]", file=source, field=f"{where}.pwm_trim")
+        rev = e.get("reversed", False)
+        if not isinstance(rev, bool):
+            raise InputError(f"must be true or false, got {rev!r}", file=source, field=f"{where}.reversed")
+        fn = integer("function", DEFAULT_FUNCTIONS.get(act, 0), hi=255)
+        chans.append(_channel(aircraft, ch, act, reverse=rev, pwm_min=pmin, pwm_max=pmax, pwm_trim=ptrim,
+                              function=fn, **vals))
+    return ServoMap(tuple(chans), str(source))
+
+
+def load_servo_map(path: str | Path, aircraft) -> ServoMap:
+    """A servo-map TOML file (``[[ardupilot.servo]]`` entries, as in an aircraft file)."""
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("servo map file not found", file=p)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise InputError(f"not valid TOML: {e}", file=p) from None
+    return parse_servo_map(data, aircraft, str(p))
+
+
+def aircraft_servo_map(aircraft) -> ServoMap | None:
+    """The ``[ardupilot]`` table of the aircraft file, if it has one."""
+    if not aircraft.text:
+        return None
+    data = tomllib.loads(aircraft.text)
+    if "ardupilot" not in data:
+        return None
+    return parse_servo_map(data, aircraft, aircraft.source or aircraft.name)
+
+
+def resolve_servo_map(aircraft, servo_map: ServoMap | str | Path | None = None) -> ServoMap:
+    """``servo_map`` (a map or a file), else the aircraft file's ``[ardupilot]`` table, else the default."""
+    if isinstance(servo_map, ServoMap):
+        return servo_map
+    if servo_map is not None:
+        return load_servo_map(servo_map, aircraft)
+    return aircraft_servo_map(aircraft) or default_servo_map(aircraft)
+
+
+# ------------------------------------------------------------------ the backend
+
+@dataclass
+class JsonStats:
+    frames: int = 0
+    duplicates: int = 0
+    restarts: int = 0
+    skipped_frames: int = 0
+    bad_packets: int = 0
+    bad_reasons: dict[str, int] = field(default_factory=dict)
+    replies: int = 0
+    sim_time: float = 0.0
+    wall_time: float = 0.0
+    physics_s: float = 0.0  # wall time spent handling packets (physics, reply, log)
+    frame_rate: int = 0
+    released_at: float | None = None
+    halted: str | None = None
+
+    @property
+    def time_per_frame_us(self) -> float:
+        return 1e6 * self.physics_s / self.frames if self.frames else 0.0
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.sim_time / self.wall_time if self.wall_time > 0 else 0.0
+
+    def summary(self) -> str:
+        bad = ", ".join(f"{k}: {v}" for k, v in sorted(self.bad_reasons.items()))
+        return (f"{self.frames} frames at {self.frame_rate} Hz, t = {self.sim_time:.3f} s simulated in "
+                f"{self.wall_time:.2f} s ({self.realtime_factor:.2f}x); physics {self.time_per_frame_us:.1f} us per "
+                f"frame; {self.duplicates} duplicates, {self.restarts} restarts, {self.skipped_frames} frame-count "
+                f"gaps, {self.bad_packets} bad packets" + (f" ({bad})" if bad else "")
+                + ("" if self.released_at is None else f"; flown free from t = {self.released_at:.3f} s")
+                + ("" if self.halted is None else f"; HALTED: {self.halted}"))
+
+
+class JsonBackend:
+    """The physics side of ArduPilot's JSON SITL (see the module docstring).
+
+    ``model``: a FlightModel (shallow-copied); ``scenario``: start point and environment (as the
+    standalone SITL, default: the shipped cruise trim); ``servo_map``: a :class:`ServoMap` or a file
+    (default: :func:`resolve_servo_map`); ``start_free``: no air-start hold; ``log``: an MCAP path
+    (or ``recorder``: a Recorder) for /sim/state, /sim/command, /sim/event; ``port=0`` binds any free
+    port (see :attr:`address`).
+    """
+
+    def __init__(self, model, *, scenario: Scenario | str | Path | None = None, host: str = DEFAULT_HOST,
+                 port: int = DEFAULT_PORT, servo_map: ServoMap | str | Path | None = None, start_free: bool = False,
+                 log: str | Path | None = None, recorder=None, min_physics_hz: float = MIN_PHYSICS_HZ,
+                 log_rate_hz: float = LOG_RATE_HZ, live_frames: int = LIVE_FRAMES):
+        from .server import initial_point
+
+        self.model = copy.copy(model)
+        self.trim0, self.altitude0, self.scenario = initial_point(self.model, scenario)
+        if self.scenario is not None:
+            self.model.env = self.scenario.environment
+        self.servo_map = resolve_servo_map(self.model.aircraft, servo_map)
+        self.start_free = bool(start_free)
+        self.min_physics_hz = float(min_physics_hz)
+        self.log_rate_hz = float(log_rate_hz)
+        self.live_frames = max(int(live_frames), 1)
+        self.stats = JsonStats()
+        self.core: FlightCore | None = None
+        self._frame_rate = 0
+        self._steps_per_frame = 1
+        self._reset_state()
+        self._own_recorder = False
+        if recorder is None and log is not None:
+            from ..recording import Recorder
+
+            ac = self.model.aircraft
+            att = {Path(ac.source).name or "aircraft.toml": ac.text} if ac.text else {}
+            recorder = Recorder.mcap(log, metadata={
+                "perchlink": {"command": "sitl --ardupilot", "aircraft": ac.name},
+                "sitl": {"backend": "ardupilot-json", "start_free": self.start_free, "trim": self.trim0.as_record(),
+                         "servo_map": self.servo_map.describe(), "held": HELD_AXES,
+                         "scenario": self.scenario.name if self.scenario is not None else ""}},
+                attachments=att)
+            self._own_recorder = True
+        self.recorder = recorder
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, int(port)))
+        except OSError as e:
+            self.sock.close()
+            if self._own_recorder:
+                recorder.close()
+            raise InputError(f"cannot bind UDP {host}:{port} for ArduPilot's JSON packets: {e}") from None
+        self.sock.setblocking(False)
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
+        self._stop = threading.Event()
+        self.ready = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._closed = False
+        self.peer: tuple[str, int] | None = None
+        self.event("phase", "start: " + self.describe())
+
+    # ------------------------------------------------------------------ state
+    def _reset_state(self) -> None:
+        """The start trim at t = 0, held (unless start_free); the frame bookkeeping cleared."""
+        tp = self.trim0
+        rate = (self._frame_rate * self._steps_per_frame) or 1200.0
+        self.core = FlightCore(self.model, tp, altitude=self.altitude0, rate_hz=rate)
+        self._y_trim = trim_state(tp, self.altitude0)
+        self._act_trim = self.core.act.copy()
+        self.held = not self.start_free
+        self._live_count = 0
+        self.last_count: int | None = None
+        self.last_reply: bytes | None = None
+        self._last_cmd: dict[str, float] = {}
+        self._frames_since_log = 0
+        self.halted: str | None = None
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def describe(self) -> str:
+        tp = self.trim0
+        return (f"perchlink sitl --ardupilot: {self.model.aircraft.name} at V {tp.V:.2f} m/s (EAS "
+                f"{tp.V * math.sqrt(self.model.env.density(-self.altitude0) / RHO0):.2f}), alpha "
+                f"{math.degrees(tp.alpha):.2f} deg, {self.altitude0:g} m; "
+                + ("starts free" if self.start_free else "air start: holds the trim until ArduPlane's throttle "
+                   f"is live ({LIVE_THROTTLE_US} us above its minimum for {self.live_frames} frames)")
+                + f"; {HELD_AXES}; {self.servo_map.describe()}")
+
+    def event(self, kind: str, text: str, **fields) -> None:
+        if self.recorder is not None:
+            try:
+                self.recorder.event(self.core.t, kind, text, **fields)
+            except Exception:  # noqa: BLE001 - never stop the physics for the log
+                pass
+
+    def _set_rate(self, frame_rate: int) -> None:
+        """Frame rate from the packet: the step is 1/(frame_rate n) with n steps per frame."""
+        n = max(1, math.ceil(self.min_physics_hz / frame_rate))
+        core = self.core
+        core.t0, core.steps = core.t, 0
+        core.dt = 1.0 / (frame_rate * n)
+        self._frame_rate, self._steps_per_frame = frame_rate, n
+        self.stats.frame_rate = frame_rate
+        self._log_every = max(1, round(frame_rate / self.log_rate_hz))
+        self.event("rate", f"frame rate {frame_rate} Hz: {n} physics step(s) of {core.dt * 1e3:.3f} ms per frame")
+
+    # ------------------------------------------------------------------ one packet
+    def handle(self, data: bytes) -> bytes | None:
+        """One datagram from ArduPilot -> the reply to send back (None: a bad packet, ignored)."""
+        try:
+            rate, count, pwm = parse_packet(data)
+        except BadPacket as e:
+            st = self.stats
+            st.bad_packets += 1
+            key = str(e).split(" (")[0].split(" for ")[0]
+            key = "wrong magic" if key.startswith("wrong magic") else key
+            key = "frame rate" if key.startswith("frame rate") else key
+            key = "wrong length" if key.endswith("bytes") else key
+            st.bad_reasons[key] = st.bad_reasons.get(key, 0) + 1
+            if st.bad_packets in (1, 10, 100, 1000) or st.bad_packets % 10000 == 0:
+                self.event("bad_packet", f"ignored: {e} ({st.bad_packets} so far)")
+            return None
+        if self.last_count is not None:
+            if count == self.last_count and self.last_reply is not None:
+                self.stats.duplicates += 1
+                return self.last_reply
+            if count < self.last_count:
+                self.stats.restarts += 1
+                self.event("restart", f"frame count went back ({self.last_count} -> {count}): ArduPilot restarted; "
+                                      "the run starts again from the start trim")
+                self._reset_state()
+            elif count > self.last_count + 1:
+                self.stats.skipped_frames += count - self.last_count - 1
+        if rate != self._frame_rate:
+            self._set_rate(rate)
+        first = self.last_count is None
+        self.last_count = count
+        self._frame(pwm, advance=not first)
+        self.last_reply = self._reply()
+        self.stats.frames += 1
+        self.stats.sim_time = self.core.t
+        return self.last_reply
+
+    def _frame(self, pwm, advance: bool) -> None:
+        core = self.core
+        if self.held:
+            thr = self.servo_map.throttle
+            live = thr is not None and thr.channel <= len(pwm) and pwm[thr.channel - 1] > thr.pwm_min + LIVE_THROTTLE_US
+            self._live_count = self._live_count + 1 if live else 0
+            if self._live_count >= self.live_frames:
+                self.held = False
+                self.stats.released_at = core.t
+                self.event("phase", f"released at t = {core.t:.3f} s: ArduPlane's throttle is live (PWM "
+                                    f"{pwm[thr.channel - 1]} us for {self._live_count} frames); the model flies free")
+        if self.halted is not None or not advance:
+            if advance:
+                core.steps += self._steps_per_frame
+                core.t = core.t0 + core.steps * core.dt
+            return
+        if self.held:
+            n = self._steps_per_frame
+            x = core.y[4] + n * core.dt * (self._y_trim[0] * math.cos(self._y_trim[3])
+                                           + self._y_trim[1] * math.sin(self._y_trim[3]))
+            core.y = self._y_trim.copy()
+            core.y[4] = x
+            core.steps += n
+            core.t = core.t0 + core.steps * core.dt
+        else:
+            cmds = self.servo_map.commands(pwm)
+            changed = {}
+            for name, v in cmds.items():
+                k = core.index[name]
+                v = min(max(v, core.lo[k]), core.hi[k])
+                core.cmd[k] = v
+                if abs(v - self._last_cmd.get(name, math.inf)) > 1e-9:
+                    changed[name] = v
+            if changed and self.recorder is not None:
+                self._last_cmd.update(changed)
+                p = dict(changed)
+                p["source"] = "ardupilot"
+                try:
+                    self.recorder.command(core.t, p)
+                except Exception:  # noqa: BLE001
+                    pass
+            try:
+                for _ in range(self._steps_per_frame):
+                    core.step()
+                if not all(math.isfinite(v) for v in core.y.tolist()):
+                    raise FloatingPointError("the state is no longer finite")
+            except (FloatingPointError, ValueError, ZeroDivisionError, OverflowError) as e:
+                self.halted = self.stats.halted = str(e)
+                self.event("error", f"physics stopped at t = {core.t:.3f} s: {e}; the state is frozen")
+
+    def _reply(self) -> bytes:
+        core, m = self.core, self.model
+        y = core.y.tolist()
+        u, w, q, theta, x, z = y
+        loads = m.derivatives(core.t, y, core.act, core._rate)[1]
+        mass = m.mass(dict(zip(ACTUATORS, core.act.tolist())))
+        ct, st = math.cos(theta), math.sin(theta)
+        eas = loads.V * math.sqrt(m.env.density(z) / RHO0)
+        reply = encode_reply(core.t, (0.0, q, 0.0), (loads.fx / mass[0], 0.0, loads.fz / mass[0]), (x, 0.0, z),
+                             (u * ct + w * st, 0.0, -u * st + w * ct), (0.0, theta, 0.0), eas)
+        self._frames_since_log += 1
+        if self.recorder is not None and self._frames_since_log >= getattr(self, "_log_every", 1):
+            self._frames_since_log = 0
+            try:
+                self.recorder.state(core.t, state_record(core.t, core.y, core.act, core.cmd, loads, mass))
+            except Exception as e:  # noqa: BLE001 - e.g. a full disk: fly on without the log
+                self.recorder = None
+                self.stats.halted = self.stats.halted or None
+                print(f"perchlink sitl --ardupilot: logging stopped: {type(e).__name__}: {e}")
+        return reply
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, duration: float | None = None, *, wall_timeout: float | None = None,
+            idle_timeout: float | None = None) -> JsonStats:
+        """Answer packets until ``duration`` simulated s, ``wall_timeout`` wall s, ``idle_timeout`` wall s
+        without a packet (after the first), or :meth:`stop`. Closes the socket and the log at the end."""
+        if self._closed:
+            raise RuntimeError("this JsonBackend has already run; make a new one")
+        clock = time.perf_counter
+        start = last_rx = clock()
+        wall_end = None if wall_timeout is None else start + wall_timeout
+        self.ready.set()
+        sock, st = self.sock, self.stats
+        try:
+            while not self._stop.is_set():
+                now = clock()
+                if wall_end is not None and now >= wall_end:
+                    break
+                if duration is not None and self.core.t >= duration - 0.5 * self.core.dt:
+                    break
+                if idle_timeout is not None and st.frames and now - last_rx > idle_timeout:
+                    break
+                try:
+                    data, addr = sock.recvfrom(4096)
+                except BlockingIOError:
+                    r, _, _ = select.select([sock, self._wake_r], [], [], 0.1)
+                    if self._wake_r in r:
+                        try:
+                            self._wake_r.recv(64)
+                        except OSError:
+                            pass
+                    continue
+                except OSError:
+                    continue
+                t0 = clock()
+                last_rx = t0
+                reply = self.handle(data)
+                if reply is not None:
+                    self.peer = addr
+                    try:
+                        sock.sendto(reply, addr)
+                        st.replies += 1
+                    except OSError:
+                        pass
+                st.physics_s += clock() - t0
+        finally:
+            st.wall_time = clock() - start
+            st.sim_time = self.core.t
+            self.close()
+        return st
+
+    def stop(self) -> None:
+        self._stop.set()
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.event("phase", "stop: " + self.stats.summary())
+        for s in (self.sock, self._wake_r, self._wake_w):
+            try:
+                s.close()
+            except OSError:
+                pass
+        if self._own_recorder and self.recorder is not None:
+            self.recorder.close()
+
+    @contextmanager
+    def background(self, duration: float | None = None, *, wall_timeout: float | None = None):
+        """Run in a daemon thread for the ``with`` block; stop, join and re-raise its error at the end."""
+        def target():
+            try:
+                self.run(duration, wall_timeout=wall_timeout)
+            except BaseException as e:  # noqa: BLE001 - handed to the caller
+                self._error = e
+                self.ready.set()
+
+        self._thread = threading.Thread(target=target, name="perchlink-ardupilot-json", daemon=True)
+        self._thread.start()
+        self.ready.wait(10.0)
+        if self._error is not None:
+            raise self._error
+        try:
+            yield self
+        finally:
+            self.stop()
+            self._thread.join(timeout=10)
+            if self._error is not None:
+                raise self._error
+
+
+def parse_host_port(text: str | None) -> tuple[str, int]:
+    """``HOST:PORT``, ``:PORT``, ``PORT`` or None (the default 127.0.0.1:9002)."""
+    if not text:
+        return DEFAULT_HOST, DEFAULT_PORT
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = "", text
+    try:
+        p = int(port)
+    except ValueError:
+        raise InputError(f"--ardupilot '{text}': expected HOST:PORT (e.g. 127.0.0.1:9002)") from None
+    if not 0 <= p <= 65535:
+        raise InputError(f"--ardupilot '{text}': port {p} outside 0..65535")
+    return host or DEFAULT_HOST, p
+
+
+def decode_reply(data: bytes) -> dict:
+    """A reply datagram back to a dict (for tests and tools): strict about the framing."""
+    if not (data.startswith(b"\n") and data.endswith(b"\n")):
+        raise ValueError("a reply is newline + JSON + newline")
+    return json.loads(data[1:-1])
+
+
+__all__ = ["JsonBackend", "JsonStats", "ServoMap", "ServoChannel", "BadPacket", "parse_packet", "pack_packet",
+           "encode_reply", "decode_reply", "default_servo_map", "load_servo_map", "resolve_servo_map",
+           "parse_host_port", "HELD_AXES", "MAGIC_16", "MAGIC_32"]
+
+
+# ------------------------------------------------------------------ ArduPlane parameters
+
+#: The SITL-only settings the pitfalls call for (docs/sitl.md): an airspeed sensor that reads the
+#: physics' airspeed without a boot calibration (which would absorb the dynamic pressure of an air
+#: start), the simulator's own AHRS instead of an EKF, no arming checks, no failsafes, V-tail mixing at
+#: and the frame rate the physics is stepped at.
+SITL_PARAMS = {"ARSPD_TYPE": 100, "ARSPD_USE": 1, "ARSPD_SKIP_CAL": 1, "ARSPD_OFFSET": 0, "ARSPD_AUTOCAL": 0,
+               "AHRS_EKF_TYPE": 10, "ARMING_CHECK": 0, "THR_FAILSAFE": 0, "FS_GCS_ENABL": 0, "FS_LONG_ACTN": 0,
+               "FS_SHORT_ACTN": 0, "SIM_RATE_HZ": 400, "LOG_DISARMED": 0}
+#: Throttle ceiling of the fastest level trim that sets AIRSPEED_MAX.
+MAX_SPEED_THROTTLE = 0.8
+#: Angle of attack (deg) of the slow level trim that sets AIRSPEED_MIN (well inside the linear range).
+MIN_SPEED_ALPHA_DEG = 8.0
+
+
+def eas(model, V: float, altitude: float) -> float:
+    """Equivalent airspeed of a true airspeed at an altitude above the model's field."""
+    return V * math.sqrt(model.env.density(-altitude) / RHO0)
+
+
+def arduplane_params(model, trim0, altitude: float, servo_map: ServoMap) -> list[tuple[str, float, str]]:
+    """(name, value, comment) lines of an ArduPlane parameter file for this model: airspeeds and
+    trim throttle from perchlink's trim, servo functions/ranges from the map, the SITL settings."""
+    from ..dynamics.trim import trim
+
+    out: list[tuple[str, float, str]] = []
+    cruise = eas(model, trim0.V, altitude)
+    out.append(("AIRSPEED_CRUISE", round(cruise, 2), f"EAS of the start trim (alpha {math.degrees(trim0.alpha):.2f} "
+                                                     f"deg, V {trim0.V:.2f} m/s at {altitude:g} m)"))
+    slow = trim(model, math.radians(MIN_SPEED_ALPHA_DEG), dict(trim0.config))
+    if slow.trimmable:
+        out.append(("AIRSPEED_MIN", math.ceil(eas(model, slow.V, altitude)),
+                    f"level trim at alpha {MIN_SPEED_ALPHA_DEG:g} deg: V {slow.V:.2f} m/s, rounded up"))
+    fast, a = None, trim0.alpha
+    while a > trim0.alpha - math.radians(10):
+        tp = trim(model, a, dict(trim0.config))
+        if not tp.trimmable or tp.throttle > MAX_SPEED_THROTTLE:
+            break
+        fast, a = tp, a - math.radians(0.25)
+    if fast is not None:
+        out.append(("AIRSPEED_MAX", math.floor(eas(model, fast.V, altitude)),
+                    f"fastest level trim with throttle <= {MAX_SPEED_THROTTLE:g}: V {fast.V:.2f} m/s, rounded down"))
+    out.append(("TRIM_THROTTLE", round(100 * trim0.throttle), f"trim throttle {trim0.throttle:.3f}"))
+    out += [("THR_MIN", 0, "throttle output 0..100 % = PWM min..max"), ("THR_MAX", 100, "")]
+    for c in sorted(servo_map.channels, key=lambda c: c.channel):
+        n = c.channel
+        dflt = model.aircraft.actuators[c.actuator].default if c.actuator not in trim0.config \
+            else trim0.config[c.actuator]
+        trim_pwm = c.pwm(dflt) if c.function == 0 else c.pwm_trim
+        out += [(f"SERVO{n}_FUNCTION", c.function, f"-> {c.actuator}"), (f"SERVO{n}_MIN", c.pwm_min, ""),
+                (f"SERVO{n}_MAX", c.pwm_max, ""),
+                (f"SERVO{n}_TRIM", trim_pwm, "PWM of the start position" if c.function == 0 else ""),
+                (f"SERVO{n}_REVERSED", 0, "")]
+    if {79, 80} & {c.function for c in servo_map.channels}:
+        out.append(("MIXING_GAIN", 1.0, "V-tail: full elevator = full ruddervator travel (the default 0.5 halves it)"))
+    if any(c.channel > 16 for c in servo_map.channels):
+        out.append(("SERVO_32_ENABLE", 1, "channels above 16 in the map"))
+    out += [(k, v, "SITL only") for k, v in SITL_PARAMS.items()]
+    return out
+
+
+def format_parm(lines: list[tuple[str, float, str]], header: str) -> str:
+    text = "".join(f"# {h}\n" for h in header.splitlines())
+    for name, v, comment in lines:
+        val = f"{v:g}" if isinstance(v, float) else str(v)
+        text += (f"{name:<20} {val:<8}" + (f" # {comment}" if comment else "")).rstrip() + "\n"
+    return text
+
+
+def read_parm(path: str | Path) -> dict[str, float]:
+    """An ArduPilot parameter file (NAME VALUE per line, # comments, commas allowed) as a dict."""
+    out = {}
+    for i, line in enumerate(Path(path).read_text().splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.replace(",", " ").split()
+        if len(parts) < 2:
+            raise InputError(f"line {i}: expected NAME VALUE, got {line!r}", file=path)
+        try:
+            out[parts[0]] = float(parts[1])
+        except ValueError:
+            raise InputError(f"line {i}: {parts[1]!r} is not a number", file=path) from None
+    return out
