@@ -155,6 +155,7 @@ def survey_log(path, *, elevator_range=None, elevator_rate: float | None = None,
                          "nothing to analyse", file=getattr(log, "path", path))
     lacks: dict[str, list[str]] = {"state estimate": [], "steady segments": [], "short period": [], "phugoid": []}
     notes = list(tel.notes)
+    missing = tel.missing()  # before the synthetic airspeed fills in
     synth = _synthetic_airspeed(tel)
     if synth:
         lacks["state estimate"].append(f"no {tel.name('airspeed')}: airspeed is {synth}, not measured "
@@ -221,10 +222,10 @@ def survey_log(path, *, elevator_range=None, elevator_rate: float | None = None,
     lacks = {k: v for k, v in lacks.items() if v}
     duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     return Survey(str(getattr(log, "path", path)), tel.kind, tel.vehicle, duration, dict(tel.channels),
-                  [{**m, "t1": (m["t1"] if math.isfinite(m["t1"]) else float(t[-1]))} for m in tel.modes],
+                  [{**m, "t1": min(m["t1"], float(t[-1]))} for m in tel.modes],
                   steady, sp, ph, summary, lacks, notes,
                   {"method": est.method, "samples": len(t), "noise": est.noise, "notes": est.notes,
-                   "missing_messages": tel.missing()}, tel, est, sp_ids + ph_ids)
+                   "missing_messages": missing}, tel, est, sp_ids + ph_ids)
 
 
 def _steady_segments(tel, est, t, flying, V, e, thr, de) -> list[dict]:

@@ -118,6 +118,8 @@ class Telemetry:
             if attr not in names:
                 continue
             v = getattr(self, attr)
+            if attr == "actuators" and v is None:
+                v = self.elevator  # the elevator known in the autopilot's units is still logged
             if v is None or (attr == "modes" and not v):
                 out.append(names[attr])
         return out

@@ -1,0 +1,196 @@
+"""`perchlink identify` (and the source mapping) on third-party flight logs perchlink did not make.
+
+The logs live outside the repository (``../shared/logs`` next to the project, or
+``$PERCHLINK_SHARED_LOGS``); every test skips with the reason when they are absent. Each check is
+against facts read independently with pymavlink / pyulog straight from the original file (the
+simulator's truth SIM/SIM2, the autopilot's own scaled elevator AETR, its MODE records, ...).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+LOGS = Path(os.environ.get("PERCHLINK_SHARED_LOGS", ROOT.parent / "shared" / "logs"))
+SITL = "arduplane_4.7_sitl_takeoff_guided.BIN"
+ERLE = "erle_pxf_plane_2014-12-04_real.BIN"
+PX4 = "px4_babyshark_vtol_hover_real.ulg"
+CARBONZ = "alfa_carbonz_engine_failure_real_plane.tlog"
+
+
+def _log(name: str) -> Path:
+    p = LOGS / name
+    if not p.is_file():
+        pytest.skip(f"third-party log {name} not found in {LOGS} (set PERCHLINK_SHARED_LOGS)")
+    return p
+
+
+def _identify(path: Path, capsys, *extra: str) -> dict:
+    from perchlink.cli import main
+
+    assert main(["identify", str(path), "--json", *extra]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def _df(path: Path, types: list[str]) -> dict[str, list]:
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(path))
+    out: dict[str, list] = {t: [] for t in types}
+    while True:
+        x = m.recv_match(type=types)
+        if x is None:
+            return out
+        out[x.get_type()].append(x.to_dict())
+
+
+@pytest.fixture(scope="module")
+def sitl_mcap(tmp_path_factory):
+    from perchlink.recording.dataflash import import_dataflash_bin
+
+    out = tmp_path_factory.mktemp("sitl") / "sitl.mcap"
+    import_dataflash_bin(_log(SITL), out)
+    return out
+
+
+def test_sitl_mapping_against_simulator_truth(sitl_mcap):
+    """ArduPlane SITL: the mapped pitch against SIM.Pitch (truth), the ARSP airspeed against SIM2.As and
+    against |GPS velocity - XKF2 wind|, the PWM-derived elevator against AETR.Elev (the autopilot's own
+    scaled elevator), all read with pymavlink."""
+    from perchlink.recording.reader import read_log
+    from perchlink.recording.sources import load_telemetry
+
+    tel = load_telemetry(read_log(sitl_mcap))
+    assert tel.kind == "ardupilot" and tel.missing() == []
+    raw = _df(_log(SITL), ["SIM", "SIM2", "AETR"])
+    ts = np.array([r["TimeUS"] for r in raw["SIM"]]) * 1e-6
+    pitch_truth = np.radians([r["Pitch"] for r in raw["SIM"]])
+    th = np.interp(ts, tel.attitude["t"], tel.attitude["theta"])
+    fly = ts > 72.0  # after the take-off run
+    assert np.sqrt(np.mean((th - pitch_truth)[fly] ** 2)) < math.radians(1.0)
+    t2 = np.array([r["TimeUS"] for r in raw["SIM2"]]) * 1e-6
+    as_truth = np.array([r["As"] for r in raw["SIM2"]])
+    va = np.interp(t2, tel.airspeed["t"], tel.airspeed["V"])
+    m2 = t2 > 75.0
+    rel = np.median(np.abs(va[m2] - as_truth[m2]) / as_truth[m2])
+    assert rel < 0.06  # EAS vs the simulator's airspeed (a few per cent apart, see REFERENCES)
+    g = tel.gps
+    wn, we = np.interp(g["t"], tel.wind["t"], tel.wind["wn"]), np.interp(g["t"], tel.wind["t"], tel.wind["we"])
+    v_air = np.sqrt((g["vn"] - wn) ** 2 + (g["ve"] - we) ** 2 + g["vd"] ** 2)
+    mg = g["t"] > 75.0
+    arsp = np.interp(g["t"][mg], tel.airspeed["t"], tel.airspeed["V"])
+    assert np.median(np.abs(arsp - v_air[mg])) < 1.5
+    ta = np.array([r["TimeUS"] for r in raw["AETR"]]) * 1e-6
+    e_ap = np.array([r["Elev"] for r in raw["AETR"]]) / 4500.0
+    e = np.interp(ta, tel.elevator["t"], tel.elevator["e"])
+    assert np.median(np.abs(e - e_ap)) < 0.01  # 1 us of PWM is 0.0025 of travel
+    assert np.corrcoef(e, e_ap)[0, 1] > 0.99
+
+
+def test_sitl_identify(capsys):
+    r = _identify(_log(SITL), capsys, "--elevator-range", "20")
+    raw = _df(_log(SITL), ["MODE"])
+    assert [m["name"] for m in r["flight_modes"]] == ["MANUAL", "TAKEOFF", "GUIDED"]
+    assert [m["t0"] for m in r["flight_modes"]] == pytest.approx([x["TimeUS"] * 1e-6 for x in raw["MODE"]])
+    # everything flown in flight is closed loop (TAKEOFF, GUIDED): the report says so
+    assert r["short_period"] and all(f["closed_loop"] for f in r["short_period"])
+    ok = [f for f in r["short_period"] if f.get("identified")]
+    assert ok and all(f["wn_sigma"] > 0 and 0.5 < f["wn_rad_s"] < 40 for f in ok)
+    assert all("closed loop" in f["note"] for f in ok)
+    assert r["summary"]["short_period"]["closed_loop"] is True
+    assert all(not f.get("identified") or f.get("why") is None for f in r["short_period"])
+    assert all(f.get("why") for f in r["short_period"] if not f.get("identified"))
+    assert r["summary"]["phugoid"] is None and r["lacks"]["phugoid"]
+    assert r["estimator"]["method"].startswith("EKF")
+
+
+def test_erle_old_dataflash_no_airspeed_no_servos(capsys):
+    r = _identify(_log(ERLE), capsys)
+    assert r["source"] == "ardupilot" and "V3.1.2" in r["vehicle"]
+    miss = r["estimator"]["missing_messages"]
+    assert "ARSP (airspeed)" in miss and any(m.startswith("RCOU") for m in miss)
+    assert any("no elevator" in x for x in r["lacks"]["short period"])
+    assert r["summary"]["short_period"] is None
+    assert "GPS" in r["channels"]["airspeed"]  # airspeed is GPS minus the wind estimate, said so
+    assert any("no ARSP" in x for x in r["lacks"]["state estimate"])
+    # the modes as pymavlink reads them (ModeNum -> ArduPlane names): MANUAL 22.6-160.7 s among them
+    from pymavlink import mavutil
+
+    raw = _df(_log(ERLE), ["MODE"])
+    seq = []  # consecutive repeats of one mode are one span
+    for x in raw["MODE"]:
+        if not seq or seq[-1][1] != x["ModeNum"]:
+            seq.append((x["TimeMS"] * 1e-3, x["ModeNum"]))
+    names = [m["name"] for m in r["flight_modes"]]
+    assert names == [mavutil.mode_mapping_apm[n] for _, n in seq]
+    k = names.index("MANUAL", 3)
+    assert r["flight_modes"][k]["t0"] == pytest.approx(seq[k][0])
+    assert r["flight_modes"][k]["closed_loop"] is False and r["flight_modes"][k + 1]["name"] == "FBWA"
+
+
+def test_px4_vtol_hover_has_no_fixed_wing_modes(capsys, tmp_path):
+    r = _identify(_log(PX4), capsys)
+    assert r["source"] == "px4" and "multicopter" in r["vehicle"]
+    assert r["steady_segments"] == [] and r["short_period"] == [] and r["phugoid"] == []
+    assert any("no fixed-wing flight" in x for x in r["lacks"]["short period"])
+    assert any("multicopter" in x for x in r["notes"])
+    assert all(m["closed_loop"] for m in r["flight_modes"])
+    # the mapped channels (through the ULog import) against pyulog's values: the gyro as logged, the pitch
+    # from vehicle_attitude's quaternion as scipy's ZYX Euler angles give it
+    from pyulog import ULog
+    from scipy.spatial.transform import Rotation
+
+    from perchlink.recording.reader import read_log
+    from perchlink.recording.sources import load_telemetry
+    from perchlink.recording.ulog import import_ulog
+
+    import_ulog(_log(PX4), tmp_path / "px4.mcap")
+    tel = load_telemetry(read_log(tmp_path / "px4.mcap"))
+    u = ULog(str(_log(PX4)), ["sensor_combined", "vehicle_attitude"])
+    d = {x.name: x.data for x in u.data_list}
+    assert np.array_equal(tel.imu["gyro"], d["sensor_combined"]["gyro_rad[1]"].astype(float))
+    q = d["vehicle_attitude"]
+    quat = np.column_stack([q["q[1]"], q["q[2]"], q["q[3]"], q["q[0]"]])  # scipy: x, y, z, w
+    pitch = Rotation.from_quat(quat).as_euler("ZYX")[:, 1]
+    assert np.allclose(tel.attitude["theta"], pitch, atol=1e-6)
+
+
+def test_carbonz_tlog_low_rates_and_engine_failure(capsys):
+    r = _identify(_log(CARBONZ), capsys)
+    assert r["source"] == "mavlink" and r["input_format"] == "tlog"
+    # the vehicle's HEARTBEAT says GUIDED (custom_mode 15) throughout: closed loop
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(_log(CARBONZ)))
+    modes = set()
+    while True:
+        x = m.recv_match(type="HEARTBEAT")
+        if x is None:
+            break
+        if x.get_srcSystem() == 1 and x.autopilot == 3:
+            modes.add(x.custom_mode)
+    assert modes == {15} and [f["name"] for f in r["flight_modes"]] == ["GUIDED"]
+    assert any("rates too low" in x for x in r["lacks"]["short period"])
+    assert r["summary"]["short_period"] is None
+    assert any("DISABLE_THROTTLE" in x for x in r["notes"])  # the engine-failure switch
+    assert any("defaults assumed" in x for x in r["notes"])  # no servo parameters in a tlog
+
+
+def test_identify_report_and_errors(tmp_path, capsys):
+    from perchlink.cli import main
+
+    r = _identify(_log(SITL), capsys, "--report", str(tmp_path / "rep"))
+    rep = Path(r["outputs"]["report"]["report"]).read_text()
+    assert "closed loop" in rep and "## What the log lacks" in rep
+    assert (tmp_path / "rep" / "fits.png").stat().st_size > 1000
+    bad = tmp_path / "x.bin"
+    bad.write_bytes(b"not a log at all" * 10)
+    assert main(["identify", str(bad)]) == 2
+    assert "not a log perchlink can import" in capsys.readouterr().err
+    assert main(["identify", str(_log(SITL)), "--elevator-range", "5,10"]) == 2
