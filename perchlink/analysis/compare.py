@@ -69,12 +69,12 @@ def _trim_pred(model, alpha: float, cfg: dict):
     return trim(model, alpha, c)
 
 
-def compare_log(path, model, tol: Tolerances | None = None) -> Comparison:
+def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=None) -> Comparison:
     from ..recording.reader import read_log
 
     tol = tol or Tolerances()
     log = read_log(path)
-    tel = load_telemetry(log, model.aircraft)
+    tel = load_telemetry(log, model.aircraft, elevator_range=elevator_range)  # any source (recording.sources)
     cannot: list[str] = []
     if tel.imu is None and tel.attitude is None and tel.airspeed is None:
         from ..errors import InputError
