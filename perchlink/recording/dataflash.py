@@ -250,7 +250,8 @@ class _Importer:
         self.seqs: dict[str, int] = {}
         self.t = 0.0
         self.ev_seq = 0
-        self.params: dict[str, Any] = {}
+        self.params: dict[str, Any] = {}  #: first value of every parameter
+        self.current: dict[str, Any] = {}  #: the value now (after in-flight changes)
         self.param_changes = 0
         self.firmware: str | None = None
         self.vehicle_msg: str | None = None
@@ -298,11 +299,11 @@ class _Importer:
             pname, value = d.get("Name"), d.get("Value")
             if pname is None:
                 return
-            old = self.params.get(pname, _MISSING)
+            old = self.current.get(pname, _MISSING)
             if old is _MISSING:
-                self.params[pname] = value
+                self.params[pname] = self.current[pname] = value
             elif not _same(old, value):
-                self.params[pname] = value
+                self.current[pname] = value
                 self.param_changes += 1
                 self.event(t, "parameter", f"{pname} = {value:g} (was {old:g})" if isinstance(value, float)
                            and isinstance(old, float) else f"{pname} = {value} (was {old})",
@@ -595,6 +596,10 @@ def import_dataflash_text(src: str | os.PathLike, dst: str | os.PathLike) -> dic
     except Exception as e:  # noqa: BLE001 - pymavlink raises anything on a bad text log
         raise InputError(f"DataFlash text log not readable by DFReader_text: {type(e).__name__}: {e}",
                          file=src) from None
+    try:
+        _text_units(r, src)
+    except Exception:  # noqa: BLE001 - units are descriptive only; the values do not depend on them
+        stats.bad_records += 1
     sink = McapSink(dst, metadata=_meta(src, "dataflash_text"), flush_interval_s=None, flush_thread=False)
     imp = _Importer(sink, stats)
     types: dict[int, _Type] = {}
@@ -646,6 +651,41 @@ def import_dataflash_text(src: str | os.PathLike, dst: str | os.PathLike) -> dic
     finally:
         sink.close()
         r.close()
+
+
+def _text_units(r: Any, src: Path) -> None:
+    """Give DFReader_text the whole UNIT and MULT tables before it applies the FMTU records (it only
+    knows the UNIT and MULT lines it has passed, and FMTU lines usually come first), as DFReader_binary's
+    indexer does for binary logs."""
+    import re
+
+    data = src.read_bytes()
+    delim = r.delimiter.encode()
+    rows: dict[str, list[list[str]]] = {"UNIT": [], "MULT": [], "FMTU": []}
+    for m in re.finditer(rb"^(UNIT|MULT|FMTU)" + re.escape(delim) + rb"([^\r\n]*)", data, re.M):
+        rows[m.group(1).decode()].append(m.group(2).decode("utf-8", "replace").split(r.delimiter))
+    for name in ("UNIT", "MULT", "FMTU"):
+        if name not in r.formats:
+            return
+    uc, mc, fc = (r.formats[n].colhash for n in ("UNIT", "MULT", "FMTU"))
+    for e in rows["UNIT"]:
+        if len(e) > max(uc["Id"], uc["Label"]):
+            r.unit_lookup[chr(int(e[uc["Id"]]))] = e[uc["Label"]].strip()
+    for e in rows["MULT"]:
+        if len(e) > max(mc["Id"], mc["Mult"]):
+            r.mult_lookup[chr(int(e[mc["Id"]]))] = float("%.7g" % float(e[mc["Mult"]]))
+    for e in rows["FMTU"]:
+        if len(e) <= max(fc["FmtType"], fc["UnitIds"]):
+            continue
+        name = r.id_to_name.get(int(e[fc["FmtType"]]))
+        f = r.formats.get(name)
+        if f is None:
+            continue
+        f.set_unit_ids(e[fc["UnitIds"]].strip(), r.unit_lookup)
+        if "MultIds" in fc and len(e) > fc["MultIds"]:
+            f.set_mult_ids(e[fc["MultIds"]].strip(), r.mult_lookup)
+            f._perchlink_mult_ids = e[fc["MultIds"]].strip()
+            f._perchlink_mult_lookup = r.mult_lookup
 
 
 # ---------------------------------------------------------------- shared

@@ -4,9 +4,10 @@
   ``/px4/sensor_accel/1``, ...).
 * Fields as pyulog names them (arrays flattened: ``accelerometer_m_s2[0]``; nested types with
   dots), values as pyulog's numpy arrays hold them (``bool`` as 0/1; padding fields dropped, as
-  pyulog does), plus ``_seq``. JSON Schema ``px4.<topic>`` from the log's own format definition:
-  the C type of every field (the ULog format has no units; PX4 puts them in field names, e.g.
-  ``_m_s2``, ``_rad``).
+  pyulog does), plus ``_seq``. JSON has no infinity: +-inf (PX4 uses it for "no limit") is written
+  as null like NaN; the statistics count them per field (``infinite_values``).
+* JSON Schema ``px4.<topic>`` from the log's own format definition: the C type of every field
+  (the ULog format has no units; PX4 puts them in field names, e.g. ``_m_s2``, ``_rad``).
 * Log time: the message's ``timestamp`` (us since the PX4 boot).
 * Parameters: initial values -> metadata ``perchlink.parameters``; in-flight changes (ULog
   parameter messages after the definitions) -> events (kind ``parameter``). Defaults (if logged) ->
@@ -58,6 +59,7 @@ _INT = {"int8_t": (-(2**7), 2**7 - 1), "uint8_t": (0, 2**8 - 1), "int16_t": (-(2
         "int64_t": (-(2**63), 2**63 - 1), "uint64_t": (0, 2**64 - 1), "char": (0, 255), "bool": (0, 1)}
 _VALID_TYPES = set(b"BFIMPQADLCORS")
 _HDR = struct.Struct("<HB")
+_MAX_US = (2**64 - 1) // 1000  # the largest timestamp (us) an MCAP log time (uint64 ns) can hold
 
 
 def _schema(name: str, fields: list[tuple[str, str]]) -> dict:
@@ -85,23 +87,37 @@ def _schema(name: str, fields: list[tuple[str, str]]) -> dict:
 
 def walk_framing(data: bytes) -> dict:
     """Walk the ULog message framing (uint16 size, uint8 type, payload) from the end of the 16-byte
-    header: where the readable data ends and why."""
+    header, as pyulog does: after a damaged header, resynchronise on the next sync marker (the bytes
+    pyulog looks for). Returns where the readable data ends (``end``), why it ends early
+    (``reason``: None for a complete file) and the damaged stretches (``damaged``: [offset, bytes])."""
+    from pyulog import ULog
+
+    sync = ULog.SYNC_BYTES
     n = len(data)
     p = 16
     count = 0
+    damaged: list[list[int]] = []
+    reason = None
     while p + 3 <= n:
         size, mtype = _HDR.unpack_from(data, p)
         if mtype not in _VALID_TYPES:
-            return {"end": p, "messages": count, "reason": f"byte {p}: not a ULog message header "
-                                                          f"(type 0x{mtype:02x}) - damaged data"}
+            q = data.find(sync, p)
+            if q < 0:
+                reason = f"byte {p}: not a ULog message header (type 0x{mtype:02x}) and no sync marker after it"
+                damaged.append([p, n - p])
+                break
+            damaged.append([p, q + len(sync) - p])
+            p = q + len(sync)
+            continue
         if p + 3 + size > n:
-            return {"end": p, "messages": count, "reason": f"file ends inside a message at byte {p} "
-                                                          f"({n - p} of {size + 3} bytes)"}
+            reason = f"file ends inside a message at byte {p} ({n - p} of {size + 3} bytes)"
+            break
         p += 3 + size
         count += 1
-    if p < n:
-        return {"end": p, "messages": count, "reason": f"file ends inside a message header at byte {p}"}
-    return {"end": p, "messages": count, "reason": None}
+    else:
+        if p < n:
+            reason = f"file ends inside a message header at byte {p}"
+    return {"end": p, "messages": count, "reason": reason, "damaged": damaged}
 
 
 def _mav_type_name(v: Any) -> str | None:
@@ -136,15 +152,22 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
     # every (timestamp, topic, row), merged into log-time order
     topics: list[tuple[str, str, list[str], list[list]]] = []
     times: list[np.ndarray] = []
+    infinite: dict[str, int] = {}
     for d in sorted(u.data_list, key=lambda d: (d.name, d.multi_id)):
         names = [f.field_name for f in d.field_data]
         types = [(f.field_name, f.type_str) for f in d.field_data]
-        ts = d.data["timestamp"]
+        ts = np.asarray(d.data["timestamp"], dtype=np.uint64)
         sname = f"px4.{d.name}"
         S.register(sname, _schema(d.name, types))
         cols = [d.data[k].tolist() for k in names]
+        for k in names:
+            a = d.data[k]
+            if a.dtype.kind == "f":
+                ninf = int(np.isinf(a).sum())
+                if ninf:
+                    infinite[f"{TOPIC_PREFIX}{d.name}/{d.multi_id}.{k}"] = ninf
         topics.append((f"{TOPIC_PREFIX}{d.name}/{d.multi_id}", sname, names, cols))
-        times.append(np.asarray(ts, dtype=np.int64))
+        times.append(ts)
     n_all = sum(len(t) for t in times)
     meta = {"perchlink": {"source": "ulog import", "source_file": src.name}}
     sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False)
@@ -152,10 +175,18 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
                              "types": len({d.name for d in u.data_list}), "bytes": len(data),
                              "bytes_read": frame["end"], "file_corruption": bool(u.file_corruption),
                              "dropouts": len(u.dropouts),
-                             "dropout_ms": int(sum(x.duration for x in u.dropouts))}
+                             "dropout_ms": int(sum(x.duration for x in u.dropouts)),
+                             "infinite_values": infinite}
     try:
         if n_all:
-            t_all = np.concatenate(times)
+            bad = 0
+            for ts in times:  # damaged data: a timestamp that no clock reaches (MCAP log time is uint64 ns)
+                wrong = np.nonzero(ts > _MAX_US)[0]
+                for i in wrong:
+                    ts[i] = ts[i - 1] if i > 0 else 0
+                bad += len(wrong)
+            stats["bad_timestamps"] = bad
+            t_all = np.concatenate(times).astype(np.int64)
             k_all = np.concatenate([np.full(len(t), i, np.int32) for i, t in enumerate(times)])
             r_all = np.concatenate([np.arange(len(t), dtype=np.int64) for t in times])
             order = np.argsort(t_all, kind="stable")
@@ -169,7 +200,7 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
                 tp = topics[k]
                 write(tp[0], t, rows[k][r], tp[1])
             stats["first_time"], stats["last_time"] = t_s[0], t_s[-1]
-            stats["time_outliers"] = _outliers(t_all, k_all, topics, start_us)
+            stats["time_outliers"], stats["last_good_time"] = _outliers(t_all, k_all, topics, start_us)
         else:
             stats["first_time"] = stats["last_time"] = None
         events = _events(u)
@@ -191,11 +222,13 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
             text = "\n".join("".join(str(x) for x in p) for p in parts)
             sink.add_attachment(f"ulog/{key}.txt", text)
         stopped = None
-        if frame["reason"] is not None or u.file_corruption:
-            stopped = {"offset": frame["end"], "time": stats.get("last_time"),
-                       "reason": frame["reason"] or "pyulog found corrupt data and resynchronised"}
+        if frame["reason"] is not None:
+            stopped = {"offset": frame["end"], "time": stats.get("last_good_time"), "reason": frame["reason"]}
         stats["stopped_at"] = stopped
-        stats["complete"] = stopped is None
+        stats["skipped_regions"] = frame["damaged"][:20]
+        stats["skipped_regions_total"] = len(frame["damaged"])
+        stats["skipped_bytes"] = sum(x[1] for x in frame["damaged"])
+        stats["complete"] = stopped is None and not frame["damaged"] and not u.file_corruption
         stats["changed_parameters"] = sum(1 for e in events if e[1] == "parameter")
         stats["logged_messages"] = sum(1 for e in events if e[1] == "message")
         vehicle = " ".join(x for x in (info.get("sys_name"), info.get("ver_hw")) if x)
@@ -226,13 +259,17 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
 def _outliers(t_all: np.ndarray, k_all: np.ndarray, topics: list, start_us: int) -> list:
     """Messages stamped far outside the span where the log's data lies (latched uORB messages
     published long before logging started, or a field that is not boot time): [topic, time s], at
-    most 20. They are imported as stamped; this only says why the duration may look long."""
+    most 20, and the last time of the other messages. They are imported as stamped; this only says
+    why the duration may look long."""
     if len(t_all) < 10:
-        return []
+        return [], (float(t_all.max()) / 1e6 if len(t_all) else None)
     lo, hi = np.percentile(t_all, [0.1, 99.9])
     margin = max(10e6, 0.1 * (hi - lo))
     bad = np.nonzero((t_all < min(lo, start_us) - margin) | (t_all > hi + margin))[0]
-    return [[topics[int(k_all[i])][0], float(t_all[i]) / 1e6] for i in bad[:20]]
+    good = np.ones(len(t_all), bool)
+    good[bad] = False
+    last = float(t_all[good].max()) / 1e6 if good.any() else None
+    return [[topics[int(k_all[i])][0], float(t_all[i]) / 1e6] for i in bad[:20]], last
 
 
 def _events(u: Any) -> list[tuple[int, str, str, dict]]:

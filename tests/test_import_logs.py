@@ -1,0 +1,493 @@
+"""`perchlink log import` of flight logs perchlink did not make: ArduPilot DataFlash (binary and text),
+PX4 ULog, tlogs. Every value is checked against what pymavlink (DFReader) and pyulog read directly.
+
+The third-party logs live outside the repository (``../shared/logs`` next to the project, or
+``$PERCHLINK_SHARED_LOGS``); the tests that need them skip when they are absent.
+"""
+
+from __future__ import annotations
+
+import base64
+import collections
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perchlink.cli import main
+from perchlink.errors import InputError
+from perchlink.recording import EVENT_TOPIC, convert, read_log
+from perchlink.recording.formats import check_format, detect_format
+
+ROOT = Path(__file__).resolve().parent.parent
+LOGS = Path(os.environ.get("PERCHLINK_SHARED_LOGS") or ROOT.parent / "shared" / "logs")
+SITL_BIN = "arduplane_4.7_sitl_takeoff_guided.BIN"
+ERLE_BIN = "erle_pxf_plane_2014-12-04_real.BIN"
+PX4_ULG = "px4_babyshark_vtol_hover_real.ulg"
+ALFA_TLOG = "alfa_carbonz_engine_failure_real_plane.tlog"
+
+
+def _log(name: str) -> Path:
+    p = LOGS / name
+    if not p.is_file():
+        pytest.skip(f"third-party log {name} not found in {LOGS} (set PERCHLINK_SHARED_LOGS to the folder "
+                    "holding the shared logs)")
+    return p
+
+
+def _run(argv, capsys):
+    rc = main(argv)
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+# ---------------------------------------------------------------- references (read once per module)
+
+
+def _df_reference(path: Path) -> dict:
+    """What pymavlink's DFReader reads: topic -> {"t": [...], "cols": [...], "rows": [[...], ...]}."""
+    from pymavlink import DFReader
+
+    r = DFReader.DFReader_binary(str(path), zero_time_base=True)
+    out: dict = {}
+    timed = False
+    while (m := r.recv_msg()) is not None:
+        f = m.fmt.instance_field
+        tp = f"/ardupilot/{m.get_type()}" + (f"/{getattr(m, f)}" if f else "")
+        d = out.get(tp)
+        if d is None:
+            d = out[tp] = {"t": [], "cols": list(m.fmt.columns), "rows": [], "timed": []}
+        timed = timed or "TimeUS" in m.fmt.columns or "TimeMS" in m.fmt.columns
+        d["t"].append(m._timestamp)
+        d["timed"].append(timed)  # DFReader stamps the records before the first timed one 0
+        d["rows"].append([getattr(m, c) for c in m.fmt.columns])
+    modes = r.flightmode_list()
+    r.close()
+    return {"topics": out, "modes": modes}
+
+
+@pytest.fixture(scope="module")
+def imported(tmp_path_factory):
+    """Each shared log imported once: name -> (result dict, Log)."""
+    out = {}
+    d = tmp_path_factory.mktemp("imported")
+    for name in (SITL_BIN, ERLE_BIN, PX4_ULG, ALFA_TLOG):
+        src = LOGS / name
+        if src.is_file():
+            dst = d / (name + ".mcap")
+            res = convert.import_log(src, dst)
+            out[name] = (res, read_log(dst))
+    return out
+
+
+def _imp(imported, name):
+    _log(name)
+    return imported[name]
+
+
+@pytest.fixture(scope="module")
+def df_refs():
+    return {}
+
+
+def _ref(df_refs, name):
+    if name not in df_refs:
+        df_refs[name] = _df_reference(_log(name))
+    return df_refs[name]
+
+
+def _same(mine, ref) -> bool:
+    if isinstance(ref, bytes):  # FILE data: base64 in the JSON
+        ref = base64.b64encode(ref).decode()
+    if hasattr(ref, "tolist"):
+        ref = ref.tolist()
+    if isinstance(ref, float) and math.isnan(ref):
+        return mine is None or (isinstance(mine, float) and math.isnan(mine))
+    if isinstance(mine, np.ndarray):
+        mine = mine.tolist()
+    return mine == ref and type(mine) in (type(ref), float) if not isinstance(ref, list) else mine == ref
+
+
+# ---------------------------------------------------------------- format detection
+
+
+def test_detect_format_by_content_not_extension(tmp_path):
+    for name, fmt in ((SITL_BIN, "dataflash_bin"), (ERLE_BIN, "dataflash_bin"), (PX4_ULG, "ulog"),
+                      (ALFA_TLOG, "tlog")):
+        src = _log(name)
+        assert detect_format(src) == fmt
+        disguised = tmp_path / ("x.tlog" if fmt != "tlog" else "x.bin")
+        disguised.write_bytes(src.read_bytes()[:200_000])
+        assert detect_format(disguised) == fmt, name
+    txt = tmp_path / "a.bin"
+    txt.write_text("FMT, 128, 89, FMT, BBnNZ, Type,Length,Name,Format,Columns\nFMT, 129, 23, ATT, Iccc, "
+                   "TimeMS,Roll,Pitch,Yaw\nATT, 1000, 1.5, -2.25, 90\n")
+    assert detect_format(txt) == "dataflash_text"
+    for content, what in ((b"", "empty"), (b"hello world, this is not a log\n" * 5, "text 'hello world"),
+                          (bytes(range(256)) * 4, "not a log perchlink can import")):
+        bad = tmp_path / "bad.ulg"
+        bad.write_bytes(content)
+        with pytest.raises(InputError, match=what):
+            detect_format(bad)
+
+
+def test_bin_is_never_taken_for_a_tlog(tmp_path, capsys):
+    """Regression: a DataFlash .bin given to the tlog importer wrote 4 garbage frames and exited 0."""
+    src = _log(SITL_BIN)
+    as_tlog = tmp_path / "flight.tlog"
+    as_tlog.write_bytes(src.read_bytes())
+    out = tmp_path / "o.mcap"
+    with pytest.raises(InputError, match="not a tlog: its content is an ArduPilot DataFlash binary log"):
+        convert.import_tlog(as_tlog, out)
+    rc, _, err = _run(["log", "import", str(as_tlog), "-o", str(out), "--format", "tlog"], capsys)
+    assert rc == 2 and "not a MAVLink telemetry log (tlog)" in err and "DataFlash" in err
+    assert "Traceback" not in err
+    with pytest.raises(InputError, match="not a PX4 ULog"):
+        check_format(as_tlog, "ulog")
+    # auto: imported as what it is, whatever its name
+    rc, text, _ = _run(["log", "import", str(as_tlog), "-o", str(out)], capsys)
+    assert rc == 0 and "DataFlash binary" in text
+    assert "/ardupilot/ATT" in read_log(out).topics
+    # and a tlog is not taken for anything else
+    with pytest.raises(InputError, match="not an ArduPilot DataFlash"):
+        check_format(_log(ALFA_TLOG), "dataflash")
+
+
+# ---------------------------------------------------------------- DataFlash binary vs DFReader
+
+
+@pytest.mark.parametrize("name", [SITL_BIN, ERLE_BIN])
+def test_dataflash_every_value_equals_dfreader(imported, df_refs, name):
+    res, log = _imp(imported, name)
+    ref = _ref(df_refs, name)["topics"]
+    mine = {k: v for k, v in log.topics.items() if k.startswith("/ardupilot/")}
+    assert mine == {k: len(v["rows"]) for k, v in ref.items()}
+    assert res["messages"] == sum(mine.values())
+    for tp, d in ref.items():
+        a = log.arrays(tp)
+        timed = np.array(d["timed"])
+        np.testing.assert_allclose(a["t"][timed], np.array(d["t"])[timed], rtol=0, atol=1e-9, err_msg=tp)
+        assert np.all(a["t"][~timed] == a["t"][timed][0] if timed.any() else True)
+        for j, col in enumerate(d["cols"]):
+            key = "t_payload" if col == "t" else col
+            got = a[key].tolist()
+            for i, (x, y) in enumerate(zip(got, (r[j] for r in d["rows"]))):
+                assert _same(x, y), f"{tp}.{col}[{i}]: {x!r} != {y!r}"
+        assert list(a["_seq"]) == list(range(len(d["rows"])))
+
+
+def test_dataflash_modes_identity_parameters(imported, df_refs):
+    for name, firmware, n_modes in ((SITL_BIN, "ArduPlane V4.7.0-dev (1a102416)", 3),
+                                    (ERLE_BIN, "ArduPlane V3.1.2beta1 (834f90e8)", 10)):
+        res, log = _imp(imported, name)
+        ref = _ref(df_refs, name)
+        md = log.metadata["perchlink.import"]
+        assert md["source_format"] == "dataflash_bin" and md["firmware"] == firmware
+        assert md["vehicle"] == "ArduPlane (FIXED_WING)" and md["source_file"] == name
+        modes = [e for e in log.events if e["kind"] == "mode"]
+        assert len(modes) == n_modes == len(res["modes"])
+        # DFReader's flight-mode list merges repeated modes; its times are its own (0 before the clock)
+        ours = []
+        for e in modes:
+            if not ours or ours[-1][0] != e["mode"]:
+                ours.append((e["mode"], e["t"]))
+        refm = list(ref["modes"])
+        while refm and refm[0][0] == "UNKNOWN":  # DFReader's list starts with the time before any MODE
+            refm.pop(0)
+        assert [m for m, _t in ours] == [m for m, _a, _b in refm]
+        np.testing.assert_allclose([t for _m, t in ours], [a for _m, a, _b in refm], atol=1e-6)
+        assert all(isinstance(e["mode_number"], int) for e in modes)
+        # parameters: first value of every PARM; a later different value is an in-flight change event
+        parm = ref["topics"]["/ardupilot/PARM"]
+        ic, iv = parm["cols"].index("Name"), parm["cols"].index("Value")
+        first, last = {}, {}
+        for r in parm["rows"]:
+            first.setdefault(r[ic], r[iv])
+            last[r[ic]] = r[iv]
+        params = log.metadata["perchlink.parameters"]
+        assert set(params) == set(first) and all(float(params[k]) == v for k, v in first.items())
+        changes = [e for e in log.events if e["kind"] == "parameter"]
+        assert {e["name"] for e in changes} == {k for k in first if first[k] != last[k]}
+        texts = [e["text"] for e in log.events if e["kind"] == "message"]
+        assert texts == [r[-1] for r in ref["topics"]["/ardupilot/MSG"]["rows"]]
+    res, log = imported[SITL_BIN]
+    assert [m for _t, m in res["modes"]] == ["MANUAL", "TAKEOFF", "GUIDED"]
+    assert "dataflash/@SYS/uarts.txt" in log.attachments
+
+
+def test_dataflash_schema_from_fmt_fmtu(imported):
+    import jsonschema
+
+    _res, log = _imp(imported, SITL_BIN)
+    ch = {c.topic: c for c in log.channels.values()}
+    assert {"/ardupilot/IMU/0", "/ardupilot/IMU/1"} <= set(ch) and "/ardupilot/IMU" not in ch
+    sc = json.loads(log.schemas[ch["/ardupilot/IMU/0"].schema_id].data)
+    assert sc["properties"]["GyrX"]["unit"] == "rad/s" and "rad/s" in sc["properties"]["GyrX"]["description"]
+    assert sc["properties"]["AccZ"]["unit"] == "m/s/s"
+    assert "instance" in sc["properties"]["I"]["description"]
+    att = json.loads(log.schemas[ch["/ardupilot/ATT"].schema_id].data)
+    assert att["properties"]["Roll"]["unit"] == "deg"
+    gps = json.loads(log.schemas[ch["/ardupilot/GPS/0"].schema_id].data)
+    assert "x 1e-07 (applied" in gps["properties"]["Lat"]["description"]
+    for tp in ("/ardupilot/IMU/1", "/ardupilot/GPS/0", "/ardupilot/PARM", "/ardupilot/MODE", "/ardupilot/FILE"):
+        schema = json.loads(log.schemas[ch[tp].schema_id].data)
+        for _t, _tt, p in zip(range(50), range(50), (p for _x, _y, p in log.iter_messages([tp]))):
+            jsonschema.validate(p, schema)
+    _res, old = _imp(imported, ERLE_BIN)
+    assert "/ardupilot/IMU" in old.topics  # no FMTU in 2014: no instances
+    assert old.metadata["perchlink.import"]["clock"].startswith("TimeMS")
+
+
+# ---------------------------------------------------------------- DataFlash text form
+
+
+def _write_text_log(src: Path, dst: Path, types: set[str]) -> int:
+    """The text form Mission Planner writes and DFReader_text reads: 'NAME, v1, v2, ...' lines, FMT first."""
+    from pymavlink import DFReader
+
+    r = DFReader.DFReader_binary(str(src), zero_time_base=True)
+    n = 0
+    with open(dst, "w", encoding="utf-8") as f:
+        while (m := r.recv_msg()) is not None:
+            name = m.get_type()
+            if name not in types and name not in ("FMT", "FMTU", "UNIT", "MULT"):
+                continue
+            vals = []
+            for c in m.fmt.columns:
+                v = getattr(m, c)
+                vals.append(repr(v) if isinstance(v, float) else str(v))
+            f.write(", ".join([name, *vals]) + "\n")
+            n += 1
+    r.close()
+    return n
+
+
+def test_dataflash_text_imports_to_the_same_values(imported, tmp_path, capsys):
+    _res, binlog = _imp(imported, SITL_BIN)
+    types = {"ATT", "IMU", "GPS", "MODE", "PARM", "ARSP", "BARO", "CTUN", "RCOU", "AOA", "VER"}
+    txt = tmp_path / "flight.log"
+    n = _write_text_log(_log(SITL_BIN), txt, types)
+    assert n > 10_000
+    out = tmp_path / "text.mcap"
+    rc, text, _ = _run(["log", "import", str(txt), "-o", str(out), "--format", "dataflash"], capsys)
+    assert rc == 0 and "DataFlash text" in text
+    tlog = read_log(out)
+    assert tlog.metadata["perchlink.import"]["source_format"] == "dataflash_text"
+    for tp in sorted(binlog.topics):
+        base = tp.split("/")[2]
+        if base not in types:
+            continue
+        assert tlog.topics.get(tp) == binlog.topics[tp], tp
+        a, b = tlog.arrays(tp), binlog.arrays(tp)
+        np.testing.assert_allclose(a["t"], b["t"], rtol=0, atol=1e-9, err_msg=tp)
+        for k in b:
+            assert a[k].tolist() == b[k].tolist() or np.array_equal(a[k], b[k], equal_nan=True), f"{tp}.{k}"
+    assert [e["mode"] for e in tlog.events if e["kind"] == "mode"] == ["MANUAL", "TAKEOFF", "GUIDED"]
+    assert tlog.metadata["perchlink.parameters"] == binlog.metadata["perchlink.parameters"]
+    sc = json.loads(next(tlog.schemas[c.schema_id].data for c in tlog.channels.values()
+                         if c.topic == "/ardupilot/IMU/0"))
+    assert sc["properties"]["GyrX"]["unit"] == "rad/s"
+
+
+# ---------------------------------------------------------------- damaged DataFlash
+
+
+def _counts(ref: dict) -> dict:
+    return {k: len(v["rows"]) for k, v in ref["topics"].items()}
+
+
+def test_truncated_and_corrupt_bin(tmp_path, capsys):
+    data = bytearray(_log(SITL_BIN).read_bytes())
+    cut = tmp_path / "cut.bin"
+    cut_at = int(len(data) * 0.6) + 7
+    cut.write_bytes(data[:cut_at])
+    out = tmp_path / "cut.mcap"
+    rc, text, err = _run(["log", "import", str(cut), "-o", str(out)], capsys)
+    assert rc == 0 and "Traceback" not in err
+    assert "INCOMPLETE" in text and "stopped at byte" in text and "last good log time" in text
+    res = convert.import_log(cut, out)
+    stop = res["stopped_at"]
+    assert res["complete"] is False and stop["offset"] <= cut_at and cut_at - stop["offset"] < 256
+    assert res["bytes_read"] == stop["offset"] and res["truncated_tail"] == cut_at - stop["offset"]
+    log = read_log(out)
+    ref = _df_reference(cut)
+    assert {k: v for k, v in log.topics.items() if k.startswith("/ardupilot/")} == _counts(ref)
+    assert stop["time"] == pytest.approx(log.t_end)
+
+    flipped = bytearray(data)
+    spots = [int(len(data) * f) for f in (0.25, 0.5, 0.75)]
+    for p in spots:
+        for i in range(p, p + 50):
+            flipped[i] ^= 0xFF
+    bad = tmp_path / "flipped.bin"
+    bad.write_bytes(flipped)
+    rc, text, err = _run(["log", "import", str(bad), "-o", str(out)], capsys)
+    assert rc == 0 and "DAMAGED" in text and "Traceback" not in err
+    res = convert.import_log(bad, out)
+    assert res["skipped_bytes"] >= 50 and res["complete"] is False
+    starts = [o for o, _n in res["skipped_regions"]]
+    for p in spots:  # each damaged stretch is reported where it is (from the record it broke)
+        assert any(p - 300 <= o <= p + 50 for o in starts), (p, starts)
+    log = read_log(out)
+    assert {k: v for k, v in log.topics.items() if k.startswith("/ardupilot/")} == _counts(_df_reference(bad))
+
+
+# ---------------------------------------------------------------- ULog vs pyulog
+
+
+def test_ulog_every_value_equals_pyulog(imported):
+    from pyulog import ULog
+
+    res, log = _imp(imported, PX4_ULG)
+    u = ULog(str(_log(PX4_ULG)))
+    assert res["messages"] == sum(len(d.data["timestamp"]) for d in u.data_list) == 14604
+    for d in u.data_list:
+        tp = f"/px4/{d.name}/{d.multi_id}"
+        a = log.arrays(tp)
+        assert log.topics[tp] == len(d.data["timestamp"])
+        order = np.argsort(d.data["timestamp"], kind="stable")  # arrays() sorts by log time
+        np.testing.assert_array_equal(a["t"], d.data["timestamp"][order] / 1e6)
+        for f in d.field_data:
+            ref = d.data[f.field_name][order].astype(float)
+            ref[np.isinf(ref)] = np.nan  # JSON has no infinity: null, like NaN (counted by the import)
+            got = a["t_payload" if f.field_name == "t" else f.field_name]
+            np.testing.assert_array_equal(got, ref, err_msg=f"{tp}.{f.field_name}")
+    assert log.metadata["perchlink.parameters"]["SYS_AUTOSTART"] == "13014"
+    assert {k: float(v) for k, v in log.metadata["perchlink.parameters"].items()} == \
+        {k: float(v) for k, v in u.initial_parameters.items()}
+    info = log.metadata["perchlink.ulog_info"]
+    assert info["ver_hw"] == "CUBEPILOT_CUBEORANGE" and info["sys_name"] == "PX4"
+    md = log.metadata["perchlink.import"]
+    assert md["source_format"] == "ulog" and "CUBEORANGE" in md["vehicle"] and "v1.11.2" in md["firmware"]
+    msgs = [e["text"] for e in log.events if e["kind"] == "message"]
+    assert msgs == [m.message for m in u.logged_messages]
+    assert [e["duration_ms"] for e in log.events if e["kind"] == "dropout"] == [x.duration for x in u.dropouts]
+    assert [e["mode"] for e in log.events if e["kind"] == "mode"] == ["MANUAL"]
+    assert "ulog/boot_console_output.txt" in log.attachments
+    # the latched messages stamped long before / after the flight are kept and named
+    assert "/px4/mission/0" in {tp for tp, _t in res["time_outliers"]}
+    assert res["infinite_values"]["/px4/vehicle_land_detected/0.alt_max"] == 11
+
+
+def test_truncated_and_corrupt_ulog(tmp_path, capsys):
+    from pyulog import ULog
+
+    data = bytearray(_log(PX4_ULG).read_bytes())
+    cut = tmp_path / "cut.ulg"
+    cut.write_bytes(data[: len(data) // 2])
+    out = tmp_path / "u.mcap"
+    rc, text, err = _run(["log", "import", str(cut), "-o", str(out)], capsys)
+    assert rc == 0 and "INCOMPLETE" in text and "Traceback" not in err
+    res = convert.import_log(cut, out)
+    assert res["stopped_at"]["offset"] <= len(data) // 2 and "file ends inside" in res["stopped_at"]["reason"]
+    assert 20 < res["stopped_at"]["time"] < 30
+    u = ULog(str(cut))
+    assert read_log(out).message_count - res["events"] == sum(len(d.data["timestamp"]) for d in u.data_list)
+    # ULog has no checksums: damage is seen only where it breaks the framing, so hit a message header
+    heads, p = [], 16
+    while p + 3 <= len(data):
+        heads.append(p)
+        p += 3 + int.from_bytes(data[p:p + 2], "little")
+    spot = next(h for h in heads if h > len(data) * 2 // 5)
+    flipped = bytearray(data)
+    for i in range(spot, spot + 40):
+        flipped[i] ^= 0xFF
+    bad = tmp_path / "bad.ulg"
+    bad.write_bytes(flipped)
+    rc, text, err = _run(["log", "import", str(bad), "-o", str(out)], capsys)
+    assert rc == 0 and "Traceback" not in err
+    res = convert.import_log(bad, out)
+    assert res["complete"] is False and res["file_corruption"] and res["skipped_regions"][0][0] == spot
+    assert "DAMAGED" in text
+    assert res["messages"] == sum(len(d.data["timestamp"]) for d in ULog(str(bad)).data_list)
+
+
+# ---------------------------------------------------------------- export and info of imported logs
+
+
+def test_export_of_imported_logs_equals_source_readers(imported, df_refs, tmp_path, capsys):
+    pq = pytest.importorskip("pyarrow.parquet")
+    from pyulog import ULog
+
+    _res, log = _imp(imported, SITL_BIN)
+    ref = _ref(df_refs, SITL_BIN)["topics"]
+    for tp in ("/ardupilot/ATT", "/ardupilot/IMU/1", "/ardupilot/GPS/0", "/ardupilot/RCOU"):
+        out = tmp_path / "x.csv"
+        rc, _, _ = _run(["log", "export", str(log.path), "--topic", tp, "--csv", str(out)], capsys)
+        assert rc == 0
+        with open(out, newline="") as f:
+            rows = list(csv.DictReader(f))
+        d = ref[tp]
+        assert len(rows) == len(d["rows"])
+        for j, col in enumerate(d["cols"]):
+            for row, r in zip(rows, d["rows"]):
+                v = r[j]
+                assert (float(row[col]) == v if isinstance(v, float) else int(row[col]) == v), (tp, col)
+        pout = tmp_path / "x.parquet"
+        rc, _, _ = _run(["log", "export", str(log.path), "--topic", tp, "--parquet", str(pout)], capsys)
+        tab = pq.read_table(pout)
+        for j, col in enumerate(d["cols"]):
+            assert tab.column(col).to_pylist() == [r[j] for r in d["rows"]], (tp, col)
+    _res, ulog = _imp(imported, PX4_ULG)
+    u = ULog(str(_log(PX4_ULG)))
+    sc = next(d for d in u.data_list if d.name == "sensor_combined")
+    pout = tmp_path / "s.parquet"
+    rc, _, _ = _run(["log", "export", str(ulog.path), "--topic", "/px4/sensor_combined/0", "--parquet",
+                     str(pout)], capsys)
+    assert rc == 0
+    tab = pq.read_table(pout)
+    for f in sc.field_data:
+        np.testing.assert_array_equal(np.array(tab.column(f.field_name).to_pylist(), float),
+                                      sc.data[f.field_name].astype(float), err_msg=f.field_name)
+
+
+def test_info_of_imported_logs(imported, capsys):
+    res, log = _imp(imported, SITL_BIN)
+    rc, out, _ = _run(["log", "info", str(log.path)], capsys)
+    assert rc == 0
+    for s in ("DataFlash binary", "ArduPlane V4.7.0-dev", "flight modes:", "TAKEOFF", "GUIDED", "/ardupilot/IMU/1",
+              "INCOMPLETE", "perchlink.parameters: 1434 entries"):
+        assert s in out, s
+    rc, out, _ = _run(["log", "info", str(log.path), "--json"], capsys)
+    d = json.loads(out)
+    assert d["source"]["source_format"] == "dataflash_bin" and d["source"]["firmware"].startswith("ArduPlane")
+    assert [m["mode"] for m in d["modes"]] == ["MANUAL", "TAKEOFF", "GUIDED"]
+    assert d["events_by_kind"]["mode"] == 3 and d["duration"] == pytest.approx(112.664916 - 68.246024)
+    imu = next(t for t in d["topics"] if t["topic"] == "/ardupilot/IMU/0")
+    assert imu["rate_hz"] == pytest.approx(50, rel=0.1)
+    _res, ulog = _imp(imported, PX4_ULG)
+    rc, out, _ = _run(["log", "info", str(ulog.path)], capsys)
+    assert rc == 0 and "PX4 ULog" in out and "CUBEPILOT_CUBEORANGE" in out and "stamped far outside" in out
+    _res, tl = _imp(imported, ALFA_TLOG)
+    rc, out, _ = _run(["log", "info", str(tl.path), "--json"], capsys)
+    assert json.loads(out)["source"]["source_format"] == "tlog"
+    assert EVENT_TOPIC in log.topics
+
+
+def test_cli_subprocess_exit_codes(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "perchlink", "log", "import", *map(str, args)],
+                              capture_output=True, text=True, env=env, timeout=120)
+
+    junk = tmp_path / "junk.bin"
+    junk.write_bytes(b"\xa3\x95\x80" + bytes(200))
+    r = run(junk, "-o", tmp_path / "o.mcap")
+    assert r.returncode == 2 and "junk.bin" in r.stderr and "Traceback" not in r.stderr
+    r = run(tmp_path / "missing.ulg", "-o", tmp_path / "o.mcap")
+    assert r.returncode == 2 and "missing.ulg" in r.stderr
+    src = _log(ERLE_BIN)
+    r = run(src, "-o", tmp_path / "o.mcap", "--format", "ulog")
+    assert r.returncode == 2 and "not a PX4 ULog" in r.stderr and "DataFlash binary" in r.stderr
+    r = run(src, "-o", tmp_path / "o.mcap", "--json")
+    assert r.returncode == 0
+    d = json.loads(r.stdout)
+    assert d["source_format"] == "dataflash_bin" and d["message_types"]["ATT"] == 6145
+    assert collections.Counter(d["message_types"])["IMU"] == 6144
