@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 from ._common import add_json_arg, print_json
 
@@ -12,7 +13,8 @@ def register(sub) -> None:
                        description="Estimate the state from a log's MAVLink telemetry (EKF), find its trim "
                                    "segments and transients, identify short period and phugoid, and compare "
                                    "them with the model's trim and linear modes. See docs/compare.md.")
-    p.add_argument("log", metavar="FLIGHT.mcap", help="MCAP log (SITL, simulate --noise, or an imported tlog)")
+    p.add_argument("log", metavar="FLIGHT", help="log of any source: MCAP (SITL, simulate --noise, an imported "
+                                                 "tlog/DataFlash/ULog) or a raw .tlog/.bin/.log/.ulg (imported first)")
     p.add_argument("--aircraft", default=None, help="aircraft file (TOML) or shipped name (default: ares_c)")
     from ..analysis.compare import DEFAULT_TOL
 
@@ -26,6 +28,9 @@ def register(sub) -> None:
     p.add_argument("--tol-thrust", type=float, default=DEFAULT_TOL["thrust"], help="trim thrust model tolerance, N")
     p.add_argument("--tol-theta", type=float, default=math.degrees(DEFAULT_TOL["theta"]),
                    help="trim pitch angle model tolerance, deg (0.3)")
+    p.add_argument("--elevator-range", metavar="DEG", default=None,
+                   help="elevator deflection at full servo travel, deg: 20 or MIN,MAX (default: the aircraft "
+                        "file's delta_e limits)")
     p.add_argument("--report", metavar="DIR",
                    help="write figures (states.png, modes.png, poles.png) and report.md into DIR")
     p.add_argument("--rerun", action="store_true",
@@ -44,18 +49,26 @@ def run(args) -> int:
     tol = Tolerances(wn=args.tol_wn, zeta=args.tol_zeta, zeta_abs=args.tol_zeta_abs,
                      delta_e=math.radians(args.tol_delta_e), V=args.tol_v, thrust=args.tol_thrust,
                      theta=math.radians(args.tol_theta))
-    c = compare_log(args.log, model, tol)
+    import tempfile
+
+    from .identify import import_any, parse_range
+
+    rng = parse_range(args.elevator_range)
+    with tempfile.TemporaryDirectory(prefix="perchlink-compare-") as tmp:
+        mcap, _fmt = import_any(args.log, tmp)
+        c = compare_log(mcap, model, tol, elevator_range=rng)
+        if args.rerun or args.rerun_save:
+            from ..analysis.report import comparison_to_rerun
+
+            save = args.rerun_save or (None if mcap == args.log else str(Path(args.log).with_suffix(".compare.rrd")))
+            rerun_out = comparison_to_rerun(c, mcap, model, save=save, quiet=args.json)
     outputs: dict[str, object] = {}
     if args.report:
-        from pathlib import Path
-
         from ..analysis.report import write_report
 
         outputs["report"] = write_report(c, args.report, log_name=Path(args.log).name)
     if args.rerun or args.rerun_save:
-        from ..analysis.report import comparison_to_rerun
-
-        outputs["rerun"] = comparison_to_rerun(c, args.log, model, save=args.rerun_save, quiet=args.json)
+        outputs["rerun"] = rerun_out
     if args.json:
         print_json({**c.as_record(), **({"outputs": outputs} if outputs else {})})
         return 0

@@ -601,10 +601,22 @@ def _load_ardupilot(rd: _Reader, elevator_range) -> Telemetry:
             if el is not None:
                 e, how = el
                 tel.elevator = {"t": a["t"], "e": e}
-                if how.endswith("FUNCTION 19)"):
-                    tel.elevator["pwm"] = pwm[int(how[5:how.index(" ")])]
                 ch["elevator"] = f"RCOU {how}"
-                de_t, de = a["t"], deflection(e, elevator_range)
+                e_surf = e
+                if how.endswith("FUNCTION 19)"):
+                    c = int(how[5:how.index(" ")])
+                    tel.elevator["pwm"] = pwm[c]
+                    if c == 2 and any(k.startswith("SIM_") for k in P):
+                        # ArduPilot's SITL plane moves its elevator by (PWM2 - 1500)/500 of full travel
+                        # (SIM_Plane: SERVO2_MIN/MAX/TRIM/REVERSED are not used by the physics)
+                        e_surf = (pwm[2] - 1500.0) / 500.0
+                        tel.notes.append("ArduPilot SITL log (SIM_* parameters): delta_e is the simulated surface, "
+                                         "(PWM2 - 1500)/500 of the deflection range, as SIM_Plane moves it; "
+                                         "the normalized elevator stays the autopilot's (SERVO2_MIN/MAX/TRIM)")
+                        if P.get("SIM_SERVO_SPEED", 0) > 0:
+                            tel.notes.append(f"SIM_SERVO_SPEED {P['SIM_SERVO_SPEED']:g}: the simulated servo lags "
+                                             "the logged PWM (not modelled by the fits)")
+                de_t, de = a["t"], deflection(e_surf, elevator_range)
             thr = [c for c in pwm if P.get(f"SERVO{c}_FUNCTION") == AP_THROTTLE]
             if not thr and "RCMAP_THROTTLE" in P and not any(k.startswith("SERVO") for k in P):
                 thr = [int(P["RCMAP_THROTTLE"])] if int(P["RCMAP_THROTTLE"]) in pwm else []
