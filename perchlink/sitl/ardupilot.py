@@ -385,17 +385,22 @@ class JsonBackend:
     standalone SITL, default: the shipped cruise trim); ``servo_map``: a :class:`ServoMap` or a file
     (default: :func:`resolve_servo_map`); ``start_free``: no air-start hold; ``log``: an MCAP path
     (or ``recorder``: a Recorder) for /sim/state, /sim/command, /sim/event; ``port=0`` binds any free
-    port (see :attr:`address`).
+    port (see :attr:`address`); ``start``: (TrimPoint, altitude m) instead of a scenario's start.
     """
 
     def __init__(self, model, *, scenario: Scenario | str | Path | None = None, host: str = DEFAULT_HOST,
                  port: int = DEFAULT_PORT, servo_map: ServoMap | str | Path | None = None, start_free: bool = False,
                  log: str | Path | None = None, recorder=None, min_physics_hz: float = MIN_PHYSICS_HZ,
-                 log_rate_hz: float = LOG_RATE_HZ, live_frames: int = LIVE_FRAMES):
+                 log_rate_hz: float = LOG_RATE_HZ, live_frames: int = LIVE_FRAMES, start=None):
         from .server import initial_point
 
         self.model = copy.copy(model)
-        self.trim0, self.altitude0, self.scenario = initial_point(self.model, scenario)
+        if start is not None:  # (TrimPoint, altitude): an explicit start instead of a scenario's
+            (self.trim0, self.altitude0), self.scenario = start, None
+            if not self.trim0.trimmable:
+                raise InputError(f"the start point is not trimmable: {self.trim0.status}")
+        else:
+            self.trim0, self.altitude0, self.scenario = initial_point(self.model, scenario)
         if self.scenario is not None:
             self.model.env = self.scenario.environment
         self.servo_map = resolve_servo_map(self.model.aircraft, servo_map)

@@ -1,0 +1,382 @@
+"""ArduPilot's JSON SITL backend without ArduPilot: a fake ArduPilot peer written from the protocol
+(libraries/SITL/SIM_JSON.cpp: ``<HHI16H`` servo packets, magic 18458, or ``<HHI32H`` with magic 29569;
+replies "\\n" + JSON + "\\n" read by strstr + sscanf), real UDP sockets on 127.0.0.1."""
+
+from __future__ import annotations
+
+import math
+import re
+import socket
+import statistics
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from perchlink.dynamics.trim import trim
+from perchlink.errors import InputError
+from perchlink.sitl import ardupilot as ap
+from perchlink.sitl.ardupilot import JsonBackend, pack_packet
+
+ROOT = Path(__file__).resolve().parents[1]
+G = 9.80665
+MAP = ROOT / "sim" / "ardupilot" / "ares_c_servos.toml"
+
+# ArduPilot's key table (section, key, kind), in its order: the parser finds the section with strstr,
+# then the key after it, then skips the key and two characters ('":') and reads the value there.
+KEYTABLE = [("", "timestamp", "f"), ("imu", "gyro", "v"), ("imu", "accel_body", "v"), ("", "position", "v"),
+            ("", "attitude", "v"), ("", "velocity", "v"), ("", "airspeed", "f")]
+_FLOAT = r"\s*[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+
+
+def arducopter_style_parse(text: str) -> dict:
+    """What ArduPilot's parse_sensors would read (strstr, then atof or sscanf("[%f, %f, %f]")); a
+    value it could not read raises. Written from the C code's behaviour, independent of json."""
+    out = {}
+    for section, key, kind in KEYTABLE:
+        p = text.find(section)
+        assert p >= 0, f"no section {section!r}"
+        p += len(section) + 1
+        q = text.find(key, p)
+        assert q >= 0, f"no key {section}/{key}"
+        # the first occurrence after the section must be the key itself, quoted and followed by ':'
+        assert text[q - 1] == '"' and text[q + len(key):q + len(key) + 2] == '":', f"{key}: a prefix match at {q}"
+        p = q + len(key) + 2
+        if kind == "f":
+            m = re.match(_FLOAT, text[p:])
+            assert m, f"{key}: atof reads nothing at {text[p:p + 20]!r}"
+            out[key] = float(m.group())
+        else:
+            # sscanf: '[' literal right here (no whitespace skipped before a literal), each %f skips
+            # leading blanks, ',' literal right after the number, ' ' in the format matches any blanks
+            m = re.match(r"\[(" + _FLOAT + r"),(" + _FLOAT + r"),(" + _FLOAT + r")", text[p:])
+            assert m, f"{key}: sscanf('[%f, %f, %f]') fails at {text[p:p + 30]!r}"
+            out[key] = [float(m.group(i)) for i in (1, 2, 3)]
+    return out
+
+
+class Peer:
+    """A fake ArduPilot: sends servo packets from its own socket and waits for the replies."""
+
+    def __init__(self, port: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(2.0)
+        self.addr = ("127.0.0.1", port)
+
+    def send(self, data: bytes) -> None:
+        self.sock.sendto(data, self.addr)
+
+    def recv(self, timeout: float = 2.0) -> bytes | None:
+        self.sock.settimeout(timeout)
+        try:
+            return self.sock.recvfrom(65536)[0]
+        except TimeoutError:
+            return None
+
+    def frame(self, rate: int, count: int, pwm, channels: int = 16) -> dict:
+        self.send(pack_packet(rate, count, pwm, channels))
+        data = self.recv()
+        assert data is not None, f"no reply to frame {count}"
+        return ap.decode_reply(data)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def trim_pwm(backend) -> list[int]:
+    """PWM values that hold the start trim through the backend's servo map (16 channels)."""
+    pwm = [0] * 16
+    tp = backend.trim0
+    for c in backend.servo_map.channels:
+        v = tp.config.get(c.actuator, backend.model.aircraft.actuators[c.actuator].default)
+        pwm[c.channel - 1] = c.pwm(v)
+    return pwm
+
+
+@pytest.fixture()
+def backend(model, tmp_path):
+    be = JsonBackend(model, port=0, servo_map=MAP, log=tmp_path / "json.mcap")
+    with be.background(wall_timeout=120):
+        peer = Peer(be.address[1])
+        yield be, peer
+        peer.close()
+
+
+def test_packet_parsing_and_reply_format():
+    rate, count, pwm = ap.parse_packet(pack_packet(400, 7, [1100, 1200]))
+    assert (rate, count, pwm[:3], len(pwm)) == (400, 7, (1100, 1200, 0), 16)
+    rate, count, pwm = ap.parse_packet(pack_packet(1200, 2**32 - 1, list(range(1000, 1032)), 32))
+    assert (rate, count, len(pwm), pwm[31]) == (1200, 2**32 - 1, 32, 1031)
+    for bad, why in ((b"", "short"), (b"\x00" * 40, "wrong magic"), (pack_packet(400, 1, [])[:-1], "bytes"),
+                     (pack_packet(400, 1, []) + b"\x00", "bytes"), (struct.pack("<HHI16H", 18458, 0, 1, *[0] * 16),
+                                                                    "frame rate")):
+        with pytest.raises(ap.BadPacket, match=why):
+            ap.parse_packet(bad)
+    r = ap.encode_reply(1.5, (0, 0.1, 0), (0.0, 0.0, -9.81), (1, 2, -100), (25, 0, 0.5), (0, 0.05, 0), 24.0)
+    assert r.startswith(b"\n{") and r.endswith(b"}\n") and b" " not in r and r.count(b"\n") == 2
+    assert arducopter_style_parse(r.decode()) == {
+        "timestamp": 1.5, "gyro": [0, 0.1, 0], "accel_body": [0, 0, -9.81], "position": [1, 2, -100],
+        "attitude": [0, 0.05, 0], "velocity": [25, 0, 0.5], "airspeed": 24.0}
+    # tiny numbers come out in exponent form: atof and %f both read it
+    r = ap.encode_reply(1e-7, (1e-12, -3e-9, 0), (0, 0, -9.81), (0, 0, 0), (0, 0, 0), (0, 0, 0), 1.0)
+    assert arducopter_style_parse(r.decode())["gyro"] == [1e-12, -3e-9, 0]
+
+
+def test_lockstep_one_reply_per_frame_and_the_clock(backend):
+    be, peer = backend
+    pwm = trim_pwm(be)
+    t = [peer.frame(400, k, pwm)["timestamp"] for k in range(200)]
+    assert peer.recv(0.2) is None  # exactly one reply per frame
+    assert t[0] == 0.0
+    steps = [b - a for a, b in zip(t, t[1:])]
+    assert max(abs(s - 1 / 400) for s in steps) < 1e-12
+    assert be.stats.frames == 200 and be.stats.duplicates == 0
+    # the frame rate sets the step: at 100 Hz, 2 physics steps of 5 ms per frame (MIN_PHYSICS_HZ 200)
+    t2 = [peer.frame(100, k, pwm)["timestamp"] for k in range(200, 210)]
+    assert all(abs((b - a) - 0.01) < 1e-12 for a, b in zip(t2, t2[1:]))
+    assert be._steps_per_frame == 2 and abs(be.core.dt - 0.005) < 1e-15
+
+
+def test_duplicates_answered_without_stepping(backend):
+    be, peer = backend
+    pwm = trim_pwm(be)
+    for k in range(50):
+        peer.frame(400, k, pwm)
+    peer.send(pack_packet(400, 49, pwm))
+    first = peer.recv()
+    peer.send(pack_packet(400, 49, pwm))
+    again = peer.recv()
+    last = ap.decode_reply(first)
+    assert first == again and be.stats.duplicates == 2
+    assert abs(last["timestamp"] - 49 / 400) < 1e-12
+    assert abs(peer.frame(400, 50, pwm)["timestamp"] - 50 / 400) < 1e-12
+
+
+def test_restart_goes_back_to_the_start_trim(backend, tmp_path):
+    be, peer = backend
+    pwm = trim_pwm(be)
+    pwm_up = list(pwm)
+    pwm_up[2] = 1700  # throttle up: live, released after LIVE_FRAMES frames, the model accelerates
+    for k in range(400):
+        r = peer.frame(400, k, pwm_up)
+    assert not be.held and r["position"][0] > 20
+    assert r["velocity"][0] > be.trim0.V + 0.05
+    r0 = peer.frame(400, 0, pwm)  # ArduPilot restarted: its frame count starts again
+    assert be.stats.restarts == 1 and be.held
+    assert r0["timestamp"] == 0.0 and r0["position"] == [0.0, 0.0, -be.altitude0]
+    assert abs(r0["velocity"][0] - be.trim0.V) < 1e-9
+    r1 = peer.frame(400, 1, pwm)
+    assert abs(r1["timestamp"] - 1 / 400) < 1e-12
+
+
+def test_bad_packets_are_counted_and_ignored(backend):
+    be, peer = backend
+    pwm = trim_pwm(be)
+    for k in range(20):
+        good = peer.frame(400, k, pwm)
+    bad = [b"", b"x", b"\xff" * 40, struct.pack("<HHI16H", 12345, 400, 20, *pwm),
+           pack_packet(400, 20, pwm)[:39], pack_packet(400, 20, pwm) + b"\x00",
+           struct.pack("<HHI16H", ap.MAGIC_16, 0, 20, *pwm), b"GET / HTTP/1.0\r\n\r\n",
+           struct.pack("<HHI32H", ap.MAGIC_16, 400, 20, *([1500] * 32)), bytes(range(256)) * 4]
+    for b in bad:
+        peer.send(b)
+    assert peer.recv(0.3) is None  # no reply to any of them
+    after = peer.frame(400, 20, pwm)
+    assert abs(after["timestamp"] - good["timestamp"] - 1 / 400) < 1e-12  # state and clock kept
+    assert abs(after["position"][0] - good["position"][0] - be.trim0.V / 400) < 1e-5  # one step on
+    assert be.stats.bad_packets == len(bad) - 1 or be.stats.bad_packets == len(bad)  # b"" may not arrive
+    assert sum(be.stats.bad_reasons.values()) == be.stats.bad_packets
+    assert {"wrong magic", "wrong length", "frame rate"} <= set(be.stats.bad_reasons)
+
+
+def test_32_channels_and_the_servo_map(model, tmp_path):
+    f = tmp_path / "map.toml"
+    f.write_text('[[ardupilot.servo]]\nchannel = 20\nactuator = "throttle"\n'
+                 '[[ardupilot.servo]]\nchannel = 2\nactuator = "delta_e"\n')
+    be = JsonBackend(model, port=0, servo_map=f, start_free=True)
+    with be.background(wall_timeout=60):
+        peer = Peer(be.address[1])
+        pwm = [1500] * 32
+        pwm[19] = 1800
+        peer.frame(400, 0, pwm, channels=32)
+        peer.frame(400, 1, pwm, channels=32)
+        k = be.core.index
+        assert abs(be.core.cmd[k["throttle"]] - 0.8) < 1e-12 and abs(be.core.cmd[k["delta_e"]]) < 1e-12
+        # a 16-channel packet does not reach channel 20: the throttle command stays where it was
+        peer.frame(400, 2, [1500] * 16)
+        assert abs(be.core.cmd[k["throttle"]] - 0.8) < 1e-12
+        peer.close()
+    assert be.stats.frames == 3 and be.stats.bad_packets == 0
+
+
+def test_servo_map_values_and_errors(model, tmp_path):
+    ac = model.aircraft
+    m = ap.load_servo_map(MAP, ac)
+    e2, e4 = m.for_actuator("delta_e")
+    # ArduPilot's positive pitch output (PWM above trim) is nose up: trailing edge up, delta_e < 0
+    assert e2.value(2000) == pytest.approx(-math.radians(20)) and e2.value(1000) == pytest.approx(math.radians(20))
+    assert e2.value(1500) == 0.0 and e2.value(900) == e2.value(1000)
+    assert m.throttle.value(1450) == pytest.approx(0.45)
+    iota = m.for_actuator("iota")[0]
+    assert iota.value(2000) == pytest.approx(0.0) and iota.value(1000) == pytest.approx(math.radians(-15))
+    assert iota.value(iota.pwm(math.radians(-5))) == pytest.approx(math.radians(-5), abs=math.radians(0.02))
+    # V-tail: the two ruddervators' mean is the elevator (their difference, rudder, is not modelled)
+    pwm = [0] * 16
+    pwm[1], pwm[3], pwm[2] = 1600, 1400, 1000
+    cmd = m.commands(pwm)
+    assert cmd["delta_e"] == pytest.approx(0.0, abs=1e-12) and cmd["throttle"] == 0.0
+    assert "iota" not in cmd  # PWM 0: not output, the actuator stays where it is
+    d = ap.default_servo_map(ac)
+    assert [c.channel for c in d.for_actuator("delta_e")] == [2] and d.throttle.channel == 3
+    for text, field in (('[[ardupilot.servo]]\nchannel = 2\nactuator = "rudder"\n', "actuator"),
+                        ('[[ardupilot.servo]]\nchannel = 40\nactuator = "delta_e"\n', "channel"),
+                        ('[[ardupilot.servo]]\nchannel = 2\nactuator = "delta_e"\npwm_min = 2000\n', "servo[0]"),
+                        ('[[ardupilot.servo]]\nchannel = 2\nactuator = "delta_e"\nat_min = 3\n', "at_min"),
+                        ('[[ardupilot.servo]]\nchannel = 2\nactuator = "delta_e"\ngain = 3\n', "gain"),
+                        ('[ardupilot]\nx = 1\n', "ardupilot.servo")):
+        f = tmp_path / "bad.toml"
+        f.write_text(text)
+        with pytest.raises(InputError, match=re.escape(field)):
+            ap.load_servo_map(f, ac)
+    f.write_text('[[ardupilot.servo]]\nchannel = 2\nactuator = "delta_e"\n[[ardupilot.servo]]\nchannel = 2\n'
+                 'actuator = "throttle"\n')
+    with pytest.raises(InputError, match="channel 2 given twice"):
+        ap.load_servo_map(f, ac)
+    with pytest.raises(InputError, match="not found"):
+        ap.load_servo_map(tmp_path / "missing.toml", ac)
+
+
+def test_physics_at_trim_and_the_signs(model):
+    """Specific force at a trim is -g in body axes (g sin theta, 0, -g cos theta); the trim's own PWM
+    keeps it there; elevator PWM above trim pitches the nose up."""
+    tp = trim(model, math.radians(4.0), {})
+    be = JsonBackend(model, port=0, servo_map=MAP, start=(tp, 150.0), start_free=True)
+    with be.background(wall_timeout=120):
+        peer = Peer(be.address[1])
+        pwm = trim_pwm(be)
+        r = peer.frame(400, 0, pwm)
+        th = tp.theta
+        assert r["attitude"] == [0.0, pytest.approx(th, abs=1e-12), 0.0] and r["imu"]["gyro"][1] == pytest.approx(0, abs=1e-9)
+        assert r["imu"]["accel_body"][0] == pytest.approx(G * math.sin(th), abs=0.02)
+        assert r["imu"]["accel_body"][2] == pytest.approx(-G * math.cos(th), abs=0.02) and r["imu"]["accel_body"][1] == 0.0
+        assert r["velocity"][0] == pytest.approx(tp.V * math.cos(th - tp.alpha), rel=1e-9)
+        assert r["airspeed"] == pytest.approx(tp.V, rel=1e-6)  # sea-level constant density: EAS = TAS
+        assert r["position"][2] == -150.0
+        for k in range(1, 801):  # 2 s on the trim's PWM (quantized to 1 us): still near the trim
+            r = peer.frame(400, k, pwm)
+        assert abs(r["position"][2] + 150.0) < 0.5 and abs(r["airspeed"] - tp.V) < 0.1
+        assert abs(r["imu"]["gyro"][1]) < math.radians(0.5)
+        up = list(pwm)
+        up[1] = up[3] = pwm[1] + 100  # ruddervators trailing edge up by 4 deg
+        for k in range(801, 841):
+            r = peer.frame(400, k, up)
+        assert r["imu"]["gyro"][1] > math.radians(2), "PWM above trim must pitch the nose up"
+        peer.close()
+
+
+def test_air_start_hold_and_release(backend, tmp_path):
+    be, peer = backend
+    pwm = trim_pwm(be)
+    disarmed = list(pwm)
+    disarmed[2] = 1000  # throttle at its minimum: ArduPlane disarmed
+    disarmed[1] = disarmed[3] = 1100  # wild elevator while disarmed: ignored during the hold
+    for k in range(100):
+        r = peer.frame(400, k, disarmed)
+    assert be.held and r["attitude"][1] == be.trim0.theta and r["position"][2] == -be.altitude0
+    assert r["position"][0] == pytest.approx(be.trim0.V * 99 / 400, rel=1e-9)  # moving on at the trim
+    for k in range(100, 100 + ap.LIVE_FRAMES - 1):
+        peer.frame(400, k, pwm)
+    assert be.held
+    peer.frame(400, 100 + ap.LIVE_FRAMES - 1, pwm)
+    # released on the LIVE_FRAMES-th live frame, which is already flown free (it starts at the previous
+    # frame's time)
+    assert not be.held and be.stats.released_at == pytest.approx((98 + ap.LIVE_FRAMES) / 400)
+
+
+def test_recording(model, tmp_path):
+    from perchlink.recording.reader import read_log
+
+    path = tmp_path / "rec.mcap"
+    be = JsonBackend(model, port=0, servo_map=MAP, log=path)
+    with be.background(wall_timeout=60):
+        peer = Peer(be.address[1])
+        pwm = trim_pwm(be)
+        for k in range(300):
+            peer.frame(400, k, pwm)
+        peer.frame(400, 0, pwm)
+        peer.send(b"junk")
+        peer.frame(400, 1, pwm)
+        peer.close()
+    log = read_log(path)
+    topics = log.topics
+    assert topics["/sim/state"] == pytest.approx(302 / round(400 / ap.LOG_RATE_HZ), abs=2)  # every k-th frame
+    cmds = [p for _, _, p in log.iter_messages("/sim/command")]
+    assert cmds and all(p["source"] == "ardupilot" for p in cmds)
+    assert cmds[0]["delta_e"] == pytest.approx(be.servo_map.for_actuator("delta_e")[0].value(pwm[1]))
+    kinds = [e["kind"] for e in log.events]
+    assert "restart" in kinds and "bad_packet" in kinds and "rate" in kinds
+    assert any("released" in e["text"] for e in log.events)
+    assert "roll and yaw are held" in log.metadata["sitl"]["held"]
+
+
+def test_timing_bounded(backend):
+    """2,000 round trips finish in bounded wall time; the physics' own share is reported."""
+    be, peer = backend
+    pwm = trim_pwm(be)
+    wall = []
+    for k in range(2000):
+        t0 = time.perf_counter()
+        peer.frame(400, k, pwm)
+        wall.append(time.perf_counter() - t0)
+    med = statistics.median(wall)
+    print(f"round trip median {med * 1e6:.0f} us, physics {be.stats.time_per_frame_us:.0f} us per frame")
+    assert sum(wall) < 40.0 and med < 0.01  # generous: a loaded 2-core machine
+
+
+def test_parm_file_agrees_with_the_trim(model):
+    parm = ap.read_parm(ROOT / "sim" / "ardupilot" / "ares_c.parm")
+    from perchlink.sitl.server import initial_point
+
+    tp, alt, _ = initial_point(model)
+    assert parm["AIRSPEED_CRUISE"] == pytest.approx(ap.eas(model, tp.V, alt), abs=0.006)
+    assert parm["TRIM_THROTTLE"] == round(100 * tp.throttle)
+    slow = trim(model, math.radians(ap.MIN_SPEED_ALPHA_DEG), dict(tp.config))
+    assert slow.V <= parm["AIRSPEED_MIN"] < tp.V and tp.V < parm["AIRSPEED_MAX"]
+    fast = trim(model, math.radians(-1.0), dict(tp.config))  # throttle 0.76 < 0.8: trimmable, level
+    assert fast.trimmable and parm["AIRSPEED_MAX"] <= fast.V + 1
+    m = ap.load_servo_map(MAP, model.aircraft)
+    for c in m.channels:
+        n = c.channel
+        assert (parm[f"SERVO{n}_MIN"], parm[f"SERVO{n}_MAX"], parm[f"SERVO{n}_FUNCTION"]) == \
+            (c.pwm_min, c.pwm_max, c.function)
+        if c.function == 0:  # a pass-through channel idles at the actuator's start position
+            assert c.value(parm[f"SERVO{n}_TRIM"]) == pytest.approx(tp.config[c.actuator], abs=math.radians(0.1))
+    for k, v in ap.SITL_PARAMS.items():
+        assert parm[k] == v
+    # regenerating the file gives the same parameters
+    fresh = ap.format_parm(ap.arduplane_params(model, tp, alt, m), "x")
+    assert {k: float(v) for k, v, _ in ap.arduplane_params(model, tp, alt, m)} == parm
+    assert fresh
+
+
+def test_cli_print_commands_and_misuse(tmp_path):
+    env_cmd = [sys.executable, "-m", "perchlink", "sitl", "--ardupilot", "127.0.0.1:9012", "--servo-map", str(MAP),
+               "--print-commands"]
+    out = subprocess.run(env_cmd, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    lines = [ln for ln in out.stdout.splitlines() if not ln.startswith("#")]
+    assert lines[0].startswith("perchlink sitl --ardupilot 127.0.0.1:9012")
+    assert "--model JSON:127.0.0.1" in lines[1] and "-I1" in lines[1] and "ares_c.parm" in lines[1]
+    bad = subprocess.run([sys.executable, "-m", "perchlink", "sitl", "--ardupilot", "--lockstep"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "--lockstep is not used with --ardupilot" in bad.stderr
+    bad = subprocess.run([sys.executable, "-m", "perchlink", "sitl", "--ardupilot", "host:port"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "HOST:PORT" in bad.stderr
+    bad = subprocess.run([sys.executable, "-m", "perchlink", "sitl", "--start-free"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "needs --ardupilot" in bad.stderr
