@@ -260,9 +260,11 @@ def test_physics_at_trim_and_the_signs(model):
         pwm = trim_pwm(be)
         r = peer.frame(400, 0, pwm)
         th = tp.theta
-        assert r["attitude"] == [0.0, pytest.approx(th, abs=1e-12), 0.0] and r["imu"]["gyro"][1] == pytest.approx(0, abs=1e-9)
-        assert r["imu"]["accel_body"][0] == pytest.approx(G * math.sin(th), abs=0.02)
-        assert r["imu"]["accel_body"][2] == pytest.approx(-G * math.cos(th), abs=0.02) and r["imu"]["accel_body"][1] == 0.0
+        f = r["imu"]["accel_body"]
+        assert r["attitude"] == [0.0, pytest.approx(th, abs=1e-12), 0.0]
+        assert r["imu"]["gyro"] == [0.0, pytest.approx(0, abs=1e-9), 0.0]
+        assert f[0] == pytest.approx(G * math.sin(th), abs=0.005) and f[1] == 0.0
+        assert f[2] == pytest.approx(-G * math.cos(th), abs=0.005)
         assert r["velocity"][0] == pytest.approx(tp.V * math.cos(th - tp.alpha), rel=1e-9)
         assert r["airspeed"] == pytest.approx(tp.V, rel=1e-6)  # sea-level constant density: EAS = TAS
         assert r["position"][2] == -150.0
