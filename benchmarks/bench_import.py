@@ -1,0 +1,117 @@
+"""Import speed: ``perchlink log import`` against the source readers alone, on the same files.
+
+    python benchmarks/bench_import.py [--repeat N] [--logs DIR] [FILE ...]
+
+For each log (default: the DataFlash and ULog files in ``../shared/logs`` or ``$PERCHLINK_SHARED_LOGS``)
+prints messages/s of
+
+* the source reader alone: pymavlink's ``DFReader_binary`` / ``DFReader_text`` iterating every message
+  and touching every field (``getattr`` of each column), or pyulog's ``ULog(path)`` load;
+* perchlink's import (read + convert + write the MCAP file);
+
+and the ratio import time / reader time (goal: <= 1.5). Best of ``--repeat`` runs of each, in the
+same process. A DataFlash text log is made from the first binary log (as the tests do) unless files
+are given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from perchlink.recording import convert  # noqa: E402
+from perchlink.recording.formats import detect_format  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def read_dataflash(path: Path, text: bool) -> int:
+    from pymavlink import DFReader
+
+    r = (DFReader.DFReader_text if text else DFReader.DFReader_binary)(str(path), zero_time_base=True)
+    n = 0
+    while (m := r.recv_msg()) is not None:
+        for c in m.fmt.columns:
+            getattr(m, c)
+        n += 1
+    r.close()
+    return n
+
+
+def read_ulog(path: Path) -> int:
+    from pyulog import ULog
+
+    u = ULog(str(path))
+    return sum(len(d.data["timestamp"]) for d in u.data_list)
+
+
+def best(fn, repeat: int) -> tuple[float, object]:
+    t_best, out = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        t_best = min(t_best, time.perf_counter() - t0)
+    return t_best, out
+
+
+def make_text_log(src: Path, dst: Path) -> None:
+    from pymavlink import DFReader
+
+    r = DFReader.DFReader_binary(str(src), zero_time_base=True)
+    with open(dst, "w", encoding="utf-8") as f:
+        while (m := r.recv_msg()) is not None:
+            if m.get_type() == "FILE":
+                continue
+            vals = [repr(v) if isinstance(v, float) else str(v) for v in (getattr(m, c) for c in m.fmt.columns)]
+            f.write(", ".join([m.get_type(), *vals]) + "\n")
+    r.close()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("files", nargs="*", type=Path)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--logs", type=Path, default=Path(os.environ.get("PERCHLINK_SHARED_LOGS")
+                                                      or ROOT.parent / "shared" / "logs"))
+    a = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="bench-import-"))
+    files = list(a.files)
+    if not files:
+        if not a.logs.is_dir():
+            print(f"no logs: {a.logs} does not exist (pass files or --logs DIR)", file=sys.stderr)
+            return 2
+        files = sorted(p for p in a.logs.iterdir() if p.suffix.lower() in (".bin", ".ulg", ".log"))
+        bins = [p for p in files if p.suffix.lower() == ".bin"]
+        if bins:
+            txt = tmp / (bins[-1].stem + ".log")
+            make_text_log(bins[-1], txt)
+            files.append(txt)
+    print(f"{'file':46s} {'format':15s} {'messages':>9s} {'reader s':>9s} {'reader msg/s':>12s} "
+          f"{'import s':>9s} {'import msg/s':>12s} {'ratio':>6s}")
+    worst = 0.0
+    for p in files:
+        fmt = detect_format(p)
+        if fmt == "ulog":
+            t_r, n = best(lambda p=p: read_ulog(p), a.repeat)
+        elif fmt in ("dataflash_bin", "dataflash_text"):
+            t_r, n = best(lambda p=p, f=fmt: read_dataflash(p, f == "dataflash_text"), a.repeat)
+        else:
+            continue
+        out = tmp / (p.name + ".mcap")
+        t_i, res = best(lambda p=p, out=out: convert.import_log(p, out), a.repeat)
+        ratio = t_i / t_r
+        worst = max(worst, ratio)
+        print(f"{p.name[:46]:46s} {fmt:15s} {n:9d} {t_r:9.3f} {n / t_r:12.0f} {t_i:9.3f} "
+              f"{res['messages'] / t_i:12.0f} {ratio:6.2f}")
+    print(f"\nworst ratio import / reader: {worst:.2f} (goal <= 1.5)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
