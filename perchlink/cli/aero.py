@@ -62,6 +62,8 @@ def _coeffs(args) -> int:
     ac = _load(args.aircraft)
     cfg = config_from_args(ac, args.set)
     alpha_deg = args.alpha
+    if ac.is_coefficient:
+        return _coefficient_table(ac, alpha_deg, args.json)
     r = Weissinger(ac, cfg, panels=_panels(args.panels)).run(np.deg2rad(alpha_deg))
     rows = []
     for k, a in enumerate(alpha_deg):
@@ -93,10 +95,32 @@ def _coeffs(args) -> int:
     return 0
 
 
+def _coefficient_table(ac, alpha_deg, as_json: bool) -> int:
+    """``aero coeffs`` of an aircraft given by derivatives: its static table (no lifting line)."""
+    from ..aero.coefficients import table_rows
+
+    rows = table_rows(ac.coefficients, [math.radians(a) for a in alpha_deg])
+    if as_json:
+        ref = ac.reference
+        print_json({"aircraft": ac.name, "aircraft_sha256": ac.sha256, "model": "coefficients",
+                    "reference": {"area_m2": ref.area, "chord_m": ref.chord, "span_m": ref.span,
+                                  "x_m": ref.x, "z_m": ref.z}, "rows": rows})
+        return 0
+    print(f"{ac.name}: given by coefficients (no lifting line); Cm about x = {ac.reference.x:g} m, "
+          f"z = {ac.reference.z:g} m (the table's reference point), elevator and rates at 0")
+    print_table(rows, [("alpha_deg", "alpha", "{:.2f}"), ("CL", "CL", "{:.4f}"), ("CD", "CD", "{:.4f}"),
+                       ("Cm", "Cm_ref", "{:.4f}"), ("L_over_D", "L/D", "{:.3f}"),
+                       ("stall_blend", "sigma", "{:.4f}")])
+    return 0
+
+
 def _build(args) -> int:
     from ..aero.database import build_database, cache_path
 
     ac = _load(args.aircraft)
+    if ac.is_coefficient:
+        raise InputError("this aircraft is given by coefficients ([aerodynamics] model = \"coefficients\"): "
+                         "it has no aerodynamic database to build", file=ac.source)
     out = Path(args.out) if args.out else cache_path(ac)
     if out.suffix != ".npz":
         raise InputError(f"--out must end in .npz, got '{out}'")
