@@ -168,7 +168,7 @@ def test_restart_goes_back_to_the_start_trim(backend, tmp_path):
     r0 = peer.frame(400, 0, pwm)  # ArduPilot restarted: its frame count starts again
     assert be.stats.restarts == 1 and be.held
     assert r0["timestamp"] == 0.0 and r0["position"] == [0.0, 0.0, -be.altitude0]
-    assert abs(r0["velocity"][0] - be.trim0.V) < 1e-9
+    assert abs(r0["velocity"][0] - be.trim0.V) < 1e-7  # 9 significant digits on the wire
     r1 = peer.frame(400, 1, pwm)
     assert abs(r1["timestamp"] - 1 / 400) < 1e-12
 
@@ -261,11 +261,11 @@ def test_physics_at_trim_and_the_signs(model):
         r = peer.frame(400, 0, pwm)
         th = tp.theta
         f = r["imu"]["accel_body"]
-        assert r["attitude"] == [0.0, pytest.approx(th, abs=1e-12), 0.0]
+        assert r["attitude"] == [0.0, pytest.approx(th, abs=1e-9), 0.0]
         assert r["imu"]["gyro"] == [0.0, pytest.approx(0, abs=1e-9), 0.0]
         assert f[0] == pytest.approx(G * math.sin(th), abs=0.005) and f[1] == 0.0
         assert f[2] == pytest.approx(-G * math.cos(th), abs=0.005)
-        assert r["velocity"][0] == pytest.approx(tp.V * math.cos(th - tp.alpha), rel=1e-9)
+        assert r["velocity"][0] == pytest.approx(tp.V * math.cos(th - tp.alpha), rel=1e-8)
         assert r["airspeed"] == pytest.approx(tp.V, rel=1e-6)  # sea-level constant density: EAS = TAS
         assert r["position"][2] == -150.0
         for k in range(1, 801):  # 2 s on the trim's PWM (quantized to 1 us): still near the trim

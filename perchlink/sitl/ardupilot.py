@@ -53,7 +53,6 @@ from __future__ import annotations
 import copy
 import json
 import math
-import select
 import socket
 import struct
 import threading
@@ -122,16 +121,19 @@ def pack_packet(frame_rate: int, frame_count: int, pwm, channels: int = 16) -> b
     raise ValueError("channels must be 16 or 32")
 
 
-def _vec(v) -> str:
-    return "[" + ",".join(repr(float(x)) for x in v) + "]"
+_REPLY = ('\n{"timestamp":%.12g,"imu":{"gyro":[%.9g,%.9g,%.9g],"accel_body":[%.9g,%.9g,%.9g]},'
+          '"position":[%.12g,%.12g,%.12g],"velocity":[%.9g,%.9g,%.9g],"attitude":[%.9g,%.9g,%.9g],'
+          '"airspeed":%.9g}\n')
 
 
 def encode_reply(timestamp: float, gyro, accel_body, position, velocity, attitude, airspeed: float) -> bytes:
-    """The reply datagram: newline, compact JSON in a fixed key order, newline."""
-    body = (f'{{"timestamp":{float(timestamp)!r},"imu":{{"gyro":{_vec(gyro)},"accel_body":{_vec(accel_body)}}},'
-            f'"position":{_vec(position)},"velocity":{_vec(velocity)},"attitude":{_vec(attitude)},'
-            f'"airspeed":{float(airspeed)!r}}}')
-    return ("\n" + body + "\n").encode()
+    """The reply datagram: newline, compact JSON in a fixed key order, newline. Numbers with 9
+    significant digits (ArduPilot reads them into floats), 12 for the clock and the position (doubles).
+    Not finite: ValueError (ArduPilot's parser would read garbage)."""
+    vals = (timestamp, *gyro, *accel_body, *position, *velocity, *attitude, airspeed)
+    if not all(map(math.isfinite, vals)):
+        raise ValueError(f"reply values not finite: {vals}")
+    return (_REPLY % vals).encode()
 
 
 # ------------------------------------------------------------------ servo mapping
@@ -193,6 +195,17 @@ class ServoMap:
     def commands(self, pwm) -> dict[str, float]:
         """Actuator commands from one packet's PWM values (channel 1 = pwm[0]); channels reading 0 or
         beyond the packet are skipped; several channels on one actuator are averaged."""
+        key = tuple(pwm[c.channel - 1] if c.channel <= len(pwm) else -1 for c in self.channels)
+        cache = self.__dict__.setdefault("_cache", {})
+        hit = cache.get(key)
+        if hit is not None:
+            return hit
+        if len(cache) > 4096:
+            cache.clear()
+        cache[key] = out = self._commands(pwm)
+        return out
+
+    def _commands(self, pwm) -> dict[str, float]:
         acc: dict[str, list[float]] = {}
         n = len(pwm)
         for c in self.channels:
@@ -435,10 +448,7 @@ class JsonBackend:
             if self._own_recorder:
                 recorder.close()
             raise InputError(f"cannot bind UDP {host}:{port} for ArduPilot's JSON packets: {e}") from None
-        self.sock.setblocking(False)
-        self._wake_r, self._wake_w = socket.socketpair()
-        self._wake_r.setblocking(False)
-        self._wake_w.setblocking(False)
+        self.sock.settimeout(0.05)  # blocking receive: one system call per frame; stop() is seen within 50 ms
         self._stop = threading.Event()
         self.ready = threading.Event()
         self._thread: threading.Thread | None = None
@@ -625,15 +635,11 @@ class JsonBackend:
                     break
                 try:
                     data, addr = sock.recvfrom(4096)
-                except BlockingIOError:
-                    r, _, _ = select.select([sock, self._wake_r], [], [], 0.1)
-                    if self._wake_r in r:
-                        try:
-                            self._wake_r.recv(64)
-                        except OSError:
-                            pass
+                except TimeoutError:
                     continue
                 except OSError:
+                    if self._stop.is_set():
+                        break
                     continue
                 t0 = clock()
                 last_rx = t0
@@ -654,21 +660,16 @@ class JsonBackend:
 
     def stop(self) -> None:
         self._stop.set()
-        try:
-            self._wake_w.send(b"x")
-        except OSError:
-            pass
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
         self.event("phase", "stop: " + self.stats.summary())
-        for s in (self.sock, self._wake_r, self._wake_w):
-            try:
-                s.close()
-            except OSError:
-                pass
+        try:
+            self.sock.close()
+        except OSError:
+            pass
         if self._own_recorder and self.recorder is not None:
             self.recorder.close()
 
