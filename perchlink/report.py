@@ -88,6 +88,12 @@ def write_report(model, out_dir: str | Path) -> dict:
     from .simulation.scenario import initial_trim, load_scenario, maneuver_trims, resolve_scenario
     from .simulation.simulator import simulate
 
+    if getattr(model.aircraft, "is_coefficient", False):
+        from .errors import InputError
+
+        raise InputError("the report is the paper's morphing study (flaperon sweeps, the perch and pitch-up "
+                         "maneuvers); an aircraft given by coefficients does not morph: use trim, modes and "
+                         "simulate on it", file=model.aircraft.source)
     plt = _plt()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
