@@ -93,6 +93,29 @@ def test_sitl_mapping_against_simulator_truth(sitl_mcap):
     assert np.corrcoef(e, e_ap)[0, 1] > 0.99
 
 
+def test_sitl_compare_with_the_sitl_plane_aircraft(sitl_mcap, capsys):
+    """compare reads a raw DataFlash log; delta_e of ArduPilot's SITL plane as its aircraft file defines it
+    (-20 deg x (PWM2 - 1500)/500), against RCOU read with pymavlink."""
+    from perchlink.cli import main
+    from perchlink.geometry.aircraft import load_aircraft, resolve_aircraft
+    from perchlink.recording.reader import read_log
+    from perchlink.recording.sources import load_telemetry
+
+    try:
+        ac = load_aircraft(resolve_aircraft("ardupilot_sitl_plane"))
+    except Exception as e:  # noqa: BLE001 - the shipped file is another part of the project
+        pytest.skip(f"sim/aircraft/ardupilot_sitl_plane.toml not loadable: {e}")
+    tel = load_telemetry(read_log(sitl_mcap), ac)
+    rc = _df(_log(SITL), ["RCOU"])["RCOU"]
+    pwm2 = np.array([x["C2"] for x in rc], float)
+    assert np.allclose(tel.actuators["delta_e"], -math.radians(20.0) * (pwm2 - 1500.0) / 500.0)
+    assert any("SIM_SERVO_SPEED" in n for n in tel.notes)
+    assert main(["compare", str(_log(SITL)), "--aircraft", "ardupilot_sitl_plane", "--json"]) == 0
+    out = capsys.readouterr().out
+    rec = json.loads(out[out.index("{"):])
+    assert rec["estimator"]["missing_messages"] == [] and rec["estimator"]["method"].startswith("EKF")
+
+
 def test_sitl_identify(capsys):
     r = _identify(_log(SITL), capsys, "--elevator-range", "20")
     raw = _df(_log(SITL), ["MODE"])
@@ -132,6 +155,13 @@ def test_erle_old_dataflash_no_airspeed_no_servos(capsys):
     k = names.index("MANUAL", 3)
     assert r["flight_modes"][k]["t0"] == pytest.approx(seq[k][0])
     assert r["flight_modes"][k]["closed_loop"] is False and r["flight_modes"][k + 1]["name"] == "FBWA"
+    # that MANUAL span was on the ground (GPS ground speed, read with pymavlink): 0 s in flight
+    gps = _df(_log(ERLE), ["GPS"])["GPS"]
+    tg = np.array([x["T"] for x in gps]) * 1e-3
+    spd = np.array([x["Spd"] for x in gps])
+    m = (tg > seq[k][0]) & (tg < r["flight_modes"][k]["t1"])
+    assert np.max(spd[m]) < 2.0 and r["flight_modes"][k]["in_flight_s"] == 0.0
+    assert sum(f["in_flight_s"] for f in r["flight_modes"]) > 120  # it flew later, in FBWA/FBWB
 
 
 def test_px4_vtol_hover_has_no_fixed_wing_modes(capsys, tmp_path):

@@ -51,6 +51,8 @@ MIN_RATE_HZ = 8.0
 MIN_ELEV_HZ = 8.0
 PH_HOLD = 0.03
 MIN_PHUGOID_S = 12.0
+#: Height above the start (m) below which a fast vehicle is taken to be still on the ground.
+MIN_HEIGHT_M = 3.0
 #: Elevator rate limit assumed for the fit's input ramps (normalized travel per s) when none is given.
 DEFAULT_RATE_NORM = 8.0
 
@@ -142,6 +144,19 @@ def _synthetic_airspeed(tel) -> str | None:
     return how
 
 
+def _height_above_start(tel, t: np.ndarray, fast: np.ndarray) -> np.ndarray | None:
+    """Barometric (or GPS) height above where the log starts at rest: the median altitude of the slow
+    samples of its first tenth (None without an altitude or without such samples)."""
+    if tel.baro is None or len(tel.baro["t"]) < 5:
+        return None
+    h = np.interp(t, tel.baro["t"], tel.baro["h"])
+    n0 = max(len(t) // 10, 5)
+    rest = ~fast[:n0]
+    if not rest.any():
+        return None
+    return h - float(np.median(h[:n0][rest]))
+
+
 def survey_log(path, *, elevator_range=None, elevator_rate: float | None = None, aircraft=None) -> Survey:
     """The model-free analysis of the module docstring, for the log at ``path`` (MCAP) or an open Log."""
     from ..errors import InputError
@@ -175,6 +190,9 @@ def survey_log(path, *, elevator_range=None, elevator_rate: float | None = None,
     flying = np.zeros(len(t), bool) if speed is None else speed > vfly
     if speed is not None and V is not None and gs is not None:
         flying &= gs > 0.5 * vfly  # on the ground with a head wind the airspeed alone looks like flight
+    hagl = _height_above_start(tel, t, flying)
+    if hagl is not None:  # a take-off run is fast but not yet flying
+        flying &= hagl > MIN_HEIGHT_M
     vmax = float(np.nanmax(speed)) if speed is not None and len(speed) else math.nan
     e = _held(tel.elevator, "e", t)
     thr = _held(tel.throttle, "throttle", t)
@@ -222,10 +240,17 @@ def survey_log(path, *, elevator_range=None, elevator_rate: float | None = None,
     lacks = {k: v for k, v in lacks.items() if v}
     duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     return Survey(str(getattr(log, "path", path)), tel.kind, tel.vehicle, duration, dict(tel.channels),
-                  [{**m, "t1": min(m["t1"], float(t[-1]))} for m in tel.modes],
+                  [_mode_record(m, t, flying) for m in tel.modes],
                   steady, sp, ph, summary, lacks, notes,
                   {"method": est.method, "samples": len(t), "noise": est.noise, "notes": est.notes,
                    "missing_messages": missing}, tel, est, sp_ids + ph_ids)
+
+
+def _mode_record(m: dict, t: np.ndarray, flying: np.ndarray) -> dict:
+    t1 = min(m["t1"], float(t[-1])) if len(t) else m["t1"]
+    k = (t >= m["t0"]) & (t < t1)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    return {**m, "t1": t1, "in_flight_s": float(np.sum(flying[k]) * dt)}
 
 
 def _steady_segments(tel, est, t, flying, V, e, thr, de) -> list[dict]:

@@ -120,9 +120,9 @@ def run(args) -> int:
     print(f"{args.log}: {s.source} log ({fmt}), {s.vehicle or 'vehicle not stated'}, {s.duration_s:.1f} s; "
           f"estimator {s.estimator['method']}")
     if s.modes:
-        print("flight modes: " + ", ".join(f"{m['name']} {m['t0']:.1f}-{m['t1']:.1f} s"
-                                           + (" (closed loop)" if m.get("closed_loop") else " (open loop)")
-                                           for m in s.modes))
+        print("flight modes: " + ", ".join(f"{m['name']} {m['t0']:.1f}-{m['t1']:.1f} s ("
+                                           + ("closed" if m.get("closed_loop") else "open")
+                                           + f" loop, {m.get('in_flight_s', 0):.0f} s in flight)" for m in s.modes))
     for k, v in s.channels.items():
         print(f"  {k:<30} {v}")
     print(f"steady segments: {len(s.steady)}")
