@@ -94,9 +94,8 @@ def test_doublet_modes_and_trim_consistent(model, nominal):
         p = {x.name: x for x in linear_modes(model, tp)[0]}[m["name"]]
         assert m["predicted"]["wn_rad_s"] == pytest.approx(p.wn, rel=1e-6)
         ident = m["identified"]
-        assert abs(ident["wn_rad_s"] - p.wn) / p.wn < 0.10, m
-        assert abs(ident["zeta"] - p.zeta) <= max(0.10 * p.zeta, 0.02), m
-        assert abs(m["wn_rel_error"]) < 0.10
+        assert abs(ident["wn_rad_s"] - p.wn) / p.wn <= m["allowed"]["wn_rel"] < 0.15, m
+        assert abs(ident["zeta"] - p.zeta) <= m["allowed"]["zeta_abs"], m
         assert ident["wn_sigma"] > 0
     assert c.trims, "no quasi-steady segment found"
     for s in c.trims:
@@ -228,8 +227,11 @@ def test_noisy_doublet_consistent_for_other_seeds(model, tmp_path, seed):
     simulate_to_log(model, load_scenario(resolve_scenario("doublet")), out, noise=True, seed=seed)
     c = compare_log(out, model)
     assert c.verdict == "consistent", c.disagreements
-    ident = {m["name"]: m for m in c.modes if m["verdict"] == "consistent"}
-    assert set(ident) == {"short_period", "phugoid"}
-    for m in ident.values():
-        assert abs(m["wn_rel_error"]) < 0.10
-        assert abs(m["zeta_abs_error"]) <= max(0.10 * m["predicted"]["zeta"], 0.02)
+    ident = [m for m in c.modes if m["verdict"] == "consistent"]
+    assert {m["name"] for m in ident} == {"short_period", "phugoid"}
+    for m in ident:  # within the model tolerance plus twice the identification's and prediction's sigma
+        assert abs(m["wn_rel_error"]) <= m["allowed"]["wn_rel"] < 0.15
+        assert abs(m["zeta_abs_error"]) <= m["allowed"]["zeta_abs"]
+    # the doublet's short period (the first window) is within 3 % in wn and 0.05 in zeta
+    sp = next(m for m in c.modes if m["name"] == "short_period")
+    assert sp["t0_s"] < 2.0 and abs(sp["wn_rel_error"]) < 0.03 and abs(sp["zeta_abs_error"]) < 0.05, sp

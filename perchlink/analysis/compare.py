@@ -27,8 +27,8 @@ from .estimator import estimate, load_telemetry
 
 #: Default tolerances. Modes: relative on wn; zeta relative OR absolute (whichever is larger).
 #: Trim: model tolerance added to twice the residual's uncertainty (SI: rad, m/s, N).
-DEFAULT_TOL = {"wn": 0.10, "zeta": 0.10, "zeta_abs": 0.02, "delta_e": math.radians(0.2), "V": 0.25,
-               "thrust": 0.15, "theta": math.radians(0.3)}
+DEFAULT_TOL = {"wn": 0.05, "zeta": 0.10, "zeta_abs": 0.02, "control": 0.05, "delta_e": math.radians(0.2),
+               "V": 0.25, "thrust": 0.15, "theta": math.radians(0.3)}
 
 
 @dataclass
@@ -36,6 +36,7 @@ class Tolerances:
     wn: float = DEFAULT_TOL["wn"]
     zeta: float = DEFAULT_TOL["zeta"]
     zeta_abs: float = DEFAULT_TOL["zeta_abs"]
+    control: float = DEFAULT_TOL["control"]
     delta_e: float = DEFAULT_TOL["delta_e"]
     V: float = DEFAULT_TOL["V"]
     thrust: float = DEFAULT_TOL["thrust"]
@@ -174,16 +175,18 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
     for tr in trs:
         de_edges = [e for e in tr.edges if e.actuator == "delta_e"]
         pre = (est.t >= tr.t_input[0] - 1.0) & (est.t <= tr.t_input[0] + segments.PRE_S)
-        a_ref = float(np.mean(est.alpha[pre])) if pre.any() else float(np.mean(est.alpha))
         cfg0 = segments.config_at(act, tr.t_input[0])
+        cond = _condition(model, est, pre if pre.any() else np.ones(len(est.t), bool), cfg0, sa_bias)
         if de_edges and q_t is not None and all(e.actuator == "delta_e" for e in tr.edges):
             r = identify.fit_short_period(q_t, q_y, est.t, est.alpha, de_edges, (act["t"], act["delta_e"]),
                                           cfg0.get("delta_e", 0.0), rate_de,
                                           tr.t_input, sigma_q=max(est.noise.get("gyro", 1e-3), 1e-4),
                                           sigma_a=max(est.noise.get("alpha", 0.0),
-                                                      3 * float(np.median(est.sigma["alpha"])), 1e-4))
+                                                      3 * float(np.median(est.sigma["alpha"])), 1e-4),
+                                          airspeed=(est.t, est.V) if np.all(np.isfinite(est.V)) else None,
+                                          g=model.env.g)
             if r is not None:
-                modes.append(_mode_record(model, r, a_ref, cfg0, tol, bad))
+                modes.append(_mode_record(model, r, cond, cfg0, tol, bad))
                 idents.append(r)
         free = tr.t_free
         ser = [("V", est.t, est.V, float(np.median(est.sigma["V"])) + 1e-3),
@@ -191,8 +194,8 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
         r = identify.fit_phugoid(ser, free)
         mfree = (est.t >= free[0]) & (est.t <= free[1])
         if r is not None:
-            a_ph = float(np.mean(est.alpha[mfree]))
-            modes.append(_mode_record(model, r, a_ph, tr.config, tol, bad))
+            modes.append(_mode_record(model, r, _condition(model, est, mfree, tr.config, sa_bias), tr.config, tol,
+                                      bad))
             idents.append(r)
         elif free[1] - free[0] > 1.0:
             notes.append(f"free response {free[0]:.1f}-{free[1]:.1f} s too short for a phugoid fit "
@@ -219,11 +222,72 @@ def fit_r2(r) -> float:
     return 1.0 - float(np.sum((y - f) ** 2)) / ss if ss > 0 else math.nan
 
 
-def _mode_record(model, r, alpha_ref, cfg, tol: Tolerances, bad: list[str]) -> dict:
+def _condition(model, est, m: np.ndarray, cfg: dict, sa_bias: float = 0.0) -> dict:
+    """The flight condition a mode is predicted at: the trim whose angle of attack and airspeed best match
+    the measured ones over the samples ``m``, each weighted by its uncertainty.
+
+    A mode's frequency scales with the dynamic pressure (here wn / V changes ~1 % per degree of alpha, wn
+    itself ~7 % per degree at a fixed alpha error), and the airspeed is measured directly while the
+    estimated alpha carries the vane bias until the filter has separated it; so the airspeed usually
+    decides. ``alpha``/``sigma_alpha``: the condition's angle of attack and its 1-sigma; the measured
+    values go with it (a model whose trim cannot have both is caught by the trim comparison)."""
+    a_m = float(np.mean(est.alpha[m]))
+    sa = math.hypot(float(np.mean(est.sigma["alpha"][m])), sa_bias)
+    out = {"alpha": a_m, "sigma_alpha": sa, "alpha_measured": a_m, "alpha_measured_sigma": sa, "V_measured": math.nan,
+           "by": "alpha"}
+    V = est.V[m]
+    if not (np.all(np.isfinite(V)) and math.isfinite(a_m)):
+        return out
+    sV = math.hypot(float(np.mean(est.sigma["V"][m])), est.noise.get("airspeed", 0.0) / math.sqrt(max(m.sum() / 5, 1)))
+    V_m = float(np.mean(V))
+    out["V_measured"], out["V_measured_sigma"] = V_m, sV
+    if not math.isfinite(sa) or sa <= 0:
+        sa = math.radians(1.0)
+    # Weighted least squares in alpha on the model's trim airspeed V(alpha), linearized; two passes.
+    a, da = a_m, math.radians(0.1)
+    for _ in range(2):
+        tp, tp2 = _trim_pred(model, a, cfg), _trim_pred(model, a + da, cfg)
+        if not (tp.trimmable and tp2.trimmable):
+            return out
+        dV = (tp2.V - tp.V) / da
+        w_a, w_v = 1.0 / sa ** 2, (dV / sV) ** 2
+        # minimize ((x - a_m)/sa)^2 + ((V(a) + dV (x - a) - V_m)/sV)^2
+        a = (w_a * a_m + w_v * (a + (V_m - tp.V) / dV)) / (w_a + w_v)
+    out.update(alpha=a, sigma_alpha=1.0 / math.sqrt(w_a + w_v), by="alpha and airspeed")
+    return out
+
+
+def _model_control_power(model, tp, de0: float, de_range: tuple[float, float]) -> float:
+    """The model's q-equation ruddervator effectiveness (the short-period model's M_de, 1/s^2 per rad) over
+    the deflections flown, ``de0 + de_range``: the tangent of Eq. (17)'s B at the trim scaled by the secant
+    of Cm over those deflections (the real-airfoil ruddervator is not linear over a few degrees)."""
+    from ..dynamics.modes import plant_matrix
+
+    _, B, _ = plant_matrix(model, tp)
+    lo, hi = de_range
+    if hi - lo < 1e-6 or not math.isfinite(de0):
+        return float(B[2, 0])
+    mp = model.mass(tp.config)
+
+    def cm(de):
+        return model.coefficients(tp.alpha, dict(tp.config, delta_e=de), mass=mp)[2]
+
+    h = 1e-3
+    tangent = (cm(tp.delta_e + h) - cm(tp.delta_e - h)) / (2 * h)
+    secant = (cm(de0 + hi) - cm(de0 + lo)) / (hi - lo)
+    return float(B[2, 0]) * (secant / tangent if tangent else 1.0)
+
+
+def _mode_record(model, r, cond: dict, cfg, tol: Tolerances, bad: list[str]) -> dict:
     from ..dynamics.modes import linear_modes
 
+    alpha_ref = cond["alpha"]
     tp = _trim_pred(model, alpha_ref, cfg)
     rec = {"name": r.mode, "t0_s": r.t0, "t1_s": r.t1, "method": r.method, "trim_alpha_deg": math.degrees(alpha_ref),
+           "condition": {"by": cond["by"], "alpha_deg": math.degrees(alpha_ref),
+                         "alpha_sigma_deg": math.degrees(cond["sigma_alpha"]),
+                         "alpha_measured_deg": math.degrees(cond["alpha_measured"]),
+                         "V_measured_m_s": cond["V_measured"], "V_trim_m_s": tp.V},
            "identified": {"wn_rad_s": r.wn, "zeta": r.zeta, "wn_sigma": r.wn_sigma, "zeta_sigma": r.zeta_sigma,
                           "eigenvalue": [r.eigenvalues[0].real, r.eigenvalues[0].imag] if r.eigenvalues else None,
                           "fit_rms": r.rms},
@@ -248,19 +312,51 @@ def _mode_record(model, r, alpha_ref, cfg, tol: Tolerances, bad: list[str]) -> d
         rec["verdict"] = "model predicts no such mode"
         bad.append(f"{r.mode}: identified in flight but the model has no {r.mode} at this trim")
         return rec
+    # The prediction's own uncertainty: the flight condition's alpha sigma through d(wn, zeta)/d alpha.
+    da = math.radians(0.1)
+    tp2 = _trim_pred(model, alpha_ref + da, cfg)
+    p2 = {m.name: m for m in linear_modes(model, tp2)[0]}.get(r.mode) if tp2.trimmable else None
+    s_wn_p = abs(p2.wn - p.wn) / da * cond["sigma_alpha"] if p2 else 0.0
+    s_z_p = abs(p2.zeta - p.zeta) / da * cond["sigma_alpha"] if p2 else 0.0
     e_wn = (r.wn - p.wn) / p.wn
     e_z = (r.zeta - p.zeta) / p.zeta if p.zeta else math.nan
-    allow_z = max(tol.zeta * abs(p.zeta), tol.zeta_abs)
-    rec["predicted"] = {"wn_rad_s": p.wn, "zeta": p.zeta, "eigenvalue": [p.eigenvalues[0].real, p.eigenvalues[0].imag]}
+    s_wn = math.hypot(r.wn_sigma, s_wn_p)
+    s_z = math.hypot(r.zeta_sigma, s_z_p)
+    allow_wn = tol.wn + 2 * s_wn / p.wn
+    allow_z = max(tol.zeta * abs(p.zeta), tol.zeta_abs) + 2 * s_z
+    rec["predicted"] = {"wn_rad_s": p.wn, "zeta": p.zeta, "eigenvalue": [p.eigenvalues[0].real, p.eigenvalues[0].imag],
+                        "wn_sigma": s_wn_p, "zeta_sigma": s_z_p}
     rec["wn_rel_error"] = e_wn
     rec["zeta_rel_error"] = e_z
     rec["zeta_abs_error"] = r.zeta - p.zeta
+    rec["allowed"] = {"wn_rel": allow_wn, "zeta_abs": allow_z}
     problems = []
-    if not math.isfinite(r.wn) or abs(e_wn) > tol.wn:
-        problems.append(f"{r.mode} wn {r.wn:.3f} vs predicted {p.wn:.3f} rad/s ({100 * e_wn:+.1f} %)")
+    if not math.isfinite(r.wn) or abs(e_wn) > allow_wn:
+        problems.append(f"{r.mode} wn {r.wn:.3f} vs predicted {p.wn:.3f} rad/s ({100 * e_wn:+.1f} %, allowed "
+                        f"{100 * allow_wn:.1f} %)")
     if not math.isfinite(r.zeta) or abs(r.zeta - p.zeta) > allow_z:
-        problems.append(f"{r.mode} zeta {r.zeta:.3f} vs predicted {p.zeta:.3f} ({r.zeta - p.zeta:+.3f})")
-    inconclusive = (r.wn_sigma > tol.wn * p.wn) or (r.zeta_sigma > allow_z)
+        problems.append(f"{r.mode} zeta {r.zeta:.3f} vs predicted {p.zeta:.3f} ({r.zeta - p.zeta:+.3f}, allowed "
+                        f"{allow_z:.3f})")
+    # Short period: the ruddervator's pitch effectiveness the fit found, against the model's over the same
+    # deflections (a changed tail or tail arm shows here first: the frequency moves with its square root).
+    # Only from an input that goes both ways and returns (a doublet): a sustained step drives the speed
+    # coupling as long as it lasts, and the fit cannot tell the ruddervator's moment from the speed's.
+    fit = r.fit or {}
+    if r.mode == "short_period" and "M_de" in fit.get("parameters", {}) and not fit.get("two_sided"):
+        rec["note"] = (rec["note"] + "; " if rec["note"] else "") + ("one-sided input: ruddervator effectiveness "
+                                                                     "not compared (needs a doublet)")
+    elif r.mode == "short_period" and "M_de" in fit.get("parameters", {}):
+        md, smd = fit["parameters"]["M_de"], fit.get("M_de_sigma", math.nan)
+        md_p = _model_control_power(model, tp, fit.get("de0", math.nan), fit.get("M_de_range", (0.0, 0.0)))
+        e_md = (md - md_p) / md_p if md_p else math.nan
+        allow_md = tol.control + 2 * (smd / abs(md_p) if math.isfinite(smd) and md_p else 0.0)
+        rec["control_power"] = {"identified_1_s2": md, "sigma_1_s2": smd, "predicted_1_s2": md_p,
+                                "rel_error": e_md, "allowed_rel": allow_md,
+                                "deflection_range_deg": [math.degrees(x) for x in fit.get("M_de_range", (0, 0))]}
+        if math.isfinite(e_md) and abs(e_md) > allow_md:
+            problems.append(f"{r.mode} ruddervator pitch effectiveness M_de {md:.1f} vs predicted {md_p:.1f} 1/s^2 "
+                            f"({100 * e_md:+.1f} %, allowed {100 * allow_md:.1f} %)")
+    inconclusive = (r.wn_sigma > tol.wn * p.wn) or (r.zeta_sigma > max(tol.zeta * abs(p.zeta), tol.zeta_abs))
     rec["verdict"] = "inconsistent" if problems else ("inconclusive" if inconclusive else "consistent")
     bad.extend(problems)
     return rec

@@ -1,18 +1,29 @@
 """Mode identification from flight data (telemetry only).
 
-**Short period** — output-error fit of the two-state short-period model to the input window of a
-transient (ruddervator doublet or step)::
+**Short period** — output-error fit of the short-period model to the input window of a transient
+(ruddervator doublet or step)::
 
-    d/dt [alpha, q] = [[Z_a, 1], [M_a, M_q]] [alpha, q] + [Z_d, M_d] (delta_e - delta_e0)
+    d/dt [alpha, q] = [[Z_a, A_aq], [M_a, M_q]] [alpha, q] + [Z_d, M_d] u + [Z_u, M_u] (V/V0 - 1)
 
-driven by the logged ruddervator, fitted (scipy ``least_squares``) to the measured pitch rate (gyro)
-and the estimated angle of attack, with output offsets and a fitted initial state (the window need not start at rest).
-The actuator messages come at ~10 Hz while a
-ruddervator edge lasts a few ms, so the time of each edge inside its sample interval is a fitted
-parameter too (the edge is a ramp at the actuator's rate limit). Several starting points (natural
-frequency 3/8/20 rad/s, damping 0.3/0.8) are tried; the best fit wins. wn and zeta are those of the
-eigenvalues of the fitted matrix; their 1-sigma comes from the parameter covariance
-``s^2 (J^T J)^-1`` propagated by finite differences.
+driven by the logged ruddervator ``u`` and the measured relative airspeed change, fitted (scipy
+``least_squares``) to the measured pitch rate (gyro) and the estimated angle of attack, with output
+offsets and a fitted initial state (the window need not start at rest). Three terms the classical
+two-state model leaves out matter on a light aircraft with a long tail, and each biased wn by several
+percent when it was left out (measured on ARES-C variants; docs/compare.md):
+
+* ``A_aq = (V + Z_q) / (V - Z_alphadot)`` is not 1: the tail's lift from pitch rate and alpha-dot
+  (~0.91 on the ARES-C); it is fitted;
+* the speed coupling: a 1 deg doublet changes the airspeed by ~1.5 %, which moves alpha and q through
+  ``Z_u`` (lift = weight in trim: ``Z_u = -2 g / V``, fixed) and ``M_u`` (fitted);
+* the ruddervator is not linear across its trim (real-airfoil sections; the aero table's 5 deg cells):
+  when the input goes both ways, the deflections below the trim get their own effectiveness
+  ``k_neg * M_d`` (and ``k_neg * Z_d``).
+
+The actuator messages come at ~10 Hz while a ruddervator edge lasts a few ms, so the time of each edge
+inside its sample interval is a fitted parameter too (the edge is a ramp at the actuator's rate
+limit). Several starting points (natural frequency 3/8/20 rad/s, damping 0.3/0.8) are tried; the best
+fit wins. wn and zeta are those of the eigenvalues of the fitted matrix; their 1-sigma (and that of
+``M_d``) comes from the parameter covariance ``s^2 (J^T J)^-1`` propagated by finite differences.
 
 **Phugoid** — the free response after the input ends: a damped sinusoid with a common decay rate
 sigma and frequency omega_d, fitted jointly to the measured airspeed and pitch angle (each with its own
@@ -52,8 +63,8 @@ def _wz(lam1: complex) -> tuple[float, float]:
     return wn, (-lam1.real / wn if wn > 0 else math.nan)
 
 
-def _cov_sigma(res, f, p) -> tuple[float, float]:
-    """1-sigma of the scalars f(p) (wn, zeta) from the least-squares Jacobian."""
+def _cov_sigma(res, f, p) -> tuple[float, ...]:
+    """1-sigma of the scalars f(p) (e.g. wn, zeta) from the least-squares Jacobian."""
     J = res.jac
     r = res.fun
     dof = max(len(r) - len(p), 1)
@@ -67,7 +78,7 @@ def _cov_sigma(res, f, p) -> tuple[float, float]:
     try:
         cov = np.linalg.pinv(J.T @ J) * s2
     except np.linalg.LinAlgError:
-        return math.nan, math.nan
+        return (math.nan,) * len(f(p))
     f0 = np.array(f(p))
     G = np.zeros((len(f0), len(p)))
     for i in range(len(p)):
@@ -76,7 +87,7 @@ def _cov_sigma(res, f, p) -> tuple[float, float]:
         pp[i] += h
         G[:, i] = (np.array(f(pp)) - f0) / h
     C = G @ cov @ G.T
-    return float(math.sqrt(max(C[0, 0], 0))), float(math.sqrt(max(C[1, 1], 0)))
+    return tuple(float(math.sqrt(max(C[i, i], 0))) for i in range(len(f0)))
 
 
 def _expm3(A: np.ndarray, eye: np.ndarray) -> np.ndarray:
@@ -95,22 +106,35 @@ def _expm3(A: np.ndarray, eye: np.ndarray) -> np.ndarray:
     return E
 
 
-def _sp_eig(p) -> complex:
-    Za, Ma, Mq = p[0], p[1], p[2]
-    A = np.array([[Za, 1.0], [Ma, Mq]])
-    lam = np.linalg.eigvals(A)
-    return complex(lam[np.argmax(lam.imag)])
-
-
 #: Short-period multi-start: evaluations per starting point before the screening.
 SCREEN_NFEV = 8
+#: Parameter layout of the short-period fit (before the fitted edge times).
+SP_PARAMS = ("Z_alpha", "M_alpha", "M_q", "Z_de", "M_de", "q_offset", "alpha_offset", "alpha_0", "q_0",
+             "A_alpha_q", "Z_u", "M_u", "k_neg")
+#: Smallest share of the input's peak a doublet's other side must reach before its own effectiveness
+#: (``k_neg``) is fitted: a one-sided step says nothing about the other side.
+TWO_SIDED_MIN = 0.3
+
+
+def _sp_matrix(p) -> np.ndarray:
+    return np.array([[p[0], p[9]], [p[1], p[2]]])
+
+
+def _sp_eig(p) -> complex:
+    lam = np.linalg.eigvals(_sp_matrix(p))
+    return complex(lam[np.argmax(lam.imag)])
 
 
 def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alpha: np.ndarray | None,
                      edges, de_samples: tuple[np.ndarray, np.ndarray], de0: float, rate: float,
                      window: tuple[float, float], *, dt: float = 0.002,
-                     sigma_q: float = 1.0, sigma_a: float = 1.0) -> Identified | None:
-    """Output-error short-period fit (module docstring); ``edges`` are ruddervator edges."""
+                     sigma_q: float = 1.0, sigma_a: float = 1.0,
+                     airspeed: tuple[np.ndarray, np.ndarray] | None = None, g: float = 9.80665) -> Identified | None:
+    """Output-error short-period fit (module docstring); ``edges`` are ruddervator edges.
+
+    ``airspeed`` (t, V): the measured (estimated) airspeed, whose relative change u/V drives the model
+    as a second input (the speed coupling of the short period); without it that coupling is left out
+    and the note says so."""
     a, b = window
     mq = (t_q >= a) & (t_q <= b) & np.isfinite(q)
     if mq.sum() < 20 or not edges:
@@ -134,6 +158,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     steps = np.array([e.v1 - e.v0 for e in edges])
     lo_t = np.array([e.t0 for e in edges])
     hi_t = np.array([max(e.t1 - abs(e.v1 - e.v0) / rate, e.t0 + 1e-4) for e in edges])
+    n_fixed = len(SP_PARAMS)
 
     def u_of(taus):
         u = base.copy()
@@ -141,56 +166,96 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
             u += np.sign(s) * np.clip(rate * (tg - tau), 0.0, abs(s))
         return u
 
+    # Which of the optional parameters the data can determine: the speed coupling needs the airspeed,
+    # the second side's effectiveness an input that goes both ways.
+    u_mid = u_of(0.5 * (lo_t + hi_t))
+    u_pk = float(np.max(np.abs(u_mid))) if len(u_mid) else 0.0
+    two_sided = u_pk > 0 and min(float(np.max(u_mid)), float(-np.min(u_mid))) >= TWO_SIDED_MIN * u_pk
+    uv = None
+    V0 = math.nan
+    if airspeed is not None:
+        tv, vv = airspeed
+        mv = (tv >= a) & (tv <= b) & np.isfinite(vv)
+        if mv.sum() >= 10:
+            pre = mv & (tv < edges[0].t0)
+            V0 = float(np.mean(vv[pre])) if pre.any() else float(np.mean(vv[mv]))
+            uv = np.interp(tg, tv[mv], vv[mv]) / V0 - 1.0
+    free = np.ones(n_fixed + ne, bool)
+    if uv is None:
+        free[[10, 11]] = False
+    else:
+        free[10] = False  # Z_u from the trim's lift balance (below), not fitted
+    if not two_sided:
+        free[12] = False
+
     from scipy.signal import lfilter
 
-    eye3 = np.eye(3)
-    drive = np.zeros((len(tg), 2))  # column 0: the input u; column 1: a unit impulse (free response)
-    drive[0, 1] = 1.0
+    eye = np.eye(4)
+    drive = np.zeros((len(tg), 3))  # columns: the ruddervator input, u/V, a unit impulse (free response)
+    drive[0, 2] = 1.0
+    if uv is not None:
+        drive[:, 1] = uv
+    full0 = np.zeros(n_fixed + ne)
+    full0[9], full0[12] = 1.0, 1.0
+    if uv is not None:
+        # Lift = weight in the trim and the lift coefficient held at constant alpha: a speed change
+        # u changes the lift by 2 u / V, so Z_u = -2 g / V (per unit u/V); known, not fitted.
+        full0[10] = -2 * g / V0
 
-    def simulate(p):
-        Za, Ma, Mq, Zd, Md = p[:5]
-        M = np.zeros((3, 3))
-        M[:2, :2] = [[Za, 1.0], [Ma, Mq]]
+    def full(x):
+        pp = full0.copy()
+        pp[free] = x
+        return pp
+
+    def simulate(pp):
+        Za, Ma, Mq, Zd, Md = pp[:5]
+        M = np.zeros((4, 4))
+        M[:2, :2] = _sp_matrix(pp)
         M[:2, 2] = [Zd, Md]
-        E = _expm3(M * dt, eye3)
-        Ad, Bd = E[:2, :2], E[:2, 2]
-        drive[:, 0] = u_of(p[9:9 + ne])
+        M[:2, 3] = [pp[10], pp[11]]
+        E = _expm3(M * dt, eye)
+        Ad, Bd = E[:2, :2], E[:2, 2:4]
+        u = u_of(pp[n_fixed:])
+        drive[:, 0] = np.where(u >= 0.0, u, pp[12] * u)
         # x_{k+1} = Ad x_k + Bd u_k: each output is C (zI - A)^-1 B u = (b1 z^-1 + b2 z^-2) / den(z^-1) u;
-        # one IIR pass 1/den over the input and the impulse, then the two-tap numerators per state.
+        # one IIR pass 1/den over the inputs and the impulse, then the two-tap numerators per state.
         den = np.array([1.0, -np.trace(Ad), np.linalg.det(Ad)])
         W = lfilter([1.0], den, drive, axis=0)
         W1 = np.zeros_like(W)
         W2 = np.zeros_like(W)
         W1[1:], W2[2:] = W[:-1], W[:-2]
         adj = np.array([[Ad[1, 1], -Ad[0, 1]], [-Ad[1, 0], Ad[0, 0]]])
-        # Free response from the fitted initial state x0 = (p[7], p[8]) (the window need not start at
+        # Free response from the fitted initial state x0 = (pp[7], pp[8]) (the window need not start at
         # rest): x_k = Ad^k x0, an impulse through Ad x0 plus x0 itself at k = 0.
-        b0 = Ad @ np.array([p[7], p[8]])
-        c_u, c_x = -(adj @ Bd), -(adj @ b0)
-        X = (W1[:, :1] * Bd + W2[:, :1] * c_u) + (W1[:, 1:] * b0 + W2[:, 1:] * c_x)
-        X[0] += [p[7], p[8]]
+        b0 = Ad @ np.array([pp[7], pp[8]])
+        Bx = np.column_stack([Bd, b0])  # 2 x 3: one column per drive column
+        Cx = -(adj @ Bx)
+        X = W1 @ Bx.T + W2 @ Cx.T
+        X[0] += [pp[7], pp[8]]
         return X
 
-    def resid(p):
-        X = simulate(p)
-        r = (np.interp(tq, tg, X[:, 1]) + p[5] - yq) / sigma_q
+    def resid(x):
+        pp = full(x)
+        X = simulate(pp)
+        r = (np.interp(tq, tg, X[:, 1]) + pp[5] - yq) / sigma_q
         if use_a:
-            r = np.concatenate([r, (np.interp(ta, tg, X[:, 0]) + p[6] - ya) / sigma_a])
+            r = np.concatenate([r, (np.interp(ta, tg, X[:, 0]) + pp[6] - ya) / sigma_a])
         return r
 
     q0 = float(np.median(yq[tq < edges[0].t0])) if np.any(tq < edges[0].t0) else 0.0
     a0 = float(np.median(ya[ta < edges[0].t0])) if use_a and np.any(ta < edges[0].t0) else 0.0
     # Multi-start in two stages: a few iterations from every starting point, then the best screened fit
     # runs to convergence, and any other only while its screened cost is below the converged best's.
-    lo = np.concatenate([[-200, -5000, -200, -200, -5000, -1, -1, -0.5, -2], lo_t])
-    hi = np.concatenate([[50, 500, 50, 200, 5000, 1, 1, 0.5, 2], hi_t + 1e-9])
+    lo = np.concatenate([[-200, -5000, -200, -200, -5000, -1, -1, -0.5, -2, 0.3, -20, -500, 0.2], lo_t])[free]
+    hi = np.concatenate([[50, 500, 50, 200, 5000, 1, 1, 0.5, 2, 1.5, 20, 500, 5.0], hi_t + 1e-9])[free]
     trials = []
     for wn0 in (3.0, 8.0, 20.0):
         for z0 in (0.3, 0.8):
             Za0 = -2.0
             Mq0 = -2 * z0 * wn0 - Za0
             Ma0 = -(wn0 ** 2) + Za0 * Mq0
-            p0 = np.concatenate([[Za0, Ma0, Mq0, 0.0, -wn0 ** 2], [q0, a0, 0.0, 0.0], 0.5 * (lo_t + hi_t)])
+            p0 = np.concatenate([[Za0, Ma0, Mq0, 0.0, -wn0 ** 2], [q0, a0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
+                                 0.5 * (lo_t + hi_t)])[free]
             p0 = np.clip(p0, lo + 1e-9, hi - 1e-9)
             try:
                 trials.append(least_squares(resid, p0, bounds=(lo, hi), x_scale="jac", max_nfev=SCREEN_NFEV))
@@ -203,27 +268,38 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
                 break  # already worse than the converged best (costs only go down)
             try:
                 r = r0 if r0.status != 0 else least_squares(resid, np.clip(r0.x, lo + 1e-12, hi - 1e-12),
-                                                            bounds=(lo, hi), x_scale="jac", max_nfev=200)
+                                                            bounds=(lo, hi), x_scale="jac", max_nfev=300)
             except (ValueError, np.linalg.LinAlgError):
                 continue
             if best is None or r.cost < best.cost:
                 best = r
     if best is None:
         return None
-    p = best.x
+    p = full(best.x)
     lam = _sp_eig(p)
+    notes = []
     if abs(lam.imag) < 1e-9:
-        wn, zeta = math.sqrt(abs(p[0] * p[2] - p[1])), math.nan
-        note = "fitted roots are real (overdamped): no oscillatory short period"
+        wn, zeta = math.sqrt(abs(np.linalg.det(_sp_matrix(p)))), math.nan
+        notes.append("fitted roots are real (overdamped): no oscillatory short period")
     else:
         wn, zeta = _wz(lam)
-        note = ""
-    ws, zs = _cov_sigma(best, lambda pp: _wz(_sp_eig(pp)), p)
+    if uv is None:
+        notes.append("no airspeed: the speed coupling (Z_u, M_u) is left out of the fit")
+    ws, zs, ms = _cov_sigma(best, lambda xx: (*_wz(_sp_eig(full(xx))), full(xx)[4]), best.x)
     X = simulate(p)
     rms = float(np.sqrt(np.mean((np.interp(tq, tg, X[:, 1]) + p[5] - yq) ** 2)))
-    return Identified("short_period", wn, zeta, ws, zs, a, b, "output-error fit, 2-state short-period model",
-                      rms, note, (lam, lam.conjugate()),
-                      {"t": tq, "measured": yq, "fitted": np.interp(tq, tg, X[:, 1]) + p[5], "signal": "q"})
+    method = "output-error fit, 2-state short-period model (alpha, q"
+    method += "; u/V from the airspeed as an input" if uv is not None else ""
+    method += "; own ruddervator effectiveness each side of trim)" if two_sided else ")"
+    params = {k: float(v) for k, v, f in zip(SP_PARAMS, p, free) if f}
+    # M_de is the pitch effectiveness over the positive side of the input (both sides when k_neg is not
+    # fitted): the range of deflections it was measured over goes with it.
+    u_side = (0.0, float(np.max(u_mid))) if two_sided or np.max(u_mid) >= -np.min(u_mid) \
+        else (float(np.min(u_mid)), 0.0)
+    return Identified("short_period", wn, zeta, ws, zs, a, b, method, rms, "; ".join(notes), (lam, lam.conjugate()),
+                      {"t": tq, "measured": yq, "fitted": np.interp(tq, tg, X[:, 1]) + p[5], "signal": "q",
+                       "parameters": params, "M_de_sigma": ms, "M_de_range": u_side, "de0": de0, "two_sided": two_sided,
+                       "V0": V0})
 
 
 def fit_phugoid(series: list[tuple[str, np.ndarray, np.ndarray, float]], window: tuple[float, float]

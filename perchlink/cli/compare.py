@@ -18,7 +18,10 @@ def register(sub) -> None:
     p.add_argument("--aircraft", default=None, help="aircraft file (TOML) or shipped name (default: ares_c)")
     from ..analysis.compare import DEFAULT_TOL
 
-    p.add_argument("--tol-wn", type=float, default=DEFAULT_TOL["wn"], help="relative tolerance on wn (0.1)")
+    p.add_argument("--tol-wn", type=float, default=DEFAULT_TOL["wn"],
+                   help="relative model tolerance on wn (0.05), added to twice the combined sigma")
+    p.add_argument("--tol-control", type=float, default=DEFAULT_TOL["control"],
+                   help="relative model tolerance on the short period's ruddervator effectiveness M_de (0.05)")
     p.add_argument("--tol-zeta", type=float, default=DEFAULT_TOL["zeta"],
                    help="relative tolerance on zeta (0.1); the absolute --tol-zeta-abs applies if larger")
     p.add_argument("--tol-zeta-abs", type=float, default=DEFAULT_TOL["zeta_abs"], help="absolute zeta tolerance (0.02)")
@@ -46,7 +49,7 @@ def run(args) -> int:
     from ..dynamics import load_model
 
     model = load_model(args.aircraft, progress=not args.json)
-    tol = Tolerances(wn=args.tol_wn, zeta=args.tol_zeta, zeta_abs=args.tol_zeta_abs,
+    tol = Tolerances(wn=args.tol_wn, zeta=args.tol_zeta, zeta_abs=args.tol_zeta_abs, control=args.tol_control,
                      delta_e=math.radians(args.tol_delta_e), V=args.tol_v, thrust=args.tol_thrust,
                      theta=math.radians(args.tol_theta))
     import tempfile
