@@ -369,6 +369,8 @@ class JsonStats:
     sim_time: float = 0.0
     wall_time: float = 0.0
     physics_s: float = 0.0  # wall time spent handling packets (physics, reply, log)
+    free_frames: int = 0  # frames flown free (after the air-start hold), and their handling time
+    free_physics_s: float = 0.0
     frame_rate: int = 0
     released_at: float | None = None
     halted: str | None = None
@@ -378,6 +380,16 @@ class JsonStats:
         return 1e6 * self.physics_s / self.frames if self.frames else 0.0
 
     @property
+    def free_time_per_frame_us(self) -> float:
+        return 1e6 * self.free_physics_s / self.free_frames if self.free_frames else 0.0
+
+    def as_dict(self) -> dict:
+        d = {k: v for k, v in self.__dict__.items()}
+        d.update(time_per_frame_us=self.time_per_frame_us, free_time_per_frame_us=self.free_time_per_frame_us,
+                 realtime_factor=self.realtime_factor)
+        return d
+
+    @property
     def realtime_factor(self) -> float:
         return self.sim_time / self.wall_time if self.wall_time > 0 else 0.0
 
@@ -385,8 +397,9 @@ class JsonStats:
         bad = ", ".join(f"{k}: {v}" for k, v in sorted(self.bad_reasons.items()))
         return (f"{self.frames} frames at {self.frame_rate} Hz, t = {self.sim_time:.3f} s simulated in "
                 f"{self.wall_time:.2f} s ({self.realtime_factor:.2f}x); physics {self.time_per_frame_us:.1f} us per "
-                f"frame; {self.duplicates} duplicates, {self.restarts} restarts, {self.skipped_frames} frame-count "
-                f"gaps, {self.bad_packets} bad packets" + (f" ({bad})" if bad else "")
+                f"frame ({self.free_time_per_frame_us:.1f} flying free); {self.duplicates} duplicates, "
+                f"{self.restarts} restarts, {self.skipped_frames} frame-count gaps, {self.bad_packets} bad packets"
+                + (f" ({bad})" if bad else "")
                 + ("" if self.released_at is None else f"; flown free from t = {self.released_at:.3f} s")
                 + ("" if self.halted is None else f"; HALTED: {self.halted}"))
 
@@ -651,7 +664,11 @@ class JsonBackend:
                         st.replies += 1
                     except OSError:
                         pass
-                st.physics_s += clock() - t0
+                dt = clock() - t0
+                st.physics_s += dt
+                if not self.held:
+                    st.free_frames += 1
+                    st.free_physics_s += dt
         finally:
             st.wall_time = clock() - start
             st.sim_time = self.core.t
