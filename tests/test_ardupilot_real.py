@@ -1,0 +1,183 @@
+"""A real ArduPlane SITL flies perchlink's ARES-C through the JSON backend.
+
+Needs ArduPlane: ``$ARDUPLANE_BIN`` or ``../shared/ardupilot/arduplane`` from the project root (skipped
+with the reason otherwise). ArduPlane runs flat out (``--speedup`` 1000: it never sleeps), the physics in
+this process; each flight is a few hundred simulated seconds and well under a minute of wall time.
+Physics is checked on the truth the backend logged (/sim/state in its MCAP file), strictly; wall time
+only loosely.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perchlink.sitl import ardupilot as apj
+from perchlink.sitl.arduplane import ArduPlane, ArduPlaneNotFound, find_arduplane, free_instance, straight_mission
+
+ROOT = Path(__file__).resolve().parents[1]
+MAP = ROOT / "sim" / "ardupilot" / "ares_c_servos.toml"
+PARM = ROOT / "sim" / "ardupilot" / "ares_c.parm"
+SPEEDUP = 1000.0
+
+try:
+    BINARY = find_arduplane()
+except ArduPlaneNotFound as e:
+    BINARY, WHY = None, str(e)
+else:
+    WHY = ""
+
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(BINARY is None, reason=f"no ArduPlane SITL: {WHY}")]
+
+
+def _defaults() -> list[Path]:
+    plane = BINARY.with_name("plane.parm")
+    return ([plane] if plane.is_file() else []) + [PARM]
+
+
+class Flight:
+    """Backend (this process, a thread) + ArduPlane; ``truth()`` reads the backend's log afterwards."""
+
+    def __init__(self, model, workdir: Path):
+        self.inst = free_instance(1)
+        self.log = workdir / "truth.mcap"
+        self.be = apj.JsonBackend(model, port=apj.DEFAULT_PORT + 10 * self.inst, servo_map=MAP, log=self.log)
+        self.workdir = workdir
+        self.marks: dict[str, float] = {}
+        self.samples: dict[str, list] = {}
+
+    def __enter__(self):
+        self._bg = self.be.background(wall_timeout=240)
+        self._bg.__enter__()
+        try:
+            self.ap = ArduPlane(self.workdir / "arduplane", speedup=SPEEDUP, instance=self.inst, defaults=_defaults())
+            self.ap.wait_ready(120, streams_hz=2)
+        except BaseException:
+            self._bg.__exit__(None, None, None)
+            raise
+        return self
+
+    def mark(self, name: str) -> None:
+        self.marks[name] = self.be.core.t
+
+    def __exit__(self, *exc):
+        try:
+            self.output = self.ap.output()
+            self.ap.stop()
+        finally:
+            self._bg.__exit__(*exc)
+
+    def truth(self) -> dict[str, np.ndarray]:
+        from perchlink.recording.reader import read_log
+
+        rows = [p for _, _, p in read_log(self.log).iter_messages("/sim/state")]
+        return {k: np.array([r[k] for r in rows], float) for k in ("t", "altitude", "V", "delta_e", "throttle",
+                                                                      "theta", "q", "alpha")}
+
+
+def window(tr: dict, t0: float, t1: float) -> dict:
+    m = (tr["t"] >= t0) & (tr["t"] <= t1)
+    return {k: v[m] for k, v in tr.items()}
+
+
+@pytest.fixture(scope="module")
+def auto_flight(model, tmp_path_factory):
+    """Air start in FBWA, then AUTO on a straight track north: 100 m level, then a climb leg to 140 m."""
+    with Flight(model, tmp_path_factory.mktemp("auto")) as f:
+        ap = f.ap
+        # x of the waypoints, m north of home: level at 100 m to 4.5 km, climbing to 140 m at 6 km
+        ap.upload_mission(straight_mission(ap.home, [(400, 100), (4500, 100), (6000, 140), (60000, 140)]))
+        ap.air_start(1450, settle_s=5.0)
+        ap.set_mode("AUTO")
+        ap.rc_override(None)
+        f.mark("auto")
+        f.cruise = ap.param_get("AIRSPEED_CRUISE")
+        ap.wait_for(lambda: f.be.core.y[4] >= 4500, 120, "the climb leg")
+        f.mark("climb")
+        ap.wait_for(lambda: f.be.core.y[4] >= 6000, 120, "the end of the climb leg")
+        f.mark("arrive")
+        ap.run_for(60.0, timeout=120)
+        f.mark("end")
+        f.texts = list(ap.statustexts)
+    f.tr = f.truth()
+    return f
+
+
+def test_arduplane_reads_every_field(auto_flight):
+    out = auto_flight.output
+    assert "JSON received:" in out, out[-2000:]
+    block = out.split("JSON received:", 1)[1].split("\n\n", 1)[0]
+    got = [ln.strip() for ln in block.strip().splitlines()]
+    assert got == ["timestamp", "imu: gyro", "imu: accel_body", "position", "attitude", "velocity", "airspeed"]
+    assert "Failed to" not in out
+    st = auto_flight.be.stats
+    assert st.bad_packets == 0 and st.restarts == 0 and st.frame_rate == 400 and st.halted is None
+
+
+def test_auto_holds_altitude_and_cruise_airspeed(auto_flight, model):
+    f = auto_flight
+    t0 = f.marks["auto"] + 30.0  # settled
+    w = window(f.tr, t0, t0 + 120.0)
+    assert w["t"][-1] - w["t"][0] > 119.0 and w["t"][-1] < f.marks["climb"]
+    eas = w["V"] * np.sqrt(model.env.density(-100.0) / apj.RHO0)
+    alt_err = np.abs(w["altitude"] - 100.0).max()
+    spd_err = np.abs(eas - f.cruise).max()
+    print(f"AUTO level 120 s: altitude within {alt_err:.3f} m of 100 m, EAS within {spd_err:.3f} m/s of "
+          f"AIRSPEED_CRUISE {f.cruise:.2f}")
+    assert alt_err < 1.0 and spd_err < 0.5
+
+
+def test_steady_throttle_and_elevator_match_the_trim(auto_flight, model):
+    """ArduPlane's steady outputs (it was given TRIM_THROTTLE but a neutral elevator trim) converge on
+    perchlink's own trim of that speed."""
+    from perchlink.sitl.server import initial_point
+
+    tp, _, _ = initial_point(model)
+    f = auto_flight
+    w = window(f.tr, f.marks["auto"] + 90.0, f.marks["auto"] + 150.0)
+    thr, de = float(w["throttle"].mean()), float(np.degrees(w["delta_e"].mean()))
+    print(f"steady throttle {thr:.4f} vs trim {tp.throttle:.4f}; ruddervator {de:.3f} deg vs trim "
+          f"{math.degrees(tp.delta_e):.3f} deg")
+    assert abs(thr - tp.throttle) < 0.02
+    assert abs(de - math.degrees(tp.delta_e)) < 0.3
+
+
+def test_climb_leg_arrives_without_overshoot(auto_flight):
+    f = auto_flight
+    after = window(f.tr, f.marks["arrive"], f.marks["end"])
+    during = window(f.tr, f.marks["climb"], f.marks["end"])
+    final = window(f.tr, f.marks["arrive"] + 20.0, f.marks["end"])
+    over = float(during["altitude"].max() - 140.0)
+    arrive_err = float(abs(after["altitude"][0] - 140.0))
+    print(f"climb 100 -> 140 m: {arrive_err:.2f} m from 140 m at the waypoint, overshoot {over:.2f} m, "
+          f"then within {np.abs(final['altitude'] - 140).max():.2f} m")
+    assert np.abs(final["altitude"] - 140.0).max() < 1.0
+    assert over < 2.0
+    assert arrive_err < 3.0  # ArduPlane slopes the altitude along the leg: it arrives close to the target
+
+
+def test_fbwb_holds_altitude(model, tmp_path):
+    with Flight(model, tmp_path) as f:
+        ap = f.ap
+        ap.air_start(1450, settle_s=5.0)
+        # FBWB: the throttle stick sets the airspeed target between AIRSPEED_MIN and _MAX
+        lo, hi, cruise = (ap.param_get(n) for n in ("AIRSPEED_MIN", "AIRSPEED_MAX", "AIRSPEED_CRUISE"))
+        ap.rc_override({3: int(round(1000 + 1000 * (cruise - lo) / (hi - lo)))})
+        ap.set_mode("FBWB")
+        f.mark("fbwb")
+        alt_target = -f.be.core.y[5]
+        errs = []
+        ap.add_listener(lambda m: errs.append(m.alt_error) if m.get_type() == "NAV_CONTROLLER_OUTPUT" else None)
+        ap.run_for(80.0, timeout=120)
+        f.mark("end")
+    tr = f.truth()
+    w = window(tr, f.marks["fbwb"] + 20.0, f.marks["end"])
+    band = float(np.abs(w["altitude"] - w["altitude"].mean()).max())
+    tail = errs[len(errs) // 4:]
+    print(f"FBWB 60 s: altitude within {band:.3f} m of its mean {w['altitude'].mean():.2f} m (entry "
+          f"{alt_target:.2f} m), ArduPlane's altitude error max {max(abs(e) for e in tail):.3f} m")
+    assert band < 0.5
+    assert max(abs(e) for e in tail) < 0.5
