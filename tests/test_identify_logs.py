@@ -59,6 +59,36 @@ def sitl_mcap(tmp_path_factory):
     return out
 
 
+def test_identify_on_a_perchlink_doublet_matches_the_model(model, capsys):
+    """perchlink's own noisy doublet log (recordings/doublet.mcap, no shared logs needed): every short
+    period identify accepts is within 10 % in wn and 0.1 in zeta of the model's linear prediction at that
+    trim (taken from compare's mode records, whose predictions come from the model, not from a fit), the
+    phugoid within 3 % and 0.01; the log is open loop (a perchlink simulation)."""
+    from perchlink.analysis.compare import compare_log
+
+    path = ROOT / "recordings" / "doublet.mcap"
+    if not path.is_file():
+        pytest.skip("recordings/doublet.mcap not in this checkout")
+    r = _identify(path, capsys, "--aircraft", "ares_c")
+    assert [m["closed_loop"] for m in r["flight_modes"]] == [False]
+    c = compare_log(path, model)
+    pred = [(m["t0_s"], m["t1_s"], m["name"], m["predicted"]) for m in c.modes if "predicted" in m]
+    checked = 0
+    for name, recs in (("short_period", r["short_period"]), ("phugoid", r["phugoid"])):
+        for f in recs:
+            if not f.get("identified"):
+                continue
+            mid = 0.5 * (f["t0_s"] + f["t1_s"]) if name == "short_period" else f["t0_s"] + 5.0
+            p = [q for a, b, n, q in pred if n == name and a - 1.0 <= mid <= b + 1.0]
+            if not p:
+                continue
+            tol_wn, tol_z = (0.10, 0.10) if name == "short_period" else (0.03, 0.01)
+            assert abs(f["wn_rad_s"] - p[0]["wn_rad_s"]) <= tol_wn * p[0]["wn_rad_s"], (f, p[0])
+            assert abs(f["zeta"] - p[0]["zeta"]) <= tol_z, (f, p[0])
+            checked += 1
+    assert checked >= 2 and r["summary"]["phugoid"] is not None
+
+
 def test_sitl_mapping_against_simulator_truth(sitl_mcap):
     """ArduPlane SITL: the mapped pitch against SIM.Pitch (truth), the ARSP airspeed against SIM2.As and
     against |GPS velocity - XKF2 wind|, the PWM-derived elevator against AETR.Elev (the autopilot's own

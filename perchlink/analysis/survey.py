@@ -10,11 +10,14 @@ reports, each with what limits it:
   noise); at least ``MIN_STEADY_S``. A segment flown in any mode but MANUAL is flagged closed loop
   (the autopilot, not the airframe alone, holds it).
 * **short period**: every elevator excitation (a change of at least ``SP_STEP_MIN`` of the
-  elevator's travel within ``SP_STEP_S``) in flight is fitted with the output-error short-period model of
+  elevator's travel, and six times its own sample-to-sample noise, within ``SP_STEP_S``) in flight
+  is fitted with the output-error short-period model of
   :mod:`.identify`, driven by the *measured* elevator (in a closed loop the autopilot's elevator is
   still the airframe's input, so the airframe's mode comes out where the excitation allows); fits
   that explain less than :data:`perchlink.analysis.compare.MIN_FIT_R2` of the pitch-rate response,
-  or have real roots, are reported as not identified with the reason. Needs the pitch rate at
+  have real roots, a damping ratio with a 1-sigma above ``SP_ZETA_SIGMA_MAX``, or are not robust (the
+  same fit on a window ``SP_CHECK_CUT_S`` shorter gives another mode: wn apart by more than 2 combined
+  sigmas or 25 %), are reported as not identified with the reason. Needs the pitch rate at
   ``MIN_RATE_HZ`` or more and the elevator at ``MIN_ELEV_HZ``.
 * **phugoid**: the damped-sinusoid fit of :mod:`.identify` on airspeed and pitch over each
   in-flight stretch of one mode with the elevator held (within ``PH_HOLD``) of at least
@@ -43,10 +46,14 @@ STEADY_WINDOW_S = 2.0
 MIN_STEADY_S = 3.0
 #: Rolling standard deviations below which a stretch is steady (SI; e normalized, throttle 0..1).
 STEADY_STD = {"q": math.radians(2.0), "theta": math.radians(1.0), "V": 0.5, "e": 0.02, "throttle": 0.02}
-SP_STEP_MIN = 0.08
+SP_STEP_MIN = 0.03
 SP_STEP_S = 0.3
-SP_PRE_S, SP_POST_S = 0.5, 2.5
+SP_PRE_S, SP_POST_S = segments.PRE_S, segments.POST_S  # the input window compare uses
 MAX_SP_FITS = 12
+#: Cross-check of each short-period fit: the same fit on a window this much shorter must agree.
+SP_CHECK_CUT_S = 0.7
+#: Largest 1-sigma of a fitted short-period damping ratio that still counts as identified.
+SP_ZETA_SIGMA_MAX = 0.2
 MIN_RATE_HZ = 8.0
 MIN_ELEV_HZ = 8.0
 PH_HOLD = 0.03
@@ -326,7 +333,9 @@ def _excitations(te: np.ndarray, ev: np.ndarray, mask_t: np.ndarray, mask: np.nd
     d = np.zeros(len(ev))
     d[lag:] = np.abs(ev[lag:] - ev[:-lag])
     fly = np.interp(te, mask_t, mask.astype(float)) > 0.5
-    cand = np.nonzero((d >= SP_STEP_MIN) & fly)[0]
+    dd = np.diff(ev)
+    noise = 1.4826 * float(np.median(np.abs(dd - np.median(dd)))) if len(dd) > 3 else 0.0
+    cand = np.nonzero((d >= max(SP_STEP_MIN, 6.0 * noise)) & fly)[0]
     if not len(cand):
         return []
     # cluster: one excitation per 2 s, at its largest change
@@ -339,6 +348,14 @@ def _excitations(te: np.ndarray, ev: np.ndarray, mask_t: np.ndarray, mask: np.nd
     peaks = [(float(d[g].max()), float(te[g[0]] - SP_STEP_S)) for g in groups]
     peaks.sort(reverse=True)
     return [p[1] for p in peaks]
+
+
+def _agree(r, r_alt) -> bool:
+    """Two fits of one window agree: both oscillatory, wn within 2 combined sigmas (and 25 %)."""
+    if r_alt is None or not (math.isfinite(r_alt.zeta) and math.isfinite(r_alt.wn)):
+        return False
+    s = math.hypot(r.wn_sigma, r_alt.wn_sigma) if math.isfinite(r_alt.wn_sigma) else math.inf
+    return abs(r.wn - r_alt.wn) <= max(2.0 * s, 0.0) and abs(r.wn - r_alt.wn) <= 0.25 * r.wn
 
 
 def _fit_r2(r) -> float:
@@ -405,12 +422,19 @@ def _short_periods(tel, est, t, flying, e, de, elevator_rate, elevator_range, la
         edges.sort(key=lambda ed: ed.t0)
         pre = act["t"] < edges[0].t0
         x0 = float(np.median(act["delta_e"][pre])) if pre.any() else float(act["delta_e"][0])
-        try:
-            r = identify.fit_short_period(
-                q_t, q_y, est.t if has_alpha else None, est.alpha if has_alpha else None, edges,
-                (act["t"], act["delta_e"]), x0, rate, (a, b),
+        def fit(with_alpha: bool, b_end: float, edges=edges, act=act, x0=x0, a=a):
+            return identify.fit_short_period(
+                q_t, q_y, est.t if with_alpha else None, est.alpha if with_alpha else None, edges,
+                (act["t"], act["delta_e"]), x0, rate, (a, b_end),
                 sigma_q=max(est.noise.get("gyro", 1e-3), 1e-4),
                 sigma_a=max(est.noise.get("alpha", 0.0), 3 * float(np.median(est.sigma["alpha"])), 1e-4), **sig_kw)
+
+        try:
+            r = fit(has_alpha, b)
+            # Cross-check: the same fit on a window 0.7 s shorter. A response the data determine gives the
+            # same mode both ways; a closed-loop or weakly excited window often fits well either way with
+            # quite different modes.
+            r_alt = fit(has_alpha, b - SP_CHECK_CUT_S)
         except (ValueError, np.linalg.LinAlgError) as exc:
             rec.update(identified=False, why=f"fit failed ({exc})")
             out.append(rec)
@@ -430,8 +454,19 @@ def _short_periods(tel, est, t, flying, e, de, elevator_rate, elevator_range, la
                                                f"(needs {100 * MIN_FIT_R2:.0f} %)")
         elif not (math.isfinite(r.wn_sigma) and r.wn_sigma < 0.5 * r.wn):
             rec.update(identified=False, why=f"poorly determined (wn {r.wn:.2f} +- {r.wn_sigma:.2f} rad/s)")
+        elif not (math.isfinite(r.zeta_sigma) and r.zeta_sigma < SP_ZETA_SIGMA_MAX):
+            rec.update(identified=False, why=f"damping poorly determined (zeta {r.zeta:.2f} +- {r.zeta_sigma:.2f})")
+        elif not _agree(r, r_alt):
+            alt = f"on a window {SP_CHECK_CUT_S:g} s shorter"
+            rec.update(identified=False, why=(
+                f"not robust: the fit {alt} gives " + (f"wn {r_alt.wn:.2f} +- {r_alt.wn_sigma:.2f} rad/s, zeta "
+                                                       f"{r_alt.zeta:.2f}" if r_alt is not None and
+                                                       math.isfinite(r_alt.zeta) else "no oscillatory mode")
+                + f" against {r.wn:.2f} +- {r.wn_sigma:.2f}: the window does not determine the mode"))
         else:
             rec["identified"] = True
+            rec["cross_check"] = {"wn_rad_s": r_alt.wn, "wn_sigma": r_alt.wn_sigma, "zeta": r_alt.zeta,
+                                  "window_cut_s": SP_CHECK_CUT_S}
             if rec["closed_loop"]:
                 rec["note"] = (f"flown in {rec['mode']} (closed loop): the fit uses the measured elevator as the "
                                "input, so this is the airframe's short period as far as the autopilot's own elevator "
@@ -498,7 +533,7 @@ def _phugoids(tel, est, t, flying, V, e, lacks) -> tuple[list[dict], list]:
         a, b = float(t[k]), float(t[j])
         mode = _mode_at(tel.modes, a)
         rec = {"t0_s": a, "t1_s": b, "mode": mode["name"] if mode else None,
-               "closed_loop": mode["closed_loop"] if mode else None}
+               "closed_loop": mode["closed_loop"] if mode else None, "airspeed_m_s": float(np.mean(V[k:j + 1]))}
         ser = [("V", t, V, sV), ("theta", t, est.theta, sT)]
         try:
             r = identify.fit_phugoid(ser, (a, b))

@@ -146,8 +146,9 @@ def run(args) -> int:
             loop = " closed loop" if r.get("closed_loop") else ""
             head = f"  {r['t0_s']:7.1f}-{r['t1_s']:7.1f} s  {r.get('mode') or '?'}{loop}: "
             if r.get("identified"):
+                at = f"  at {r['airspeed_m_s']:.1f} m/s" if r.get("airspeed_m_s") is not None else ""
                 print(head + f"wn {r['wn_rad_s']:.3f} +- {r['wn_sigma']:.3f} rad/s  zeta {r['zeta']:.3f} +- "
-                      f"{r['zeta_sigma']:.3f}  fit R^2 {r['fit_r2']:.2f}")
+                      f"{r['zeta_sigma']:.3f}  fit R^2 {r['fit_r2']:.2f}{at}")
             else:
                 print(head + f"not identified ({r.get('why', '')})")
     for k, v in s.lacks.items():

@@ -930,7 +930,20 @@ def _mavlink_extras(rd: _Reader, tel: Telemetry, elevator_range) -> None:
                 tel.notes.append("SERVO_OUTPUT_RAW present but the log holds no SERVOn_FUNCTION parameters: the "
                                  "elevator channel is unknown")
     if tel.actuators is not None and tel.elevator is None and "delta_e" in tel.actuators:
-        tel.elevator = None  # perchlink's own vehicle: delta_e in radians already
+        # perchlink's own vehicle: delta_e in radians already; normalized by the range (else 20 deg, said so)
+        if elevator_range is not None:
+            lo, hi = (-abs(elevator_range), abs(elevator_range)) if np.ndim(elevator_range) == 0 else elevator_range
+            half = max(abs(float(lo)), abs(float(hi)))
+        else:
+            half = math.radians(20.0)
+            tel.notes.append("elevator normalized by +-20 deg (no deflection range given)")
+        tel.elevator = {"t": tel.actuators["t"], "e": -np.asarray(tel.actuators["delta_e"], float) / half}
+        ch.setdefault("elevator", "ACTUATOR_OUTPUT_STATUS actuator[3] (delta_e, rad)")
+    md = (getattr(rd.log, "metadata", {}) or {}).get("perchlink") or {}
+    if not tel.modes and md.get("kind") in ("simulate", "sitl", "demo"):
+        tel.vehicle = tel.vehicle or f"perchlink {md.get('kind')} ({md.get('aircraft', 'aircraft not stated')})"
+        tel.modes = [{"t0": float(rd.log.t_start), "t1": _log_end(rd.log), "name": f"perchlink {md.get('kind')}",
+                      "closed_loop": False}]
     if "HEARTBEAT" in tops:
         a = rd.cols(tops["HEARTBEAT"])
         if _ok(a, "custom_mode", "autopilot", n=0):
