@@ -491,3 +491,133 @@ def test_cli_subprocess_exit_codes(tmp_path):
     d = json.loads(r.stdout)
     assert d["source_format"] == "dataflash_bin" and d["message_types"]["ATT"] == 6145
     assert collections.Counter(d["message_types"])["IMU"] == 6144
+
+
+# ---------------------------------------------------------------- view and replay of imported logs
+
+
+def _rrd_entities(path) -> dict[str, list[float]]:
+    """entity path -> scalar values in time order, from a saved rerun recording."""
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    out: dict[str, list] = {}
+    for ch in RrdReader(str(path)).stream():
+        b = ch.to_record_batch()
+        if "sim_time" not in b.schema.names:
+            continue
+        t = b.column("sim_time").cast(pa.int64()).to_pylist()
+        for name in b.schema.names:
+            if name == "Scalars:scalars":
+                out.setdefault(ch.entity_path, []).extend(zip(t, (v[0] for v in b.column(name).to_pylist())))
+            elif name == "TextLog:text":
+                out.setdefault(ch.entity_path, []).extend(zip(t, (v[0] for v in b.column(name).to_pylist())))
+    return {k: [v for _t, v in sorted(x, key=lambda p: p[0])] for k, x in out.items()}
+
+
+def test_view_of_an_imported_flight_needs_no_aircraft(imported, tmp_path, capsys):
+    pytest.importorskip("rerun")
+    _res, log = _imp(imported, SITL_BIN)
+    out = tmp_path / "flight.rrd"
+    rc, text, _ = _run(["view", str(log.path), "--save", str(out)], capsys)
+    assert rc == 0 and "without an aircraft" in text
+    ents = _rrd_entities(out)
+    run = "/" + log.path.stem.replace(".", ".")
+    att = log.arrays("/ardupilot/ATT")
+    np.testing.assert_allclose(ents[f"{run}/plot/attitude/pitch"], att["Pitch"], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(ents[f"{run}/plot/attitude/roll"], att["Roll"], rtol=1e-12, atol=1e-12)
+    arsp = log.arrays("/ardupilot/ARSP/0")
+    np.testing.assert_allclose(ents[f"{run}/plot/V/measured"], arsp["Airspeed"], rtol=1e-12)
+    rcou = log.arrays("/ardupilot/RCOU")
+    np.testing.assert_array_equal(ents[f"{run}/plot/servo/3"], rcou["C3"])
+    assert len(ents[f"{run}/plot/altitude/measured"]) == log.topics["/ardupilot/BARO/0"]
+    for m in ("MANUAL", "TAKEOFF", "GUIDED"):  # the mode timeline: one bar per mode
+        assert f"{run}/plot/flight_mode/{m}" in ents
+    assert any("[mode] mode GUIDED" in x for x in ents[f"{run}/events"])
+    assert not any(k.startswith(f"{run}/world/pos/aircraft/geometry") for k in ents)  # no ARES-C meshes
+    _res, ulog = _imp(imported, PX4_ULG)
+    out2 = tmp_path / "px4.rrd"
+    rc, _text, _ = _run(["view", str(ulog.path), "--save", str(out2)], capsys)
+    assert rc == 0
+    ents = _rrd_entities(out2)
+    run = "/" + ulog.path.stem
+    assert len(ents[f"{run}/plot/attitude/pitch"]) == ulog.topics["/px4/vehicle_attitude/0"]
+    assert f"{run}/plot/servo/1" in ents and f"{run}/plot/flight_mode/MANUAL" in ents
+
+
+def test_replay_of_an_imported_flight(imported):
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from perchlink.replay import TelemetryReplay
+
+    _res, log = _imp(imported, SITL_BIN)
+    frames = list(TelemetryReplay(log.path, out=None).frames())
+    mav = mavlink.MAVLink(None)
+    msgs = [(f.t, mav.decode(bytearray(f.data))) for f in frames]
+    names = collections.Counter(m.get_type() for _t, m in msgs)
+    for n in ("HEARTBEAT", "ATTITUDE", "VFR_HUD", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "SERVO_OUTPUT_RAW",
+              "STATUSTEXT"):
+        assert names[n] > 0, n
+    hb = [m for _t, m in msgs if m.get_type() == "HEARTBEAT"]
+    assert all(m.type == mavlink.MAV_TYPE_FIXED_WING and m.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+               for m in hb)
+    seen = list(dict.fromkeys(m.custom_mode for m in hb))
+    assert seen == [0, 13, 15]  # ArduPlane MANUAL, TAKEOFF, GUIDED
+    att = log.arrays("/ardupilot/ATT")
+    for t, m in msgs:
+        if m.get_type() == "ATTITUDE":
+            k = int(np.argmin(np.abs(att["t"] - t)))
+            assert att["t"][k] == pytest.approx(t, abs=1e-9) and m.time_boot_ms == int(round(t * 1e3))
+            assert m.pitch == pytest.approx(math.radians(att["Pitch"][k]), abs=1e-6)
+            assert m.roll == pytest.approx(math.radians(att["Roll"][k]), abs=1e-6)
+    gps = log.arrays("/ardupilot/GPS/0")
+    gpi = [m for _t, m in msgs if m.get_type() == "GLOBAL_POSITION_INT"]
+    assert [m.lat for m in gpi] == [int(round(x * 1e7)) for x in gps["Lat"]]
+    assert [m.alt for m in gpi] == [int(round(x * 1e3)) for x in gps["Alt"]]
+    seqs = [f.data[4] for f in frames if not f.synthesized]  # packed in time order: no sequence gaps
+    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:]))
+
+
+def test_mavproxy_watches_an_imported_dataflash_flight(imported, tmp_path):
+    import shutil
+    import socket
+    import threading
+
+    from perchlink.replay import TelemetryReplay
+
+    exe = shutil.which("mavproxy.py")
+    if exe is None:
+        pytest.skip("mavproxy.py is not installed")
+    _res, log = _imp(imported, SITL_BIN)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    proc = subprocess.Popen([exe, f"--master=udpin:127.0.0.1:{port}", f"--state-basedir={tmp_path}",
+                             "--cmd=set param_ftp 0"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    lines: list[str] = []
+    guided = threading.Event()
+
+    def read():
+        for line in proc.stdout:
+            lines.append(line)
+            if "Mode GUIDED" in line:
+                guided.set()
+
+    th = threading.Thread(target=read, daemon=True)
+    th.start()
+    r = TelemetryReplay(log.path, out=f"udpout:127.0.0.1:{port}", speed=8.0, interactive=False, progress=False)
+    player = threading.Thread(target=r.run, daemon=True)
+    try:
+        player.start()
+        assert guided.wait(40), "".join(lines[-30:])
+    finally:
+        r.stop()
+        player.join(5)
+        proc.kill()
+        proc.wait(5)
+    text = "".join(lines)
+    assert "online system 1" in text and "Mode MANUAL" in text
+    assert "AP: ArduPlane V4.7.0-dev (1a102416)" in text
+    assert not player.is_alive()

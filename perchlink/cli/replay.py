@@ -93,11 +93,14 @@ def _run_telemetry(args) -> int:
               f"{who}) -> {', '.join(outs)}", file=sys.stderr)
         if interactive:
             print(f"commands: {_HELP_KEYS}", file=sys.stderr)
+        if src.synthesized:
+            print("  no MAVLink in this log: sending telemetry made from its flight data: "
+                  + ", ".join(f"{k} x{n}" for k, n in src.synthesized.items()), file=sys.stderr)
         _print_notes(src.not_resendable, src.excluded, src.warnings)
     st = r.run()
     if args.json:
         d = st.as_dict()
-        d.update({"log": str(src.path), "kind": src.kind, "outputs": outs,
+        d.update({"log": str(src.path), "kind": src.kind, "outputs": outs, "made_from_flight_data": src.synthesized,
                   "vehicle": {"sysid": src.vehicle.sysid, "compid": src.vehicle.compid, "type": src.vehicle.type,
                               "recorded_heartbeat": src.vehicle.recorded} if src.vehicle else None})
         print_json(d)

@@ -5,6 +5,11 @@ message is an 8-byte big-endian timestamp in microseconds since the Unix epoch f
 MAVLink 1 or 2 frame) into a :class:`ReplaySource`: one compact table of frames (log time, bytes,
 message id, source system and component).
 
+An imported DataFlash or ULog flight (``/ardupilot/*``, ``/px4/*`` topics and no MAVLink) is
+re-sent as the telemetry its vehicle would have sent (:mod:`perchlink.replay.synth`: HEARTBEAT with
+the flight mode, ATTITUDE, VFR_HUD, GLOBAL_POSITION_INT, GPS_RAW_INT, SERVO_OUTPUT_RAW,
+STATUSTEXT), counted in :attr:`ReplaySource.synthesized`.
+
 From a perchlink MCAP log only the outgoing stream (vehicle -> GCS) is kept: the raw frames of the
 ``/mavlink/raw/out`` channel byte for byte, plus decoded-only messages (``/mavlink/<sys>/<comp>/<NAME>``
 with ``_dir`` "out" and no raw frame at the same log time) re-packed as MAVLink 2 with their recorded
@@ -112,6 +117,8 @@ class ReplaySource:
     #: What was left out on purpose (direction "in", ground-station sources): description -> count.
     excluded: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    #: Messages made from a DataFlash/ULog import's flight data (no MAVLink in the log): name -> count.
+    synthesized: dict[str, int] = field(default_factory=dict)
     #: The vehicle heartbeats are synthesized for, and the recorded heartbeats of it: (t, Heartbeat).
     vehicle: Heartbeat | None = None
     vehicle_heartbeats: list[tuple[float, Heartbeat]] = field(default_factory=list)
@@ -277,8 +284,17 @@ def _load_mcap(p: Path) -> ReplaySource:
         src.append((lt - t0_ns) / 1e9, data, hdr, rp)
     if epoch:
         src.epoch0 = t0_ns / 1e9
+    if not len(src) and not items:
+        from .synth import can_synthesize, synthesize
+
+        if can_synthesize(log):
+            frames, counts, notes = synthesize(log)
+            for t, buf in frames:
+                src.append(t, buf, frame_header(buf), True)
+            src.synthesized = counts
+            src.warnings += [f"made from the log's flight data: {n}" for n in notes]
     if not len(src):
-        have = ", ".join(log.topics) or "none"
+        have = ", ".join(list(log.topics)[:12]) + (" ..." if len(log.topics) > 12 else "") or "none"
         raise InputError("no outgoing MAVLink messages to replay (a batch-simulation log has none: record a "
                          "SITL run, replay a tlog, or use --through-model); topics: " + have, file=p)
     return src

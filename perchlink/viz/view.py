@@ -11,6 +11,27 @@ set of views. The aircraft comes from ``aircraft=`` (an :class:`~perchlink.geome
 a file or a shipped name), else from the log's ``aircraft.toml`` attachment, else the shipped ARES-C.
 Predicted trims and poles need the flight model (``model=``, or loaded for that aircraft and the
 log's scenario environment); ``predict=False`` skips them.
+
+Flight logs perchlink did not make (an imported DataFlash, ULog or ground-station tlog: no
+``/sim/state`` and no aircraft attachment) need no aircraft: unless ``aircraft=`` is given, they are
+shown without meshes or predictions, with the flight channels of
+:func:`perchlink.recording.sources.load_telemetry` (any source) plus roll/pitch/yaw
+(:func:`perchlink.recording.flight.attitude`):
+
+==========================================  =====================================================
+``/RUN/plot/attitude/roll|pitch|yaw``       attitude (deg)
+``/RUN/plot/theta/measured``, ``q``          pitch (deg) and pitch rate (deg/s)
+``/RUN/plot/V/measured``, ``.../ground``     airspeed and GPS ground speed (m/s)
+``/RUN/plot/altitude/measured``, ``gps``     barometric and GPS altitude (m)
+``/RUN/plot/alpha/measured``                 angle of attack (deg), when the log has one
+``/RUN/plot/servo/CH``                       servo outputs, PWM (us) per output channel
+``/RUN/plot/actuators/delta_e|throttle``     elevator (deg, when the range is known) and throttle
+``/RUN/plot/elevator/normalized``            the autopilot's normalized elevator (+1 nose up)
+``/RUN/plot/flight_mode/NAME``               the flight-mode timeline: one bar per mode (level =
+                                            order of first use, NaN between its spans)
+==========================================  =====================================================
+
+and a layout of their own (:func:`flight_blueprint`); every topic is also under ``/RUN/topics``.
 """
 
 from __future__ import annotations
@@ -31,7 +52,7 @@ import rerun as rr
 from ..recording import schemas as S
 from ..recording.reader import read_log
 from .blueprint import default_blueprint
-from .entities import RunLogger, entity_name
+from .entities import RunLogger, _scalars, entity_name, run_color
 
 APPLICATION_ID = "perchlink"
 
@@ -138,11 +159,23 @@ def run_names(logs, paths) -> list[str]:
     return names
 
 
-def _text_document(log, run: str, notes: list[str]) -> str:
+def is_flight_log(log) -> bool:
+    """A log perchlink did not simulate (imported DataFlash, ULog or tlog): no /sim/state, no aircraft."""
+    return S.STATE_TOPIC not in log.topics and "aircraft.toml" not in log.attachments
+
+
+def _text_document(log, run: str, notes: list[str], modes: Sequence[dict] = ()) -> str:
     meta = log.metadata.get("perchlink") or {}
     lines = [f"# {run}", "", f"log: `{log.path.name}` ({log.message_count} messages, {log.duration:.2f} s"
              + (", truncated" if log.truncated else "") + ")", ""]
     lines += [f"- **{k}**: {v}" for k, v in meta.items() if v]
+    imp = log.metadata.get("perchlink.import") or {}
+    for k in ("source_format", "vehicle", "firmware", "clock"):
+        if imp.get(k):
+            lines.append(f"- **{k}**: {imp[k]}")
+    if modes:
+        lines += ["", "| flight mode | from [s] | to [s] |", "|---|---|---|"]
+        lines += [f"| {m['name']} | {m['t0']:.2f} | {m['t1']:.2f} |" for m in modes]
     if log.topics:
         lines += ["", "| topic | messages |", "|---|---|"] + [f"| `{t}` | {n} |" for t, n in log.topics.items()]
     if notes or log.warnings:
@@ -150,12 +183,112 @@ def _text_document(log, run: str, notes: list[str]) -> str:
     return "\n".join(lines)
 
 
+def log_flight_channels(lg: RunLogger, log, notes: list[str], aircraft=None) -> list[dict]:
+    """The flight channels of a third-party log (see the module docstring); returns the mode spans."""
+    from ..recording.flight import attitude
+    from ..recording.sources import load_telemetry
+
+    try:
+        tel = load_telemetry(log, aircraft)
+    except Exception as e:  # noqa: BLE001 - the raw topics are still shown
+        notes.append(f"flight channels not mapped ({type(e).__name__}: {e}); the raw topics are shown")
+        return []
+    rec = lg.rec
+
+    def send(path: str, t, v, name: str | None = None) -> None:
+        t = np.asarray(t, float)
+        if not len(t):
+            return
+        if name:
+            rec.log(lg.p(path), rr.SeriesLines(names=[f"{lg.label} {name}"], widths=[1.5]), static=True)
+        _scalars(rec, lg.p(path), t, np.asarray(v, float))
+        lg._count(lg.p(path), len(t))
+
+    att = attitude(log)
+    if att is not None:
+        for k in ("roll", "pitch", "yaw"):
+            send(f"plot/attitude/{k}", att["t"], np.degrees(att[k]), k)
+    if tel.attitude is not None:
+        send("plot/theta/measured", tel.attitude["t"], np.degrees(tel.attitude["theta"]))
+        send("plot/q/measured", tel.attitude["t"], np.degrees(tel.attitude["q"]))
+    if tel.airspeed is not None:
+        send("plot/V/measured", tel.airspeed["t"], tel.airspeed["V"])
+    if tel.gps is not None:
+        send("plot/V/ground", tel.gps["t"], tel.gps["speed"], "ground speed")
+        send("plot/altitude/gps", tel.gps["t"], tel.gps["h"], "GPS altitude (MSL)")
+    if tel.baro is not None:
+        send("plot/altitude/measured", tel.baro["t"], tel.baro["h"])
+    if tel.alpha is not None:
+        send("plot/alpha/measured", tel.alpha["t"], np.degrees(tel.alpha["alpha"]))
+    if tel.servo_pwm is not None:
+        for ch, v in tel.servo_pwm.items():
+            if ch != "t" and np.any(np.isfinite(v) & (v > 0)):
+                send(f"plot/servo/{ch}", tel.servo_pwm["t"], v, f"servo {ch}")
+    if tel.actuators is not None:
+        send("plot/actuators/delta_e/actual", tel.actuators["t"], np.degrees(tel.actuators["delta_e"]))
+        send("plot/actuators/throttle/actual", tel.actuators["t"], tel.actuators["throttle"])
+    elif tel.throttle is not None:
+        send("plot/actuators/throttle/actual", tel.throttle["t"], tel.throttle["throttle"])
+    if tel.elevator is not None:
+        send("plot/elevator/normalized", tel.elevator["t"], tel.elevator["e"], "elevator (normalized, +1 nose up)")
+    modes = list(tel.modes)
+    order: dict[str, int] = {}
+    for m in modes:
+        order.setdefault(m["name"], len(order))
+    for name, k in order.items():  # one bar per mode: its level at both ends of each span, NaN between
+        t, v = [], []
+        for m in modes:
+            if m["name"] == name:
+                t += [m["t0"], m["t1"], m["t1"]]
+                v += [k, k, np.nan]
+        path = f"plot/flight_mode/{entity_name(name)}"
+        rec.log(lg.p(path), rr.SeriesLines(names=[f"{lg.label} {name}"], widths=[6.0],
+                                           colors=[run_color(k)]), static=True)
+        _scalars(rec, lg.p(path), np.array(t), np.array(v))
+        lg._count(lg.p(path), len(t))
+    for label in tel.missing() if hasattr(tel, "missing") else []:
+        notes.append(f"not in this log: {label}")
+    return modes
+
+
+def flight_blueprint(runs: Sequence[str]):
+    """The layout for flight logs without an aircraft (attitude, airspeed, altitude, servos, modes)."""
+    import rerun.blueprint as rrb
+
+    from .entities import TIMELINE
+
+    runs = [entity_name(r) for r in runs] or ["run"]
+
+    def each(*subs: str) -> list[str]:
+        return [f"/{r}/{s}" for r in runs for s in subs]
+
+    views = [
+        rrb.TimeSeriesView(name="attitude: roll, pitch, yaw [deg]", origin="/", contents=each("plot/attitude/**")),
+        rrb.TimeSeriesView(name="pitch rate q [deg/s]", origin="/", contents=each("plot/q/**")),
+        rrb.TimeSeriesView(name="airspeed, ground speed [m/s]", origin="/", contents=each("plot/V/**")),
+        rrb.TimeSeriesView(name="altitude: baro, GPS [m]", origin="/", contents=each("plot/altitude/**")),
+        rrb.TimeSeriesView(name="angle of attack [deg]", origin="/", contents=each("plot/alpha/**")),
+        rrb.TimeSeriesView(name="servo outputs [us]", origin="/", contents=each("plot/servo/**")),
+        rrb.TimeSeriesView(name="elevator (normalized, deg), throttle", origin="/",
+                           contents=each("plot/elevator/**", "plot/actuators/**")),
+        rrb.TimeSeriesView(name="flight modes", origin="/", contents=each("plot/flight_mode/**")),
+    ]
+    side = rrb.Vertical(rrb.TextDocumentView(name="log", origin="/", contents=each("info")),
+                        rrb.TextLogView(name="events", origin="/", contents=each("events", "notes")),
+                        row_shares=[2, 3])
+    layout = rrb.Horizontal(rrb.Grid(*views, grid_columns=2), side, column_shares=[4, 1])
+    return rrb.Blueprint(layout, rrb.TimePanel(state="expanded", timeline=TIMELINE), collapse_panels=False)
+
+
 def log_run(rec: rr.RecordingStream, log, run: str, *, aircraft=None, index: int = 0, predictor=None,
             scale: float = 10.0, notes: Sequence[str] = ()) -> RunLogger:
-    """Every topic of one read log into ``rec`` under ``/run``."""
+    """Every topic of one read log into ``rec`` under ``/run`` (and, for a flight log perchlink did not
+    make, its mapped flight channels: :func:`log_flight_channels`)."""
     lg = RunLogger(rec, run, aircraft, index, predictor, scale)
     lg.log_static()
-    rec.log(lg.p("info"), rr.TextDocument(_text_document(log, run, list(notes)), media_type="text/markdown"),
+    notes = notes if isinstance(notes, list) else list(notes)
+    modes = log_flight_channels(lg, log, notes, aircraft) if is_flight_log(log) else []
+    rec.log(lg.p("info"), rr.TextDocument(_text_document(log, run, notes, modes), media_type="text/markdown"),
             static=True)
     t0 = 0.0
     topics = log.topics
@@ -213,7 +346,8 @@ def log_to_rerun(paths: str | os.PathLike | Sequence[str | os.PathLike], aircraf
                 print(f"perchlink view: no display for a viewer here; saving the recording to {save} "
                       f"(open it with: rerun {save})", file=sys.stderr)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=str(uuid.uuid4()))
-    bp = default_blueprint(names, scale=scale)
+    flights = [is_flight_log(lg) for lg in logs]
+    bp = flight_blueprint(names) if all(flights) and ac_given is None else default_blueprint(names, scale=scale)
     if target == "viewer":
         rec.spawn(default_blueprint=bp)
     else:
@@ -239,9 +373,13 @@ def _log_runs(rec, logs, paths, names, runs, models, workdir, ac_given, predict,
 
     for i, (log, p, name) in enumerate(zip(logs, paths, names)):
         notes: list[str] = []
-        ac = ac_given or aircraft_from_log(log, notes, workdir)
+        flight = is_flight_log(log) and ac_given is None
+        if flight:
+            notes.append("a flight log perchlink did not simulate: shown without an aircraft or predictions "
+                         "(give --aircraft for them)")
+        ac = ac_given or (None if flight else aircraft_from_log(log, notes, workdir))
         predictor = None
-        if predict:
+        if predict and not flight:
             m = model
             if m is None:
                 key = ac.sha256 + str(log.attachments.get("scenario.toml", b""))
@@ -252,7 +390,8 @@ def _log_runs(rec, logs, paths, names, runs, models, workdir, ac_given, predict,
                 predictor = Predictor(m, predict_hz)
         t1 = time.perf_counter()
         lg = log_run(rec, log, name, aircraft=ac, index=i, predictor=predictor, scale=scale, notes=notes)
-        runs.append({"log": str(p), "run": name, "aircraft": ac.name, "topics": dict(log.topics),
+        runs.append({"log": str(p), "run": name, "aircraft": ac.name if ac is not None else None,
+                     "topics": dict(log.topics),
                      "entities": dict(lg.rows), "convert_s": time.perf_counter() - t1,
                      "trim_evaluations": predictor.evaluations if predictor else 0, "notes": notes,
                      "warnings": list(log.warnings)})
