@@ -181,3 +181,37 @@ def test_fbwb_holds_altitude(model, tmp_path):
           f"{alt_target:.2f} m), ArduPlane's altitude error max {max(abs(e) for e in tail):.3f} m")
     assert band < 0.5
     assert max(abs(e) for e in tail) < 0.5
+
+
+@pytest.fixture(scope="module")
+def maneuvers(model, tmp_path_factory):
+    from perchlink.sitl.ardupilot_flights import perch_flight
+
+    d = tmp_path_factory.mktemp("perch")
+    return {k: perch_flight(model, d, kind=k, speedup=SPEEDUP) for k in ("perch", "pitch_up")}
+
+
+def test_perch_under_arduplane_keeps_the_cruise_ruddervator(maneuvers):
+    """The paper's point under a real autopilot: morphed along the perch path by DO_SET_SERVO through
+    ArduPlane (AUTO, altitude held, airspeed target = the path's trim), the aircraft slows to the
+    perch trim with its ruddervator where it was in cruise; nothing departs."""
+    p = maneuvers["perch"]
+    print(p["summary"])
+    assert p["halted"] is None and p["bad_packets"] == 0
+    assert p["morph_end_deg"] == {"iota": pytest.approx(-5.0, abs=0.2), "theta_b": pytest.approx(-60.0, abs=0.2),
+                                  "theta_t": pytest.approx(-68.0, abs=0.2)}
+    assert p["V_before"] - p["V_after"] > 4.0 and abs(p["V_after"] - p["V_trim_end"]) < 0.5
+    assert abs(p["delta_e_after_deg"] - p["delta_e_before_deg"]) < 0.5
+    assert abs(p["delta_e_after_deg"] - p["delta_e_trim_end_deg"]) < 0.3
+    assert p["altitude_dev_max"] < 2.0 and p["alpha_max_deg"] < 8.0 and p["q_max_deg_s"] < 15.0
+    assert p["dataflash"] and Path(p["dataflash"]).stat().st_size > 10000
+
+
+def test_pitch_up_contrast_needs_the_elevator(maneuvers):
+    p, u = maneuvers["perch"], maneuvers["pitch_up"]
+    print(u["summary"])
+    assert u["halted"] is None and u["altitude_dev_max"] < 3.0
+    assert u["V_before"] - u["V_after"] > 8.0  # slowed toward its own path trim (14.2 m/s)
+    change_u = abs(u["delta_e_after_deg"] - u["delta_e_before_deg"])
+    change_p = abs(p["delta_e_after_deg"] - p["delta_e_before_deg"])
+    assert change_u > 2.0 and change_u > 5 * change_p

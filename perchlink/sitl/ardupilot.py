@@ -440,6 +440,7 @@ class JsonBackend:
         self._steps_per_frame = 1
         self._reset_state()
         self._own_recorder = False
+        self.log_path = Path(log) if log is not None else None
         if recorder is None and log is not None:
             from ..recording import Recorder
 
