@@ -133,7 +133,8 @@ def run(args) -> int:
               else "elevator n/a")
         print(f"  {g['t0_s']:7.1f}-{g['t1_s']:7.1f} s  {g['mode'] or '?':<9} [{loop}]  "
               f"V {_f(g['airspeed_m_s'], '.2f')} m/s  pitch {_f(g['pitch_deg'], '.2f')} deg  "
-              f"throttle {_f(g['throttle'], '.2f')}  {el}")
+              f"throttle {_f(g['throttle'], '.2f')}  {el}"
+              + (f"  climb {g['climb_rate_m_s']:+.2f} m/s" if g.get("climb_rate_m_s") is not None else ""))
     for name, recs in (("short period", s.short_period), ("phugoid", s.phugoid)):
         summ = s.summary[name.replace(" ", "_")]
         if summ:
