@@ -74,3 +74,46 @@ def test_throttle_and_deflection():
                        [math.radians(-25), math.radians(15)])
     assert deflection(np.array([1.0]), None) is None
     assert np.allclose(normalized_from_pwm([1100, 1500, 1900], 1100, 1900, 1500), [-1, 0, 1])
+
+
+class _FakeLog:
+    """The part of recording.reader.Log that load_telemetry uses: topics, arrays(), metadata, events."""
+
+    def __init__(self, cols: dict[str, dict[str, np.ndarray]], params: dict[str, float]):
+        self._cols = cols
+        self.topics = {k: len(v["t"]) for k, v in cols.items()}
+        self.metadata = {"perchlink.parameters": {k: str(v) for k, v in params.items()}}
+        self.events = []
+        self.t_end = max(float(v["t"][-1]) for v in cols.values())
+
+    def arrays(self, topic):
+        return self._cols[topic]
+
+
+def test_load_telemetry_ardupilot_vtail_and_px4_elevons():
+    from perchlink.recording.sources import load_telemetry
+
+    t = np.linspace(0.0, 2.0, 41)
+    elev = 0.5 * np.sin(3 * t)  # normalized, +1 nose-up
+    rud = 0.3 * np.cos(2 * t)
+    pl = np.array([ap_pwm_from_angle(4500 * 0.5 * (a + b), 1100, 1900, 1500, False) for a, b in zip(elev, rud)])
+    pr = np.array([ap_pwm_from_angle(4500 * 0.5 * (a - b), 1100, 1900, 1500, False) for a, b in zip(elev, rud)])
+    params = {"SERVO1_FUNCTION": 79, "SERVO2_FUNCTION": 80, "SERVO3_FUNCTION": 70, "MIXING_GAIN": 0.5}
+    for ch in (1, 2, 3):
+        params.update({f"SERVO{ch}_MIN": 1100 if ch < 3 else 1000, f"SERVO{ch}_MAX": 1900 if ch < 3 else 2000,
+                       f"SERVO{ch}_TRIM": 1500 if ch < 3 else 1000, f"SERVO{ch}_REVERSED": 0})
+    rcou = {"t": t, "TimeUS": t * 1e6, "C1": pl, "C2": pr, "C3": np.full(len(t), 1600.0)}
+    tel = load_telemetry(_FakeLog({"/ardupilot/RCOU": rcou}, params), elevator_range=math.radians(25))
+    assert tel.kind == "ardupilot" and "V-tail" in tel.channels["elevator"]
+    assert np.allclose(tel.elevator["e"], elev, atol=2e-9)
+    assert np.allclose(tel.actuators["delta_e"], -elev * math.radians(25), atol=1e-9)
+    assert np.allclose(tel.actuators["throttle"], 0.6)
+    assert "ARSP (airspeed)" in tel.missing() and "ATT (pitch)" in tel.missing()
+    # PX4 control allocation: elevons (CA_SV_CS types 5/6), the right one with a negative pitch torque
+    servos = {"t": t, "timestamp": t * 1e6, "control[0]": elev + rud, "control[1]": -(elev - rud)}
+    p4 = {"CA_SV_CS0_TYPE": 5, "CA_SV_CS1_TYPE": 6, "CA_SV_CS0_TRQ_P": 0.5, "CA_SV_CS1_TRQ_P": -0.5}
+    tel4 = load_telemetry(_FakeLog({"/px4/actuator_servos/0": servos}, p4))
+    assert tel4.kind == "px4" and "elevons" in tel4.channels["elevator"]
+    assert np.allclose(tel4.elevator["e"], elev)
+    assert tel4.actuators is None  # no deflection range: the elevator stays normalized
+    assert "sensor_combined" in tel4.missing()

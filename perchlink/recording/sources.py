@@ -771,10 +771,9 @@ def _load_px4(rd: _Reader, elevator_range) -> Telemetry:
             by.setdefault(ty, i)
 
         def c(i):
-            return _finite(a, f"control[{i}]")
+            # A servo's control times the sign of its pitch torque (CA_SV_CSn_TRQ_P, default +1): +1 nose-up.
+            return _finite(a, f"control[{i}]") * (-1.0 if P.get(f"CA_SV_CS{i}_TRQ_P", 1.0) < 0 else 1.0)
 
-        # PX4 servo controls are +1 trailing edge up? No: PX4 normalizes +1 = positive deflection of the
-        # surface's torque axis, pitch-up for an elevator (CA_SV_CSn_TRQ_P > 0 convention).
         e = how = None
         if PX4_ELEVATOR in by and f"control[{by[PX4_ELEVATOR]}]" in a:
             e, how = c(by[PX4_ELEVATOR]), f"actuator_servos control[{by[PX4_ELEVATOR]}] (CA_SV_CS TYPE 3 elevator)"
@@ -783,7 +782,8 @@ def _load_px4(rd: _Reader, elevator_range) -> Telemetry:
                                                                                 "elevons")):
                 if lt in by and rt in by:
                     e = 0.5 * (c(by[lt]) + c(by[rt]))
-                    how = f"actuator_servos control[{by[lt]}], control[{by[rt]}] ({what} mixed back: mean)"
+                    how = (f"actuator_servos control[{by[lt]}], control[{by[rt]}] ({what} mixed back: mean, "
+                           "each signed by its CA_SV_CSn_TRQ_P)")
                     break
         if e is not None:
             tel.elevator = {"t": a["t"], "e": e}
