@@ -443,15 +443,14 @@ class JsonBackend:
         self.log_path = Path(log) if log is not None else None
         if recorder is None and log is not None:
             from ..recording import Recorder
+            from ..simulation.run import run_metadata
 
-            ac = self.model.aircraft
-            att = {Path(ac.source).name or "aircraft.toml": ac.text} if ac.text else {}
-            recorder = Recorder.mcap(log, metadata={
-                "perchlink": {"command": "sitl --ardupilot", "aircraft": ac.name},
-                "sitl": {"backend": "ardupilot-json", "start_free": self.start_free, "trim": self.trim0.as_record(),
-                         "servo_map": self.servo_map.describe(), "held": HELD_AXES,
-                         "scenario": self.scenario.name if self.scenario is not None else ""}},
-                attachments=att)
+            meta, att = run_metadata(self.model, self.scenario, kind="sitl --ardupilot",
+                                     extra={"start_free": self.start_free})
+            meta["sitl"] = {"backend": "ardupilot-json", "start_free": str(self.start_free),
+                            "trim": json.dumps(self.trim0.as_record()), "servo_map": self.servo_map.describe(),
+                            "held": HELD_AXES, "scenario": self.scenario.name if self.scenario is not None else ""}
+            recorder = Recorder.mcap(log, metadata=meta, attachments=att)
             self._own_recorder = True
         self.recorder = recorder
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -564,6 +564,10 @@ class ArduPlane:
                 if self.armed:
                     self.rc_override(None)
                     self.disarm(timeout=5.0)
+                    # let the logger's writer finish the DataFlash file (it stops logging at disarm)
+                    deadline = time.monotonic() + 1.0
+                    self.run_for(1.0, timeout=5.0)
+                    time.sleep(max(0.0, deadline - time.monotonic()))
             except Exception:  # noqa: BLE001 - stopping anyway
                 pass
         self._stopping.set()
