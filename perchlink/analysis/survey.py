@@ -226,9 +226,8 @@ def survey_log(path, *, elevator_range=None, elevator_rate: float | None = None,
             lacks[k].append(f"no fixed-wing flight ({why})")
 
     # ---- steady segments
-    steady = _steady_segments(tel, est, t, flying, V, e, thr, de)
+    steady, d = _steady_segments(tel, est, t, flying, V, e, thr, de)
     if flying.any() and not steady:
-        d = getattr(tel, "_steady_diag", {})
         unit = {"q": ("deg/s", math.degrees), "theta": ("deg", math.degrees), "V": ("m/s", float),
                 "e": ("of travel", float), "throttle": ("", float)}
         parts = [f"{k} std median {unit[k][1](v[0]):.3g} {unit[k][0]} (limit {unit[k][1](v[1]):.3g}, quiet "
@@ -260,9 +259,10 @@ def _mode_record(m: dict, t: np.ndarray, flying: np.ndarray) -> dict:
     return {**m, "t1": t1, "in_flight_s": float(np.sum(flying[k]) * dt)}
 
 
-def _steady_segments(tel, est, t, flying, V, e, thr, de) -> list[dict]:
+def _steady_segments(tel, est, t, flying, V, e, thr, de) -> tuple[list[dict], dict]:
+    """The steady segments and, per criterion, (median rolling std in flight, limit, share quiet)."""
     if len(t) < 10 or not flying.any():
-        return []
+        return [], {}
     ok = flying.copy()
     thr_std = dict(STEADY_STD)
     diag = {}
@@ -279,7 +279,6 @@ def _steady_segments(tel, est, t, flying, V, e, thr, de) -> list[dict]:
         if len(good):
             diag[name] = (float(np.median(good)), lim, float(np.mean(good < lim)))
         ok &= rs < lim
-    tel._steady_diag = diag
     # one flight mode per segment
     mode_id = np.zeros(len(t), int)
     for i, m in enumerate(tel.modes):
@@ -296,7 +295,7 @@ def _steady_segments(tel, est, t, flying, V, e, thr, de) -> list[dict]:
         if t[j] - t[k] >= MIN_STEADY_S:
             out.append(_segment_record(tel, est, t, k, j, V, e, thr, de))
         k = j + 1
-    return out
+    return out, diag
 
 
 def _segment_record(tel, est, t, k, j, V, e, thr, de) -> dict:
