@@ -293,6 +293,23 @@ def test_dataflash_text_imports_to_the_same_values(imported, tmp_path, capsys):
     sc = json.loads(next(tlog.schemas[c.schema_id].data for c in tlog.channels.values()
                          if c.topic == "/ardupilot/IMU/0"))
     assert sc["properties"]["GyrX"]["unit"] == "rad/s"
+    # and record for record what pymavlink's own text reader reads (its M fields stay strings)
+    from pymavlink import DFReader
+
+    r = DFReader.DFReader_text(str(txt), zero_time_base=True)
+    ref = collections.defaultdict(list)
+    while (m := r.recv_msg()) is not None:
+        f = m.fmt.instance_field
+        ref[f"/ardupilot/{m.get_type()}" + (f"/{getattr(m, f)}" if f else "")].append(m)
+    r.close()
+    assert {k: len(v) for k, v in ref.items()} == {k: n for k, n in tlog.topics.items() if k.startswith("/ard")}
+    for tp, ms in ref.items():
+        a = tlog.arrays(tp)
+        for col in ms[0].fmt.columns:
+            want = [getattr(m, col) for m in ms]
+            if ms[0].fmt.format[ms[0].fmt.colhash[col]] == "M":
+                want = [int(v) for v in want]
+            assert all(_same(x, y) for x, y in zip(a[col].tolist(), want)), (tp, col)
 
 
 # ---------------------------------------------------------------- damaged DataFlash

@@ -33,8 +33,8 @@ DFReader does) and reported with their offsets; an incomplete last record ends t
 reported (``stopped_at``: byte offset and log time of the end of the last good record).
 
 The binary reader unpacks the records with :mod:`struct` from the log's FMT definitions (the same
-scan as ``DFReader_binary._parse_next``, without building a DFMessage per record); the tests check
-it against DFReader record for record. Text logs are read with ``DFReader_text`` itself.
+scan as ``DFReader_binary._parse_next``, without building a DFMessage per record); the text reader
+splits the lines as ``DFReader_text`` does. The tests check both against DFReader record for record.
 """
 
 from __future__ import annotations
@@ -501,57 +501,29 @@ def _clock(types: dict[int, _Type]) -> str | None:
     return None
 
 
-def _first_time(records, types, clock, unpack) -> float:
-    """The log clock at the start (what DFReader gives the records before the first timed one)."""
-    for mtype, ofs in records:
-        ty = types[mtype]
+def _first_time(items, clock) -> float:
+    """The log clock at the start (given to the records before the first timed one); ``items``
+    yields (type, values) in file order and is read only until the first timed record."""
+    for ty, vals in items:
+        if vals is None:
+            continue
         if clock == "us" and "TimeUS" in ty.columns:
-            return unpack(ty, ofs)[ty.columns.index("TimeUS")] / 1e6
+            return vals[ty.columns.index("TimeUS")] / 1e6
         if clock == "ms" and "TimeMS" in ty.columns and not ty.is_gps:
-            return unpack(ty, ofs)[ty.columns.index("TimeMS")] / 1e3
+            return vals[ty.columns.index("TimeMS")] / 1e3
         if clock == "ms" and ty.is_gps and "T" in ty.columns:
-            return unpack(ty, ofs)[ty.columns.index("T")] / 1e3
+            return vals[ty.columns.index("T")] / 1e3
     return 0.0
 
 
-def import_dataflash_bin(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
-    """Convert a DataFlash binary log to MCAP; returns the statistics (also in the metadata)."""
-    import mmap
-
-    src, dst = Path(src), Path(dst)
-    _check_paths(src, dst)
-    stats = DataflashStats(bytes=src.stat().st_size)
-    if not stats.bytes:
-        raise InputError("empty file (0 bytes), not a DataFlash log", file=src)
-    with open(src, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
-        recs, types, tables = scan_binary(data, stats)
-        if not recs:
-            raise InputError("no DataFlash records found (0xA3 0x95 header + FMT definitions)", file=src)
-        sink = McapSink(dst, metadata=_meta(src, "dataflash_bin"), flush_interval_s=None, flush_thread=False)
-        imp = _Importer(sink, stats)
-        try:
-            _convert_binary(data, recs, types, imp, stats)
-            return _finish(src, dst, "dataflash_bin", imp, stats, types, tables)
-        finally:
-            sink.close()
-
-
-def _convert_binary(data, recs, types, imp: _Importer, stats: DataflashStats) -> None:
-    clock = _clock(types)
-
-    def unpack(ty: _Type, ofs: int) -> tuple:
-        return ty.st.unpack_from(data, ofs + 3)
-
-    t = _first_time(recs, types, clock, unpack)
+def _write_all(items, clock: str | None, t: float, imp: _Importer, stats: DataflashStats) -> None:
+    """Stamp every (type, values) with the log clock (DFReader's rules, see the module docstring)
+    and write it. ``t`` = the time of the records before the first timed one."""
     imp.clock = clock
     first = None
     write = imp.write
-    for mtype, ofs in recs:
-        ty = types[mtype]
-        try:
-            vals = ty.values(ty.st.unpack_from(data, ofs + 3))
-        except Exception:  # noqa: BLE001 - bad body (e.g. a string field that is not a string)
-            stats.bad_records += 1
+    for ty, vals in items:
+        if vals is None:
             continue
         tm = ty.time
         if clock == "us":
@@ -572,7 +544,7 @@ def _convert_binary(data, recs, types, imp: _Importer, stats: DataflashStats) ->
                 t = vals[ty.columns.index("T")] / 1e3
         if first is None:
             first = t
-        write(ty, vals, t)
+        write(ty, vals, t if t >= 0 else 0.0)
         stats.messages += 1
     stats.first_time = first
     stats.last_time = t
@@ -580,112 +552,211 @@ def _convert_binary(data, recs, types, imp: _Importer, stats: DataflashStats) ->
         stats.stopped_at["time"] = t
 
 
+def import_dataflash_bin(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
+    """Convert a DataFlash binary log to MCAP; returns the statistics (also in the metadata)."""
+    import mmap
+
+    src, dst = Path(src), Path(dst)
+    _check_paths(src, dst)
+    stats = DataflashStats(bytes=src.stat().st_size)
+    if not stats.bytes:
+        raise InputError("empty file (0 bytes), not a DataFlash log", file=src)
+    with open(src, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+        recs, types, tables = scan_binary(data, stats)
+        if not recs:
+            raise InputError("no DataFlash records found (0xA3 0x95 header + FMT definitions)", file=src)
+        sink = McapSink(dst, metadata=_meta(src, "dataflash_bin"), flush_interval_s=None, flush_thread=False)
+        imp = _Importer(sink, stats)
+
+        def items(count: bool = True):
+            for mtype, ofs in recs:
+                ty = types[mtype]
+                try:
+                    yield ty, ty.values(ty.st.unpack_from(data, ofs + 3))
+                except Exception:  # noqa: BLE001 - bad body (e.g. a string field that is not a string)
+                    if count:
+                        stats.bad_records += 1
+                    yield ty, None
+
+        try:
+            clock = _clock(types)
+            _write_all(items(), clock, _first_time(items(False), clock), imp, stats)
+            return _finish(src, dst, "dataflash_bin", imp, stats, types, tables)
+        finally:
+            sink.close()
+
+
 # ---------------------------------------------------------------- text
 
 
+_TEXT_INT = set("bBhHiIqQ")
+_TEXT_FLOAT = set("fdgcCeEL")
+
+
+def _text_int_or_str(v: str):
+    try:
+        return int(v)
+    except ValueError:
+        return v
+
+
+def _text_array(v: str):
+    parts = v.strip().strip("[]()").replace(",", " ").split()
+    try:
+        return [int(x) for x in parts]
+    except ValueError:
+        return v
+
+
+def _text_str(v: str) -> str:
+    i = v.find("\0")
+    return v if i < 0 else v[:i]
+
+
+def _text_converters(df: Any) -> tuple:
+    out = []
+    for c in df.format[: len(df.columns)]:
+        if c in _TEXT_INT:
+            out.append(int)
+        elif c in _TEXT_FLOAT:
+            out.append(float)
+        elif c == "M":
+            out.append(_text_int_or_str)
+        elif c == "a":
+            out.append(_text_array)
+        else:
+            out.append(_text_str)
+    return tuple(out)
+
+
+def _text_fmt(DF: Any, e: list[str], delim: str) -> Any:
+    """A DFFormat from the fields of a text FMT line (Type, Length, Name, Format, Columns), as
+    DFReader_text builds it."""
+    cols = ",".join(e[4:]) if delim == "," else e[4]
+    if e[2] == "FMT" and cols == "Type,Length,Name,Format":
+        cols = "Type,Length,Name,Format,Columns"
+    return DF.DFFormat(int(e[0]), e[2], int(e[1]), e[3], cols)
+
+
 def import_dataflash_text(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
-    """Convert a DataFlash text log (``FMT, ...`` lines; Mission Planner) to MCAP, read with
-    pymavlink's ``DFReader_text``. Values are what DFReader_text returns, except that a mode field
-    (format ``M``) given as a number becomes an integer, as in a binary log."""
+    """Convert a DataFlash text log (``FMT, ...`` lines: Mission Planner, pymavlink's text form) to
+    MCAP. The lines are parsed as pymavlink's ``DFReader_text`` parses them (delimiter ``", "``, or
+    ``","`` when the first FMT line has no space; a line with fewer values than its format is
+    skipped; values are not scaled: the text holds them scaled), checked against DFReader_text in the
+    tests; then as a binary log: same topics, schemas, clock, events. Differences from DFReader_text:
+    a mode field (format ``M``) given as a number becomes an integer, as in a binary log; the whole
+    UNIT/MULT tables are known before the FMTU lines are applied (as DFReader_binary does); an
+    unfinished last line (no newline: the file was cut) is not imported but reported."""
+    import re
+
     src, dst = Path(src), Path(dst)
     _check_paths(src, dst)
     DF = _df()
-    stats = DataflashStats(bytes=src.stat().st_size)
-    try:
-        r = DF.DFReader_text(str(src), zero_time_base=True)
-    except Exception as e:  # noqa: BLE001 - pymavlink raises anything on a bad text log
-        raise InputError(f"DataFlash text log not readable by DFReader_text: {type(e).__name__}: {e}",
-                         file=src) from None
-    try:
-        _text_units(r, src)
-    except Exception:  # noqa: BLE001 - units are descriptive only; the values do not depend on them
-        stats.bad_records += 1
+    raw = src.read_bytes()
+    stats = DataflashStats(bytes=len(raw))
+    text = raw.decode("utf-8", "replace")
+    start = text.find("FMT, ")
+    delim = ", "
+    if start < 0:
+        start = text.find("FMT,")
+        delim = ","
+    if start < 0:
+        raise InputError("no 'FMT,' line: not a DataFlash text log", file=src)
+    body = text[start:]
+    end = len(body)
+    if not body.endswith("\n"):
+        cut = body.rfind("\n") + 1
+        stats.truncated_tail = len(body[cut:].encode())
+        stats.stopped_at = {"offset": len(raw) - stats.truncated_tail,
+                            "reason": f"file ends inside a line ({stats.truncated_tail} bytes without a newline)"}
+        end = cut
+    # definitions first (DFReader_text's indexer also reads every FMT and FMTU before the messages)
+    formats: dict[str, Any] = {"FMT": DF.DFFormat(0x80, "FMT", 89, "BBnNZ", "Type,Length,Name,Format,Columns")}
+    id_to_name = {0x80: "FMT"}
+    units: dict[str, str] = {}
+    mults: dict[str, float] = {}
+    fmtu: list[list[str]] = []
+    pat = re.compile(r"^(FMT|UNIT|MULT|FMTU)" + re.escape(delim) + r"([^\r\n]*)", re.M)
+    for m in pat.finditer(body, 0, end):
+        name, e = m.group(1), m.group(2).rstrip().split(delim)
+        try:
+            if name == "FMT":
+                f = _text_fmt(DF, e, delim)
+                formats[f.name] = f
+                id_to_name[f.type] = f.name
+            elif name == "UNIT" and "UNIT" in formats:
+                c = formats["UNIT"].colhash
+                units[chr(int(e[c["Id"]]))] = e[c["Label"]].strip() if len(e) > c["Label"] else ""
+            elif name == "MULT" and "MULT" in formats:
+                c = formats["MULT"].colhash
+                mults[chr(int(e[c["Id"]]))] = float("%.7g" % float(e[c["Mult"]]))
+            elif name == "FMTU":
+                fmtu.append(e)
+        except (ValueError, IndexError, KeyError):
+            stats.bad_records += 1
+    if "FMTU" in formats:
+        c = formats["FMTU"].colhash
+        for e in fmtu:
+            try:
+                f = formats.get(id_to_name.get(int(e[c["FmtType"]]), ""))
+                if f is None:
+                    continue
+                f.set_unit_ids(e[c["UnitIds"]].strip(), units)
+                if "MultIds" in c and len(e) > c["MultIds"]:
+                    f.set_mult_ids(e[c["MultIds"]].strip(), mults)
+                    f._perchlink_mult_ids = e[c["MultIds"]].strip()
+                    f._perchlink_mult_lookup = mults
+            except (ValueError, IndexError, KeyError):
+                stats.bad_records += 1
+    types = {name: _Type(f) for name, f in formats.items()}
+    conv = {name: (_text_converters(f), len(f.format)) for name, f in formats.items()}
+    items: list[tuple[_Type, list | None]] = []
+    add = items.append
+    unknown: dict[str, int] = {}
+    short = 0
+    for line in body[:end].split("\n"):
+        line = line.rstrip()
+        if not line:
+            continue
+        e = line.split(delim)
+        if len(e) < 2:
+            continue
+        name = e[0]
+        cv = conv.get(name)
+        if cv is None:
+            unknown[name] = unknown.get(name, 0) + 1
+            continue
+        convs, nfmt = cv
+        if len(e) < nfmt + 1:
+            short += 1
+            continue
+        if name == "FMT" and delim == ",":
+            e = e[:5] + [",".join(e[5:])]
+        try:
+            vals = [c(x) for c, x in zip(convs, e[1:])]
+        except ValueError:
+            vals = []
+            for c, x in zip(convs, e[1:]):
+                try:
+                    vals.append(c(x))
+                except ValueError:
+                    vals.append(None)
+            stats.bad_records += 1
+        add((types[name], vals))
+    if unknown:
+        stats.unknown_types = {k: unknown[k] for k in sorted(unknown)}
+    stats.bad_records += short
+    stats.types = len(types)
+    stats.bytes_read = len(raw) - stats.truncated_tail
+    by_id = dict(enumerate(types.values()))
     sink = McapSink(dst, metadata=_meta(src, "dataflash_text"), flush_interval_s=None, flush_thread=False)
     imp = _Importer(sink, stats)
-    types: dict[int, _Type] = {}
-    by_fmt: dict[int, _Type] = {}
     try:
-        first = None
-        t = 0.0
-        while True:
-            try:
-                m = r.recv_msg()
-            except Exception as e:  # noqa: BLE001 - a line DFReader_text cannot parse ends the import
-                stats.stopped_at = {"offset": int(getattr(r, "offset", 0)),
-                                    "reason": f"DFReader_text failed: {type(e).__name__}: {e}"}
-                break
-            if m is None:
-                break
-            fmt = m.fmt
-            ty = by_fmt.get(id(fmt))
-            if ty is None:
-                ty = by_fmt[id(fmt)] = _Type(fmt)
-                types[ty.id] = ty
-            vals = []
-            for i, col in enumerate(ty.columns):
-                try:
-                    v = getattr(m, col)
-                except Exception:  # noqa: BLE001 - a value DFReader_text cannot convert
-                    v = None
-                    stats.bad_records += 1
-                c = fmt.format[i] if i < len(fmt.format) else ""
-                if c == "M" and isinstance(v, str):
-                    try:
-                        v = int(v)
-                    except ValueError:
-                        pass
-                elif c == "a" and isinstance(v, str):
-                    v = [int(x) for x in v.strip("[]").split() if x.lstrip("-").isdigit()] or v
-                vals.append(v)
-            t = m._timestamp
-            if first is None:
-                first = t
-            imp.write(ty, vals, max(t, 0.0))
-            stats.messages += 1
-        stats.first_time, stats.last_time = first, t
-        stats.types = len(types)
-        stats.bytes_read = min(int(getattr(r, "offset", stats.bytes)), stats.bytes)
-        imp.clock = "us" if isinstance(r.clock, DF.DFReaderClock_usec) else \
-            "ms" if isinstance(r.clock, DF.DFReaderClock_msec) else type(r.clock).__name__
-        return _finish(src, dst, "dataflash_text", imp, stats, types, {"units": r.unit_lookup, "mults": r.mult_lookup})
+        clock = _clock(by_id)
+        _write_all(items, clock, _first_time(items, clock), imp, stats)
+        return _finish(src, dst, "dataflash_text", imp, stats, by_id, {"units": units, "mults": mults})
     finally:
         sink.close()
-        r.close()
-
-
-def _text_units(r: Any, src: Path) -> None:
-    """Give DFReader_text the whole UNIT and MULT tables before it applies the FMTU records (it only
-    knows the UNIT and MULT lines it has passed, and FMTU lines usually come first), as DFReader_binary's
-    indexer does for binary logs."""
-    import re
-
-    data = src.read_bytes()
-    delim = r.delimiter.encode()
-    rows: dict[str, list[list[str]]] = {"UNIT": [], "MULT": [], "FMTU": []}
-    for m in re.finditer(rb"^(UNIT|MULT|FMTU)" + re.escape(delim) + rb"([^\r\n]*)", data, re.M):
-        rows[m.group(1).decode()].append(m.group(2).decode("utf-8", "replace").split(r.delimiter))
-    for name in ("UNIT", "MULT", "FMTU"):
-        if name not in r.formats:
-            return
-    uc, mc, fc = (r.formats[n].colhash for n in ("UNIT", "MULT", "FMTU"))
-    for e in rows["UNIT"]:
-        if len(e) > max(uc["Id"], uc["Label"]):
-            r.unit_lookup[chr(int(e[uc["Id"]]))] = e[uc["Label"]].strip()
-    for e in rows["MULT"]:
-        if len(e) > max(mc["Id"], mc["Mult"]):
-            r.mult_lookup[chr(int(e[mc["Id"]]))] = float("%.7g" % float(e[mc["Mult"]]))
-    for e in rows["FMTU"]:
-        if len(e) <= max(fc["FmtType"], fc["UnitIds"]):
-            continue
-        name = r.id_to_name.get(int(e[fc["FmtType"]]))
-        f = r.formats.get(name)
-        if f is None:
-            continue
-        f.set_unit_ids(e[fc["UnitIds"]].strip(), r.unit_lookup)
-        if "MultIds" in fc and len(e) > fc["MultIds"]:
-            f.set_mult_ids(e[fc["MultIds"]].strip(), r.mult_lookup)
-            f._perchlink_mult_ids = e[fc["MultIds"]].strip()
-            f._perchlink_mult_lookup = r.mult_lookup
 
 
 # ---------------------------------------------------------------- shared
