@@ -218,8 +218,12 @@ def survey_log(path, *, elevator_range=None, elevator_rate: float | None = None,
         notes.append(f"the vehicle is {tel.vehicle}: a hovering multicopter has no fixed-wing short period or "
                      "phugoid; nothing below is a fixed-wing mode")
     if not flying.any():
-        why = (f"never above {vfly:.1f} m/s (fastest {vmax:.1f} m/s"
-               + (", airspeed" if V is not None else ", ground speed") + ")") if math.isfinite(vmax) else \
+        gmax = float(np.nanmax(gs)) if gs is not None and len(gs) else math.nan
+        fast = [f"airspeed up to {vmax:.1f} m/s" if V is not None and math.isfinite(vmax) else "",
+                f"ground speed up to {gmax:.1f} m/s" if math.isfinite(gmax) else "",
+                f"height above the start up to {float(np.nanmax(hagl)):.1f} m" if hagl is not None else ""]
+        why = (f"never above {vfly:.1f} m/s and {MIN_HEIGHT_M:g} m up at once ("
+               + ", ".join(x for x in fast if x) + ")") if math.isfinite(vmax) or math.isfinite(gmax) else \
             "no airspeed or ground speed"
         notes.append(f"no fixed-wing flight in the log: {why}")
         for k in ("steady segments", "short period", "phugoid"):
