@@ -232,6 +232,16 @@ def test_servo_map_values_and_errors(model, tmp_path):
     assert "iota" not in cmd  # PWM 0: not output, the actuator stays where it is
     d = ap.default_servo_map(ac)
     assert [c.channel for c in d.for_actuator("delta_e")] == [2] and d.throttle.channel == 3
+    # resolution: the shipped ARES-C gets its shipped map; an aircraft file's own [ardupilot] table wins
+    assert Path(ap.resolve_servo_map(ac).source) == MAP
+    from perchlink.geometry.aircraft import load_aircraft
+
+    own = tmp_path / "own.toml"
+    own.write_text(Path(ac.source).read_text().replace('airfoil_dirs = ["../airfoils"]',
+                                                        f'airfoil_dirs = ["{ROOT / "sim" / "airfoils"}"]')
+                   + '\n[[ardupilot.servo]]\nchannel = 5\nactuator = "delta_e"\n')
+    m_own = ap.resolve_servo_map(load_aircraft(own))
+    assert [c.channel for c in m_own.channels] == [5] and m_own.source == str(own)
     for text, field in (('[[ardupilot.servo]]\nchannel = 2\nactuator = "rudder"\n', "actuator"),
                         ('[[ardupilot.servo]]\nchannel = 40\nactuator = "delta_e"\n', "channel"),
                         ('[[ardupilot.servo]]\nchannel = 2\nactuator = "delta_e"\npwm_min = 2000\n', "servo[0]"),

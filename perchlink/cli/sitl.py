@@ -56,7 +56,8 @@ def register(sub) -> None:
                         "UDP HOST:PORT (default 127.0.0.1:9002) in lockstep; roll and yaw are held")
     a.add_argument("--servo-map", default=None, metavar="FILE",
                    help="ArduPilot output channel -> actuator map ([[ardupilot.servo]] TOML; default: the aircraft "
-                        "file's [ardupilot] table, else elevator 2, throttle 3, morph 9-11)")
+                        "file's [ardupilot] table, else a shipped aircraft's sim/ardupilot/<name>_servos.toml "
+                        "(ARES-C: V-tail on 2 and 4), else elevator 2, throttle 3, morph 9-11)")
     a.add_argument("--start-free", action="store_true",
                    help="no air-start hold: the servo outputs drive the model from the first frame")
     a.add_argument("--print-commands", action="store_true",

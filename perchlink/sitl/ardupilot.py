@@ -45,6 +45,7 @@ range, trim and sign; several channels on one actuator are averaged (a V-tail's 
 give the symmetric elevator; their difference is rudder, and yaw is held). A channel reading PWM 0
 (not output by ArduPilot) leaves its actuator where it is. Read from ``--servo-map FILE`` or from an
 ``[ardupilot]`` table in the aircraft file (the same format: docs/sitl.md, sim/aircraft/README.md);
+else, for a shipped aircraft, ``sim/ardupilot/<stem>_servos.toml`` (the ARES-C: V-tail on 2 and 4);
 else :func:`default_servo_map` (elevator 2, throttle 3, morph on 9, 10, 11).
 """
 
@@ -346,13 +347,32 @@ def aircraft_servo_map(aircraft) -> ServoMap | None:
     return parse_servo_map(data, aircraft, aircraft.source or aircraft.name)
 
 
+def shipped_servo_map_path(aircraft) -> Path | None:
+    """``sim/ardupilot/<stem>_servos.toml`` for a shipped aircraft file ``sim/aircraft/<stem>.toml``."""
+    if not aircraft.source:
+        return None
+    src = Path(aircraft.source).resolve()
+    if src.parent != SHIPPED_DIR.parent / "aircraft":
+        return None
+    p = SHIPPED_DIR / f"{src.stem}_servos.toml"
+    return p if p.is_file() else None
+
+
 def resolve_servo_map(aircraft, servo_map: ServoMap | str | Path | None = None) -> ServoMap:
-    """``servo_map`` (a map or a file), else the aircraft file's ``[ardupilot]`` table, else the default."""
+    """``servo_map`` (a map or a file), else the aircraft file's ``[ardupilot]`` table, else the shipped
+    map of a shipped aircraft (``sim/ardupilot/<stem>_servos.toml``: the ARES-C's V-tail and morph
+    channels, matching ``sim/ardupilot/ares_c.parm``), else :func:`default_servo_map`."""
     if isinstance(servo_map, ServoMap):
         return servo_map
     if servo_map is not None:
         return load_servo_map(servo_map, aircraft)
-    return aircraft_servo_map(aircraft) or default_servo_map(aircraft)
+    own = aircraft_servo_map(aircraft)
+    if own is not None:
+        return own
+    shipped = shipped_servo_map_path(aircraft)
+    if shipped is not None:
+        return load_servo_map(shipped, aircraft)
+    return default_servo_map(aircraft)
 
 
 # ------------------------------------------------------------------ the backend
