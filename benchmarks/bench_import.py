@@ -10,8 +10,11 @@ prints messages/s of
 * perchlink's import (read + convert + write the MCAP file);
 
 and the ratio import time / reader time (goal: <= 1.5). Best of ``--repeat`` runs of each, in the
-same process. A DataFlash text log is made from the first binary log (as the tests do) unless files
-are given.
+same process. ``writer s`` is the mcap library's ``Writer.add_message`` alone writing the same
+(already JSON-encoded) messages, zstd chunks as the import writes them: whatever reads the log, the
+import cannot be faster than reader + writer, so ``floor`` = (reader + writer) / reader is the best
+ratio any importer writing these MCAP messages could reach. A DataFlash text log is made from the
+last binary log (as the tests do) unless files are given.
 """
 
 from __future__ import annotations
@@ -60,6 +63,30 @@ def best(fn, repeat: int) -> tuple[float, object]:
     return t_best, out
 
 
+def write_only(mcap_path: Path) -> float:
+    """Seconds the mcap Writer alone takes to write the messages of ``mcap_path`` again."""
+    import io
+
+    from mcap.writer import CompressionType, Writer
+
+    from perchlink.recording import read_log
+
+    log = read_log(mcap_path)
+    recs = [(cid, seq, lt, pt, bytes(d)) for cid, seq, lt, pt, d in log.iter_records()]
+    f = io.BytesIO()
+    w = Writer(f, chunk_size=1 << 20, compression=CompressionType.ZSTD)
+    w.start()
+    ids = {}
+    for cid, ch in log.channels.items():
+        sid = w.register_schema(f"s{cid}", "jsonschema", b"{}")
+        ids[cid] = w.register_channel(ch.topic, ch.message_encoding, sid)
+    t0 = time.perf_counter()
+    for cid, seq, lt, pt, d in recs:
+        w.add_message(ids[cid], log_time=lt, data=d, publish_time=pt, sequence=seq)
+    w.finish()
+    return time.perf_counter() - t0
+
+
 def make_text_log(src: Path, dst: Path) -> None:
     from pymavlink import DFReader
 
@@ -92,8 +119,8 @@ def main() -> int:
             txt = tmp / (bins[-1].stem + ".log")
             make_text_log(bins[-1], txt)
             files.append(txt)
-    print(f"{'file':46s} {'format':15s} {'messages':>9s} {'reader s':>9s} {'reader msg/s':>12s} "
-          f"{'import s':>9s} {'import msg/s':>12s} {'ratio':>6s}")
+    print(f"{'file':40s} {'format':15s} {'messages':>9s} {'reader s':>9s} {'reader msg/s':>12s} "
+          f"{'import s':>9s} {'import msg/s':>12s} {'ratio':>6s} {'writer s':>9s} {'floor':>6s}")
     worst = 0.0
     for p in files:
         fmt = detect_format(p)
@@ -107,8 +134,9 @@ def main() -> int:
         t_i, res = best(lambda p=p, out=out: convert.import_log(p, out), a.repeat)
         ratio = t_i / t_r
         worst = max(worst, ratio)
-        print(f"{p.name[:46]:46s} {fmt:15s} {n:9d} {t_r:9.3f} {n / t_r:12.0f} {t_i:9.3f} "
-              f"{res['messages'] / t_i:12.0f} {ratio:6.2f}")
+        t_w = min(write_only(out) for _ in range(a.repeat))
+        print(f"{p.name[:40]:40s} {fmt:15s} {n:9d} {t_r:9.3f} {n / t_r:12.0f} {t_i:9.3f} "
+              f"{res['messages'] / t_i:12.0f} {ratio:6.2f} {t_w:9.3f} {(t_r + t_w) / t_r:6.2f}")
     print(f"\nworst ratio import / reader: {worst:.2f} (goal <= 1.5)")
     return 0
 
