@@ -535,7 +535,11 @@ class JsonBackend:
         self._frame_rate, self._steps_per_frame = frame_rate, n
         self.stats.frame_rate = frame_rate
         self._log_every = max(1, round(frame_rate / self.log_rate_hz))
-        self.event("rate", f"frame rate {frame_rate} Hz: {n} physics step(s) of {core.dt * 1e3:.3f} ms per frame")
+        # ArduPilot moves its frame rate toward SIM_RATE_HZ by 1 Hz per frame: one event per second at most
+        last = getattr(self, "_rate_event_t", None)
+        if last is None or core.t - last >= 1.0 or core.t < last:
+            self._rate_event_t = core.t
+            self.event("rate", f"frame rate {frame_rate} Hz: {n} physics step(s) of {core.dt * 1e3:.3f} ms per frame")
 
     # ------------------------------------------------------------------ one packet
     def handle(self, data: bytes) -> bytes | None:
