@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..dynamics.actuators import PiecewiseLinear
-from ..dynamics.environment import Environment, Gust
+from ..dynamics.environment import Environment, Gust, Turbulence
 from ..dynamics.model import ACTUATORS, FlightModel
 from ..dynamics.trim import TrimPoint, trim
 from ..errors import InputError
@@ -88,6 +88,11 @@ def load_scenario(path: str | Path) -> Scenario:
     envt = top.table("environment", required=False)
     gusts = tuple(Gust(g.num("t_start_s"), g.num("duration_s", positive=True), g.num("wx_m_s", 0.0),
                        g.num("wz_m_s", 0.0)) for g in envt.tables("gust", required=False))
+    if envt.has("turbulence"):
+        tt = envt.table("turbulence")
+        gusts += (Turbulence(tt.num("sigma_x_m_s", 0.0, nonneg=True), tt.num("sigma_z_m_s", 0.0, nonneg=True),
+                             tt.num("corner_hz", 0.1, positive=True), int(tt.num("seed", 0.0, nonneg=True)),
+                             tt.num("t_start_s", 0.0), tt.num("t_end_s", math.inf)),)
     env = Environment(envt.num("altitude_m", 0.0), envt.num("wind_x_m_s", 0.0), envt.num("wind_z_m_s", 0.0),
                       gusts)
     duration = top.num("duration_s", positive=True)

@@ -11,6 +11,12 @@ per call, standard deviation ``<channel>_noise``); ``bias`` is constant over a r
 times one standard-normal draw made from the seed when the model is built (so changing a bias level
 rescales the same draw and does not disturb the noise sequence). Levels of zero give truth exactly.
 
+The GPS receiver measures the ground (inertial) velocity, north and down: ``gps_vn``, ``gps_vd`` =
+truth + white noise (``gps_vel_noise`` horizontal, ``gps_vz_noise`` vertical; a u-blox class receiver
+reads ~0.1 and ~0.2 m/s). In wind it differs from the air-relative velocity the pitot and vane see,
+which is what lets an analysis estimate the wind. Its noise comes from a third random stream spawned
+from the seed, so adding it left every other channel's draws as they were.
+
 Axes and units: body axes x forward, z down (FRD, as MAVLink's HIGHRES_IMU); SI (rad, rad/s, m/s^2,
 m/s, m, Pa, K). The accelerometer reads specific force, ``(fx, fz) / m`` (all non-gravitational
 forces over the mass), so level flight reads about ``accel_z = -g``.
@@ -42,6 +48,8 @@ class SensorLevels:
     baro_bias: float = 0.0  # m of altitude
     alpha_noise: float = 0.0  # rad
     alpha_bias: float = 0.0  # rad
+    gps_vel_noise: float = 0.0  # m/s, GPS ground velocity, horizontal
+    gps_vz_noise: float = 0.0  # m/s, GPS ground velocity, vertical
 
     def __post_init__(self):
         for f in fields(self):
@@ -54,7 +62,8 @@ class SensorLevels:
         """Levels of a small-UAV MEMS IMU, a pitot tube, a MEMS barometer and an alpha vane."""
         return SensorLevels(gyro_noise=math.radians(0.3), gyro_bias=math.radians(0.1), accel_noise=0.05,
                             accel_bias=0.02, airspeed_noise=0.3, baro_noise=0.3, baro_bias=0.5,
-                            alpha_noise=math.radians(0.5), alpha_bias=math.radians(0.3))
+                            alpha_noise=math.radians(0.5), alpha_bias=math.radians(0.3), gps_vel_noise=0.1,
+                            gps_vz_noise=0.2)
 
     @property
     def any(self) -> bool:
@@ -80,6 +89,7 @@ class SensorModel:
         # One unit bias draw per biased channel (gyro, accel x, accel z, baro, alpha), fixed for the run.
         self._unit_bias = np.random.default_rng(bias_ss).standard_normal(5)
         self._rng = np.random.default_rng(noise_ss)
+        self._gps_rng = np.random.default_rng(ss.spawn(1)[0])  # the third child: GPS, added later
         self.samples = 0
 
     def set_levels(self, **changes: float) -> None:
@@ -99,7 +109,8 @@ class SensorModel:
         ``t``; ``gyro_y`` (pitch rate, rad/s); ``accel_x``, ``accel_z`` (specific force, body FRD,
         m/s^2); ``airspeed`` (m/s, >= 0); ``baro_alt`` (m above earth z = 0); ``pressure`` (static,
         Pa, ISA at the measured altitude); ``temperature`` (K); ``diff_pressure`` (Pa, pitot
-        dynamic pressure at the measured airspeed); ``alpha`` (vane, rad).
+        dynamic pressure at the measured airspeed); ``alpha`` (vane, rad); ``gps_vn``, ``gps_vd``
+        (GPS ground velocity north and down, m/s; from the record's inertial u, w, theta).
         """
         L = self.levels
         n = self._rng.standard_normal(len(CHANNELS))
@@ -111,6 +122,10 @@ class SensorModel:
         rho, p, temp = isa(self.field_elevation + baro_alt)
         _, _, t_true = isa(self.field_elevation + alt_true)
         airspeed = max(record["V"] + L.airspeed_noise * n[3], 0.0)
+        ng = self._gps_rng.standard_normal(2)
+        ct, st = math.cos(record["theta"]), math.sin(record["theta"])
+        vn = record["u"] * ct + record["w"] * st
+        vd = -record["u"] * st + record["w"] * ct
         return {
             "t": float(t),
             "gyro_y": record["q"] + L.gyro_bias * ub[0] + L.gyro_noise * n[0],
@@ -122,6 +137,8 @@ class SensorModel:
             "temperature": t_true,
             "diff_pressure": 0.5 * rho * airspeed * airspeed,
             "alpha": record["alpha"] + L.alpha_bias * ub[4] + L.alpha_noise * n[5],
+            "gps_vn": vn + L.gps_vel_noise * ng[0],
+            "gps_vd": vd + L.gps_vz_noise * ng[1],
         }
 
 

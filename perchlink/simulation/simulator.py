@@ -23,9 +23,14 @@ from .dopri import dopri45
 from .scenario import Scenario, command_schedules
 
 
-def trim_state(tp: TrimPoint, altitude: float = 100.0) -> np.ndarray:
-    """Rigid-body state (u, w, q, theta, x, z) of a trim point in still air; z down, so z = -altitude."""
-    return np.array([tp.V * math.cos(tp.alpha), tp.V * math.sin(tp.alpha), 0.0, tp.theta, 0.0, -altitude])
+def trim_state(tp: TrimPoint, altitude: float = 100.0, wind: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """Rigid-body state (u, w, q, theta, x, z) of a trim point; z down, so z = -altitude. ``u, w`` are
+    the body components of the velocity over the ground: the trim's airspeed plus the ``wind`` (earth x,
+    z; the air's velocity), so that the aircraft starts trimmed relative to the air it flies in."""
+    ct, st = math.cos(tp.theta), math.sin(tp.theta)
+    wx, wz = wind
+    return np.array([tp.V * math.cos(tp.alpha) + wx * ct - wz * st, tp.V * math.sin(tp.alpha) + wx * st + wz * ct,
+                     0.0, tp.theta, 0.0, -altitude])
 
 
 def state_record(t: float, y, act, cmd, loads: Loads, mass: tuple[float, float, float, float]) -> dict:
@@ -90,7 +95,7 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
         from .scenario import initial_trim
 
         tp0 = initial_trim(model, scenario)
-    y0 = trim_state(tp0, scenario.altitude0) if y0 is None else np.asarray(y0, float)
+    y0 = trim_state(tp0, scenario.altitude0, model.env.wind(0.0)) if y0 is None else np.asarray(y0, float)
     T = scenario.duration
     acts = model.aircraft.actuators
     paths = ActuatorPaths(ACTUATORS, [rate_limited_path(sched[n], tp0.config[n] if n in tp0.config
@@ -147,7 +152,7 @@ class FlightCore:
         self.dt = 1.0 / rate_hz
         self.t0 = self.t = t0
         self._rate = np.zeros(len(ACTUATORS))
-        self.y = trim_state(tp, altitude) if y0 is None else np.array(y0, float)
+        self.y = trim_state(tp, altitude, model.env.wind(t0)) if y0 is None else np.array(y0, float)
         self.act = np.array([tp.config[n] for n in ACTUATORS], float)
         self.cmd = self.act.copy()
         acts = model.aircraft.actuators

@@ -104,6 +104,7 @@ class TelemetryEncoder:
         ct, st = math.cos(theta), math.sin(theta)
         vn = r["u"] * ct + r["w"] * st  # earth x (north) velocity
         vd = -r["u"] * st + r["w"] * ct  # earth z (down) velocity
+        gvn, gvd = m.get("gps_vn", vn), m.get("gps_vd", vd)  # the GPS receiver's (noisy) ground velocity
         fe = self.field_elevation
         if name == "ATTITUDE":
             return mavlink.MAVLink_attitude_message(ms, 0.0, theta, 0.0, 0.0, m["gyro_y"], 0.0)
@@ -114,9 +115,9 @@ class TelemetryEncoder:
             return mavlink.MAVLink_global_position_int_message(
                 ms, clamp_int(lat * 1e7, -900000000, 900000000), clamp_int(lon0 * 1e7, -1800000000, 1800000000),
                 clamp_int((fe + alt) * 1000, -2**31, 2**31 - 1), clamp_int(alt * 1000, -2**31, 2**31 - 1),
-                clamp_int(vn * 100, -32768, 32767), 0, clamp_int(vd * 100, -32768, 32767), 0)
+                clamp_int(gvn * 100, -32768, 32767), 0, clamp_int(gvd * 100, -32768, 32767), 0)
         if name == "LOCAL_POSITION_NED":
-            return mavlink.MAVLink_local_position_ned_message(ms, r["x"], 0.0, r["z"], vn, 0.0, vd)
+            return mavlink.MAVLink_local_position_ned_message(ms, r["x"], 0.0, r["z"], gvn, 0.0, gvd)
         if name == "VFR_HUD":
             return mavlink.MAVLink_vfr_hud_message(m["airspeed"], abs(vn), 0 if vn >= 0 else 180,
                                                    clamp_int(r["throttle"] * 100, 0, 100), fe + m["baro_alt"], -vd)
