@@ -411,6 +411,10 @@ def _short_periods(tel, est, t, flying, e, de, elevator_rate, elevator_range, la
                "input": "delta_e (rad)" if use_rad else "elevator (normalized)",
                "airspeed_m_s": float(np.mean(est.V[(est.t >= a) & (est.t <= b)]))
                if np.any((est.t >= a) & (est.t <= b)) and np.all(np.isfinite(est.V)) else None}
+        spans = _mode_spans_over(tel.modes, a, b)
+        if len(spans) > 1:  # the mode changes inside the window: closed loop if any part is
+            rec["mode"] = " -> ".join(sp_["name"] for sp_ in spans)
+            rec["closed_loop"] = any(sp_["closed_loop"] for sp_ in spans)
         m = (te >= a - 0.2) & (te <= b + 0.2)
         act = {"t": te[m], "delta_e": x[m]}
         edges = [ed for ed in segments.fast_edges(act, ("delta_e",)) if a <= ed.t0 <= b]
