@@ -638,3 +638,27 @@ def test_mavproxy_watches_an_imported_dataflash_flight(imported, tmp_path):
     assert "online system 1" in text and "Mode MANUAL" in text
     assert "AP: ArduPlane V4.7.0-dev (1a102416)" in text
     assert not player.is_alive()
+
+
+def test_tlog_import_events_like_the_other_formats(imported):
+    from pymavlink import mavutil
+
+    res, log = _imp(imported, ALFA_TLOG)
+    c = mavutil.mavlink_connection(str(_log(ALFA_TLOG)), dialect="ardupilotmega")
+    modes, params, texts = [], {}, []
+    while (m := c.recv_match(type=["HEARTBEAT", "PARAM_VALUE", "STATUSTEXT"])) is not None:
+        if m.get_type() == "HEARTBEAT" and m.type != 6:
+            name = mavutil.mode_string_v10(m)
+            if not modes or modes[-1] != name:
+                modes.append(name)
+        elif m.get_type() == "PARAM_VALUE":
+            params.setdefault(m.param_id, m.param_value)
+        elif m.get_type() == "STATUSTEXT":
+            texts.append(m.text)
+    c.close()
+    assert [e["mode"] for e in log.events if e["kind"] == "mode"] == modes == ["GUIDED"]
+    assert {k: float(v) for k, v in log.metadata["perchlink.parameters"].items()} == params
+    assert [e["text"] for e in log.events if e["kind"] == "message"] == texts
+    changes = [e for e in log.events if e["kind"] == "parameter"]
+    assert {e["name"] for e in changes} == {"STAT_FLTTIME", "STAT_RUNTIME"} and res["parameter_changes"] == 8
+    assert log.metadata["perchlink.import"]["vehicle"] == "ARDUPILOTMEGA (FIXED_WING)"

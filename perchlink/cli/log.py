@@ -367,6 +367,11 @@ def _print_tlog(res: dict) -> None:
         span = (res["last_us"] - res["first_us"]) / 1e6
         print(f"  time: {span:.3f} s from epoch {res['first_us']} us; link-level loss by MAVLink "
               f"sequence: {res['link_lost']} frames")
+    if res.get("vehicle"):
+        print(f"  vehicle: {res['vehicle']}" + (f"; firmware: {res['firmware']}" if res.get("firmware") else ""))
+    if res.get("modes") or res.get("parameters"):
+        print(f"  parameters: {res.get('parameters', 0)} ({res.get('parameter_changes', 0)} changed); modes: "
+              + (", ".join(f"{m} at {t:.1f} s" for t, m in res["modes"][:12]) or "none"))
 
 
 def _recover(args: argparse.Namespace) -> int:

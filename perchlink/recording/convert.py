@@ -9,6 +9,9 @@ frame.
   say who sent what) and keeps every frame on ``/mavlink/raw/in``. Log time = tlog time minus the
   first record's time; publish time = the tlog time itself (ns since the epoch), so the tlog can be
   rebuilt exactly. The first record's epoch time is in the ``perchlink.import`` metadata record.
+  As for DataFlash and ULog imports, flight-mode changes (vehicle HEARTBEATs), STATUSTEXT and
+  parameter changes become ``/sim/event`` events, the parameters (PARAM_VALUE, first value) the
+  ``perchlink.parameters`` record, the vehicle and firmware (STATUSTEXT) ``perchlink.import`` entries.
   Frames of unknown message ids are kept raw and counted; frames with a bad CRC are dropped and
   counted; bytes that do not parse are skipped (the reader resynchronises on the next record).
 * :func:`import_log` chooses the importer by the file's content (:mod:`.formats`): tlog
@@ -162,6 +165,7 @@ def import_tlog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
                                  "first_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t0 / 1e6)),
                                  "log_time": "tlog time minus first_epoch_us"}}
     sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False)
+    ev = _TlogEvents(sink)
     try:
         for ts, frame in iter_tlog(data, stats):
             try:
@@ -212,11 +216,18 @@ def import_tlog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
                 p["_dir"] = "in"
                 sink.write(topic, t, p, info.schema_name, publish_ns=pub)
                 stats.decoded += 1
+                if info.name in _TLOG_EVENTS:
+                    ev.see(info.name, msg, p, t, pub)
             sink.write_raw(raw_topic, t, frame, publish_ns=pub,
                            metadata={"direction": "in", "source": "tlog"})
         result = stats.as_dict()
-        result.update(source=str(src), output=str(dst), topics=len(seqs) + (1 if stats.records else 0))
-        sink.add_metadata("perchlink.import", {**meta["perchlink.import"],
+        result.update(source=str(src), output=str(dst), topics=len(seqs) + (1 if stats.records else 0),
+                      source_format="tlog", vehicle=ev.vehicle, firmware=ev.firmware, parameters=len(ev.params),
+                      parameter_changes=ev.changes, modes=ev.modes, events=ev.n)
+        sink.add_metadata("perchlink.parameters", {k: repr(v) for k, v in ev.params.items()})
+        sink.add_metadata("perchlink.import", {**meta["perchlink.import"], "source_format": "tlog",
+                                               "vehicle": ev.vehicle, "firmware": ev.firmware,
+                                               "modes": json.dumps([[round(t, 6), m] for t, m in ev.modes]),
                                                **{k: json.dumps(v) if isinstance(v, dict) else str(v)
                                                   for k, v in stats.as_dict().items()}})
     finally:
@@ -250,6 +261,67 @@ def import_log(src: str | os.PathLike, dst: str | os.PathLike, fmt: str = "auto"
     if kind == "dataflash_bin":
         return dataflash.import_dataflash_bin(src, dst)
     return dataflash.import_dataflash_text(src, dst)
+
+
+_TLOG_EVENTS = frozenset(("HEARTBEAT", "STATUSTEXT", "PARAM_VALUE"))
+
+
+class _TlogEvents:
+    """Events and identity from a tlog's messages, as the DataFlash and ULog imports give them: flight-mode
+    changes of every vehicle (non-GCS HEARTBEAT sources), STATUSTEXT, parameters (PARAM_VALUE: first
+    value -> ``perchlink.parameters``, later different values -> ``parameter`` events)."""
+
+    def __init__(self, sink: McapSink):
+        self.sink = sink
+        self.n = 0
+        self.mode: dict[tuple[int, int], int] = {}
+        self.modes: list[tuple[float, str]] = []
+        self.params: dict[str, float] = {}
+        self.current: dict[str, float] = {}
+        self.changes = 0
+        self.vehicle = ""
+        self.firmware = ""
+
+    def event(self, t: float, pub: int, kind: str, text: str, **fields) -> None:
+        p = {"kind": kind, "text": text, **fields, "_seq": self.n}
+        self.n += 1
+        self.sink.write(S.EVENT_TOPIC, t, p, S.SCHEMA_EVENT, publish_ns=pub)
+
+    def see(self, name: str, msg, p: dict, t: float, pub: int) -> None:
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if name == "HEARTBEAT":
+            if p["type"] == 6 or p["autopilot"] == 8:  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+                return
+            if not self.vehicle:
+                from pymavlink import mavutil
+
+                enums = mavutil.mavlink.enums
+                ty, ap = enums["MAV_TYPE"].get(p["type"]), enums["MAV_AUTOPILOT"].get(p["autopilot"])
+                names = [e.name.split("_", 2)[-1] if e is not None else "?" for e in (ap, ty)]
+                self.vehicle = f"{names[0]} ({names[1]})"
+            cm = p["custom_mode"]
+            if self.mode.get(src) != cm:
+                from pymavlink import mavutil
+
+                self.mode[src] = cm
+                label = mavutil.mode_string_v10(msg)
+                self.modes.append((t, label))
+                self.event(t, pub, "mode", f"mode {label} ({cm})", mode=label, mode_number=cm, system=src[0],
+                           component=src[1])
+        elif name == "STATUSTEXT":
+            text = p.get("text", "")
+            if not self.firmware and text.startswith(("ArduPlane", "ArduCopter", "ArduRover", "ArduSub", "PX4")):
+                self.firmware = text
+            self.event(t, pub, "message", text, severity=p.get("severity"), system=src[0], component=src[1])
+        elif name == "PARAM_VALUE":
+            pid, v = p.get("param_id", ""), p.get("param_value")
+            old = self.current.get(pid)
+            if old is None:
+                self.params[pid] = self.current[pid] = v
+            elif old != v and not (v != v and old != old):
+                self.current[pid] = v
+                self.changes += 1
+                self.event(t, pub, "parameter", f"{pid} = {v:g} (was {old:g})", name=pid, value=v, old_value=old)
 
 
 def _msgid(frame: bytes) -> int:
