@@ -341,6 +341,9 @@ def _print_import(res: dict) -> None:
         regs = res.get("skipped_regions") or []
         print(f"  DAMAGED: {res['skipped_bytes']} bytes skipped in {res.get('skipped_regions_total', len(regs))} "
               "places (" + ", ".join(f"{n} at byte {o}" for o, n in regs[:5]) + ")")
+    if res.get("unknown_types"):
+        print("  records of types with no FMT definition (skipped): "
+              + ", ".join(f"{k} x{n}" for k, n in list(res["unknown_types"].items())[:10]))
     if res.get("bad_records"):
         print(f"  records that could not be decoded (skipped): {res['bad_records']}")
     if res.get("time_outliers"):
