@@ -4,9 +4,10 @@ get a third-party DataFlash log of an aircraft with a known model (sim/aircraft/
 1. ground start, FBWA take-off (as ArduPilot's autotest does it), climb;
 2. FBWB straight and level at a target airspeed: the cruise trim segment (throttle and elevator
    settle; ArduPilot's SIM message is the truth);
-3. MANUAL-mode elevator doublets from the cruise trim (RC2/RC3 set to the servo outputs FBWB held,
-   through MANUAL's RC-to-servo gain measured on the ground), each followed by a free response and
-   a return to FBWB to level the wings again (MANUAL holds roll open-loop only for a few seconds).
+3. MANUAL at the cruise trim (RC2/RC3 set to the servo outputs FBWB held, through MANUAL's
+   RC-to-servo gain measured on the ground): an open-loop trim segment, then elevator doublets
+   (the short period), then an elevator pulse and a long free response (the phugoid). The wings
+   stay level open-loop here (roll drifted < 0.5 deg in 6 s); beyond +-10 deg FBWB levels them.
 
 SITL settings: SIM_SERVO_SPEED 0 (no servo lag to mask the short period), SCHED_LOOP_RATE 400 and
 LOG_BITMASK 1114111 (ATT/IMU/SIM at the loop rate), no EKF (AHRS_EKF_TYPE 10, EK2/EK3 off: no XKF
@@ -38,7 +39,7 @@ from perchlink.sitl.arduplane import ArduPlane  # noqa: E402
 PARAMS = {
     "SIM_SERVO_SPEED": 0, "SCHED_LOOP_RATE": 400, "LOG_BITMASK": 1114111, "LOG_DISARMED": 0,
     "AHRS_EKF_TYPE": 10, "EK2_ENABLE": 0, "EK3_ENABLE": 0, "ARMING_CHECK": 0, "THR_FAILSAFE": 0,
-    "FS_GCS_ENABL": 0, "FS_LONG_ACTN": 0, "FS_SHORT_ACTN": 3, "RC_OVERRIDE_TIME": 3, "STALL_PREVENTION": 0,
+    "FS_GCS_ENABL": 0, "FS_LONG_ACTN": 0, "FS_SHORT_ACTN": 3, "RC_OVERRIDE_TIME": -1, "STALL_PREVENTION": 0,
     "AIRSPEED_CRUISE": 22, "TRIM_THROTTLE": 50,
 }
 AIRSPEED_MIN, AIRSPEED_MAX = 10.0, 30.0  # plane.parm: FBWB's throttle stick spans these
@@ -69,18 +70,28 @@ class Servos:
 
 
 def fly(workdir: str | Path, *, speedup: float = 4.0, airspeed: float = 22.0, doublets: int = 3,
-        amplitude_us: float = 60.0, half_period_s: float = 0.3, cruise_s: float = 40.0, free_s: float = 4.0,
-        level_s: float = 12.0, altitude_m: float = 80.0, log=print) -> dict:
-    """Fly the schedule of the module docstring; returns the log path and the schedule (vehicle time)."""
+        amplitude_us: float = 100.0, half_period_s: float = 0.3, cruise_s: float = 30.0, hold_s: float = 15.0,
+        free_s: float = 5.0, phugoid_s: float = 25.0, altitude_m: float = 80.0, instance: int | None = None,
+        log=print) -> dict:
+    """Fly the schedule of the module docstring; returns the log path and the schedule (vehicle time, s).
+
+    After the FBWB cruise: MANUAL at the cruise servo outputs for ``hold_s`` (an open-loop trim segment),
+    ``doublets`` elevator doublets (``amplitude_us`` at servo 2, ``half_period_s``) each with ``free_s``
+    of free response, then a 2 s elevator pulse and ``phugoid_s`` of free response (the phugoid);
+    back to FBWB whenever the wings leave +-10 deg, and at the end. ``instance``: the SITL instance
+    (-I; default: the first with free ports)."""
+    from perchlink.sitl.arduplane import free_instance
+
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     extra = workdir / "fly_plane.parm"
     extra.write_text("".join(f"{k} {v}\n" for k, v in PARAMS.items()))
     out: dict = {"params": dict(PARAMS), "speedup": speedup, "airspeed_target_m_s": airspeed, "doublets": []}
     t_wall = time.monotonic()
-    with ArduPlane(workdir, model="plane", speedup=speedup, defaults=[plane_parm(), extra]) as ap:
+    inst = free_instance(0) if instance is None else instance
+    with ArduPlane(workdir, model="plane", speedup=speedup, instance=inst, defaults=[plane_parm(), extra]) as ap:
         servos = Servos(ap)
-        ap.wait_ready(timeout=90.0)
+        ap.wait_ready(timeout=90.0, streams_hz=50)  # 50 Hz messages: the vehicle clock to 20 ms
         # MANUAL's RC2 -> servo2 gain (sign and the 0.8 of the default SERVO2_MIN/MAX), measured on the ground.
         ap.set_mode("MANUAL")
         ap.rc_override({1: 1500, 2: 1700, 3: 1000, 4: 1500})
@@ -97,7 +108,7 @@ def fly(workdir: str | Path, *, speedup: float = 4.0, airspeed: float = 22.0, do
         ap.rc_override({1: 1500, 2: 1500, 3: 2000, 4: 1500})
         ap.wait_for(lambda: (v := ap.latest("VFR_HUD")) is not None and v.groundspeed > 12.0, 120.0, "take-off roll")
         ap.rc_override({1: 1500, 2: 1500 + up * 250, 3: 2000, 4: 1500})
-        ap.wait_for(lambda: (v := ap.latest("VFR_HUD")) is not None and v.alt > altitude_m * 0.8, 180.0, "climb")
+        ap.wait_for(lambda: (v := ap.latest("VFR_HUD")) is not None and v.alt > altitude_m, 180.0, "climb")
         # FBWB: wings level, altitude held, throttle stick = airspeed target.
         rc3 = int(round(1000 + 1000 * (airspeed - AIRSPEED_MIN) / (AIRSPEED_MAX - AIRSPEED_MIN)))
         hold = {1: 1500, 2: 1500, 3: rc3, 4: 1500}
@@ -106,19 +117,40 @@ def fly(workdir: str | Path, *, speedup: float = 4.0, airspeed: float = 22.0, do
         t0 = ap.sim_time
         ap.run_for(cruise_s)
         t1 = ap.sim_time
-        cw = (t1 - min(20.0, 0.5 * cruise_s), t1)
+        cw = (t1 - min(15.0, 0.5 * cruise_s), t1)
         s2, s3, n = servos.mean(*cw)
         out["cruise"] = {"t0_s": cw[0], "t1_s": cw[1], "fbwb_start_s": t0, "servo2_us": s2, "servo3_us": s3,
                          "samples": n}
-        log(f"cruise {cw[0]:.1f}-{cw[1]:.1f} s: servo2 {s2:.1f} us, servo3 {s3:.1f} us ({n} samples)")
+        log(f"FBWB cruise {cw[0]:.1f}-{cw[1]:.1f} s: servo2 {s2:.1f} us, servo3 {s3:.1f} us ({n} samples)")
         rc2_trim = int(round(1500 + (s2 - 1500) / gain))
         rc3_trim = int(round(s3))
         manual = {1: 1500, 2: rc2_trim, 3: rc3_trim, 4: 1500}
         du = int(round(amplitude_us / abs(gain)))
+
+        def wings_level() -> bool:
+            a = ap.latest("ATTITUDE")
+            return a is None or abs(math.degrees(a.roll)) < 10.0
+
+        def manual_hold(seconds: float) -> None:
+            t_end = ap.sim_time + seconds
+            while ap.sim_time < t_end:
+                if not wings_level():
+                    out.setdefault("releveled_s", []).append(ap.sim_time)
+                    ap.set_mode("FBWB")
+                    ap.rc_override(hold)
+                    ap.run_for(8.0)
+                    ap.set_mode("MANUAL")
+                    ap.rc_override(manual)
+                    t_end = ap.sim_time + seconds
+                ap.run_for(min(0.5, max(t_end - ap.sim_time, 0.0)))
+
+        ap.set_mode("MANUAL")
+        ap.rc_override(manual)
+        tm = ap.sim_time
+        manual_hold(hold_s)
+        out["manual_trim"] = {"t0_s": tm + 5.0, "t1_s": ap.sim_time, "rc2": rc2_trim, "rc3": rc3_trim}
+        log(f"MANUAL trim hold {tm:.1f}-{ap.sim_time:.1f} s (RC2 {rc2_trim}, RC3 {rc3_trim})")
         for k in range(doublets):
-            ap.set_mode("MANUAL")
-            ap.rc_override(manual)
-            ap.run_for(1.0)
             ta = ap.sim_time
             ap.rc_override({**manual, 2: rc2_trim + up * du})
             ap.run_for(half_period_s)
@@ -127,14 +159,26 @@ def fly(workdir: str | Path, *, speedup: float = 4.0, airspeed: float = 22.0, do
             ap.run_for(half_period_s)
             tc = ap.sim_time
             ap.rc_override(manual)
-            ap.run_for(free_s)
+            manual_hold(free_s)
             td = ap.sim_time
-            out["doublets"].append({"manual_s": ta - 1.0, "start_s": ta, "reverse_s": tb, "end_s": tc, "free_end_s": td,
+            out["doublets"].append({"start_s": ta, "reverse_s": tb, "end_s": tc, "free_end_s": td,
                                     "rc2_trim": rc2_trim, "rc3_trim": rc3_trim, "rc2_step_us": up * du})
             log(f"doublet {k + 1}: {ta:.2f} / {tb:.2f} / {tc:.2f} s, free to {td:.2f} s")
-            ap.set_mode("FBWB")
-            ap.rc_override(hold)
-            ap.run_for(level_s)
+        tp0 = ap.sim_time
+        ap.rc_override({**manual, 2: rc2_trim - up * du // 2})  # nose-down pulse: the phugoid
+        ap.run_for(2.0)
+        tp1 = ap.sim_time
+        ap.rc_override(manual)
+        manual_hold(phugoid_s)
+        out["phugoid_pulse"] = {"start_s": tp0, "end_s": tp1, "free_end_s": ap.sim_time}
+        log(f"phugoid pulse {tp0:.1f}-{tp1:.1f} s, free to {ap.sim_time:.1f} s")
+        ap.set_mode("FBWB")
+        ap.rc_override(hold)
+        ap.run_for(3.0)
+        ap.disarm()  # closes the DataFlash log (LOG_DISARMED 0); let the logger write its last blocks
+        t_end = time.monotonic() + 3.0
+        while time.monotonic() < t_end and ap.sim_time < out["phugoid_pulse"]["free_end_s"] + 5.0:
+            time.sleep(0.1)
         out["statustext"] = ap.statustexts[-10:]
     out["log"] = str(ap.newest_log()) if ap.newest_log() else None
     out["wall_s"] = time.monotonic() - t_wall
@@ -302,13 +346,79 @@ def fit_short_period(tr: dict, t0: float, t1: float, steps: tuple[float, float, 
             "samples": int(m.sum())}
 
 
+def fit_phugoid(tr: dict, t0: float, t1: float) -> dict:
+    """Phugoid from a free response (input constant on [t0, t1]): a damped oscillation
+    V(t) = V_e + A e^{sigma t} cos(omega t + phi) + k t fitted to the truth airspeed (TAS), and the same
+    sigma and omega fitted to the pitch angle at once. Returns wn, zeta and the eigenvalue."""
+    import numpy as np
+    from scipy.optimize import least_squares
+
+    m = (tr["t"] >= t0) & (tr["t"] <= t1)
+    t, V, th = tr["t"][m] - t0, tr["V"][m], tr["theta"][m]
+    sv, st = max(np.std(V), 1e-4), max(np.std(th), 1e-6)
+
+    def res(p):
+        sig, om, ve, av, pv, the, at, pt, kv, kt = p
+        e = np.exp(sig * t)
+        return np.concatenate([(ve + av * e * np.cos(om * t + pv) + kv * t - V) / sv,
+                               (the + at * e * np.cos(om * t + pt) + kt * t - th) / st])
+
+    best = None
+    for om0 in (0.3, 0.45, 0.6):  # a few starts around Lanchester's sqrt(2) g / V
+        p0 = [-0.3, om0, V[-1], V[0] - V[-1], 0.0, th[-1], th[0] - th[-1], 0.0, 0.0, 0.0]
+        sol = least_squares(res, p0, x_scale="jac", max_nfev=4000)
+        if best is None or sol.cost < best.cost:
+            best = sol
+    sig, om = best.x[0], abs(best.x[1])
+    wn = math.hypot(sig, om)
+    return {"eigenvalue": [float(sig), float(om)], "wn": float(wn), "zeta": float(-sig / wn),
+            "rms": float(np.sqrt(np.mean(best.fun ** 2))), "samples": int(m.sum())}
+
+
+def replay_through_model(model, tr: dict, t0: float, t1: float, rate_hz: float = 400.0) -> dict:
+    """perchlink's nonlinear model flown with the log's inputs: trimmed at the measured speed and
+    flight-path angle over [t0, t0 + 1], then RCOU's elevator and throttle (zero-order hold, as logged)
+    to ``t1`` in FlightCore. Returns a truth-like dict (t, alpha, theta, V, t_rc, elev_unit) for the
+    same fits, and the rms differences to ArduPilot's truth."""
+    import numpy as np
+
+    from perchlink.simulation.simulator import FlightCore
+
+    w = window_means(tr, t0, t0 + 1.0)
+    tp = model_trim_at(model, w["V"], w["gamma"])
+    core = FlightCore(model, tp, altitude=w["alt"], rate_hz=rate_hz)
+    k = math.radians(20.0)
+    n = int(round((t1 - t0) * rate_hz))
+    t = t0 + np.arange(n + 1) / rate_hz
+    trc, eu, thr = tr["t_rc"], tr["elev_unit"], tr["throttle"]
+    i0 = max(int(np.searchsorted(trc, t0, side="right")) - 1, 0)
+    e_ref, th_ref = eu[i0], thr[i0]  # the inputs the trim corresponds to
+    out = {"alpha": [], "theta": [], "V": []}
+    for ti in t:
+        j = max(int(np.searchsorted(trc, ti, side="right")) - 1, 0)
+        core.set_command("delta_e", tp.delta_e - k * (eu[j] - e_ref))
+        core.set_command("throttle", min(max(tp.throttle + thr[j] - th_ref, 0.0), 1.0))
+        y = core.y
+        out["alpha"].append(math.atan2(y[1], y[0]))
+        out["theta"].append(y[3])
+        out["V"].append(math.hypot(y[0], y[1]))
+        core.step()
+    sim = {"t": t, **{kk: np.array(v) for kk, v in out.items()}, "t_rc": trc, "elev_unit": eu, "throttle": thr}
+    rms = {}
+    for kk in ("alpha", "theta", "V"):
+        ref = np.interp(t, tr["t"], tr[kk])
+        rms[kk] = float(np.sqrt(np.mean((sim[kk] - ref) ** 2)))
+    sim["rms"] = rms
+    return sim
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True, help="working directory for ArduPlane (its logs/ go there)")
     p.add_argument("--speedup", type=float, default=4.0)
     p.add_argument("--airspeed", type=float, default=22.0, help="FBWB airspeed target, m/s (default 22)")
     p.add_argument("--doublets", type=int, default=3)
-    p.add_argument("--amplitude-us", type=float, default=60.0, help="doublet amplitude at servo2, us (default 60)")
+    p.add_argument("--amplitude-us", type=float, default=100.0, help="doublet amplitude at servo2, us (default 100)")
     p.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
     res = fly(a.out, speedup=a.speedup, airspeed=a.airspeed, doublets=a.doublets, amplitude_us=a.amplitude_us,

@@ -1,0 +1,156 @@
+"""ArduPilot's own SITL plane (``arduplane --model plane``: ArduPilot's physics, not perchlink's) against
+perchlink's model of it, sim/aircraft/ardupilot_sitl_plane.toml.
+
+One flight per session (scripts/fly_arduplane_plane.py: FBWB cruise, then MANUAL trim, elevator
+doublets and a pulse), its DataFlash log written into the session's tmp folder. The truth is
+ArduPilot's own SIM/SIM2 messages, read with pymavlink here. Needs ArduPlane (``$ARDUPLANE_BIN`` or
+``../shared/ardupilot/arduplane``); skipped with the reason otherwise.
+
+Tolerances: ArduPilot integrates by semi-implicit Euler at 400 Hz (its short period runs ~1.5 % faster
+than the continuous model: the same integration of perchlink's equations shows it) and adds noise to
+its true rates each step (one doublet's fitted wn scatters by ~3 %, so five are averaged); the
+two-state fit reads zeta ~0.02 high even on perchlink's own simulation of the same inputs.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from perchlink.dynamics import load_model
+from perchlink.dynamics.environment import Environment
+from perchlink.dynamics.modes import linear_modes
+from perchlink.sitl.arduplane import ArduPlaneNotFound, find_arduplane
+
+ROOT = Path(__file__).resolve().parents[1]
+AC = ROOT / "sim" / "aircraft" / "ardupilot_sitl_plane.toml"
+
+try:
+    BINARY = find_arduplane()
+except ArduPlaneNotFound as e:
+    BINARY, WHY = None, str(e)
+else:
+    WHY = ""
+
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(BINARY is None, reason=f"no ArduPlane SITL: {WHY}")]
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("fly_arduplane_plane", ROOT / "scripts" / "fly_arduplane_plane.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="session")
+def flight(tmp_path_factory):
+    """(script module, schedule, truth) of one flight of ArduPilot's plane; the log stays in tmp."""
+    fly = _script()
+    res = fly.fly(tmp_path_factory.mktemp("arduplane_plane"), speedup=4.0, doublets=5, log=lambda *_: None)
+    assert res["log"] and Path(res["log"]).is_file(), res
+    return fly, res, fly.read_truth(res["log"])
+
+
+def _variant(tmp_path, old: str, new: str) -> Path:
+    text = AC.read_text()
+    assert old in text
+    p = tmp_path / "variant.toml"
+    p.write_text(text.replace(old, new))
+    return p
+
+
+def _model(path, alt):
+    return load_model(path, env=Environment(altitude_m=alt))
+
+
+@pytest.mark.parametrize("segment", ["cruise", "manual_trim"])
+def test_trim_agrees_with_ardupilot_truth(flight, segment):
+    """At the measured speed and flight-path angle, perchlink's trim gives ArduPilot's alpha, pitch,
+    throttle and elevator (FBWB closed loop and MANUAL open loop alike: the trim does not care)."""
+    fly, res, tr = flight
+    w = fly.window_means(tr, res[segment]["t0_s"], res[segment]["t1_s"])
+    assert abs(w["roll"]) < math.radians(2) and w["V_std"] < 0.3, w
+    tp = fly.model_trim_at(_model(AC, w["alt"]), w["V"], w["gamma"])
+    assert math.degrees(tp.alpha) == pytest.approx(math.degrees(w["alpha"]), abs=0.03)
+    assert math.degrees(tp.theta) == pytest.approx(math.degrees(w["theta"]), abs=0.03)
+    assert tp.throttle == pytest.approx(w["throttle"], abs=0.006)
+    unit = -math.degrees(tp.delta_e) / 20.0  # the file's elevator mapping: one unit of input = 20 deg
+    assert unit == pytest.approx(w["elev_unit"], abs=0.0015)
+    assert -3.6 < math.degrees(w["alpha"]) < -3.0  # ArduPilot's plane cruises nose-down
+
+
+def test_wrong_cm_alpha_misses_the_trim(flight, tmp_path):
+    """A deliberately wrong variant (Cm_alpha doubled) misses the trim elevator by ~0.04 unit (0.8 deg)."""
+    fly, res, tr = flight
+    w = fly.window_means(tr, res["manual_trim"]["t0_s"], res["manual_trim"]["t1_s"])
+    bad = _model(_variant(tmp_path, "Cm_alpha = -0.7", "Cm_alpha = -1.4"), w["alt"])
+    tp = fly.model_trim_at(bad, w["V"], w["gamma"])
+    assert abs(-math.degrees(tp.delta_e) / 20.0 - w["elev_unit"]) > 0.02
+
+
+def test_short_period_agrees_with_linear_modes(flight, tmp_path):
+    """The doublets' short period (a fit to ArduPilot's truth alpha and pitch) against perchlink's
+    linear modes at the flight's trim; a variant with double pitch damping (Cm_q) is rejected."""
+    fly, res, tr = flight
+    w = fly.window_means(tr, res["manual_trim"]["t0_s"], res["manual_trim"]["t1_s"])
+    model = _model(AC, w["alt"])
+    tp = fly.model_trim_at(model, w["V"], w["gamma"])
+    sp = next(m for m in linear_modes(model, tp)[0] if m.name == "short_period")
+    fits = [fly.fit_short_period(tr, d["start_s"] - 0.5, d["end_s"] + 1.5) for d in res["doublets"]]
+    assert len(fits) >= 5 and all(f["rms"] < 0.1 for f in fits), fits
+    wn = sum(f["wn"] for f in fits) / len(fits)
+    zeta = sum(f["zeta"] for f in fits) / len(fits)
+    assert wn == pytest.approx(sp.wn, rel=0.05), (wn, sp.wn, fits)
+    assert zeta == pytest.approx(sp.zeta, abs=0.07), (zeta, sp.zeta, fits)
+    bad = _model(_variant(tmp_path, "Cm_q = -20.0", "Cm_q = -40.0"), w["alt"])
+    sp_bad = next(m for m in linear_modes(bad, fly.model_trim_at(bad, w["V"], w["gamma"]))[0]
+                  if m.name in ("short_period", "real"))
+    assert not (abs(wn / sp_bad.wn - 1) < 0.05 and abs(zeta - sp_bad.zeta) < 0.07)
+
+
+def test_model_flown_with_the_logs_inputs_tracks_ardupilot(flight):
+    """perchlink's nonlinear model flown with RCOU's elevator and throttle from the MANUAL trim on
+    follows ArduPilot's truth, and the same fits on it give the same short period and phugoid."""
+    fly, res, tr = flight
+    t0, t1 = res["manual_trim"]["t0_s"], res["phugoid_pulse"]["free_end_s"]
+    w = fly.window_means(tr, t0, t0 + 1.0)
+    sim = fly.replay_through_model(_model(AC, w["alt"]), tr, t0, t1)
+    # open loop for ~60 s: alpha follows closely; the speed drifts slowly (no autopilot holds it)
+    assert sim["rms"]["alpha"] < math.radians(0.2) and sim["rms"]["V"] < 1.0, sim["rms"]
+    fa = [fly.fit_short_period(tr, d["start_s"] - 0.5, d["end_s"] + 1.5) for d in res["doublets"]]
+    fb = [fly.fit_short_period(sim, d["start_s"] - 0.5, d["end_s"] + 1.5) for d in res["doublets"]]
+    mean = lambda fs, k: sum(f[k] for f in fs) / len(fs)  # noqa: E731
+    assert mean(fa, "wn") == pytest.approx(mean(fb, "wn"), rel=0.05), (fa, fb)
+    assert mean(fa, "zeta") == pytest.approx(mean(fb, "zeta"), abs=0.05), (fa, fb)
+    p = res["phugoid_pulse"]
+    pa, pb = fly.fit_phugoid(tr, p["end_s"] + 0.5, p["end_s"] + 15.5), fly.fit_phugoid(sim, p["end_s"] + 0.5,
+                                                                                        p["end_s"] + 15.5)
+    assert pa["wn"] == pytest.approx(pb["wn"], rel=0.1) and pa["zeta"] == pytest.approx(pb["zeta"], abs=0.08)
+
+
+def _compare(log: str, aircraft) -> dict:
+    out = subprocess.run([sys.executable, "-m", "perchlink", "compare", log, "--aircraft", str(aircraft), "--json"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode in (0, 1), out.stderr
+    return json.loads(out.stdout)
+
+
+@pytest.mark.xfail(reason="compare's trim segments on this flight include the doublets' and the pulse's "
+                          "transients and its alpha estimate reads ~0.15 deg below ArduPilot's truth (and its "
+                          "AOA message); with dV/dalpha ~7 m/s/deg that is a 1.2 m/s V residual", strict=False)
+def test_compare_calls_the_true_model_consistent(flight):
+    _, res, _ = flight
+    assert _compare(res["log"], AC)["verdict"] == "consistent"
+
+
+def test_compare_calls_a_wrong_model_inconsistent(flight, tmp_path):
+    _, res, _ = flight
+    rec = _compare(res["log"], _variant(tmp_path, "Cm_alpha = -0.7", "Cm_alpha = -1.4"))
+    assert rec["verdict"] == "inconsistent"
+    assert any("delta_e" in d for d in rec["disagreements"]), rec["disagreements"]
