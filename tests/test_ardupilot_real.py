@@ -114,7 +114,8 @@ def test_arduplane_reads_every_field(auto_flight):
     assert got == ["timestamp", "imu: gyro", "imu: accel_body", "position", "attitude", "velocity", "airspeed"]
     assert "Failed to" not in out
     st = auto_flight.be.stats
-    assert st.bad_packets == 0 and st.restarts == 0 and st.frame_rate == 400 and st.halted is None
+    assert st.bad_packets == 0 and st.restarts == 0 and st.halted is None
+    assert st.frame_rate == apj.SITL_PARAMS["SIM_RATE_HZ"]  # ares_c.parm's frame rate, reached after boot
 
 
 def test_auto_holds_altitude_and_cruise_airspeed(auto_flight, model):
@@ -173,10 +174,11 @@ def test_fbwb_holds_altitude(model, tmp_path):
         ap.add_listener(lambda m: errs.append(m.alt_error) if m.get_type() == "NAV_CONTROLLER_OUTPUT" else None)
         ap.run_for(80.0, timeout=120)
         f.mark("end")
+        in_window = list(errs)  # the window only (stopping disarms and releases the sticks)
     tr = f.truth()
     w = window(tr, f.marks["fbwb"] + 20.0, f.marks["end"])
     band = float(np.abs(w["altitude"] - w["altitude"].mean()).max())
-    tail = errs[len(errs) // 4:]
+    tail = in_window[len(in_window) // 4:]
     print(f"FBWB 60 s: altitude within {band:.3f} m of its mean {w['altitude'].mean():.2f} m (entry "
           f"{alt_target:.2f} m), ArduPlane's altitude error max {max(abs(e) for e in tail):.3f} m")
     assert band < 0.5

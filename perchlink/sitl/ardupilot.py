@@ -774,7 +774,7 @@ __all__ = ["JsonBackend", "JsonStats", "ServoMap", "ServoChannel", "BadPacket", 
 #: and the frame rate the physics is stepped at.
 SITL_PARAMS = {"ARSPD_TYPE": 100, "ARSPD_USE": 1, "ARSPD_SKIP_CAL": 1, "ARSPD_OFFSET": 0, "ARSPD_AUTOCAL": 0,
                "AHRS_EKF_TYPE": 10, "ARMING_CHECK": 0, "THR_FAILSAFE": 0, "FS_GCS_ENABL": 0, "FS_LONG_ACTN": 0,
-               "FS_SHORT_ACTN": 0, "SIM_RATE_HZ": 400, "LOG_DISARMED": 0}
+               "FS_SHORT_ACTN": 0, "SIM_RATE_HZ": 200, "LOG_DISARMED": 0}
 #: Throttle ceiling of the fastest level trim that sets AIRSPEED_MAX.
 MAX_SPEED_THROTTLE = 0.8
 #: Angle of attack (deg) of the slow level trim that sets AIRSPEED_MIN (well inside the linear range).
