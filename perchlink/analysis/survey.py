@@ -631,7 +631,8 @@ def write_report(s: Survey, out_dir) -> dict[str, str]:
          "| quantity | from |", "|---|---|"]
     L += [f"| {k} | {v} |" for k, v in s.channels.items()]
     L += ["", "## Flight modes", ""] + [f"- {m['name']} {m['t0']:.1f}-{m['t1']:.1f} s "
-                                         f"({'closed' if m.get('closed_loop') else 'open'} loop)" for m in s.modes]
+                                         f"({'closed' if m.get('closed_loop') else 'open'} loop, "
+                                         f"{m.get('in_flight_s', 0):.0f} s in flight)" for m in s.modes]
     L += ["", "## Steady segments", ""]
     if s.steady:
         L += ["| t (s) | mode | loop | V (m/s) | pitch (deg) | throttle | elevator |", "|---|---|---|---|---|---|---|"]
