@@ -393,8 +393,9 @@ def _new_format(DF: Any, body: bytes, fmt_st: struct.Struct, old: Any) -> Any:
     return DF.DFFormat(e[0], DF.null_term(e[2]), e[1], DF.null_term(e[3]), DF.null_term(e[4]), oldfmt=old)
 
 
-def scan_binary(data: Any, stats: DataflashStats) -> tuple[list[tuple[int, int]], dict[int, _Type], dict]:
-    """Frame a DataFlash binary log: (type id, offset) of every record in file order, the message
+def scan_binary(data: Any, stats: DataflashStats) -> tuple[tuple[array.array, array.array], dict[int, _Type], dict]:
+    """Frame a DataFlash binary log: the type ids and offsets of every record in file order (two
+    compact arrays: 9 bytes per record, for logs of millions of records), the message
     types (with FMTU units, multipliers and instance fields applied, as DFReader does), and the UNIT
     and MULT tables. Damage is counted in ``stats``."""
     DF = _df()
@@ -403,8 +404,8 @@ def scan_binary(data: Any, stats: DataflashStats) -> tuple[list[tuple[int, int]]
     fmt_st = struct.Struct(fmt0.msg_struct)
     dfs: dict[int, Any] = {FMT_TYPE: fmt0}
     lengths = {FMT_TYPE: 89}
-    recs: list[tuple[int, int]] = []
-    add = recs.append
+    rec_type, rec_ofs = array.array("B"), array.array("q")
+    add_type, add_ofs = rec_type.append, rec_ofs.append
     fmtu: list[tuple[int, str, str]] = []
     units: dict[str, str] = {}
     mults: dict[str, float] = {}
@@ -460,7 +461,8 @@ def scan_binary(data: Any, stats: DataflashStats) -> tuple[list[tuple[int, int]]
                         if skip_start is None:
                             skip_start = ofs - 1
                         continue
-                add((mtype, ofs))
+                add_type(mtype)
+                add_ofs(ofs)
                 ofs = end
                 last_end = end
                 continue
@@ -490,7 +492,7 @@ def scan_binary(data: Any, stats: DataflashStats) -> tuple[list[tuple[int, int]]
     types = {t: _Type(f) for t, f in dfs.items()}
     stats.types = len(types)
     stats.bytes_read = last_end
-    return recs, types, {"units": units, "mults": mults}
+    return (rec_type, rec_ofs), types, {"units": units, "mults": mults}
 
 
 def _clock(types: dict[int, _Type]) -> str | None:
@@ -563,13 +565,13 @@ def import_dataflash_bin(src: str | os.PathLike, dst: str | os.PathLike) -> dict
         raise InputError("empty file (0 bytes), not a DataFlash log", file=src)
     with open(src, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
         recs, types, tables = scan_binary(data, stats)
-        if not recs:
+        if not recs[0]:
             raise InputError("no DataFlash records found (0xA3 0x95 header + FMT definitions)", file=src)
         sink = McapSink(dst, metadata=_meta(src, "dataflash_bin"), flush_interval_s=None, flush_thread=False)
         imp = _Importer(sink, stats)
 
         def items(count: bool = True):
-            for mtype, ofs in recs:
+            for mtype, ofs in zip(*recs):
                 ty = types[mtype]
                 try:
                     yield ty, ty.values(ty.st.unpack_from(data, ofs + 3))
@@ -647,6 +649,7 @@ def import_dataflash_text(src: str | os.PathLike, dst: str | os.PathLike) -> dic
     a mode field (format ``M``) given as a number becomes an integer, as in a binary log; the whole
     UNIT/MULT tables are known before the FMTU lines are applied (as DFReader_binary does); an
     unfinished last line (no newline: the file was cut) is not imported but reported."""
+    import io
     import re
 
     src, dst = Path(src), Path(dst)
@@ -710,50 +713,55 @@ def import_dataflash_text(src: str | os.PathLike, dst: str | os.PathLike) -> dic
                 stats.bad_records += 1
     types = {name: _Type(f) for name, f in formats.items()}
     conv = {name: (_text_converters(f), len(f.format)) for name, f in formats.items()}
-    items: list[tuple[_Type, list | None]] = []
-    add = items.append
     unknown: dict[str, int] = {}
-    short = 0
-    for line in body[:end].split("\n"):
-        line = line.rstrip()
-        if not line:
-            continue
-        e = line.split(delim)
-        if len(e) < 2:
-            continue
-        name = e[0]
-        cv = conv.get(name)
-        if cv is None:
-            unknown[name] = unknown.get(name, 0) + 1
-            continue
-        convs, nfmt = cv
-        if len(e) < nfmt + 1:
-            short += 1
-            continue
-        if name == "FMT" and delim == ",":
-            e = e[:5] + [",".join(e[5:])]
-        try:
-            vals = [c(x) for c, x in zip(convs, e[1:])]
-        except ValueError:
-            vals = []
-            for c, x in zip(convs, e[1:]):
-                try:
-                    vals.append(c(x))
-                except ValueError:
-                    vals.append(None)
-            stats.bad_records += 1
-        add((types[name], vals))
-    if unknown:
-        stats.unknown_types = {k: unknown[k] for k in sorted(unknown)}
-    stats.bad_records += short
-    stats.types = len(types)
-    stats.bytes_read = len(raw) - stats.truncated_tail
+    short = [0]
+
+    def items(count: bool = True):
+        """(type, values) of every line, in file order (a generator: read twice, nothing kept)."""
+        for line in io.StringIO(body[:end]):
+            line = line.rstrip()
+            if not line:
+                continue
+            e = line.split(delim)
+            if len(e) < 2:
+                continue
+            name = e[0]
+            cv = conv.get(name)
+            if cv is None:
+                if count:
+                    unknown[name] = unknown.get(name, 0) + 1
+                continue
+            convs, nfmt = cv
+            if len(e) < nfmt + 1:
+                if count:
+                    short[0] += 1
+                continue
+            if name == "FMT" and delim == ",":
+                e = e[:5] + [",".join(e[5:])]
+            try:
+                vals = [c(x) for c, x in zip(convs, e[1:])]
+            except ValueError:
+                vals = []
+                for c, x in zip(convs, e[1:]):
+                    try:
+                        vals.append(c(x))
+                    except ValueError:
+                        vals.append(None)
+                if count:
+                    stats.bad_records += 1
+            yield types[name], vals
+
     by_id = dict(enumerate(types.values()))
     sink = McapSink(dst, metadata=_meta(src, "dataflash_text"), flush_interval_s=None, flush_thread=False)
     imp = _Importer(sink, stats)
     try:
         clock = _clock(by_id)
-        _write_all(items, clock, _first_time(items, clock), imp, stats)
+        _write_all(items(), clock, _first_time(items(False), clock), imp, stats)
+        if unknown:
+            stats.unknown_types = {k: unknown[k] for k in sorted(unknown)}
+        stats.bad_records += short[0]
+        stats.types = len(types)
+        stats.bytes_read = len(raw) - stats.truncated_tail
         return _finish(src, dst, "dataflash_text", imp, stats, by_id, {"units": units, "mults": mults})
     finally:
         sink.close()

@@ -59,6 +59,7 @@ _INT = {"int8_t": (-(2**7), 2**7 - 1), "uint8_t": (0, 2**8 - 1), "int16_t": (-(2
         "int64_t": (-(2**63), 2**63 - 1), "uint64_t": (0, 2**64 - 1), "char": (0, 255), "bool": (0, 1)}
 _VALID_TYPES = set(b"BFIMPQADLCORS")
 _HDR = struct.Struct("<HB")
+_WINDOW = 1 << 16  # messages converted to JSON rows at a time
 _MAX_US = (2**64 - 1) // 1000  # the largest timestamp (us) an MCAP log time (uint64 ns) can hold
 
 
@@ -150,7 +151,7 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
     start_us = int(u.start_timestamp)
 
     # every (timestamp, topic, row), merged into log-time order
-    topics: list[tuple[str, str, list[str], list[list]]] = []
+    topics: list[tuple[str, str, list[str], list[np.ndarray]]] = []
     times: list[np.ndarray] = []
     infinite: dict[str, int] = {}
     for d in sorted(u.data_list, key=lambda d: (d.name, d.multi_id)):
@@ -159,7 +160,7 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
         ts = np.asarray(d.data["timestamp"], dtype=np.uint64)
         sname = f"px4.{d.name}"
         S.register(sname, _schema(d.name, types))
-        cols = [d.data[k].tolist() for k in names]
+        cols = [d.data[k] for k in names]
         for k in names:
             a = d.data[k]
             if a.dtype.kind == "f":
@@ -190,16 +191,25 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
             k_all = np.concatenate([np.full(len(t), i, np.int32) for i, t in enumerate(times)])
             r_all = np.concatenate([np.arange(len(t), dtype=np.int64) for t in times])
             order = np.argsort(t_all, kind="stable")
-            t_s = (t_all[order] / 1e6).tolist()
-            rows: list[list[dict]] = []
-            for _tp, _sn, names, cols in topics:
-                keys = [*names, "_seq"]
-                rows.append([dict(zip(keys, r)) for r in zip(*cols, range(len(cols[0]) if cols else 0))])
+            t_o = t_all[order] / 1e6
+            k_o, r_o = k_all[order], r_all[order]
             write = sink.write
-            for t, k, r in zip(t_s, k_all[order].tolist(), r_all[order].tolist()):
-                tp = topics[k]
-                write(tp[0], t, rows[k][r], tp[1])
-            stats["first_time"], stats["last_time"] = t_s[0], t_s[-1]
+            for s0 in range(0, n_all, _WINDOW):  # rows built a window at a time: memory stays bounded
+                ks, rs = k_o[s0:s0 + _WINDOW], r_o[s0:s0 + _WINDOW]
+                rows: list = [None] * len(ks)
+                by = np.argsort(ks, kind="stable")
+                cuts = np.nonzero(np.diff(ks[by]))[0] + 1
+                for sel in np.split(by, cuts):
+                    tp = topics[int(ks[sel[0]])]
+                    ri = rs[sel]
+                    keys = [*tp[2], "_seq"]
+                    cols = [a[ri].tolist() for a in tp[3]]
+                    for j, row in zip(sel.tolist(), zip(*cols, ri.tolist())):
+                        rows[j] = dict(zip(keys, row))
+                for t, k, row in zip(t_o[s0:s0 + _WINDOW].tolist(), ks.tolist(), rows):
+                    tp = topics[k]
+                    write(tp[0], t, row, tp[1])
+            stats["first_time"], stats["last_time"] = float(t_o[0]), float(t_o[-1])
             stats["time_outliers"], stats["last_good_time"] = _outliers(t_all, k_all, topics, start_us)
         else:
             stats["first_time"] = stats["last_time"] = None
