@@ -117,3 +117,17 @@ def test_load_telemetry_ardupilot_vtail_and_px4_elevons():
     assert np.allclose(tel4.elevator["e"], elev)
     assert tel4.actuators is None  # no deflection range: the elevator stays normalized
     assert "sensor_combined" in tel4.missing()
+
+
+def test_px4_vtol_transition_splits_the_modes():
+    """vehicle_status: the hover phases of a VTOL are closed loop even in MANUAL; its fixed-wing MANUAL is not."""
+    from perchlink.recording.sources import load_telemetry
+
+    t = np.array([0.0, 10.0, 20.0, 30.0, 40.0])
+    vs = {"t": t, "timestamp": t * 1e6, "nav_state": np.array([0, 0, 0, 3, 0.0]),
+          "vehicle_type": np.array([1, 1, 2, 2, 1.0]), "is_vtol": np.ones(5)}
+    tel = load_telemetry(_FakeLog({"/px4/vehicle_status/0": vs}, {}))
+    assert [(m["name"], m["closed_loop"]) for m in tel.modes] == [
+        ("MANUAL (multicopter)", True), ("MANUAL", False), ("AUTO_MISSION", True), ("MANUAL (multicopter)", True)]
+    assert [m["t0"] for m in tel.modes] == [0.0, 20.0, 30.0, 40.0]
+    assert tel.vehicle == "VTOL (multicopter and fixed-wing phases)"

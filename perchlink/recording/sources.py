@@ -743,21 +743,29 @@ def _load_px4(rd: _Reader, elevator_range) -> Telemetry:
     rotary = False
     if vs is not None:
         a = rd.cols(vs)
-        if "nav_state" in a and len(a["t"]):
-            names = [PX4_NAV_STATES.get(int(n), f"nav_state {int(n)}") for n in _finite(a, "nav_state")]
+        n = len(a["t"])
+        if "vehicle_type" in a:
+            rot = _finite(a, "vehicle_type") == 1  # VEHICLE_TYPE_ROTARY_WING
+        elif "is_rotary_wing" in a:
+            rot = _finite(a, "is_rotary_wing") > 0.5
+        else:
+            rot = np.zeros(n, bool)
+        rotary = bool(n and rot.all())
+        if "nav_state" in a and n:
+            # one span per (nav_state, multicopter or not): a VTOL's hover phases are attitude-stabilised
+            # in every mode, so closed loop even in MANUAL
+            names = [PX4_NAV_STATES.get(int(v), f"nav_state {int(v)}") + (" (multicopter)" if r else "")
+                     for v, r in zip(_finite(a, "nav_state"), rot)]
             tel.modes = _mode_spans(a["t"], names, _log_end(rd.log))
-        vt = a.get("vehicle_type")
-        if vt is not None and len(vt):
-            rotary = bool(np.nanmedian(_finite(a, "vehicle_type")) == 1)
-        elif "is_rotary_wing" in a and len(a["is_rotary_wing"]):
-            rotary = bool(np.nanmedian(_finite(a, "is_rotary_wing")) > 0.5)
-        vtol = "is_vtol" in a and len(a["is_vtol"]) and bool(np.nanmax(_finite(a, "is_vtol")) > 0)
-        tel.vehicle = ("VTOL" if vtol else "") + (" in multicopter mode" if rotary and vtol else
-                                                   "multicopter" if rotary else " fixed-wing")
-        tel.vehicle = tel.vehicle.strip()
-        if rotary:
             for m in tel.modes:
-                m["closed_loop"] = True  # a multicopter is attitude-stabilised in every mode
+                if m["name"].endswith("(multicopter)"):
+                    m["closed_loop"] = True
+        vtol = "is_vtol" in a and n and bool(np.nanmax(_finite(a, "is_vtol")) > 0)
+        if vtol:
+            tel.vehicle = "VTOL in multicopter mode" if rotary else (
+                "VTOL (multicopter and fixed-wing phases)" if rot.any() else "VTOL in fixed-wing mode")
+        else:
+            tel.vehicle = "multicopter" if rotary else "fixed-wing"
     if "SYS_AUTOSTART" in P:
         tel.vehicle = (tel.vehicle + f", SYS_AUTOSTART {int(P['SYS_AUTOSTART'])}").lstrip(", ")
     # Elevator: control allocation (actuator_servos + CA_SV_CSn_TYPE), else the fixed-wing pitch control.
