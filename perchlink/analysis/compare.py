@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import identify, segments
+from . import wind as wind_mod
 from .estimator import estimate, load_telemetry
 
 #: Default tolerances. Modes: relative on wn; zeta relative OR absolute (whichever is larger).
@@ -56,11 +57,13 @@ class Comparison:
     estimate: object = None
     telemetry: object = None
     identified: list = field(default_factory=list)
+    wind: object = None  # analysis.wind.WindEstimate or None
 
     def as_record(self) -> dict:
         return {"verdict": self.verdict, "disagreements": self.disagreements, "trim_segments": self.trims,
                 "modes": self.modes, "cannot_estimate": self.cannot, "notes": self.notes,
-                "estimator": self.estimator, "tolerances": self.tolerances}
+                "estimator": self.estimator, "tolerances": self.tolerances,
+                "wind": self.wind.as_record() if self.wind is not None else None}
 
 
 def _trim_pred(model, alpha: float, cfg: dict):
@@ -103,7 +106,23 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
         cannot.append("trim ruddervator and configuration (no actuator messages): no delta_e trim comparison, "
                       "no mode identification from inputs; trim predicted for the default configuration")
     edges = segments.actuator_edges(act)
-    segs = segments.trim_segments(est, act, edges)
+    wind = wind_mod.estimate_wind(est, tel)
+    if wind is None:
+        cannot.append("wind (no GPS ground velocity and no autopilot wind estimate): gusts cannot be told from "
+                      "the aircraft's own motion; still air assumed")
+    else:
+        rw = wind.as_record()
+        vert = (f", vertical {rw['vertical_mean_m_s']:+.2f} m/s mean" if math.isfinite(rw["vertical_mean_m_s"])
+                else "")
+        notes.append(f"wind from {wind.source}: tail wind {rw['tail_wind_mean_m_s']:+.2f} m/s mean, "
+                     f"{rw['tail_wind_rms_m_s']:.2f} m/s rms (1 s means){vert}")
+        notes.extend(wind.notes)
+        for a, b, pk in wind.disturbed:
+            notes.append(f"disturbed air {a:.1f}-{b:.1f} s (wind changes by up to {pk:.2f} m/s): kept out of trim "
+                         "segments and mode fits")
+    segs = segments.trim_segments(est, act, edges, exclude=wind.intervals() if wind is not None else ())
+    slow = {k: segments.slow_std(est, k) for k in ("V", "theta")}
+    t_ph = 2.0 * segments.slow_window(est)
     tmax = model._prop[0]
     trims = []
     bad: list[str] = []
@@ -128,9 +147,16 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
         sens = {"delta_e": (tp2.delta_e - tp.delta_e) / da, "V": (tp2.V - tp.V) / da,
                 "thrust": (tp2.thrust - tp.thrust) / da, "theta": 1.0}
         meas: dict[str, tuple[float, float, float]] = {}  # name -> (measured, est sigma, noise/sqrt(n))
-        meas["V"] = (float(np.mean(est.V[m])), float(np.mean(est.sigma["V"][m])),
+        # What is left of a phugoid (or of light turbulence) in the segment: its mean differs from the
+        # trim by up to the oscillation's amplitude (sqrt(2) x its rms) when the segment is short, and by
+        # that over ~(pi T / T_phugoid) when it is longer.
+        avg = min(1.0, t_ph / (math.pi * max(s.duration, 1e-3)))
+        unst = {k: math.sqrt(2.0) * float(np.mean(slow[k][m][np.isfinite(slow[k][m])])) * avg
+                if np.isfinite(slow[k][m]).any() else 0.0 for k in slow}
+        rec["unsteady_sigma"] = {"V_m_s": unst["V"], "theta_deg": math.degrees(unst["theta"])}
+        meas["V"] = (float(np.mean(est.V[m])), math.hypot(float(np.mean(est.sigma["V"][m])), unst["V"]),
                      est.noise.get("airspeed", 0.0) / math.sqrt(max(n / 5, 1)))
-        meas["theta"] = (float(np.mean(est.theta[m])), float(np.mean(est.sigma["theta"][m])),
+        meas["theta"] = (float(np.mean(est.theta[m])), math.hypot(float(np.mean(est.sigma["theta"][m])), unst["theta"]),
                          est.noise.get("theta", 0.0) / math.sqrt(n))
         if act is not None:
             meas["delta_e"] = (cfg["delta_e"], 0.0, 0.0)
@@ -177,7 +203,10 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
         pre = (est.t >= tr.t_input[0] - 1.0) & (est.t <= tr.t_input[0] + segments.PRE_S)
         cfg0 = segments.config_at(act, tr.t_input[0])
         cond = _condition(model, est, pre if pre.any() else np.ones(len(est.t), bool), cfg0, sa_bias)
-        if de_edges and q_t is not None and all(e.actuator == "delta_e" for e in tr.edges):
+        hit = wind.overlaps(*tr.t_input) if wind is not None else None
+        if hit is not None and de_edges:
+            modes.append(_disturbed_record("short_period", tr.t_input, hit))
+        elif de_edges and q_t is not None and all(e.actuator == "delta_e" for e in tr.edges):
             r = identify.fit_short_period(q_t, q_y, est.t, est.alpha, de_edges, (act["t"], act["delta_e"]),
                                           cfg0.get("delta_e", 0.0), rate_de,
                                           tr.t_input, sigma_q=max(est.noise.get("gyro", 1e-3), 1e-4),
@@ -189,6 +218,10 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
                 modes.append(_mode_record(model, r, cond, cfg0, tol, bad))
                 idents.append(r)
         free = tr.t_free
+        hit = wind.overlaps(*free) if wind is not None else None
+        if hit is not None:  # the free response up to the disturbance
+            notes.append(f"free response {free[0]:.1f}-{free[1]:.1f} s cut at {hit[0]:.1f} s (disturbed air)")
+            free = (free[0], max(free[0], hit[0]))
         ser = [("V", est.t, est.V, float(np.median(est.sigma["V"])) + 1e-3),
                ("theta", est.t, est.theta, float(np.median(est.sigma["theta"])) + 1e-4)]
         r = identify.fit_phugoid(ser, free)
@@ -206,11 +239,24 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
     return Comparison(verdict, bad, trims, modes, cannot, notes,
                       {"method": est.method, "samples": len(est.t), "noise": est.noise, "biases": est.biases,
                        "missing_messages": tel.missing()},
-                      {k: getattr(tol, k) for k in DEFAULT_TOL}, est, tel, idents)
+                      {k: getattr(tol, k) for k in DEFAULT_TOL}, est, tel, idents, wind)
+
+
+def _disturbed_record(mode: str, window: tuple[float, float], hit: tuple[float, float, float]) -> dict:
+    """A mode window the wind estimate found disturbed: not fitted, not held against the model."""
+    return {"name": mode, "t0_s": window[0], "t1_s": window[1], "method": "", "verdict": "not identified",
+            "identified": {"wn_rad_s": math.nan, "zeta": math.nan, "wn_sigma": math.nan, "zeta_sigma": math.nan,
+                           "eigenvalue": None, "fit_rms": math.nan},
+            "note": f"disturbed air {hit[0]:.1f}-{hit[1]:.1f} s (wind changes by up to {hit[2]:.2f} m/s) inside the "
+                    "window: the fit assumes the ruddervator is the only input"}
 
 
 #: Share of the measured response's variance a mode fit must explain to count as an identification.
 MIN_FIT_R2 = 0.6
+#: Largest pitch-rate residual of a short-period fit, in units of the gyro's measured white noise, for
+#: the window to count as driven by the ruddervator alone. Calm-air fits leave 0.95-1.1 (the noise);
+#: light turbulence (0.15-0.3 m/s rms) 1.5-3.5, with wn off by up to 25 %.
+MAX_RESIDUAL_TO_NOISE = 1.4
 
 
 def fit_r2(r) -> float:
@@ -299,9 +345,18 @@ def _mode_record(model, r, cond: dict, cfg, tol: Tolerances, bad: list[str]) -> 
     # step on top of another mode's motion), or real fitted roots. Reported, never held against the model.
     r2 = fit_r2(r)
     rec["identified"]["fit_r2"] = r2
-    if not math.isfinite(r.zeta) or (math.isfinite(r2) and r2 < MIN_FIT_R2):
+    rn = (r.fit or {}).get("residual_to_noise", math.nan)
+    if math.isfinite(rn):
+        rec["identified"]["residual_to_noise"] = rn
+    disturbed = r.mode == "short_period" and math.isfinite(rn) and rn > MAX_RESIDUAL_TO_NOISE
+    if not math.isfinite(r.zeta) or (math.isfinite(r2) and r2 < MIN_FIT_R2) or disturbed:
         why = ("no oscillatory mode in the window" if not math.isfinite(r.zeta)
-               else f"weak excitation, the fit explains {100 * max(r2, 0):.0f} % of the response")
+               else f"weak excitation, the fit explains {100 * max(r2, 0):.0f} % of the response"
+               if not disturbed else
+               f"the fit leaves {rn:.1f} x the gyro noise unexplained (limit {MAX_RESIDUAL_TO_NOISE}): the aircraft "
+               "moved by more than the ruddervator (turbulence, an unlogged input); not compared")
+        if disturbed:
+            rec["note"] = ""
         rec["verdict"] = "not identified"
         if not rec["note"]:  # the fit's own note, when it has one, already says why
             rec["note"] = why

@@ -299,7 +299,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     return Identified("short_period", wn, zeta, ws, zs, a, b, method, rms, "; ".join(notes), (lam, lam.conjugate()),
                       {"t": tq, "measured": yq, "fitted": np.interp(tq, tg, X[:, 1]) + p[5], "signal": "q",
                        "parameters": params, "M_de_sigma": ms, "M_de_range": u_side, "de0": de0, "two_sided": two_sided,
-                       "V0": V0})
+                       "V0": V0, "residual_to_noise": rms / sigma_q if sigma_q > 0 else math.nan})
 
 
 def fit_phugoid(series: list[tuple[str, np.ndarray, np.ndarray, float]], window: tuple[float, float]

@@ -7,6 +7,13 @@ Criterion for a **trim segment** (documented in docs/compare.md):
 * the estimated state is quiet: the rolling standard deviation over ``WINDOW_S`` of the estimated
   pitch rate, angle of attack and airspeed stay below ``STD_MAX`` (q 1.5 deg/s, alpha 0.4 deg,
   V 0.4 m/s);
+* the state is steady on the phugoid's time scale too: the rolling standard deviation over half a
+  Lanchester period (``pi sqrt(2) V / g / 2``, from the log's median airspeed) of the airspeed and the
+  pitch angle stay below ``SLOW_STD_MAX`` (0.3 m/s, 1.5 deg). A phugoid under way (after an input or a
+  gust) trades speed for height at nearly constant alpha, so the fast criterion does not see it, but a
+  segment that covers part of one is not a trim;
+* it does not overlap a stretch of disturbed air (``exclude``: intervals, e.g. the gusts the wind
+  estimate found, :mod:`.wind`);
 * the run lasts at least ``MIN_TRIM_S`` (3 s).
 
 A **transient** is a cluster of actuator changes (ruddervator or throttle edges less than
@@ -29,6 +36,8 @@ SETTLE_S = 1.0
 WINDOW_S = 1.0
 STD_MAX = {"q": np.radians(1.5), "alpha": np.radians(0.4), "V": 0.4}
 MIN_TRIM_S = 3.0
+SLOW_STD_MAX = {"V": 0.3, "theta": np.radians(1.5)}
+G = 9.80665
 CLUSTER_S = 2.0
 PRE_S = 0.5
 POST_S = 2.0
@@ -116,12 +125,35 @@ def config_at(act: dict[str, np.ndarray] | None, t: float) -> dict[str, float]:
     return {n: float(act[n][k]) for n in ACTUATORS if n in act}
 
 
-def trim_segments(est, act: dict[str, np.ndarray] | None, edges: list[Edge] | None = None) -> list[Segment]:
+def slow_window(est) -> float:
+    """Half the Lanchester phugoid period at the log's median airspeed (s): the slow-steadiness window."""
+    V = est.V[np.isfinite(est.V)]
+    v = float(np.median(V)) if len(V) else 15.0
+    return 0.5 * np.pi * np.sqrt(2.0) * max(v, 1.0) / G
+
+
+def slow_std(est, name: str) -> np.ndarray:
+    """Rolling standard deviation of ``est.<name>`` over :func:`slow_window` (inf where undefined)."""
+    x = getattr(est, name)
+    if not np.all(np.isfinite(x)):
+        return np.full(len(x), np.inf)
+    return _rolling_std(est.t, x, slow_window(est))
+
+
+def trim_segments(est, act: dict[str, np.ndarray] | None, edges: list[Edge] | None = None,
+                  exclude: list[tuple[float, float]] = ()) -> list[Segment]:
     """Quasi-steady segments (the criterion of the module docstring) on the estimator grid."""
     t = est.t
     if len(t) < 10:
         return []
     ok = np.ones(len(t), bool)
+    for name, ch in (("V", "airspeed"), ("theta", "theta")):
+        thr = SLOW_STD_MAX[name]
+        if getattr(est, "method", "") == "raw":  # the channel's own white noise on top
+            thr = float(np.hypot(thr, 1.5 * est.noise.get(ch, 0.0)))
+        ok &= slow_std(est, name) < thr
+    for a, b in exclude:
+        ok &= ~((t >= a) & (t <= b))
     for name in ("q", "alpha", "V"):
         x = getattr(est, name)
         if not np.all(np.isfinite(x)):
@@ -210,4 +242,4 @@ def transients(act: dict[str, np.ndarray] | None, t_end: float, edges: list[Edge
 
 
 __all__ = ["Edge", "Segment", "Transient", "actuator_edges", "trim_segments", "transients", "config_at",
-           "fast_edges", "still_windows"]
+           "fast_edges", "still_windows", "slow_window", "slow_std"]

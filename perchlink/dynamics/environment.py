@@ -5,8 +5,10 @@ Earth frame of the longitudinal plane: x forward (along the initial heading), z 
 :class:`Turbulence` is a simple band-limited random gust field for robustness tests, not a
 turbulence model of any standard (no Dryden/von Karman filters, no dependence on airspeed or
 altitude): a sum of sinusoids with seeded random phases whose amplitudes follow a first-order
-spectrum ``S(f) ~ 1 / (1 + (f / f_c)^2)`` between ``f_c / 50`` and ``20 f_c``, scaled to the given
-rms. Being a fixed function of time, it is the same at every integrator stage and step size.
+spectrum ``S(f) ~ 1 / (1 + (f / f_c)^2)`` between ``f_c / 50`` and ``50 f_c``, scaled to the given
+rms. The frequencies are drawn at random inside equal log-spaced bands (400 of them), so the field is
+broadband, not a set of tones an identification could take for a mode. Being a fixed function of time,
+it is the same at every integrator stage and step size.
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ class Turbulence:
     seed: int = 0
     t_start: float = 0.0
     t_end: float = math.inf
-    components: int = 60
+    components: int = 400
 
     def __post_init__(self):
         for k in ("sigma_x", "sigma_z"):
@@ -71,11 +73,11 @@ class Turbulence:
         if not (self.corner_hz > 0 and math.isfinite(self.corner_hz)):
             raise ValueError("turbulence corner_hz must be > 0")
         fc = self.corner_hz
-        f = np.geomspace(fc / 50.0, 20.0 * fc, self.components)
-        df = np.gradient(f)
-        amp = np.sqrt(2.0 * df / (1.0 + (f / fc) ** 2))
-        amp /= math.sqrt(float(np.sum(amp ** 2)) / 2.0)  # unit rms over the band
         rng = np.random.default_rng(np.random.SeedSequence(int(self.seed)))
+        edges = np.geomspace(fc / 50.0, 50.0 * fc, self.components + 1)
+        f = edges[:-1] * (edges[1:] / edges[:-1]) ** rng.uniform(0.0, 1.0, self.components)
+        amp = np.sqrt(2.0 * np.diff(edges) / (1.0 + (f / fc) ** 2))
+        amp /= math.sqrt(float(np.sum(amp ** 2)) / 2.0)  # unit rms over the band
         ph = rng.uniform(0.0, 2 * math.pi, (2, len(f)))
         object.__setattr__(self, "_w", 2 * math.pi * f)
         object.__setattr__(self, "_amp", amp)
