@@ -101,6 +101,7 @@ def _source(log) -> dict | None:
             out["stopped_at"] = st.get("stopped_at")
             out["skipped_bytes"] = st.get("skipped_bytes")
             out["time_outliers"] = st.get("time_outliers")
+            out["last_good_time"] = st.get("last_good_time")
         except ValueError:
             pass
     return out
@@ -166,8 +167,9 @@ def _info(args: argparse.Namespace) -> int:
             print(f"  {k} ({v['bytes']} bytes, {v['media_type']})")
     if d["modes"]:
         print("\nflight modes:")
+        t_end = (src or {}).get("last_good_time") or d["t_end"]  # not stretched by outliers
         for i, m in enumerate(d["modes"]):
-            end = d["modes"][i + 1]["t"] if i + 1 < len(d["modes"]) else d["t_end"]
+            end = d["modes"][i + 1]["t"] if i + 1 < len(d["modes"]) else max(t_end, m["t"])
             print(f"  {m['t']:10.3f} s  {m['mode']}  ({end - m['t']:.1f} s)")
     other = [e for e in log.events if e.get("kind") != "mode"]
     if other:

@@ -214,8 +214,13 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
         else:
             stats["first_time"] = stats["last_time"] = None
         events = _events(u)
+        last_good = stats.get("last_good_time")
         for i, (t, kind, text, fields) in enumerate(sorted(events, key=lambda e: e[0])):
             p = {"kind": kind, "text": text, **fields, "_seq": i}
+            if kind in ("dropout", "parameter") and last_good is not None and t / 1e6 > last_good + 10:
+                # pyulog stamps these with the largest timestamp seen so far: here an outlier's
+                p["time_unreliable"] = True
+                p["text"] = text + " (when is unknown: its time is that of a message stamped outside the log)"
             sink.write(S.EVENT_TOPIC, max(t, 0) / 1e6, p, S.SCHEMA_EVENT)
         params = {k: v for k, v in u.initial_parameters.items()}
         sink.add_metadata("perchlink.parameters", {k: repr(v) if isinstance(v, float) else str(v)
