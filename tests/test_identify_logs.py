@@ -254,3 +254,24 @@ def test_identify_report_and_errors(tmp_path, capsys):
     assert main(["identify", str(bad)]) == 2
     assert "not a log perchlink can import" in capsys.readouterr().err
     assert main(["identify", str(_log(SITL)), "--elevator-range", "5,10"]) == 2
+
+
+def test_identify_same_through_the_dataflash_text_form(tmp_path, capsys):
+    """The SITL log written out in DataFlash's text form (as Mission Planner does, through pymavlink's
+    DFReader) and identified from that: the same modes, channels and short-period result as from the .bin."""
+    from pymavlink import DFReader
+
+    types = {"ATT", "IMU", "ARSP", "AOA", "BARO", "GPS", "RCOU", "AETR", "MODE", "PARM", "XKF2", "MSG", "VER"}
+    r = DFReader.DFReader_binary(str(_log(SITL)), zero_time_base=True)
+    txt = tmp_path / "flight.log"
+    with open(txt, "w", encoding="utf-8") as f:
+        while (m := r.recv_msg()) is not None:
+            if m.get_type() not in types | {"FMT", "FMTU", "UNIT", "MULT"}:
+                continue
+            vals = [repr(v) if isinstance(v, float) else str(v) for v in (getattr(m, c) for c in m.fmt.columns)]
+            f.write(", ".join([m.get_type(), *vals]) + "\n")
+    a = _identify(txt, capsys)
+    b = _identify(_log(SITL), capsys)
+    assert a["input_format"] == "dataflash_text" and b["input_format"] == "dataflash_bin"
+    assert a["flight_modes"] == b["flight_modes"] and a["channels"] == b["channels"]
+    assert a["summary"]["short_period"] == pytest.approx(b["summary"]["short_period"], rel=1e-9)
