@@ -227,8 +227,9 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
         r = identify.fit_phugoid(ser, free)
         mfree = (est.t >= free[0]) & (est.t <= free[1])
         if r is not None:
-            modes.append(_mode_record(model, r, _condition(model, est, mfree, tr.config, sa_bias), tr.config, tol,
-                                      bad))
+            rec = _mode_record(model, r, _condition(model, est, mfree, tr.config, sa_bias), tr.config, tol, bad,
+                               wind_rms=wind.variability(*free) if wind is not None else math.nan)
+            modes.append(rec)
             idents.append(r)
         elif free[1] - free[0] > 1.0:
             notes.append(f"free response {free[0]:.1f}-{free[1]:.1f} s too short for a phugoid fit "
@@ -257,6 +258,8 @@ MIN_FIT_R2 = 0.6
 #: the window to count as driven by the ruddervator alone. Calm-air fits leave 0.95-1.1 (the noise);
 #: light turbulence (0.15-0.3 m/s rms) 1.5-3.5, with wn off by up to 25 %.
 MAX_RESIDUAL_TO_NOISE = 1.4
+#: Smallest phugoid airspeed amplitude, in units of the wind's rms over the free response.
+PHUGOID_MIN_SNR = 5.0
 
 
 def fit_r2(r) -> float:
@@ -324,7 +327,7 @@ def _model_control_power(model, tp, de0: float, de_range: tuple[float, float]) -
     return float(B[2, 0]) * (secant / tangent if tangent else 1.0)
 
 
-def _mode_record(model, r, cond: dict, cfg, tol: Tolerances, bad: list[str]) -> dict:
+def _mode_record(model, r, cond: dict, cfg, tol: Tolerances, bad: list[str], wind_rms: float = math.nan) -> dict:
     from ..dynamics.modes import linear_modes
 
     alpha_ref = cond["alpha"]
@@ -349,12 +352,22 @@ def _mode_record(model, r, cond: dict, cfg, tol: Tolerances, bad: list[str]) -> 
     if math.isfinite(rn):
         rec["identified"]["residual_to_noise"] = rn
     disturbed = r.mode == "short_period" and math.isfinite(rn) and rn > MAX_RESIDUAL_TO_NOISE
+    why_d = (f"the fit leaves {rn:.1f} x the gyro noise unexplained (limit {MAX_RESIDUAL_TO_NOISE}): the aircraft "
+             "moved by more than the ruddervator (turbulence, an unlogged input); not compared")
+    # The phugoid's free response must stand out of the air's own motion (the wind's rms over the window,
+    # which light turbulence drives the phugoid with): a weakly excited one is turbulence's response.
+    fit = r.fit or {}
+    if r.mode == "phugoid" and math.isfinite(wind_rms) and "fitted" in fit:
+        amp = math.sqrt(2.0) * float(np.std(fit["fitted"]))
+        rec["identified"]["V_amplitude_m_s"] = amp
+        if fit.get("signal") == "V" and amp < PHUGOID_MIN_SNR * wind_rms:
+            disturbed = True
+            why_d = (f"weak excitation: airspeed amplitude {amp:.2f} m/s, below {PHUGOID_MIN_SNR:g} x the wind's "
+                     f"{wind_rms:.2f} m/s rms over the window (turbulence would drive a phugoid this size)")
     if not math.isfinite(r.zeta) or (math.isfinite(r2) and r2 < MIN_FIT_R2) or disturbed:
         why = ("no oscillatory mode in the window" if not math.isfinite(r.zeta)
                else f"weak excitation, the fit explains {100 * max(r2, 0):.0f} % of the response"
-               if not disturbed else
-               f"the fit leaves {rn:.1f} x the gyro noise unexplained (limit {MAX_RESIDUAL_TO_NOISE}): the aircraft "
-               "moved by more than the ruddervator (turbulence, an unlogged input); not compared")
+               if not disturbed else why_d)
         if disturbed:
             rec["note"] = ""
         rec["verdict"] = "not identified"

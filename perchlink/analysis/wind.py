@@ -53,6 +53,14 @@ class WindEstimate:
         """The first disturbed stretch overlapping [a, b], or None."""
         return next((d for d in self.disturbed if d[0] <= b and d[1] >= a), None)
 
+    def variability(self, a: float, b: float) -> float:
+        """Rms of the along-track wind (1 s means) over [a, b]: the air's own motion plus the estimate's
+        noise, the floor a response must rise above to be told from it (m/s; NaN with too few samples)."""
+        m = (self.t >= a) & (self.t <= b)
+        if m.sum() < 10:
+            return math.nan
+        return float(np.std(_moving_average(self.t[m], self.wx[m], SMOOTH_S)))
+
     def as_record(self) -> dict:
         """Means, and the rms of the wind smoothed over SMOOTH_S (the sensors' own noise mostly removed)."""
         fin = np.isfinite(self.wz)
