@@ -56,10 +56,22 @@ def number(*, positive: bool = False, what: str = "a number"):
     return parse
 
 
+class _OneAircraft(argparse.Action):
+    """The aircraft given as a positional or as ``--aircraft`` (either, not two different ones)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if values is None:  # the optional positional matched nothing: keep what --aircraft set
+            return
+        if getattr(namespace, self.dest, None) not in (None, values):
+            parser.error("give the aircraft once (as the first argument or with --aircraft)")
+        setattr(namespace, self.dest, values)
+
+
 def add_aircraft_arg(p: argparse.ArgumentParser, positional: bool = False) -> None:
     help_ = "aircraft file (TOML) or the name of a shipped one (default: ares_c)"
-    if positional:
-        p.add_argument("aircraft", nargs="?", default=None, help=help_)
+    if positional:  # also accepts --aircraft, as the other subcommands do
+        p.add_argument("aircraft", nargs="?", default=None, action=_OneAircraft, help=help_)
+        p.add_argument("--aircraft", dest="aircraft", default=None, action=_OneAircraft, help=argparse.SUPPRESS)
     else:
         p.add_argument("--aircraft", default=None, help=help_)
 
