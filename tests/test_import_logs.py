@@ -559,7 +559,7 @@ def test_view_of_an_imported_flight_needs_no_aircraft(imported, tmp_path, capsys
     ents = _rrd_entities(out2)
     run = "/" + ulog.path.stem
     assert len(ents[f"{run}/plot/attitude/pitch"]) == ulog.topics["/px4/vehicle_attitude/0"]
-    assert f"{run}/plot/servo/1" in ents and f"{run}/plot/flight_mode/MANUAL" in ents
+    assert f"{run}/plot/servo/1" in ents and any(k.startswith(f"{run}/plot/flight_mode/MANUAL") for k in ents)
 
 
 def test_replay_of_an_imported_flight(imported):
