@@ -275,6 +275,7 @@ def test_cli_trim_modes_simulate(tmp_path):
     assert [r["trimmable"] for r in rows] == [True, True]
     assert 21.0 < rows[0]["V_m_s"] < 23.5 and rows[0]["theta_deg"] < 0
     assert rows[1]["V_m_s"] == pytest.approx(math.sqrt(2 * MASS * G / (rho_1976(0) * S * CL0)), rel=1e-6)
+    assert _cli("trim", "--aircraft", path, "--alpha=-3.4", "--json") == rows[:1]  # --aircraft as elsewhere
     recs = _cli("modes", AC, "--alpha=-3.4", "--json")
     names = {m["name"]: m for m in recs[0]["modes"]}
     assert set(names) == {"short_period", "phugoid"}
