@@ -125,6 +125,9 @@ def test_detect_format_by_content_not_extension(tmp_path):
         disguised = tmp_path / ("x.tlog" if fmt != "tlog" else "x.bin")
         disguised.write_bytes(src.read_bytes()[:200_000])
         assert detect_format(disguised) == fmt, name
+    junk_first = tmp_path / "j.tlog"  # a tlog whose first bytes are damaged is still a tlog
+    junk_first.write_bytes(b"\x00" * 5 + _log(ALFA_TLOG).read_bytes()[:100_000])
+    assert detect_format(junk_first) == "tlog"
     txt = tmp_path / "a.bin"
     txt.write_text("FMT, 128, 89, FMT, BBnNZ, Type,Length,Name,Format,Columns\nFMT, 129, 23, ATT, Iccc, "
                    "TimeMS,Roll,Pitch,Yaw\nATT, 1000, 1.5, -2.25, 90\n")

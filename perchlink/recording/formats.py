@@ -98,7 +98,7 @@ def sniff(data: bytes) -> str | None:
         return "dataflash_bin" if _df_fmt_ok(data, 0) else None
     if data.lstrip(b"\xef\xbb\xbf \t\r\n").startswith(b"FMT,"):
         return "dataflash_text" if _is_dataflash_text(data) else None
-    if len(data) > 9 and data[8] in (0xFD, 0xFE) and _is_tlog(data):
+    if len(data) > 9 and _is_tlog(data):  # also a tlog with a few damaged bytes first (resynchronised)
         return "tlog"
     return None
 
