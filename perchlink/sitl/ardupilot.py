@@ -81,7 +81,7 @@ LIVE_THROTTLE_US = 20
 #: ... for this many frames in a row.
 LIVE_FRAMES = 10
 #: Log every k-th frame so that /sim/state stays near this rate (Hz).
-LOG_RATE_HZ = 250.0
+LOG_RATE_HZ = 100.0
 HELD_AXES = "roll and yaw are held at 0 (longitudinal model, flying north): meaningful ArduPlane modes are " \
             "MANUAL, FBWA, FBWB/CRUISE and AUTO on a straight track north"
 RHO0 = isa(0.0)[0]
