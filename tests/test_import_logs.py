@@ -318,6 +318,11 @@ def test_dataflash_text_imports_to_the_same_values(imported, tmp_path, capsys):
 # ---------------------------------------------------------------- damaged DataFlash
 
 
+def _stats(mcap: Path) -> dict:
+    """What the import reported (the CLI prints it; the MCAP file keeps it)."""
+    return json.loads(read_log(mcap).metadata["perchlink.import"]["stats"])
+
+
 def _counts(ref: dict) -> dict:
     return {k: len(v["rows"]) for k, v in ref["topics"].items()}
 
@@ -331,7 +336,7 @@ def test_truncated_and_corrupt_bin(tmp_path, capsys):
     rc, text, err = _run(["log", "import", str(cut), "-o", str(out)], capsys)
     assert rc == 0 and "Traceback" not in err
     assert "INCOMPLETE" in text and "stopped at byte" in text and "last good log time" in text
-    res = convert.import_log(cut, out)
+    res = _stats(out)
     stop = res["stopped_at"]
     assert res["complete"] is False and stop["offset"] <= cut_at and cut_at - stop["offset"] < 256
     assert res["bytes_read"] == stop["offset"] and res["truncated_tail"] == cut_at - stop["offset"]
@@ -349,7 +354,7 @@ def test_truncated_and_corrupt_bin(tmp_path, capsys):
     bad.write_bytes(flipped)
     rc, text, err = _run(["log", "import", str(bad), "-o", str(out)], capsys)
     assert rc == 0 and "DAMAGED" in text and "Traceback" not in err
-    res = convert.import_log(bad, out)
+    res = _stats(out)
     assert res["skipped_bytes"] >= 50 and res["complete"] is False
     starts = [o for o, _n in res["skipped_regions"]]
     for p in spots:  # each damaged stretch is reported where it is (from the record it broke)
@@ -404,11 +409,12 @@ def test_truncated_and_corrupt_ulog(tmp_path, capsys):
     out = tmp_path / "u.mcap"
     rc, text, err = _run(["log", "import", str(cut), "-o", str(out)], capsys)
     assert rc == 0 and "INCOMPLETE" in text and "Traceback" not in err
-    res = convert.import_log(cut, out)
+    res = _stats(out)
     assert res["stopped_at"]["offset"] <= len(data) // 2 and "file ends inside" in res["stopped_at"]["reason"]
     assert 20 < res["stopped_at"]["time"] < 30
     u = ULog(str(cut))
-    assert read_log(out).message_count - res["events"] == sum(len(d.data["timestamp"]) for d in u.data_list)
+    got = read_log(out)
+    assert got.message_count - got.topics.get(EVENT_TOPIC, 0) == sum(len(d.data["timestamp"]) for d in u.data_list)
     # ULog has no checksums: damage is seen only where it breaks the framing, so hit a message header
     heads, p = [], 16
     while p + 3 <= len(data):
@@ -422,7 +428,7 @@ def test_truncated_and_corrupt_ulog(tmp_path, capsys):
     bad.write_bytes(flipped)
     rc, text, err = _run(["log", "import", str(bad), "-o", str(out)], capsys)
     assert rc == 0 and "Traceback" not in err
-    res = convert.import_log(bad, out)
+    res = _stats(out)
     assert res["complete"] is False and res["file_corruption"] and res["skipped_regions"][0][0] == spot
     assert "DAMAGED" in text
     assert res["messages"] == sum(len(d.data["timestamp"]) for d in ULog(str(bad)).data_list)
