@@ -412,6 +412,47 @@ def replay_through_model(model, tr: dict, t0: float, t1: float, rate_hz: float =
     return sim
 
 
+def fly_json(workdir: str | Path, *, speedup: float = 4.0, airspeed: float = 22.0, altitude_m: float = 80.0,
+             cruise_s: float = 40.0, log=print) -> dict:
+    """The other half of "two physics, one autopilot": the same ArduPlane, the same parameters and the same
+    FBWB cruise, but the physics is perchlink's model of ArduPilot's plane (sim/aircraft/
+    ardupilot_sitl_plane.toml) through the JSON backend (:mod:`perchlink.sitl.ardupilot`), air-started at
+    perchlink's trim of ``airspeed`` (TAS) at ``altitude_m``. Returns FBWB's steady servo outputs and the
+    backend's truth log (/sim/state): if the two physics agree, ArduPlane settles on the same outputs."""
+    from perchlink.dynamics import load_model
+    from perchlink.dynamics.environment import Environment
+    from perchlink.sitl import ardupilot as apj
+    from perchlink.sitl.arduplane import free_instance
+
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    params = dict(PARAMS, **apj.SITL_PARAMS)
+    params.pop("SIM_RATE_HZ", None)  # the loop rate of the built-in flight (SCHED_LOOP_RATE 400) sets the frames
+    params.pop("LOG_FILE_DSRMROT", None)
+    extra = workdir / "fly_plane_json.parm"
+    extra.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
+    model = load_model(ROOT / "sim" / "aircraft" / "ardupilot_sitl_plane.toml", env=Environment(altitude_m=0.0))
+    tp = model_trim_at(model, airspeed)
+    inst = free_instance(1)
+    truth = workdir / "truth.mcap"
+    be = apj.JsonBackend(model, port=apj.DEFAULT_PORT + 10 * inst, start=(tp, altitude_m), log=truth)
+    out: dict = {"trim_V_m_s": tp.V, "trim_throttle": tp.throttle, "truth": str(truth)}
+    rc3 = int(round(1000 + 1000 * (airspeed - AIRSPEED_MIN) / (AIRSPEED_MAX - AIRSPEED_MIN)))
+    with be.background(wall_timeout=300):
+        with ArduPlane(workdir / "arduplane", speedup=speedup, instance=inst, defaults=[plane_parm(), extra]) as ap:
+            servos = Servos(ap)
+            ap.wait_ready(120, streams_hz=50)
+            ap.air_start(int(round(1000 + 1000 * tp.throttle)), settle_s=5.0)
+            ap.set_mode("FBWB")
+            ap.rc_override({1: 1500, 2: 1500, 3: rc3, 4: 1500})
+            ap.run_for(cruise_s)
+            t1 = ap.sim_time
+            s2, s3, n = servos.mean(t1 - 15.0, t1)
+            out |= {"t0_s": t1 - 15.0, "t1_s": t1, "servo2_us": s2, "servo3_us": s3, "samples": n}
+            log(f"JSON physics, FBWB {t1 - 15:.1f}-{t1:.1f} s: servo2 {s2:.1f} us, servo3 {s3:.1f} us")
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", required=True, help="working directory for ArduPlane (its logs/ go there)")

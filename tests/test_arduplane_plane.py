@@ -154,3 +154,15 @@ def test_compare_calls_a_wrong_model_inconsistent(flight, tmp_path):
     rec = _compare(res["log"], _variant(tmp_path, "Cm_alpha = -0.7", "Cm_alpha = -1.4"))
     assert rec["verdict"] == "inconsistent"
     assert any("delta_e" in d for d in rec["disagreements"]), rec["disagreements"]
+
+
+def test_two_physics_one_autopilot(flight, tmp_path):
+    """The same ArduPlane and parameters fly FBWB at 22 m/s once on ArduPilot's physics (the session's
+    flight) and once on perchlink's model of it through the JSON backend: ArduPlane settles on the same
+    elevator and throttle outputs (a 0.1 deg descent left in the built-in flight's window is worth
+    ~3 us of throttle)."""
+    fly, res, _ = flight
+    js = fly.fly_json(tmp_path / "json", log=lambda *_: None)
+    assert js["samples"] > 100 and res["cruise"]["samples"] > 100
+    assert js["servo2_us"] == pytest.approx(res["cruise"]["servo2_us"], abs=3.0), (js, res["cruise"])
+    assert js["servo3_us"] == pytest.approx(res["cruise"]["servo3_us"], abs=8.0), (js, res["cruise"])
