@@ -14,7 +14,7 @@ LOG_BITMASK 1114111 (ATT/IMU/SIM at the loop rate), no EKF (AHRS_EKF_TYPE 10, EK
 streams for the logger to drop), failsafes and arming checks off. The log stays outside the
 repository (``--out DIR``; ArduPlane writes DIR/logs/0000000N.BIN).
 
-    python scripts/fly_arduplane_plane.py --out /tmp/apflight [--speedup 4] [--json]
+    python scripts/fly_arduplane_plane.py --out /tmp/apflight [--speedup 4] [--also-json-physics] [--json]
 
 prints the log path and the schedule (sim-time windows of the cruise segment and of each doublet).
 Needs the ArduPlane SITL binary ($ARDUPLANE_BIN or ../shared/ardupilot/arduplane).
@@ -460,10 +460,15 @@ def main(argv=None) -> int:
     p.add_argument("--airspeed", type=float, default=22.0, help="FBWB airspeed target, m/s (default 22)")
     p.add_argument("--doublets", type=int, default=3)
     p.add_argument("--amplitude-us", type=float, default=100.0, help="doublet amplitude at servo2, us (default 100)")
+    p.add_argument("--also-json-physics", action="store_true",
+                   help="then fly the same FBWB cruise on perchlink's model through the JSON backend (fly_json)")
     p.add_argument("--json", action="store_true")
     a = p.parse_args(argv)
+    say = (lambda *_: None) if a.json else print
     res = fly(a.out, speedup=a.speedup, airspeed=a.airspeed, doublets=a.doublets, amplitude_us=a.amplitude_us,
-              log=(lambda *_: None) if a.json else print)
+              log=say)
+    if a.also_json_physics:
+        res["json_physics"] = fly_json(Path(a.out) / "json_physics", speedup=a.speedup, airspeed=a.airspeed, log=say)
     print(json.dumps(res, indent=2) if a.json else f"log: {res['log']} ({res['wall_s']:.1f} s wall)")
     return 0 if res["log"] else 1
 
