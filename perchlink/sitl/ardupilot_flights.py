@@ -83,9 +83,10 @@ def perch_flight(model, workdir: str | Path, *, kind: str = "perch", speedup: fl
                 r = ap.command(MAV_CMD_DO_CHANGE_SPEED, 0, eas[k], -1)
                 if r != 0:
                     raise RuntimeError(f"ArduPlane refused DO_CHANGE_SPEED {eas[k]:.2f} m/s (result {r})")
-                if kind == "perch":
-                    for a, c in ch.items():
-                        ap.set_servo(c.channel, c.pwm(trims[k].config[a]))
+                if kind == "perch":  # the three morph channels together (one round trip)
+                    res = ap.set_servos({c.channel: c.pwm(trims[k].config[a]) for a, c in ch.items()})
+                    if any(r != 0 for r in res):
+                        raise RuntimeError(f"ArduPlane refused DO_SET_SERVO (results {res})")
                 ap.run_for(dt)
             marks["ramp_end"] = be.core.t
             ap.run_for(hold_s)

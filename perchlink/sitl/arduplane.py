@@ -484,6 +484,28 @@ class ArduPlane:
         """MAV_CMD_DO_SET_SERVO (ArduPlane moves channels whose SERVOn_FUNCTION is 0 or 1)."""
         return self.command(mavlink.MAV_CMD_DO_SET_SERVO, channel, pwm, timeout=timeout)
 
+    def set_servos(self, pwm: dict[int, int], timeout: float = 10.0) -> list[int]:
+        """Several DO_SET_SERVO at once: all sent back to back, then all acknowledgements awaited (so the
+        channels move together, within one of ArduPlane's loops, instead of one round trip apart).
+        Returns the results in the order given."""
+        cmd = mavlink.MAV_CMD_DO_SET_SERVO
+        acks: list[int] = []
+
+        def take(m):
+            if m.get_type() == "COMMAND_ACK" and m.command == cmd:
+                acks.append(int(m.result))
+
+        with self._cond:
+            self._listeners.append(take)
+        try:
+            for ch, v in pwm.items():
+                self.send("command_long", 1, 1, cmd, 0, ch, v, 0, 0, 0, 0, 0)
+            self.wait_for(lambda: len(acks) >= len(pwm), timeout, f"{len(pwm)} DO_SET_SERVO acknowledgements")
+        finally:
+            with self._cond:
+                self._listeners.remove(take)
+        return acks[:len(pwm)]
+
     def rc_override(self, channels: dict[int, int] | None) -> None:
         """Hold RC channels (1..18) at these PWM values until changed; None or {} releases them. Resent
         by the reader thread on the vehicle's clock (RC_OVERRIDE_TIME runs on simulation time)."""
