@@ -141,20 +141,33 @@ def _compare(log: str, aircraft) -> dict:
     return json.loads(out.stdout)
 
 
-@pytest.mark.xfail(reason="compare's trim segments on this flight include the doublets' and the pulse's "
-                          "transients and its alpha estimate reads ~0.15 deg below ArduPilot's truth (and its "
-                          "AOA message); with dV/dalpha ~7 m/s/deg that is a 1.2 m/s V residual", strict=False)
-def test_compare_calls_the_true_model_consistent(flight):
+@pytest.fixture(scope="session")
+def compared(flight, tmp_path_factory):
+    """``perchlink compare`` of the flight with the true model and with Cm_alpha doubled."""
     _, res, _ = flight
-    assert _compare(res["log"], AC)["verdict"] == "consistent"
+    wrong = _variant(tmp_path_factory.mktemp("variant"), "Cm_alpha = -0.7", "Cm_alpha = -1.4")
+    return _compare(res["log"], AC), _compare(res["log"], wrong)
 
 
-def test_compare_calls_a_wrong_model_inconsistent(flight, tmp_path):
-    _, res, _ = flight
-    rec = _compare(res["log"], _variant(tmp_path, "Cm_alpha = -0.7", "Cm_alpha = -1.4"))
-    assert rec["verdict"] == "inconsistent"
-    assert any("delta_e" in d for d in rec["disagreements"]), rec["disagreements"]
+def _de_residuals(rec: dict) -> list[float]:
+    return [abs(s["quantities"]["delta_e"]["residual"]) for s in rec["trim_segments"]
+            if "delta_e" in s.get("quantities", {})]
 
+
+@pytest.mark.xfail(reason="compare on this flight: its trim alpha reads ~0.13 deg below ArduPilot's truth (and "
+                          "its AOA message), which with dV/dalpha ~7 m/s/deg is a 1.2 m/s V residual, and its wind "
+                          "estimate takes every doublet for disturbed air", strict=False)
+def test_compare_calls_the_true_model_consistent(compared):
+    assert compared[0]["verdict"] == "consistent"
+
+
+def test_compare_calls_a_wrong_model_inconsistent(compared):
+    """Cm_alpha doubled: inconsistent, with trim elevator residuals several times the true model's."""
+    true, wrong = compared
+    assert wrong["verdict"] == "inconsistent"
+    assert any("delta_e" in d for d in wrong["disagreements"]), wrong["disagreements"]
+    rt, rw = _de_residuals(true), _de_residuals(wrong)
+    assert rt and rw and min(rw) > 3 * max(rt), (rt, rw)
 
 def test_two_physics_one_autopilot(flight, tmp_path):
     """The same ArduPlane and parameters fly FBWB at 22 m/s once on ArduPilot's physics (the session's
