@@ -58,12 +58,13 @@ class Comparison:
     telemetry: object = None
     identified: list = field(default_factory=list)
     wind: object = None  # analysis.wind.WindEstimate or None
+    flight_modes: list = field(default_factory=list)  # the log's flight-mode timeline
 
     def as_record(self) -> dict:
         return {"verdict": self.verdict, "disagreements": self.disagreements, "trim_segments": self.trims,
                 "modes": self.modes, "cannot_estimate": self.cannot, "notes": self.notes,
                 "estimator": self.estimator, "tolerances": self.tolerances,
-                "wind": self.wind.as_record() if self.wind is not None else None}
+                "wind": self.wind.as_record() if self.wind is not None else None, "flight_modes": self.flight_modes}
 
 
 def _trim_pred(model, alpha: float, cfg: dict):
@@ -120,7 +121,12 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
         for a, b, pk in wind.disturbed:
             notes.append(f"disturbed air {a:.1f}-{b:.1f} s (wind changes by up to {pk:.2f} m/s): kept out of trim "
                          "segments and mode fits")
-    segs = segments.trim_segments(est, act, edges, exclude=wind.intervals() if wind is not None else ())
+    fm = getattr(tel, "modes", None) or []
+    cl_spans = [(float(x["t0"]), float(x["t1"])) for x in fm if x.get("closed_loop")]
+    # a trim segment is flown in one mode: none spans a mode change (the new mode's transient settles)
+    changes = [(float(x["t0"]) - segments.SETTLE_S, float(x["t0"]) + segments.SETTLE_S) for x in fm[1:]]
+    segs = segments.trim_segments(est, act, edges, exclude=(wind.intervals() if wind is not None else []) + changes,
+                                  closed_loop=cl_spans)
     slow = {k: segments.slow_std(est, k) for k in ("V", "theta")}
     t_ph = 2.0 * segments.slow_window(est)
     tmax = model._prop[0]
@@ -134,6 +140,7 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
         cfg = dict(s.config)
         tp = _trim_pred(model, a_m, cfg)
         rec = {"t0_s": s.t0, "t1_s": s.t1, "samples": n, "alpha_deg": math.degrees(a_m),
+               "loop": loop_state(tel, act, est, s.t0, s.t1),
                "alpha_sigma_deg": math.degrees(sa), "trim_status": tp.status, "config_deg":
                {k: (v if k == "throttle" else math.degrees(v)) for k, v in cfg.items()}, "quantities": {}}
         if not tp.trimmable:
@@ -207,15 +214,16 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
         if hit is not None and de_edges:
             modes.append(_disturbed_record("short_period", tr.t_input, hit))
         elif de_edges and q_t is not None and all(e.actuator == "delta_e" for e in tr.edges):
+            loop = loop_state(tel, act, est, *tr.t_input)
             r = identify.fit_short_period(q_t, q_y, est.t, est.alpha, de_edges, (act["t"], act["delta_e"]),
                                           cfg0.get("delta_e", 0.0), rate_de,
                                           tr.t_input, sigma_q=max(est.noise.get("gyro", 1e-3), 1e-4),
                                           sigma_a=max(est.noise.get("alpha", 0.0),
                                                       3 * float(np.median(est.sigma["alpha"])), 1e-4),
                                           airspeed=(est.t, est.V) if np.all(np.isfinite(est.V)) else None,
-                                          g=model.env.g)
+                                          g=model.env.g, closed_loop=bool(loop["closed_loop"]))
             if r is not None:
-                modes.append(_mode_record(model, r, cond, cfg0, tol, bad))
+                modes.append(_mode_record(model, r, cond, cfg0, tol, bad, loop=loop))
                 idents.append(r)
         free = tr.t_free
         hit = wind.overlaps(*free) if wind is not None else None
@@ -228,7 +236,8 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
         mfree = (est.t >= free[0]) & (est.t <= free[1])
         if r is not None:
             rec = _mode_record(model, r, _condition(model, est, mfree, tr.config, sa_bias), tr.config, tol, bad,
-                               wind_rms=wind.variability(*free) if wind is not None else math.nan)
+                               wind_rms=wind.variability(*free) if wind is not None else math.nan,
+                               loop=loop_state(tel, act, est, *free))
             modes.append(rec)
             idents.append(r)
         elif free[1] - free[0] > 1.0:
@@ -240,7 +249,9 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
     return Comparison(verdict, bad, trims, modes, cannot, notes,
                       {"method": est.method, "samples": len(est.t), "noise": est.noise, "biases": est.biases,
                        "missing_messages": tel.missing()},
-                      {k: getattr(tol, k) for k in DEFAULT_TOL}, est, tel, idents, wind)
+                      {k: getattr(tol, k) for k in DEFAULT_TOL}, est, tel, idents, wind,
+                      [{"t0_s": x["t0"], "t1_s": x["t1"], "name": x["name"], "closed_loop": bool(x.get("closed_loop"))}
+                       for x in (getattr(tel, "modes", None) or [])])
 
 
 def _disturbed_record(mode: str, window: tuple[float, float], hit: tuple[float, float, float]) -> dict:
@@ -327,7 +338,69 @@ def _model_control_power(model, tp, de0: float, de_range: tuple[float, float]) -
     return float(B[2, 0]) * (secant / tangent if tangent else 1.0)
 
 
-def _mode_record(model, r, cond: dict, cfg, tol: Tolerances, bad: list[str], wind_rms: float = math.nan) -> dict:
+#: Elevator activity that marks a window as flown closed loop although the log's mode says otherwise (a
+#: pilot or an autopilot in a mode the log does not name): the share of elevator samples that move, and
+#: how much of the elevator's motion besides its step inputs the pitch attitude and rate explain (R^2 of
+#: a linear fit: a feedback law's signature).
+LOOP_MOVING_MIN = 0.5
+LOOP_R2_MIN = 0.6
+
+
+def loop_state(tel, act, est, a: float, b: float) -> dict:
+    """Whether [a, b] was flown closed loop: the log's flight modes over it, and the elevator's own
+    behaviour (it moves nearly every sample, with the pitch attitude). ``closed_loop`` is None when the
+    log names no mode and the elevator shows no feedback."""
+    spans = [x for x in (getattr(tel, "modes", None) or []) if x["t0"] <= b and x["t1"] >= a]
+    names = [str(x["name"]) for x in spans]
+    out: dict = {"flight_mode": ", ".join(dict.fromkeys(names)) if names else None,
+                 "closed_loop": (any(x.get("closed_loop") for x in spans) if spans else None), "evidence": []}
+    if spans and out["closed_loop"]:
+        out["evidence"].append("flight mode " + ", ".join(n for n, x in zip(names, spans) if x.get("closed_loop")))
+    if act is not None and "delta_e" in act:
+        m = (act["t"] >= a) & (act["t"] <= b)
+        t, de = act["t"][m], np.asarray(act["delta_e"], float)[m].copy()
+        if len(de) >= 10 and np.all(np.isfinite(de)):
+            moving = float(np.mean(np.abs(np.diff(de)) > segments.ACT_TOL))
+            for e in segments.fast_edges({"t": t, "delta_e": de}, ("delta_e",)):  # the step inputs out
+                de[t >= e.t1 - 1e-9] -= e.v1 - e.v0
+            X = np.column_stack([np.ones(len(t)), np.interp(t, est.t, est.theta), np.interp(t, est.t, est.q)])
+            r2 = 0.0
+            if np.std(de) > segments.ACT_TOL and np.all(np.isfinite(X)):
+                c, *_ = np.linalg.lstsq(X, de, rcond=None)
+                r2 = 1.0 - float(np.sum((X @ c - de) ** 2)) / float(np.sum((de - de.mean()) ** 2))
+            out["elevator_moving_share"], out["elevator_feedback_r2"] = moving, r2
+            if moving >= LOOP_MOVING_MIN and r2 >= LOOP_R2_MIN:
+                out["closed_loop"] = True
+                out["evidence"].append(f"the elevator moves on {100 * moving:.0f} % of its samples and the pitch "
+                                       f"attitude and rate explain {100 * r2:.0f} % of that motion (feedback)")
+    return out
+
+
+def _mode_record(model, r, cond: dict, cfg, tol: Tolerances, bad: list[str], wind_rms: float = math.nan,
+                 loop: dict | None = None) -> dict:
+    """One identified mode against the model's prediction. Closed loop (``loop``): an input-driven fit
+    (the short period, driven by the measured elevator) is the airframe's open-loop mode and is compared;
+    a free-response fit (the phugoid) is the closed-loop mode, reported and not compared."""
+    held: list[str] = []
+    rec = _mode_compare(model, r, cond, cfg, tol, held, wind_rms)
+    loop = loop or {}
+    rec["loop"] = loop
+    if loop.get("closed_loop"):
+        why = "; ".join(loop.get("evidence", [])) or "closed loop"
+        if r.mode == "phugoid" and rec["verdict"] not in ("not identified", "no prediction (model not trimmable)"):
+            rec["verdict"] = "closed loop: not compared"
+            rec["note"] = (f"closed loop ({why}): a free response under the autopilot's feedback is the closed-loop "
+                           "phugoid; the model's prediction is the airframe's open-loop one")
+            held = []
+        elif r.mode == "short_period":
+            extra = (f"closed loop ({why}): fitted with the measured elevator as the input, so the fitted model is "
+                     "the airframe's open-loop short period (the feedback is in the input)")
+            rec["note"] = f"{rec['note']}; {extra}" if rec.get("note") else extra
+    bad.extend(held)
+    return rec
+
+
+def _mode_compare(model, r, cond: dict, cfg, tol: Tolerances, bad: list[str], wind_rms: float = math.nan) -> dict:
     from ..dynamics.modes import linear_modes
 
     alpha_ref = cond["alpha"]

@@ -129,12 +129,16 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
                      edges, de_samples: tuple[np.ndarray, np.ndarray], de0: float, rate: float,
                      window: tuple[float, float], *, dt: float = 0.002,
                      sigma_q: float = 1.0, sigma_a: float = 1.0,
-                     airspeed: tuple[np.ndarray, np.ndarray] | None = None, g: float = 9.80665) -> Identified | None:
+                     airspeed: tuple[np.ndarray, np.ndarray] | None = None, g: float = 9.80665,
+                     closed_loop: bool = False) -> Identified | None:
     """Output-error short-period fit (module docstring); ``edges`` are ruddervator edges.
 
     ``airspeed`` (t, V): the measured (estimated) airspeed, whose relative change u/V drives the model
     as a second input (the speed coupling of the short period); without it that coupling is left out
-    and the note says so."""
+    and the note says so. ``closed_loop``: an autopilot's feedback moves the ruddervator back within
+    the sample interval of each edge, so the logged change across the interval is less than the step
+    the edge made: each edge's own amplitude is fitted too (its ramp, then a straight line to the
+    next logged sample)."""
     a, b = window
     mq = (t_q >= a) & (t_q <= b) & np.isfinite(q)
     if mq.sum() < 20 or not edges:
@@ -153,17 +157,39 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     for e in edges:  # remove the edge's jump from the interpolated series
         k = int(np.searchsorted(ts, e.t1 - 1e-9))
         vs_lin[k:] -= e.v1 - e.v0
-    base = np.interp(tg, ts, vs_lin) - de0
+    if closed_loop and len(ts) >= 4:
+        # an autopilot's ruddervator moves smoothly between its samples: a monotone cubic through them
+        # follows it (linear interpolation cuts the corners of its few-hertz motion)
+        from scipy.interpolate import PchipInterpolator
+
+        base = PchipInterpolator(ts, vs_lin, extrapolate=False)(np.clip(tg, ts[0], ts[-1])) - de0
+    else:
+        base = np.interp(tg, ts, vs_lin) - de0
     ne = len(edges)
     steps = np.array([e.v1 - e.v0 for e in edges])
     lo_t = np.array([e.t0 for e in edges])
     hi_t = np.array([max(e.t1 - abs(e.v1 - e.v0) / rate, e.t0 + 1e-4) for e in edges])
     n_fixed = len(SP_PARAMS)
 
-    def u_of(taus):
+    t1s = np.array([e.t1 for e in edges])
+    n_amp = ne if closed_loop else 0
+    if closed_loop:
+        hi_t = np.maximum(np.minimum(hi_t, t1s - 3 * np.abs(steps) / rate), lo_t + 1e-4)
+
+    def u_of(taus, amps=None):
         u = base.copy()
-        for s, tau in zip(steps, taus):
-            u += np.sign(s) * np.clip(rate * (tg - tau), 0.0, abs(s))
+        for k, (s, tau) in enumerate(zip(steps, taus)):
+            if amps is None:
+                u += np.sign(s) * np.clip(rate * (tg - tau), 0.0, abs(s))
+                continue
+            A = amps[k]
+            tp = tau + abs(A) / rate
+            d = np.sign(A) * np.clip(rate * (tg - tau), 0.0, abs(A))
+            if tp < t1s[k]:  # from the ramp's plateau straight to the next logged sample
+                m = (tg >= tp) & (tg < t1s[k])
+                d[m] = A + (s - A) * (tg[m] - tp) / (t1s[k] - tp)
+                d[tg >= t1s[k]] = s
+            u += d
         return u
 
     # Which of the optional parameters the data can determine: the speed coupling needs the airspeed,
@@ -180,7 +206,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
             pre = mv & (tv < edges[0].t0)
             V0 = float(np.mean(vv[pre])) if pre.any() else float(np.mean(vv[mv]))
             uv = np.interp(tg, tv[mv], vv[mv]) / V0 - 1.0
-    free = np.ones(n_fixed + ne, bool)
+    free = np.ones(n_fixed + ne + n_amp, bool)
     if uv is None:
         free[[10, 11]] = False
     else:
@@ -195,7 +221,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     drive[0, 2] = 1.0
     if uv is not None:
         drive[:, 1] = uv
-    full0 = np.zeros(n_fixed + ne)
+    full0 = np.zeros(n_fixed + ne + n_amp)
     full0[9], full0[12] = 1.0, 1.0
     if uv is not None:
         # Lift = weight in the trim and the lift coefficient held at constant alpha: a speed change
@@ -215,7 +241,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         M[:2, 3] = [pp[10], pp[11]]
         E = _expm3(M * dt, eye)
         Ad, Bd = E[:2, :2], E[:2, 2:4]
-        u = u_of(pp[n_fixed:])
+        u = u_of(pp[n_fixed:n_fixed + ne], pp[n_fixed + ne:] if n_amp else None)
         drive[:, 0] = np.where(u >= 0.0, u, pp[12] * u)
         # x_{k+1} = Ad x_k + Bd u_k: each output is C (zI - A)^-1 B u = (b1 z^-1 + b2 z^-2) / den(z^-1) u;
         # one IIR pass 1/den over the inputs and the impulse, then the two-tap numerators per state.
@@ -246,8 +272,10 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     a0 = float(np.median(ya[ta < edges[0].t0])) if use_a and np.any(ta < edges[0].t0) else 0.0
     # Multi-start in two stages: a few iterations from every starting point, then the best screened fit
     # runs to convergence, and any other only while its screened cost is below the converged best's.
-    lo = np.concatenate([[-200, -5000, -200, -200, -5000, -1, -1, -0.5, -2, 0.3, -20, -500, 0.2], lo_t])[free]
-    hi = np.concatenate([[50, 500, 50, 200, 5000, 1, 1, 0.5, 2, 1.5, 20, 500, 5.0], hi_t + 1e-9])[free]
+    a_lo = np.where(steps > 0, 0.3 * steps, 3.0 * steps)[:n_amp]  # the edge's own step, same sign as the
+    a_hi = np.where(steps > 0, 3.0 * steps, 0.3 * steps)[:n_amp]  # logged change, 0.3-3 times it
+    lo = np.concatenate([[-200, -5000, -200, -200, -5000, -1, -1, -0.5, -2, 0.3, -20, -500, 0.2], lo_t, a_lo])[free]
+    hi = np.concatenate([[50, 500, 50, 200, 5000, 1, 1, 0.5, 2, 1.5, 20, 500, 5.0], hi_t + 1e-9, a_hi])[free]
     trials = []
     for wn0 in (3.0, 8.0, 20.0):
         for z0 in (0.3, 0.8):
@@ -255,7 +283,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
             Mq0 = -2 * z0 * wn0 - Za0
             Ma0 = -(wn0 ** 2) + Za0 * Mq0
             p0 = np.concatenate([[Za0, Ma0, Mq0, 0.0, -wn0 ** 2], [q0, a0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
-                                 0.5 * (lo_t + hi_t)])[free]
+                                 0.5 * (lo_t + hi_t), steps[:n_amp]])[free]
             p0 = np.clip(p0, lo + 1e-9, hi - 1e-9)
             try:
                 trials.append(least_squares(resid, p0, bounds=(lo, hi), x_scale="jac", max_nfev=SCREEN_NFEV))

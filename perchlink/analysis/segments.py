@@ -37,6 +37,8 @@ WINDOW_S = 1.0
 STD_MAX = {"q": np.radians(1.5), "alpha": np.radians(0.4), "V": 0.4}
 MIN_TRIM_S = 3.0
 SLOW_STD_MAX = {"V": 0.3, "theta": np.radians(1.5)}
+#: Largest single elevator/throttle change that does not break a trim segment flown by an autopilot.
+CLOSED_LOOP_ACT_TOL = {"delta_e": np.radians(0.3), "throttle": 0.02}
 G = 9.80665
 CLUSTER_S = 2.0
 PRE_S = 0.5
@@ -140,9 +142,24 @@ def slow_std(est, name: str) -> np.ndarray:
     return _rolling_std(est.t, x, slow_window(est))
 
 
+def config_mean(act: dict[str, np.ndarray] | None, t0: float, t1: float) -> dict[str, float]:
+    """Mean actuator positions over [t0, t1] (the held value when nothing moved; an autopilot's mean)."""
+    if act is None:
+        return {}
+    m = (act["t"] >= t0) & (act["t"] <= t1)
+    if not m.any():
+        return config_at(act, 0.5 * (t0 + t1))
+    return {n: float(np.mean(act[n][m])) for n in ACTUATORS if n in act}
+
+
 def trim_segments(est, act: dict[str, np.ndarray] | None, edges: list[Edge] | None = None,
-                  exclude: list[tuple[float, float]] = ()) -> list[Segment]:
-    """Quasi-steady segments (the criterion of the module docstring) on the estimator grid."""
+                  exclude: list[tuple[float, float]] = (),
+                  closed_loop: list[tuple[float, float]] = ()) -> list[Segment]:
+    """Quasi-steady segments (the criterion of the module docstring) on the estimator grid.
+
+    ``closed_loop``: spans flown by an autopilot, whose elevator and throttle keep moving by small
+    amounts while it holds the aircraft steady: there, changes of those two below ``CLOSED_LOOP_ACT_TOL``
+    do not break a segment, and the segment's configuration is the mean over it."""
     t = est.t
     if len(t) < 10:
         return []
@@ -166,6 +183,9 @@ def trim_segments(est, act: dict[str, np.ndarray] | None, edges: list[Edge] | No
             thr = float(np.hypot(thr, 2.0 * est.noise.get(ch, 0.0)))
         ok &= _rolling_std(t, x, WINDOW_S) < thr
     for e in (edges if edges is not None else actuator_edges(act)):
+        if (e.actuator in INPUTS and abs(e.v1 - e.v0) < CLOSED_LOOP_ACT_TOL.get(e.actuator, 0.0)
+                and any(a <= e.t0 and e.t1 <= b for a, b in closed_loop)):
+            continue
         ok &= ~((t > e.t0 - 0.5 * WINDOW_S) & (t < e.t1 + SETTLE_S))
     ok[t < t[0] + 0.5 * WINDOW_S] = False  # the filter settles
     segs: list[Segment] = []
@@ -179,7 +199,7 @@ def trim_segments(est, act: dict[str, np.ndarray] | None, edges: list[Edge] | No
         while j + 1 < n and ok[j + 1]:
             j += 1
         if t[j] - t[k] >= MIN_TRIM_S:
-            segs.append(Segment(float(t[k]), float(t[j]), config_at(act, 0.5 * (t[k] + t[j]))))
+            segs.append(Segment(float(t[k]), float(t[j]), config_mean(act, float(t[k]), float(t[j]))))
         k = j + 1
     return segs
 
@@ -242,4 +262,4 @@ def transients(act: dict[str, np.ndarray] | None, t_end: float, edges: list[Edge
 
 
 __all__ = ["Edge", "Segment", "Transient", "actuator_edges", "trim_segments", "transients", "config_at",
-           "fast_edges", "still_windows", "slow_window", "slow_std"]
+           "fast_edges", "still_windows", "slow_window", "slow_std", "config_mean"]
