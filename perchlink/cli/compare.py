@@ -44,6 +44,14 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _loop_tag(rec: dict) -> str:
+    """' [closed loop: MODE]' / ' [MODE]' for a trim or mode record with a flight-mode/loop state."""
+    lp = rec.get("loop") or {}
+    if lp.get("closed_loop"):
+        return f"  [closed loop: {lp.get('flight_mode') or 'elevator feedback'}]"
+    return f"  [{lp['flight_mode']}]" if lp.get("flight_mode") else ""
+
+
 def run(args) -> int:
     from ..analysis.compare import Tolerances, compare_log
     from ..dynamics import load_model
@@ -77,7 +85,8 @@ def run(args) -> int:
         return 0
     print(f"estimator: {c.estimator['method']}, {c.estimator['samples']} samples")
     for s in c.trims:
-        print(f"trim {s['t0_s']:6.1f}-{s['t1_s']:6.1f} s  alpha {s['alpha_deg']:.2f} deg  [{s['verdict']}]")
+        print(f"trim {s['t0_s']:6.1f}-{s['t1_s']:6.1f} s  alpha {s['alpha_deg']:.2f} deg  [{s['verdict']}]"
+              + _loop_tag(s))
         for k, q in s["quantities"].items():
             print(f"    {k:<8} measured {q['measured']:9.3f}  predicted {q['predicted']:9.3f}  residual "
                   f"{q['residual']:+8.3f} +- {q['sigma']:.3f} {q['unit']}  {'ok' if q['consistent'] else 'DISAGREES'}")
@@ -85,8 +94,13 @@ def run(args) -> int:
         i, p = m["identified"], m.get("predicted", {})
         print(f"{m['name']:<13} {m['t0_s']:6.1f}-{m['t1_s']:6.1f} s  wn {i['wn_rad_s']:.3f} +- {i['wn_sigma']:.3f} "
               f"(model {p.get('wn_rad_s', float('nan')):.3f}) rad/s  zeta {i['zeta']:.3f} +- {i['zeta_sigma']:.3f} "
-              f"(model {p.get('zeta', float('nan')):.3f})  [{m['verdict']}]"
-              + (f"  ({m['note']})" if m.get("note") and m["verdict"] == "not identified" else ""))
+              f"(model {p.get('zeta', float('nan')):.3f})  [{m['verdict']}]" + _loop_tag(m)
+              + (f"  ({m['note']})" if m.get("note") and (m["verdict"] == "not identified"
+                                                         or (m.get("loop") or {}).get("closed_loop")) else ""))
+        if "control_power" in m:
+            cp = m["control_power"]
+            print(f"{'':<13} ruddervator M_de {cp['identified_1_s2']:.1f} +- {cp['sigma_1_s2']:.1f} "
+                  f"(model {cp['predicted_1_s2']:.1f}) 1/s^2  ({100 * cp['rel_error']:+.1f} %)")
     for x in c.cannot:
         print(f"cannot estimate: {x}")
     for x in c.notes:
