@@ -671,3 +671,112 @@ def test_tlog_import_events_like_the_other_formats(imported):
     changes = [e for e in log.events if e["kind"] == "parameter"]
     assert {e["name"] for e in changes} == {"STAT_FLTTIME", "STAT_RUNTIME"} and res["parameter_changes"] == 8
     assert log.metadata["perchlink.import"]["vehicle"] == "ARDUPILOTMEGA (FIXED_WING)"
+
+
+# ---------------------------------------------------------------- the bulk MCAP path, read by the mcap library
+
+
+def test_ulog_import_reads_the_same_in_the_official_mcap_reader(imported):
+    """The bulk-written import is standard MCAP: the mcap library's reader (summary, statistics, chunk
+    indexes, CRCs) sees per topic pyulog's message count, its timestamps as log times and its values."""
+    from mcap.reader import make_reader
+    from mcap.stream_reader import StreamReader
+    from pyulog import ULog
+
+    res, log = _imp(imported, PX4_ULG)
+    u = ULog(str(_log(PX4_ULG)))
+    ref = {f"/px4/{d.name}/{d.multi_id}": d for d in u.data_list}
+    with open(log.path, "rb") as f:
+        r = make_reader(f)
+        summ = r.get_summary()
+        topic_of = {c.id: c.topic for c in summ.channels.values()}
+        counts = {topic_of[c]: n for c, n in summ.statistics.channel_message_counts.items()}
+        for tp, d in ref.items():
+            assert counts[tp] == len(d.data["timestamp"]), tp
+        assert summ.statistics.message_count == sum(counts.values()) == res["messages"] + counts[EVENT_TOPIC]
+        assert summ.statistics.chunk_count == len(summ.chunk_indexes) >= 1
+        got: dict = collections.defaultdict(lambda: {"t": [], "rows": []})
+        for _schema, ch, msg in r.iter_messages(log_time_order=False):
+            if ch.topic in ref:
+                got[ch.topic]["t"].append(msg.log_time)
+                got[ch.topic]["rows"].append(json.loads(msg.data))
+        f.seek(0)
+        # every chunk decompressed and its CRC checked
+        n_msgs = sum(1 for rec in StreamReader(f, validate_crcs=True).records if type(rec).__name__ == "Message")
+        assert n_msgs == summ.statistics.message_count
+    for tp, d in ref.items():
+        g = got[tp]
+        np.testing.assert_array_equal(np.array(g["t"], dtype=np.uint64), d.data["timestamp"].astype(np.uint64) * 1000)
+        assert [row["_seq"] for row in g["rows"]] == list(range(len(g["rows"])))
+        for fd in d.field_data:
+            col = d.data[fd.field_name].tolist()
+            mine = [row[fd.field_name] for row in g["rows"]]
+            want = [None if isinstance(v, float) and not math.isfinite(v) else v for v in col]
+            assert mine == want, f"{tp}.{fd.field_name}"
+
+
+def test_ulog_bulk_encoding_is_byte_for_byte_the_per_message_encoding():
+    """encode_rows (one orjson pass per column) gives exactly the bytes of S.dumps of one dict per row,
+    the per-message encoding every other recording uses; NaN, infinities, big uint64, '%' in a name."""
+    from perchlink.recording import schemas as S
+    from perchlink.recording.ulog import encode_rows
+
+    n = 257
+    rng = np.random.default_rng(3)
+    cols = [np.arange(n, dtype=np.uint64) * 123456789 + 2**63, rng.normal(size=n).astype(np.float32),
+            rng.normal(size=n) * 1e-7, rng.integers(-128, 127, n).astype(np.int8), np.zeros(n, np.uint8)]
+    cols[1][[3, 9]] = [np.inf, np.nan]
+    cols[2][5] = -np.inf
+    names = ["timestamp", "x[0]", "odd %s name", "c", "flag"]
+    want = [S.dumps({**dict(zip(names, row)), "_seq": i}) for i, row in enumerate(zip(*[c.tolist() for c in cols]))]
+    assert encode_rows(names, cols) == want
+    assert json.loads(want[3])["x[0]"] is None and json.loads(want[0])["timestamp"] == 2**63
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_chunk_writer_is_standard_mcap(tmp_path, compression):
+    """ChunkWriter: messages one by one and in bulk, metadata and attachments, read back by the mcap
+    library (summary, log-time order, CRCs validated) and by perchlink's reader, whole and cut short."""
+    from mcap.reader import make_reader
+    from mcap.stream_reader import StreamReader
+
+    from perchlink.recording.mcap_bulk import ChunkWriter
+
+    path = tmp_path / "w.mcap"
+    with open(path, "wb") as f:
+        w = ChunkWriter(f, chunk_size=4000, compression=compression, level=1)
+        w.start("", "test")
+        sid = w.register_schema("s", "jsonschema", b'{"type":"object"}')
+        a = w.register_channel("/a", "json", sid)
+        b = w.register_channel("/b", "json", sid, {"k": "v"})
+        w.add_metadata("m", {"x": "1"})
+        w.add_attachment(7, 8, "f.txt", "text/plain", b"hello")
+        for i in range(100):
+            w.add_message(a, log_time=1000 * i, data=json.dumps({"i": i}).encode(), publish_time=5, sequence=i)
+        w.flush()
+        cut = f.tell()
+        n = 500
+        which = np.where(np.arange(n) % 5 == 0, a, b)
+        t = 100_000 + 10 * np.arange(n, dtype=np.uint64)
+        w.add_messages(which, np.arange(n), t, t, [json.dumps({"j": j}).encode() for j in range(n)])
+        w.finish()
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        s = r.get_summary()
+        assert s.statistics.message_count == 600 and s.statistics.channel_message_counts == {a: 200, b: 400}
+        assert s.statistics.chunk_count == len(s.chunk_indexes) > 3
+        assert s.statistics.message_start_time == 0 and s.statistics.message_end_time == 100_000 + 10 * (n - 1)
+        msgs = [(ch.topic, m.log_time, json.loads(m.data)) for _s, ch, m in r.iter_messages()]
+        assert [m[1] for m in msgs] == sorted(m[1] for m in msgs) and len(msgs) == 600
+        assert [m[2]["j"] for m in msgs if "j" in m[2]] == list(range(n))
+        assert [(x.name, x.metadata) for x in r.iter_metadata()] == [("m", {"x": "1"})]
+        assert [(x.name, x.data) for x in r.iter_attachments()] == [("f.txt", b"hello")]
+        f.seek(0)
+        assert sum(1 for _ in StreamReader(f, validate_crcs=True).records) > 10
+    log = read_log(path)
+    assert log.topics == {"/a": 200, "/b": 400} and not log.truncated and not log.warnings
+    assert log.channels[b].metadata == {"k": "v"}
+    short = tmp_path / "cut.mcap"
+    short.write_bytes(path.read_bytes()[:cut + 50])  # killed after the flush, inside the next chunk
+    log = read_log(short)
+    assert log.truncated and log.topics == {"/a": 100}

@@ -16,13 +16,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+import numpy as np
 
 from .. import __version__
 from . import schemas as S
+from .mcap_bulk import ChunkWriter
 
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE,
-                None: CompressionType.NONE}
+_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": "none", None: "none"}
 
 _MEDIA = {".toml": "application/toml", ".json": "application/json", ".yaml": "application/yaml",
           ".yml": "application/yaml", ".txt": "text/plain", ".csv": "text/csv", ".md": "text/markdown",
@@ -65,6 +65,7 @@ class McapSink:
     ``attachments``: name -> bytes or str (e.g. the aircraft and scenario file texts).
     ``flush_interval_s``: the longest stretch of log time or wall time that may sit in memory
     (None: flush only when a chunk reaches ``chunk_size`` bytes, i.e. no crash safety).
+    ``level``: the zstd level (None: 3, zstandard's default).
     """
 
     def __init__(
@@ -77,13 +78,14 @@ class McapSink:
         chunk_size: int = 1 << 20,
         compression: str | None = "zstd",
         flush_thread: bool = True,
+        level: int | None = None,
     ):
         if compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of zstd, lz4, none, got {compression!r}")
         self.path = Path(path)
         self._file = open(self.path, "wb")
-        self._w = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-        self._w.start(profile="", library=f"perchlink/{__version__}; {LIBRARY_IDENTIFIER}")
+        self._w = ChunkWriter(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression], level=level)
+        self._w.start(profile="", library=f"perchlink/{__version__}")
         self._lock = threading.Lock()
         self._schema_ids: dict[str, int] = {}
         self._chans: dict[str, _Chan] = {}
@@ -175,6 +177,37 @@ class McapSink:
             if ch is None:
                 ch = self._raw_channel(topic, encoding, metadata)
             self._add(ch, t, bytes(data), None, publish_ns)
+
+    def write_encoded(self, channels: list[tuple[str, str]], which: np.ndarray, seqs: np.ndarray,
+                      log_ns: np.ndarray, datas: list[bytes]) -> None:
+        """Many already JSON-encoded messages at once (a bulk import), written in the order given:
+        ``channels`` = [(topic, schema name)], message i on ``channels[which[i]]`` with sequence
+        number ``seqs[i]``, log time ``log_ns[i]`` (ns, also the publish time) and data ``datas[i]``."""
+        if len(datas) != len(which) or len(datas) != len(seqs) or len(datas) != len(log_ns):
+            raise ValueError("write_encoded: which, seqs, log_ns and datas must have one entry per message")
+        if not len(datas):
+            return
+        log_ns = np.asarray(log_ns, dtype=np.uint64)
+        which = np.asarray(which)
+        with self._lock:
+            if self._closed:
+                raise ValueError(f"{self.path}: the recording is closed")
+            ids = np.empty(len(channels), np.uint16)
+            for i, (topic, schema_name) in enumerate(channels):
+                ch = self._chans.get(topic)
+                if ch is None:
+                    ch = self._json_channel(topic, schema_name, {})
+                ids[i] = ch.id
+            counts = np.bincount(which, minlength=len(channels))
+            for i, (topic, _s) in enumerate(channels):
+                self._chans[topic].count += int(counts[i])
+            self._w.add_messages(ids[which], seqs, log_ns, log_ns, datas)
+            t0, t1 = int(log_ns.min()), int(log_ns.max())
+            if self._t_first is None:
+                self._t_first = t0
+                self._last_flush_log = t0
+            self._t_last = max(self._t_last, t1)
+            self._flush_locked(t1)
 
     def _add(self, ch: _Chan, t: float, data: bytes, seq: int | None, publish_ns: int | None) -> None:
         if self._closed:

@@ -59,8 +59,8 @@ _INT = {"int8_t": (-(2**7), 2**7 - 1), "uint8_t": (0, 2**8 - 1), "int16_t": (-(2
         "int64_t": (-(2**63), 2**63 - 1), "uint64_t": (0, 2**64 - 1), "char": (0, 255), "bool": (0, 1)}
 _VALID_TYPES = set(b"BFIMPQADLCORS")
 _HDR = struct.Struct("<HB")
-_WINDOW = 1 << 16  # messages converted to JSON rows at a time
 _MAX_US = (2**64 - 1) // 1000  # the largest timestamp (us) an MCAP log time (uint64 ns) can hold
+_ZSTD_LEVEL = 1  # zstd level of the imported chunks: level 3 takes ~1.5x as long for a ~15 % smaller file
 
 
 def _schema(name: str, fields: list[tuple[str, str]]) -> dict:
@@ -86,6 +86,20 @@ def _schema(name: str, fields: list[tuple[str, str]]) -> dict:
     }
 
 
+def encode_rows(names: list[str], cols: list[np.ndarray]) -> list[bytes]:
+    """The JSON object of every row of one topic, ``{"<name>": value, ..., "_seq": row}``: the same
+    bytes as ``S.dumps`` of a dict per row (values as Python numbers: float32 as the double it
+    equals, NaN and infinities as null), but each column goes through orjson once, as one list."""
+    n = len(cols[0]) if cols else 0
+    if not n:
+        return []
+    keys = [S.dumps(k).replace(b"%", b"%%") for k in names]
+    template = b"{" + b"".join(k + b":%b," for k in keys) + b'"_seq":%b}'
+    toks = [S.dumps(c.tolist())[1:-1].split(b",") for c in cols]
+    toks.append(S.dumps(list(range(n)))[1:-1].split(b","))
+    return list(map(template.__mod__, zip(*toks)))
+
+
 def walk_framing(data: bytes) -> dict:
     """Walk the ULog message framing (uint16 size, uint8 type, payload) from the end of the 16-byte
     header, as pyulog does: after a damaged header, resynchronise on the next sync marker (the bytes
@@ -99,7 +113,15 @@ def walk_framing(data: bytes) -> dict:
     count = 0
     damaged: list[list[int]] = []
     reason = None
+    ok = [t in _VALID_TYPES for t in range(256)]
     while p + 3 <= n:
+        mtype = data[p + 2]
+        if ok[mtype]:  # the common case, kept lean (this loop runs once per message of the file)
+            q = p + 3 + (data[p] | data[p + 1] << 8)
+            if q <= n:
+                p = q
+                count += 1
+                continue
         size, mtype = _HDR.unpack_from(data, p)
         if mtype not in _VALID_TYPES:
             q = data.find(sync, p)
@@ -171,7 +193,7 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
         times.append(ts)
     n_all = sum(len(t) for t in times)
     meta = {"perchlink": {"source": "ulog import", "source_file": src.name}}
-    sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False)
+    sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False, level=_ZSTD_LEVEL)
     stats: dict[str, Any] = {"messages": n_all, "topics": len(topics),
                              "types": len({d.name for d in u.data_list}), "bytes": len(data),
                              "bytes_read": frame["end"], "file_corruption": bool(u.file_corruption),
@@ -192,23 +214,14 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
             r_all = np.concatenate([np.arange(len(t), dtype=np.int64) for t in times])
             order = np.argsort(t_all, kind="stable")
             t_o = t_all[order] / 1e6
-            k_o, r_o = k_all[order], r_all[order]
-            write = sink.write
-            for s0 in range(0, n_all, _WINDOW):  # rows built a window at a time: memory stays bounded
-                ks, rs = k_o[s0:s0 + _WINDOW], r_o[s0:s0 + _WINDOW]
-                rows: list = [None] * len(ks)
-                by = np.argsort(ks, kind="stable")
-                cuts = np.nonzero(np.diff(ks[by]))[0] + 1
-                for sel in np.split(by, cuts):
-                    tp = topics[int(ks[sel[0]])]
-                    ri = rs[sel]
-                    keys = [*tp[2], "_seq"]
-                    cols = [a[ri].tolist() for a in tp[3]]
-                    for j, row in zip(sel.tolist(), zip(*cols, ri.tolist())):
-                        rows[j] = dict(zip(keys, row))
-                for t, k, row in zip(t_o[s0:s0 + _WINDOW].tolist(), ks.tolist(), rows):
-                    tp = topics[k]
-                    write(tp[0], t, row, tp[1])
+            # every message JSON-encoded a topic at a time (one orjson pass per column), then written
+            # in log-time order in bulk
+            encoded: list[bytes] = []
+            for tp in topics:
+                encoded.extend(encode_rows(tp[2], tp[3]))
+            ordered = list(map(encoded.__getitem__, order.tolist()))
+            ns = t_all[order].astype(np.uint64) * np.uint64(1000)
+            sink.write_encoded([(tp[0], tp[1]) for tp in topics], k_all[order], r_all[order], ns, ordered)
             stats["first_time"], stats["last_time"] = float(t_o[0]), float(t_o[-1])
             stats["time_outliers"], stats["last_good_time"] = _outliers(t_all, k_all, topics, start_us)
         else:
