@@ -365,9 +365,10 @@ def test_parm_file_agrees_with_the_trim(model):
         n = c.channel
         assert (parm[f"SERVO{n}_MIN"], parm[f"SERVO{n}_MAX"], parm[f"SERVO{n}_FUNCTION"]) == \
             (c.pwm_min, c.pwm_max, c.function)
-        if c.function == 0 or c.actuator == "delta_e":  # pass-through channels idle at the start position;
-            # the ruddervators are trimmed at the start trim (a jolt-free take-over from the air-start hold)
+        if c.function == 0:  # a pass-through channel idles at the actuator's start position
             assert c.value(parm[f"SERVO{n}_TRIM"]) == pytest.approx(tp.config[c.actuator], abs=math.radians(0.05))
+        elif c.actuator == "delta_e":  # neutral: log readers take SERVOn_TRIM as the undeflected surface
+            assert c.value(parm[f"SERVO{n}_TRIM"]) == 0.0
     for k, v in ap.SITL_PARAMS.items():
         assert parm[k] == v
     # regenerating the file gives the same parameters

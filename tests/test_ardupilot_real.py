@@ -132,9 +132,8 @@ def test_auto_holds_altitude_and_cruise_airspeed(auto_flight, model):
 
 
 def test_steady_throttle_and_elevator_match_the_trim(auto_flight, model):
-    """ArduPlane's steady outputs in AUTO at AIRSPEED_CRUISE are perchlink's own trim of that speed
-    (ares_c.parm gives it that trim as TRIM_THROTTLE and SERVOn_TRIM: its integrators stay near zero
-    if, and only if, the physics agrees; with SERVOn_TRIM 1500 it found -1.676 deg by itself)."""
+    """ArduPlane's steady outputs (it was given TRIM_THROTTLE but a neutral elevator trim) converge on
+    perchlink's own trim of that speed."""
     from perchlink.sitl.server import initial_point
 
     tp, _, _ = initial_point(model)

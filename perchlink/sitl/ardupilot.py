@@ -814,15 +814,13 @@ def arduplane_params(model, trim0, altitude: float, servo_map: ServoMap) -> list
         n = c.channel
         dflt = model.aircraft.actuators[c.actuator].default if c.actuator not in trim0.config \
             else trim0.config[c.actuator]
-        # pass-through channels idle at the start position; control surfaces are trimmed at the start
-        # trim (what trimming the servos does on a real aircraft: no jolt when ArduPlane takes over from
-        # the air-start hold with its pitch integrator at zero); the throttle's trim is not used
-        kind = model.aircraft.actuators[c.actuator].kind
-        trim_pwm = c.pwm(dflt) if c.function == 0 or kind == "control" else c.pwm_trim
-        why = ("PWM of the start position" if c.function == 0 else
-               f"the start trim's {c.actuator} {math.degrees(dflt):.2f} deg" if kind == "control" else "")
+        # pass-through channels idle at the start position. Control surfaces keep their neutral PWM as
+        # trim: log readers (perchlink compare on a DataFlash log) take SERVOn_TRIM as the undeflected
+        # surface; ArduPlane's integrator finds the aircraft's trim deflection in flight
+        trim_pwm = c.pwm(dflt) if c.function == 0 else c.pwm_trim
         out += [(f"SERVO{n}_FUNCTION", c.function, f"-> {c.actuator}"), (f"SERVO{n}_MIN", c.pwm_min, ""),
-                (f"SERVO{n}_MAX", c.pwm_max, ""), (f"SERVO{n}_TRIM", trim_pwm, why),
+                (f"SERVO{n}_MAX", c.pwm_max, ""),
+                (f"SERVO{n}_TRIM", trim_pwm, "PWM of the start position" if c.function == 0 else ""),
                 (f"SERVO{n}_REVERSED", 0, "")]
     if {79, 80} & {c.function for c in servo_map.channels}:
         out.append(("MIXING_GAIN", 1.0, "V-tail: full elevator = full ruddervator travel (the default 0.5 halves it)"))

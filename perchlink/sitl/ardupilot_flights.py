@@ -50,7 +50,7 @@ def path_trims(model, kind: str, n: int) -> list:
     return out
 
 
-def perch_flight(model, workdir: str | Path, *, kind: str = "perch", speedup: float = 1000.0, lead_s: float = 20.0,
+def perch_flight(model, workdir: str | Path, *, kind: str = "perch", speedup: float = 1000.0, lead_s: float = 40.0,
                  ramp_s: float = 20.0, hold_s: float = 40.0, steps: int = 40) -> dict:
     """Fly one maneuver (``kind``: ``perch`` or ``pitch_up``) and return its numbers, the truth log
     (MCAP) and ArduPlane's DataFlash log paths."""
