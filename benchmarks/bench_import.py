@@ -10,10 +10,13 @@ prints messages/s of
 * perchlink's import (read + convert + write the MCAP file);
 
 and the ratio import time / reader time (goal: <= 1.5). Best of ``--repeat`` runs of each, in the
-same process. ``writer s`` is the mcap library's ``Writer.add_message`` alone writing the same
-(already JSON-encoded) messages, zstd chunks as the import writes them: whatever reads the log, the
-import cannot be faster than reader + writer, so ``floor`` = (reader + writer) / reader is the best
-ratio any importer writing these MCAP messages could reach. A DataFlash text log is made from the
+same process. ``writer s`` is perchlink's MCAP writer (``mcap_bulk.ChunkWriter``) alone writing the
+same (already JSON-encoded) messages as the import does: one ``add_message`` each for DataFlash
+(zstd level 3), one ``add_messages`` call for ULog (zstd level 1); ``encode s`` (ULog) is the JSON
+encoding alone (``ulog.encode_rows`` over pyulog's arrays). The import cannot be faster than reader +
+encode + writer, so ``floor`` = (reader + encode + writer) / reader is the best ratio this design
+(these JSON messages, zstd-compressed chunks) can reach; for DataFlash the encoding is interleaved
+with pymavlink's reading and not timed apart (encode s = 0). A DataFlash text log is made from the
 last binary log (as the tests do) unless files are given.
 """
 
@@ -63,27 +66,49 @@ def best(fn, repeat: int) -> tuple[float, object]:
     return t_best, out
 
 
-def write_only(mcap_path: Path) -> float:
-    """Seconds the mcap Writer alone takes to write the messages of ``mcap_path`` again."""
+def write_only(mcap_path: Path, bulk: bool) -> float:
+    """Seconds perchlink's MCAP writer alone takes to write the messages of ``mcap_path`` again."""
     import io
 
-    from mcap.writer import CompressionType, Writer
+    import numpy as np
 
     from perchlink.recording import read_log
+    from perchlink.recording.mcap_bulk import ChunkWriter
 
     log = read_log(mcap_path)
     recs = [(cid, seq, lt, pt, bytes(d)) for cid, seq, lt, pt, d in log.iter_records()]
     f = io.BytesIO()
-    w = Writer(f, chunk_size=1 << 20, compression=CompressionType.ZSTD)
+    w = ChunkWriter(f, chunk_size=1 << 20, compression="zstd", level=1 if bulk else None)
     w.start()
     ids = {}
     for cid, ch in log.channels.items():
         sid = w.register_schema(f"s{cid}", "jsonschema", b"{}")
         ids[cid] = w.register_channel(ch.topic, ch.message_encoding, sid)
-    t0 = time.perf_counter()
-    for cid, seq, lt, pt, d in recs:
-        w.add_message(ids[cid], log_time=lt, data=d, publish_time=pt, sequence=seq)
+    if bulk:
+        cols = [np.array([r[i] for r in recs], dtype=np.uint64) for i in range(4)]
+        cols[0] = np.array([ids[c] for c in cols[0].tolist()], dtype=np.uint16)
+        datas = [r[4] for r in recs]
+        t0 = time.perf_counter()
+        w.add_messages(cols[0], cols[1], cols[2], cols[3], datas)
+    else:
+        t0 = time.perf_counter()
+        for cid, seq, lt, pt, d in recs:
+            w.add_message(ids[cid], log_time=lt, data=d, publish_time=pt, sequence=seq)
     w.finish()
+    return time.perf_counter() - t0
+
+
+def encode_ulog(path: Path) -> float:
+    """Seconds the ULog import's JSON encoding alone takes (every topic of pyulog's arrays)."""
+    from pyulog import ULog
+
+    from perchlink.recording.ulog import encode_rows
+
+    u = ULog(str(path))
+    t0 = time.perf_counter()
+    for d in u.data_list:
+        names = [f.field_name for f in d.field_data]
+        encode_rows(names, [d.data[k] for k in names])
     return time.perf_counter() - t0
 
 
@@ -120,7 +145,7 @@ def main() -> int:
             make_text_log(bins[-1], txt)
             files.append(txt)
     print(f"{'file':40s} {'format':15s} {'messages':>9s} {'reader s':>9s} {'reader msg/s':>12s} "
-          f"{'import s':>9s} {'import msg/s':>12s} {'ratio':>6s} {'writer s':>9s} {'floor':>6s}")
+          f"{'import s':>9s} {'import msg/s':>12s} {'ratio':>6s} {'encode s':>9s} {'writer s':>9s} {'floor':>6s}")
     worst = 0.0
     for p in files:
         fmt = detect_format(p)
@@ -134,9 +159,10 @@ def main() -> int:
         t_i, res = best(lambda p=p, out=out: convert.import_log(p, out), a.repeat)
         ratio = t_i / t_r
         worst = max(worst, ratio)
-        t_w = min(write_only(out) for _ in range(a.repeat))
+        t_w = min(write_only(out, fmt == "ulog") for _ in range(a.repeat))
+        t_e = min(encode_ulog(p) for _ in range(a.repeat)) if fmt == "ulog" else 0.0
         print(f"{p.name[:40]:40s} {fmt:15s} {n:9d} {t_r:9.3f} {n / t_r:12.0f} {t_i:9.3f} "
-              f"{res['messages'] / t_i:12.0f} {ratio:6.2f} {t_w:9.3f} {(t_r + t_w) / t_r:6.2f}")
+              f"{res['messages'] / t_i:12.0f} {ratio:6.2f} {t_e:9.3f} {t_w:9.3f} {(t_r + t_e + t_w) / t_r:6.2f}")
     print(f"\nworst ratio import / reader: {worst:.2f} (goal <= 1.5)")
     return 0
 

@@ -19,9 +19,11 @@ flushes the stream, so that a process killed afterwards leaves a readable file.
 
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import IO
 
 import numpy as np
@@ -72,8 +74,9 @@ class ChunkWriter:
         if compression == "zstd":
             import zstandard
 
-            c = zstandard.ZstdCompressor(level=3 if level is None else int(level))
-            self._compress = c.compress
+            lv = 3 if level is None else int(level)
+            # a compressor per chunk: a ZstdCompressor must not be used by two threads at once
+            self._compress = lambda data: zstandard.ZstdCompressor(level=lv).compress(data)
         elif compression == "lz4":
             import lz4.frame
 
@@ -186,6 +189,10 @@ class ChunkWriter:
             cuts.append(min(int(np.searchsorted(ends, base + self._chunk_size, "left")) + 1, n))
         ch = np.asarray(channel_ids)
         lt = np.asarray(log_times, dtype=np.uint64)
+        # chunks are compressed (and their CRCs computed) on worker threads while the next chunk is
+        # put together: zstandard, lz4 and zlib release the GIL
+        pool = ThreadPoolExecutor(2) if len(cuts) > 2 and (os.cpu_count() or 1) > 1 else None
+        pending = []
         for a, b in zip(cuts[:-1], cuts[1:]):
             parts: list = [None] * (2 * (b - a))
             parts[0::2] = [hb[i:i + 31] for i in range(31 * a, 31 * b, 31)]
@@ -206,7 +213,15 @@ class ChunkWriter:
             for c, e in index.items():
                 self._counts[c] += len(e)
             self._n_messages += b - a
-            self._write_chunk(b"".join(parts), int(lts.min()), int(lts.max()), index)
+            data = b"".join(parts)
+            packed = pool.submit(self._pack, data) if pool is not None else None
+            pending.append((data, int(lts.min()), int(lts.max()), index, packed))
+        try:
+            for data, t0, t1, index, packed in pending:
+                self._write_chunk(data, t0, t1, index, None if packed is None else packed.result())
+        finally:
+            if pool is not None:
+                pool.shutdown()
 
     def _close_chunk(self) -> None:
         if not self._parts:
@@ -217,9 +232,12 @@ class ChunkWriter:
         self._parts, self._size, self._index, self._c0, self._c1 = [], 0, {}, None, 0
         self._write_chunk(data, c0, c1, index)
 
-    def _write_chunk(self, data: bytes, t0: int, t1: int, index: dict[int, np.ndarray]) -> None:
-        comp = self._compress(data) if self._compress is not None else data
-        crc = zlib.crc32(data)
+    def _pack(self, data: bytes) -> tuple[bytes, int]:
+        return (self._compress(data) if self._compress is not None else data), zlib.crc32(data)
+
+    def _write_chunk(self, data: bytes, t0: int, t1: int, index: dict[int, np.ndarray],
+                     packed: tuple[bytes, int] | None = None) -> None:
+        comp, crc = self._pack(data) if packed is None else packed
         head = struct.pack("<QQQI", t0, t1, len(data), crc) + _s(self._comp_name) + _U64.pack(len(comp))
         start = self._pos
         self._write(_REC.pack(OP_CHUNK, len(head) + len(comp)) + head)

@@ -86,6 +86,16 @@ def _schema(name: str, fields: list[tuple[str, str]]) -> dict:
     }
 
 
+def _column_json(c: np.ndarray) -> bytes:
+    """One column as a JSON list, as ``S.dumps(c.tolist())`` writes it (orjson formats a float64 or
+    integer numpy array exactly as the Python numbers; float32 goes through the float64 it equals)."""
+    if c.dtype.kind == "f":
+        return S.dumps(c.astype(np.float64))
+    if c.dtype.kind in "iu":
+        return S.dumps(np.ascontiguousarray(c))
+    return S.dumps(c.tolist())
+
+
 def encode_rows(names: list[str], cols: list[np.ndarray]) -> list[bytes]:
     """The JSON object of every row of one topic, ``{"<name>": value, ..., "_seq": row}``: the same
     bytes as ``S.dumps`` of a dict per row (values as Python numbers: float32 as the double it
@@ -95,8 +105,8 @@ def encode_rows(names: list[str], cols: list[np.ndarray]) -> list[bytes]:
         return []
     keys = [S.dumps(k).replace(b"%", b"%%") for k in names]
     template = b"{" + b"".join(k + b":%b," for k in keys) + b'"_seq":%b}'
-    toks = [S.dumps(c.tolist())[1:-1].split(b",") for c in cols]
-    toks.append(S.dumps(list(range(n)))[1:-1].split(b","))
+    toks = [_column_json(c)[1:-1].split(b",") for c in cols]
+    toks.append(_column_json(np.arange(n))[1:-1].split(b","))
     return list(map(template.__mod__, zip(*toks)))
 
 
