@@ -150,3 +150,29 @@ def test_turbulence_field():
     assert Turbulence(0.3, 0.2, 0.1, seed=5).at(7.3) != tb.at(7.3)
     with pytest.raises(ValueError):
         Turbulence(-1.0, 0.0)
+
+
+def test_wind_estimate_known_answers():
+    """Synthetic channels: 15 m/s through the air, 12 m/s over the ground (3 m/s head wind), a 1 m/s
+    1-cos gust in the airspeed at 30-32 s, 0.1 m/s noise: the mean, the gust's place, nothing else; without
+    GPS, the autopilot's estimate is reported instead."""
+    from types import SimpleNamespace as NS
+
+    from perchlink.analysis.wind import estimate_wind
+
+    rng = np.random.default_rng(0)
+    t = np.arange(0.0, 60.0, 0.1)
+    g = np.where((t > 30.0) & (t < 32.0), 0.5 * (1 - np.cos(np.pi * (t - 30.0))), 0.0)
+    z = np.zeros(len(t))
+    est = NS(t=t, u=z + 15.0, w=z, theta=z, V=z + 15.0, alpha=z, biases={"alpha": 0.0})
+    aw = {"t": t, "wn": z - 3.0, "we": z}
+    tel = NS(gps={"t": t, "speed": 12.0 + 0.1 * rng.standard_normal(len(t)), "vd": 0.1 * rng.standard_normal(len(t))},
+             airspeed={"t": t, "V": 15.0 - g + 0.1 * rng.standard_normal(len(t))}, alpha=None, attitude=None, wind=aw)
+    w = estimate_wind(est, tel)
+    assert w.as_record()["tail_wind_mean_m_s"] == pytest.approx(-3.0 + np.mean(g), abs=0.03)
+    assert len(w.disturbed) == 1 and w.disturbed[0][0] < 30.5 and w.disturbed[0][1] > 31.5, w.disturbed
+    assert w.disturbed[0][2] == pytest.approx(0.9, abs=0.2)  # the 1 m/s gust, seen through the 1 s mean
+    assert any("autopilot's wind estimate" in n for n in w.notes)
+    w2 = estimate_wind(est, NS(gps=None, airspeed=tel.airspeed, alpha=None, attitude=None, wind=aw))
+    assert "autopilot" in w2.source and w2.as_record()["tail_wind_mean_m_s"] == pytest.approx(3.0)
+    assert estimate_wind(est, NS(gps=None, airspeed=tel.airspeed, alpha=None, attitude=None, wind=None)) is None

@@ -126,6 +126,11 @@ def estimate_wind(est, tel) -> WindEstimate | None:
             wz = vd + V * np.sin(gam)
             out = WindEstimate("GPS ground velocity - measured air velocity (pitot, vane, pitch)", t, wx, wz)
             _find_gusts(out)
+            aw = getattr(tel, "wind", None)
+            if aw is not None and len(aw["t"]) >= 3:  # the autopilot's own estimate, beside ours
+                sp = np.hypot(aw["wn"], aw["we"])
+                out.notes.append(f"the autopilot's wind estimate: {float(np.nanmean(sp)):.2f} m/s mean horizontal "
+                                 f"speed (any direction; the along-track estimate sees only the head/tail part)")
             return out
     wind = getattr(tel, "wind", None)
     if wind is not None and len(wind["t"]) >= 3:
