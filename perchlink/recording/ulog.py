@@ -186,21 +186,22 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
     topics: list[tuple[str, str, list[str], list[np.ndarray]]] = []
     times: list[np.ndarray] = []
     infinite: dict[str, int] = {}
-    for d in sorted(u.data_list, key=lambda d: (d.name, d.multi_id)):
-        names = [f.field_name for f in d.field_data]
-        types = [(f.field_name, f.type_str) for f in d.field_data]
-        ts = np.asarray(d.data["timestamp"], dtype=np.uint64)
-        sname = f"px4.{d.name}"
-        S.register(sname, _schema(d.name, types))
-        cols = [d.data[k] for k in names]
-        for k in names:
-            a = d.data[k]
-            if a.dtype.kind == "f":
-                ninf = int(np.isinf(a).sum())
-                if ninf:
-                    infinite[f"{TOPIC_PREFIX}{d.name}/{d.multi_id}.{k}"] = ninf
-        topics.append((f"{TOPIC_PREFIX}{d.name}/{d.multi_id}", sname, names, cols))
-        times.append(ts)
+    with np.errstate(invalid="ignore"):  # inf + -inf in the finiteness test below
+        for d in sorted(u.data_list, key=lambda d: (d.name, d.multi_id)):
+            names = [f.field_name for f in d.field_data]
+            types = [(f.field_name, f.type_str) for f in d.field_data]
+            ts = np.asarray(d.data["timestamp"], dtype=np.uint64)
+            sname = f"px4.{d.name}"
+            S.register(sname, _schema(d.name, types))
+            cols = [d.data[k] for k in names]
+            for k in names:
+                a = d.data[k]
+                if a.dtype.kind == "f" and not np.isfinite(np.add.reduce(a, dtype=np.float64)):
+                    ninf = int(np.isinf(a).sum())  # (a finite sum: no inf, no NaN; the common case)
+                    if ninf:
+                        infinite[f"{TOPIC_PREFIX}{d.name}/{d.multi_id}.{k}"] = ninf
+            topics.append((f"{TOPIC_PREFIX}{d.name}/{d.multi_id}", sname, names, cols))
+            times.append(ts)
     n_all = sum(len(t) for t in times)
     meta = {"perchlink": {"source": "ulog import", "source_file": src.name}}
     sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False, level=_ZSTD_LEVEL)
