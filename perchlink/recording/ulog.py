@@ -8,7 +8,10 @@
   as null like NaN; the statistics count them per field (``infinite_values``).
 * JSON Schema ``px4.<topic>`` from the log's own format definition: the C type of every field
   (the ULog format has no units; PX4 puts them in field names, e.g. ``_m_s2``, ``_rad``).
-* Log time: the message's ``timestamp`` (us since the PX4 boot).
+* Log time: the message's ``timestamp`` (us since the PX4 boot); the MCAP publish time is the same.
+* Written in bulk: each topic's columns JSON-encoded at once (:func:`encode_rows`, the same bytes as
+  one ``S.dumps`` per message), then all messages in log-time order through
+  :meth:`McapSink.write_encoded` (zstd level 1).
 * Parameters: initial values -> metadata ``perchlink.parameters``; in-flight changes (ULog
   parameter messages after the definitions) -> events (kind ``parameter``). Defaults (if logged) ->
   metadata ``perchlink.parameter_defaults``.
