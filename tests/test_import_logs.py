@@ -557,6 +557,10 @@ def test_view_of_an_imported_flight_needs_no_aircraft(imported, tmp_path, capsys
     rcou = log.arrays("/ardupilot/RCOU")
     np.testing.assert_array_equal(ents[f"{run}/plot/servo/3"], rcou["C3"])
     assert len(ents[f"{run}/plot/altitude/measured"]) == log.topics["/ardupilot/BARO/0"]
+    np.testing.assert_allclose(ents[f"{run}/plot/heading/yaw"], np.mod(att["Yaw"], 360.0), atol=1e-9)
+    gps = log.arrays("/ardupilot/GPS/0")
+    h_gps = np.asarray(ents[f"{run}/plot/altitude/gps"])  # on the baro's datum (above the first fix), not MSL
+    assert abs(h_gps[0]) < 1e-9 and np.max(np.abs(h_gps)) < 100.0 < float(np.nanmax(gps["Alt"]))
     for m in ("MANUAL", "TAKEOFF", "GUIDED"):  # the mode timeline: one bar per mode
         assert f"{run}/plot/flight_mode/{m}" in ents
     assert any("[mode] mode GUIDED" in x for x in ents[f"{run}/events"])

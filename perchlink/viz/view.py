@@ -19,10 +19,10 @@ shown without meshes or predictions, with the flight channels of
 (:func:`perchlink.recording.flight.attitude`):
 
 ==========================================  =====================================================
-``/RUN/plot/attitude/roll|pitch|yaw``       attitude (deg)
+``/RUN/plot/attitude/roll|pitch``           attitude (deg); ``/RUN/plot/heading/yaw`` heading (deg)
 ``/RUN/plot/theta/measured``, ``q``          pitch (deg) and pitch rate (deg/s)
 ``/RUN/plot/V/measured``, ``.../ground``     airspeed and GPS ground speed (m/s)
-``/RUN/plot/altitude/measured``, ``gps``     barometric and GPS altitude (m)
+``/RUN/plot/altitude/measured``, ``gps``     barometric and GPS altitude (m; GPS above its first fix)
 ``/RUN/plot/alpha/measured``                 angle of attack (deg), when the log has one
 ``/RUN/plot/servo/CH``                       servo outputs, PWM (us) per output channel
 ``/RUN/plot/actuators/delta_e|throttle``     elevator (deg, when the range is known) and throttle
@@ -206,8 +206,9 @@ def log_flight_channels(lg: RunLogger, log, notes: list[str], aircraft=None) -> 
 
     att = attitude(log)
     if att is not None:
-        for k in ("roll", "pitch", "yaw"):
+        for k in ("roll", "pitch"):
             send(f"plot/attitude/{k}", att["t"], np.degrees(att[k]), k)
+        send("plot/heading/yaw", att["t"], np.degrees(att["yaw"]) % 360.0, "yaw")  # own view: 0..360 squashes pitch
     if tel.attitude is not None:
         send("plot/theta/measured", tel.attitude["t"], np.degrees(tel.attitude["theta"]))
         send("plot/q/measured", tel.attitude["t"], np.degrees(tel.attitude["q"]))
@@ -215,7 +216,11 @@ def log_flight_channels(lg: RunLogger, log, notes: list[str], aircraft=None) -> 
         send("plot/V/measured", tel.airspeed["t"], tel.airspeed["V"])
     if tel.gps is not None:
         send("plot/V/ground", tel.gps["t"], tel.gps["speed"], "ground speed")
-        send("plot/altitude/gps", tel.gps["t"], tel.gps["h"], "GPS altitude (MSL)")
+        h = np.asarray(tel.gps["h"], float)
+        ok = np.isfinite(h)
+        if ok.any():  # MSL is hundreds of metres away from the baro's boot-relative altitude: same datum
+            send("plot/altitude/gps", tel.gps["t"], h - h[ok][0],
+                 f"GPS altitude (above first fix, {h[ok][0]:.1f} m MSL)")
     if tel.baro is not None:
         send("plot/altitude/measured", tel.baro["t"], tel.baro["h"])
     if tel.alpha is not None:
@@ -263,7 +268,7 @@ def flight_blueprint(runs: Sequence[str]):
         return [f"/{r}/{s}" for r in runs for s in subs]
 
     views = [
-        rrb.TimeSeriesView(name="attitude: roll, pitch, yaw [deg]", origin="/", contents=each("plot/attitude/**")),
+        rrb.TimeSeriesView(name="attitude: roll, pitch [deg]", origin="/", contents=each("plot/attitude/**")),
         rrb.TimeSeriesView(name="pitch rate q [deg/s]", origin="/", contents=each("plot/q/**")),
         rrb.TimeSeriesView(name="airspeed, ground speed [m/s]", origin="/", contents=each("plot/V/**")),
         rrb.TimeSeriesView(name="altitude: baro, GPS [m]", origin="/", contents=each("plot/altitude/**")),
@@ -272,11 +277,12 @@ def flight_blueprint(runs: Sequence[str]):
         rrb.TimeSeriesView(name="elevator (normalized, deg), throttle", origin="/",
                            contents=each("plot/elevator/**", "plot/actuators/**")),
         rrb.TimeSeriesView(name="flight modes", origin="/", contents=each("plot/flight_mode/**")),
+        rrb.TimeSeriesView(name="heading [deg]", origin="/", contents=each("plot/heading/**")),
     ]
     side = rrb.Vertical(rrb.TextDocumentView(name="log", origin="/", contents=each("info")),
                         rrb.TextLogView(name="events", origin="/", contents=each("events", "notes")),
                         row_shares=[2, 3])
-    layout = rrb.Horizontal(rrb.Grid(*views, grid_columns=2), side, column_shares=[4, 1])
+    layout = rrb.Horizontal(rrb.Grid(*views, grid_columns=3), side, column_shares=[4, 1])
     return rrb.Blueprint(layout, rrb.TimePanel(state="expanded", timeline=TIMELINE), collapse_panels=False)
 
 
