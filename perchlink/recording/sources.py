@@ -474,6 +474,8 @@ def load_telemetry(log, aircraft=None, *, elevator_range=None, elevator_rate: fl
     rd = _Reader(log)
     if kind == "ardupilot":
         tel = _load_ardupilot(rd, elevator_range)
+        if aircraft is not None:
+            _servo_map_actuators(rd, tel, aircraft)
     elif kind == "px4":
         tel = _load_px4(rd, elevator_range)
     else:
@@ -675,6 +677,103 @@ def _load_ardupilot(rd: _Reader, elevator_range) -> Telemetry:
     if (tel.source or att) and "TimeMS" in rd.cols(tel.source or att):
         tel.notes.append("old DataFlash layout (TimeMS clock, ms resolution)")
     return tel
+
+
+def _hold_valid(pwm: np.ndarray) -> tuple[np.ndarray, int] | None:
+    """PWM with the samples reading 0 (channel not output) replaced by the last output value, and the
+    index of the first output sample (before it the array holds that first value); None when the
+    channel was never output."""
+    good = np.isfinite(pwm) & (pwm > 0)
+    if not good.any():
+        return None
+    first = int(np.argmax(good))
+    idx = np.maximum.accumulate(np.where(good, np.arange(len(pwm)), -1))
+    idx[idx < 0] = first
+    return pwm[idx], first
+
+
+def _servo_map_actuators(rd: _Reader, tel: Telemetry, aircraft) -> None:
+    """The morph (and other) actuators the aircraft's ArduPilot servo map names, from RCOU, converted
+    by the map's own :meth:`~perchlink.geometry.servo_map.ServoChannel.value` (the JSON backend's
+    conversion), checked against the log's SERVOn_FUNCTION/MIN/MAX/TRIM/REVERSED.
+
+    Which wins: on a pass-through channel (SERVOn_FUNCTION 0 or 1: the PWM is the ground station's
+    DO_SET_SERVO value, which ArduPilot does not scale) the map converts PWM to the actuator and the
+    log's MIN/MAX/REVERSED are only checked; a channel whose logged function differs from the map's is
+    not read (the log wins: the channel carries something else). ``delta_e`` and ``throttle`` stay
+    read through the log's own parameters (ArduPilot scaled its output with them); a map that
+    disagrees with them is noted."""
+    from ..geometry.servo_map import PASS_THROUGH_FUNCTIONS, resolve_servo_map
+
+    if tel.servo_pwm is None or not getattr(aircraft, "actuators", None):
+        return
+    try:
+        smap = resolve_servo_map(aircraft)
+    except Exception as e:  # an invalid [ardupilot] table: say so, read the log without it
+        tel.notes.append(f"servo map of {getattr(aircraft, 'name', 'the aircraft')} not usable ({e}): morph "
+                         "actuators not read from RCOU")
+        return
+    P = tel.parameters
+    t = np.asarray(tel.servo_pwm["t"], float)
+    where = f"servo map {smap.source}"
+    read: dict[str, list[np.ndarray]] = {}
+    how: dict[str, list[str]] = {}
+    for c in sorted(smap.channels, key=lambda c: c.channel):
+        pre = f"SERVO{c.channel}_"
+        fn = P.get(pre + "FUNCTION")
+        passthrough = c.function in PASS_THROUGH_FUNCTIONS
+        if fn is not None and int(fn) != c.function and not (passthrough and int(fn) in PASS_THROUGH_FUNCTIONS):
+            tel.notes.append(f"{pre}FUNCTION {int(fn)} in the log, {c.function} in the {where} ({c.actuator}): the "
+                             f"log wins, C{c.channel} not read as {c.actuator}")
+            continue
+        diff = [f"{k} {P[pre + k]:g} (map {v:g})" for k, v in
+                (("MIN", c.pwm_min), ("MAX", c.pwm_max), ("TRIM", c.pwm_trim)) if pre + k in P and P[pre + k] != v
+                and not (passthrough and k == "TRIM")]
+        if pre + "REVERSED" in P and P[pre + "REVERSED"] not in (0, 0.0):
+            diff.append(f"REVERSED {P[pre + 'REVERSED']:g} (the map gives the sign)")
+        if c.actuator in ("delta_e", "throttle"):
+            if diff:
+                tel.notes.append(f"{pre}{', '.join(diff)} in the log disagree with the {where}: {c.actuator} is read "
+                                 "with the log's parameters (ArduPilot scaled its output with them)")
+            continue
+        if c.actuator not in aircraft.actuators:
+            continue
+        if diff:
+            tel.notes.append(f"{pre}{', '.join(diff)} in the log disagree with the {where} on pass-through output "
+                             f"{c.channel} ({c.actuator}): the map wins (ArduPilot does not scale a "
+                             "DO_SET_SERVO PWM; the airframe's servo does)")
+        raw = tel.servo_pwm.get(str(c.channel))
+        if raw is None:
+            continue
+        held = _hold_valid(np.asarray(raw, float))
+        dflt = aircraft.actuators[c.actuator].default
+        if held is None:
+            tel.notes.append(f"RCOU C{c.channel} ({c.actuator} in the {where}) never output (PWM 0): {c.actuator} "
+                             f"taken at the aircraft's default {math.degrees(dflt):g} deg, where the JSON backend "
+                             "holds it")
+            read.setdefault(c.actuator, []).append(np.full(len(t), dflt))
+            how.setdefault(c.actuator, []).append(f"C{c.channel} (never output)")
+            continue
+        pwm, first = held
+        v = c.value(pwm)
+        if first > 0:
+            v[:first] = dflt
+            tel.notes.append(f"RCOU C{c.channel} ({c.actuator}) reads PWM 0 (not output) until t = {t[first]:.1f} s: "
+                             f"{c.actuator} taken at the aircraft's default {math.degrees(dflt):g} deg until then "
+                             "(the JSON backend holds a channel reading 0 at its start position)")
+        read.setdefault(c.actuator, []).append(v)
+        how.setdefault(c.actuator, []).append(f"C{c.channel}")
+    if not read:
+        return
+    if tel.actuators is None:
+        tel.notes.append(f"{', '.join(read)} read from RCOU but no elevator: no actuator channels")
+        return
+    at = np.asarray(tel.actuators["t"], float)
+    for name, vals in read.items():
+        v = np.mean(vals, axis=0)
+        tel.actuators[name] = v if len(at) == len(t) and np.array_equal(at, t) else np.interp(at, t, v)
+        tel.channels[name] = (f"RCOU {'+'.join(how[name])} ({where}: PWM -> {name} as the JSON backend converts "
+                              "it; PWM 0 holds the last output)")
 
 
 def _quat_pitch(a: dict) -> np.ndarray:
