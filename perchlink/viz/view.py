@@ -232,6 +232,9 @@ def log_flight_channels(lg: RunLogger, log, notes: list[str], aircraft=None) -> 
     if tel.actuators is not None:
         send("plot/actuators/delta_e/actual", tel.actuators["t"], np.degrees(tel.actuators["delta_e"]))
         send("plot/actuators/throttle/actual", tel.actuators["t"], tel.actuators["throttle"])
+        for n in ("iota", "theta_b", "theta_t", "delta_a"):  # read through the aircraft's servo map
+            if n in tel.actuators:
+                send(f"plot/actuators/{n}/actual", tel.actuators["t"], np.degrees(tel.actuators[n]), n)
     elif tel.throttle is not None:
         send("plot/actuators/throttle/actual", tel.throttle["t"], tel.throttle["throttle"])
     if tel.elevator is not None:
