@@ -132,9 +132,19 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
     tmax = model._prop[0]
     trims = []
     bad: list[str] = []
+    by_V = airspeed_anchor(tel)
+    if by_V:
+        notes.append("angle of attack: the log's AOA is ArduPlane's own estimate (from the airspeed and the inertial "
+                     "velocity), not a measurement; the trims are compared at the measured airspeed (EAS -> TAS at the "
+                     "GPS altitude) and climb angle, the model predicting alpha, pitch, elevator and thrust")
     for si, s in enumerate(segs):
         m = (est.t >= s.t0) & (est.t <= s.t1)
         n = int(m.sum())
+        if by_V:
+            rec = _trim_at_airspeed(model, tel, est, s, m, tol, bad, slow, t_ph, sa_bias)
+            rec["loop"] = loop_state(tel, act, est, s.t0, s.t1)
+            trims.append(rec)
+            continue
         a_m = float(np.mean(est.alpha[m]))
         sa = math.hypot(float(np.mean(est.sigma["alpha"][m])), sa_bias)
         cfg = dict(s.config)
@@ -197,6 +207,8 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
         notes.append("no quasi-steady segment found: no trim comparison")
 
     # -- modes
+    # the flight condition of a mode: from the airspeed when the log's alpha is the autopilot's estimate
+    sa_cond = math.hypot(sa_bias, math.radians(1.0)) if by_V else sa_bias
     modes = []
     idents = []
     trs = segments.transients(act, float(est.t[-1]), edges)
@@ -205,11 +217,19 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
     rate_de = model.aircraft.actuators["delta_e"].rate
     q_t = tel.imu["t"] if tel.imu is not None else (tel.attitude["t"] if tel.attitude is not None else None)
     q_y = tel.imu["gyro"] if tel.imu is not None else (tel.attitude["q"] if tel.attitude is not None else None)
+    gyro_noise = est.noise.get("gyro", 1e-3)
+    if q_t is not None:
+        gn = band_noise_level(q_t, q_y, gyro_noise)
+        if gn > 1.5 * gyro_noise:
+            notes.append(f"pitch-rate noise {math.degrees(gn):.3f} deg/s per sample (the gyro is low-pass filtered "
+                         f"on board: sample-to-sample it varies by only {math.degrees(gyro_noise):.3f} deg/s); the "
+                         "short-period fits are judged against the former")
+        gyro_noise = gn
     for tr in trs:
         de_edges = [e for e in tr.edges if e.actuator == "delta_e"]
         pre = (est.t >= tr.t_input[0] - 1.0) & (est.t <= tr.t_input[0] + segments.PRE_S)
         cfg0 = segments.config_at(act, tr.t_input[0])
-        cond = _condition(model, est, pre if pre.any() else np.ones(len(est.t), bool), cfg0, sa_bias)
+        cond = _condition(model, est, pre if pre.any() else np.ones(len(est.t), bool), cfg0, sa_cond)
         hit = wind.overlaps(*tr.t_input) if wind is not None else None
         if hit is not None and de_edges:
             modes.append(_disturbed_record("short_period", tr.t_input, hit))
@@ -217,7 +237,7 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
             loop = loop_state(tel, act, est, *tr.t_input)
             r = identify.fit_short_period(q_t, q_y, est.t, est.alpha, de_edges, (act["t"], act["delta_e"]),
                                           cfg0.get("delta_e", 0.0), rate_de,
-                                          tr.t_input, sigma_q=max(est.noise.get("gyro", 1e-3), 1e-4),
+                                          tr.t_input, sigma_q=max(gyro_noise, 1e-4),
                                           sigma_a=max(est.noise.get("alpha", 0.0),
                                                       3 * float(np.median(est.sigma["alpha"])), 1e-4),
                                           airspeed=(est.t, est.V) if np.all(np.isfinite(est.V)) else None,
@@ -230,12 +250,16 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
         if hit is not None:  # the free response up to the disturbance
             notes.append(f"free response {free[0]:.1f}-{free[1]:.1f} s cut at {hit[0]:.1f} s (disturbed air)")
             free = (free[0], max(free[0], hit[0]))
+        nxt = [float(x["t0"]) - 0.05 for x in fm[1:] if free[0] < float(x["t0"]) <= free[1] + 0.05]
+        if nxt:  # a free response ends where the flight mode changes (the next mode's feedback begins)
+            notes.append(f"free response {free[0]:.1f}-{free[1]:.1f} s cut at {nxt[0]:.1f} s (flight mode change)")
+            free = (free[0], nxt[0])
         ser = [("V", est.t, est.V, float(np.median(est.sigma["V"])) + 1e-3),
                ("theta", est.t, est.theta, float(np.median(est.sigma["theta"])) + 1e-4)]
         r = identify.fit_phugoid(ser, free)
         mfree = (est.t >= free[0]) & (est.t <= free[1])
         if r is not None:
-            rec = _mode_record(model, r, _condition(model, est, mfree, tr.config, sa_bias), tr.config, tol, bad,
+            rec = _mode_record(model, r, _condition(model, est, mfree, tr.config, sa_cond), tr.config, tol, bad,
                                wind_rms=wind.variability(*free) if wind is not None else math.nan,
                                loop=loop_state(tel, act, est, *free))
             modes.append(rec)
@@ -252,6 +276,174 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
                       {k: getattr(tol, k) for k in DEFAULT_TOL}, est, tel, idents, wind,
                       [{"t0_s": x["t0"], "t1_s": x["t1"], "name": x["name"], "closed_loop": bool(x.get("closed_loop"))}
                        for x in (getattr(tel, "modes", None) or [])])
+
+
+#: Longest sample spacing (s) over which :func:`band_noise_level` looks for a filtered channel's per-sample
+#: noise. ArduPilot's 400 Hz gyro (INS_GYRO_FILTER, and SITL's rate noise fed through its physics)
+#: moves together over ~50 ms (autocorrelation 0.8 at 20 ms, 0.5 at 40 ms, 0.06 at 80 ms).
+NOISE_SPACING_MAX_S = 0.1
+
+
+def band_noise_level(t: np.ndarray, x: np.ndarray, white: float) -> float:
+    """Per-sample noise sigma of a channel that may be low-pass filtered before it is logged.
+
+    ``white`` is the channel's white-noise level from second differences (:func:`.estimator.noise_level`).
+    A white channel gives the same level thinned to every other sample, and ``white`` is returned. A
+    filtered one's neighbouring samples move together, so its sample-to-sample differences understate the
+    noise: then the level is the largest over thinnings up to NOISE_SPACING_MAX_S apart (the median of the
+    whole flight's second differences: mostly steady flight, where no mode moves the channel)."""
+    from .estimator import noise_level
+
+    t, x = np.asarray(t, float), np.asarray(x, float)
+    if len(t) < 100:
+        return white
+    dt = float(np.median(np.diff(t)))
+    if not (dt > 0) or noise_level(x[::2]) <= 1.5 * noise_level(x):  # white: the same level either way
+        return white
+    out, k = white, 2
+    while k * dt <= NOISE_SPACING_MAX_S + 1e-9:
+        out = max(out, noise_level(x[::k], white))
+        k = k * 2 if k * 2 * dt <= NOISE_SPACING_MAX_S + 1e-9 or k * dt >= NOISE_SPACING_MAX_S - 1e-9 \
+            else max(int(NOISE_SPACING_MAX_S / dt), k + 1)
+    return out
+
+
+def airspeed_anchor(tel) -> bool:
+    """Whether the trims are compared at the measured airspeed rather than at the measured angle of
+    attack: when the log's alpha is the autopilot's estimate (ArduPilot's AOA is computed from the
+    airspeed and the inertial velocity: it adds nothing the airspeed and pitch do not carry) and an
+    airspeed was measured. Near a low-drag cruise the trim airspeed changes by several m/s per degree of
+    alpha (7 m/s/deg on ArduPilot's SITL plane), so holding alpha turns a 0.1 deg estimation error into
+    a speed "residual"; holding the airspeed, the predicted alpha moves by ~0.15 deg per m/s."""
+    return getattr(tel, "kind", "") == "ardupilot" and tel.airspeed is not None and tel.alpha is not None
+
+
+def _eas2tas(tel, t0: float, t1: float) -> tuple[float, float]:
+    """(TAS/EAS, altitude AMSL) over [t0, t1]: the ISA density at the log's GPS altitude (NaN, 1 without
+    a GPS altitude: EAS taken for TAS)."""
+    from ..dynamics.environment import isa
+
+    gps = getattr(tel, "gps", None)
+    if gps is None:
+        return 1.0, math.nan
+    mg = (gps["t"] >= t0) & (gps["t"] <= t1) & np.isfinite(gps["h"])
+    if not mg.any():
+        return 1.0, math.nan
+    h = float(np.mean(gps["h"][mg]))
+    return math.sqrt(isa(0.0)[0] / isa(h)[0]), h
+
+
+def _trim_at_V(model, V: float, gamma: float, a0: float, cfg: dict):
+    """The model's trim at true airspeed V and climb angle gamma (Newton on alpha from a0); None when it
+    does not converge to a trimmable state."""
+    from ..dynamics.trim import trim
+
+    c = {k: v for k, v in cfg.items() if k in ("iota", "theta_b", "theta_t", "delta_a") and math.isfinite(v)}
+    a, da = a0, math.radians(0.02)
+    for _ in range(8):
+        tp, tp2 = trim(model, a, c, gamma), trim(model, a + da, c, gamma)
+        if not (tp.trimmable and tp2.trimmable):
+            return None
+        dV = (tp2.V - tp.V) / da
+        if dV == 0:
+            return None
+        step = (V - tp.V) / dV
+        a += max(-math.radians(2.0), min(math.radians(2.0), step))
+        if abs(step) < math.radians(1e-4):
+            break
+    tp = trim(model, a, c, gamma)
+    return tp if tp.trimmable and abs(tp.V - V) < 0.01 else None
+
+
+def _trim_at_airspeed(model, tel, est, s, m, tol: Tolerances, bad: list[str], slow: dict, t_ph: float,
+                      sa_bias: float) -> dict:
+    """One trim segment compared at its measured airspeed and climb angle (:func:`airspeed_anchor`):
+    the model's alpha, pitch, elevator and thrust against the log's. Each residual's sigma is the
+    measurement's (its noise over the samples, what is left of a phugoid) and the prediction's through
+    the measured airspeed's and climb angle's uncertainties."""
+    import dataclasses
+
+    n = int(m.sum())
+    cfg = dict(s.config)
+    k_tas, alt = _eas2tas(tel, s.t0, s.t1)
+    ma = (tel.airspeed["t"] >= s.t0) & (tel.airspeed["t"] <= s.t1)
+    eas = float(np.mean(tel.airspeed["V"][ma]))
+    V = k_tas * eas
+    avg = min(1.0, t_ph / (math.pi * max(s.duration, 1e-3)))
+    unst = {k: math.sqrt(2.0) * float(np.mean(slow[k][m][np.isfinite(slow[k][m])])) * avg
+            if np.isfinite(slow[k][m]).any() else 0.0 for k in slow}
+    sV = math.hypot(k_tas * est.noise.get("airspeed", 0.0) / math.sqrt(max(ma.sum() / 5, 1)), unst["V"])
+    # climb angle from the altitude's slope over the segment (the filter's baro/GPS altitude)
+    tt, hh = est.t[m], est.h[m]
+    gamma, sg = 0.0, math.radians(0.1)
+    if len(tt) > 10 and np.all(np.isfinite(hh)) and tt[-1] > tt[0]:
+        c1, c0 = np.polyfit(tt - tt[0], hh, 1)
+        T = float(tt[-1] - tt[0])
+        r = hh - (c0 + c1 * (tt - tt[0]))
+        s_rate = float(np.std(r)) * math.sqrt(12.0) / (T * math.sqrt(max(T / 1.0, 1.0)))  # ~1 s correlation
+        gamma = math.asin(max(-1.0, min(1.0, c1 / V)))
+        sg = math.hypot(s_rate / V, unst["theta"])
+    ml = (tel.alpha["t"] >= s.t0) & (tel.alpha["t"] <= s.t1)
+    a_m = float(np.mean(tel.alpha["alpha"][ml])) if ml.any() else float(np.mean(est.alpha[m]))
+    rec = {"t0_s": s.t0, "t1_s": s.t1, "samples": n, "alpha_deg": math.degrees(a_m), "anchor": "airspeed",
+           "held": {"V_eas_m_s": eas, "V_tas_m_s": V, "V_sigma_m_s": sV, "tas_per_eas": k_tas, "altitude_m": alt,
+                    "gamma_deg": math.degrees(gamma), "gamma_sigma_deg": math.degrees(sg)},
+           "alpha_source": "the autopilot's AOA estimate (not a measurement)",
+           "config_deg": {k: (v if k == "throttle" else math.degrees(v)) for k, v in cfg.items()}, "quantities": {},
+           "unsteady_sigma": {"V_m_s": unst["V"], "theta_deg": math.degrees(unst["theta"])}}
+    env0 = model.env
+    try:
+        if math.isfinite(alt):
+            model.env = dataclasses.replace(env0, altitude_m=alt)
+        tp = _trim_at_V(model, V, gamma, a_m, cfg)
+        dV, dg = 0.2, math.radians(0.2)
+        tpV = _trim_at_V(model, V + dV, gamma, a_m, cfg) if tp is not None else None
+        tpg = _trim_at_V(model, V, gamma + dg, a_m, cfg) if tp is not None else None
+    finally:
+        model.env = env0
+    if tp is None or tpV is None or tpg is None:
+        rec["trim_status"] = "no trim at the measured airspeed"
+        rec["verdict"] = "not trimmable in the model"
+        bad.append(f"trim segment {s.t0:.1f}-{s.t1:.1f} s: the model has no trim at {V:.2f} m/s TAS, climb angle "
+                   f"{math.degrees(gamma):+.2f} deg")
+        return rec
+    rec["trim_status"] = tp.status
+    tmax = model._prop[0]
+    pred = {"alpha": tp.alpha, "theta": tp.theta, "delta_e": tp.delta_e, "thrust": tp.thrust}
+    sens = {k: ((getattr(tpV, k) - getattr(tp, k)) / dV, (getattr(tpg, k) - getattr(tp, k)) / dg) for k in pred}
+    mt = (tel.attitude["t"] >= s.t0) & (tel.attitude["t"] <= s.t1) if tel.attitude is not None else None
+    th_m = float(np.mean(tel.attitude["theta"][mt])) if mt is not None and mt.any() else float(np.mean(est.theta[m]))
+    meas = {"alpha": (a_m, math.hypot(est.noise.get("alpha", 0.0) / math.sqrt(max(ml.sum() / 5, 1)),
+                                      unst["theta"], sa_bias)),
+            "theta": (th_m, math.hypot(est.noise.get("theta", 0.0) / math.sqrt(max(n / 5, 1)), unst["theta"]))}
+    act = tel.actuators
+    if act is not None:
+        meas["delta_e"] = (cfg["delta_e"], 0.0)
+        meas["thrust"] = (cfg["throttle"] * tmax, 0.0)
+    elif tel.throttle is not None:
+        mth = (tel.throttle["t"] >= s.t0) & (tel.throttle["t"] <= s.t1)
+        if mth.any():
+            meas["thrust"] = (float(np.mean(tel.throttle["throttle"][mth])) * tmax, 0.005 * tmax)
+    tol_of = {"alpha": tol.theta, "theta": tol.theta, "delta_e": tol.delta_e, "thrust": tol.thrust}
+    ok_seg = True
+    for k, (mv, se) in meas.items():
+        res = mv - pred[k]
+        sig = math.sqrt(se * se + (sens[k][0] * sV) ** 2 + (sens[k][1] * sg) ** 2)
+        mtol = tol_of[k]
+        ok = abs(res) <= mtol + 2 * sig
+        ang = k != "thrust"
+        f = math.degrees if ang else (lambda x: x)
+        unit = "deg" if ang else "N"
+        rec["quantities"][k] = {"measured": f(mv), "predicted": f(pred[k]), "residual": f(res), "sigma": f(sig),
+                                "model_tol": f(mtol), "unit": unit, "consistent": bool(ok)}
+        if k == "alpha":
+            rec["quantities"][k]["note"] = "measured = the autopilot's AOA estimate"
+        if not ok:
+            ok_seg = False
+            bad.append(f"trim {k} at {s.t0:.1f}-{s.t1:.1f} s: residual {f(res):+.3g} {unit} "
+                       f"(allowed {f(mtol + 2 * sig):.3g}) at {V:.2f} m/s TAS")
+    rec["verdict"] = "consistent" if ok_seg else "inconsistent"
+    return rec
 
 
 def _disturbed_record(mode: str, window: tuple[float, float], hit: tuple[float, float, float]) -> dict:

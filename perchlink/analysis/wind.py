@@ -45,6 +45,7 @@ class WindEstimate:
     threshold: float = math.nan
     scatter: float = math.nan  # robust rms of the smoothed deviation from the running median
     notes: list[str] = field(default_factory=list)
+    gps_lag_s: float = 0.0  # the GPS velocity's delay behind the air data, found from the data (gps_lag)
 
     def intervals(self) -> list[tuple[float, float]]:
         return [(a, b) for a, b, _ in self.disturbed]
@@ -71,7 +72,7 @@ class WindEstimate:
                 "tail_wind_rms_m_s": float(np.nanstd(sx)) if len(self.wx) else math.nan,
                 "vertical_mean_m_s": float(np.mean(self.wz[fin])) if fin.any() else math.nan,
                 "vertical_rms_m_s": float(np.std(sz)) if fin.any() else math.nan,
-                "deviation_scatter_m_s": self.scatter, "gust_threshold_m_s": self.threshold,
+                "gps_lag_s": self.gps_lag_s, "deviation_scatter_m_s": self.scatter, "gust_threshold_m_s": self.threshold,
                 "disturbed": [{"t0_s": a, "t1_s": b, "peak_m_s": p} for a, b, p in self.disturbed],
                 "notes": self.notes}
 
@@ -109,22 +110,33 @@ def estimate_wind(est, tel) -> WindEstimate | None:
         m = np.isfinite(spd) & (t >= est.t[0]) & (t <= est.t[-1])
         if m.sum() >= 10:
             t = t[m]
-            if tel.airspeed is not None:
-                V = np.interp(t, tel.airspeed["t"], tel.airspeed["V"])
-            else:
-                V = np.interp(t, est.t, est.V)
-            if tel.alpha is not None:
-                b = est.biases.get("alpha", math.nan) if isinstance(est.biases, dict) else math.nan
-                al = np.interp(t, tel.alpha["t"], tel.alpha["alpha"]) - (b if math.isfinite(b) else 0.0)
-            else:
-                al = np.interp(t, est.t, est.alpha)
-            th = np.interp(t, tel.attitude["t"], tel.attitude["theta"]) if tel.attitude is not None \
-                else np.interp(t, est.t, est.theta)
-            gam = th - al
-            wx = np.asarray(spd, float)[m] - V * np.cos(gam)
+            # ArduPilot's AOA is its own estimate from the airspeed and the inertial velocity, not a vane:
+            # no vane bias to take out (the filter's "vane bias" state absorbs the filter's own errors there)
+            vane = tel.alpha is not None and getattr(tel, "kind", "") != "ardupilot"
+            b = est.biases.get("alpha", math.nan) if (vane and isinstance(est.biases, dict)) else math.nan
+
+            def air(tt):
+                V = (np.interp(tt, tel.airspeed["t"], tel.airspeed["V"]) if tel.airspeed is not None
+                     else np.interp(tt, est.t, est.V))
+                if tel.alpha is not None:
+                    al = np.interp(tt, tel.alpha["t"], tel.alpha["alpha"]) - (b if math.isfinite(b) else 0.0)
+                else:
+                    al = np.interp(tt, est.t, est.alpha)
+                th = (np.interp(tt, tel.attitude["t"], tel.attitude["theta"]) if tel.attitude is not None
+                      else np.interp(tt, est.t, est.theta))
+                return V, th - al
+
+            spd_m = np.asarray(spd, float)[m]
             vd = np.asarray(gps.get("vd", np.full(len(m), np.nan)), float)[m]
+            lag = gps_lag(t, spd_m, vd, air)
+            V, gam = air(t - lag)
+            wx = spd_m - V * np.cos(gam)
             wz = vd + V * np.sin(gam)
             out = WindEstimate("GPS ground velocity - measured air velocity (pitot, vane, pitch)", t, wx, wz)
+            out.gps_lag_s = lag
+            if lag > 0:
+                out.notes.append(f"GPS velocity {1000 * lag:.0f} ms behind the air data (the lag that leaves the "
+                                 "least wind variance): the air data are taken that much earlier")
             _find_gusts(out)
             aw = getattr(tel, "wind", None)
             if aw is not None and len(aw["t"]) >= 3:  # the autopilot's own estimate, beside ours
@@ -141,6 +153,35 @@ def estimate_wind(est, tel) -> WindEstimate | None:
         out.notes.append("the autopilot's wind estimate is a slow filter: gusts are not detected from it")
         return out
     return None
+
+
+#: GPS velocity delays searched (s): receivers report the velocity of a moment 0.05-0.5 s back.
+LAG_GRID = np.arange(0.0, 0.5001, 0.02)
+
+
+def gps_lag(t, spd, vd, air) -> float:
+    """The GPS velocity's delay behind the air data: the lag that leaves the least wind variance (1 s
+    means taken out, so a steady or slowly varying wind does not matter). A receiver's delay shows
+    wherever the flight path moves faster than the wind: a doublet swings the climb rate by metres per
+    second within tenths of a second, so 0.1 s of delay reads as a 1 m/s vertical "gust" at each
+    doublet. 0 when no lag clearly beats none (less than 10 % less variance)."""
+    fin = np.isfinite(vd)
+    if len(t) < 50:
+        return 0.0
+
+    def cost(lag):
+        V, gam = air(t - lag)
+        c = 0.0
+        for w in (spd - V * np.cos(gam), (vd + V * np.sin(gam)) if fin.all() else None):
+            if w is None:
+                continue
+            r = w - _moving_average(t, w, SMOOTH_S)
+            c += float(np.mean(r * r))
+        return c
+
+    costs = np.array([cost(lag) for lag in LAG_GRID])
+    k = int(np.argmin(costs))
+    return float(LAG_GRID[k]) if costs[k] < 0.9 * costs[0] else 0.0
 
 
 def _find_gusts(w: WindEstimate) -> None:
@@ -177,4 +218,4 @@ def _find_gusts(w: WindEstimate) -> None:
         k = j + 1
 
 
-__all__ = ["WindEstimate", "estimate_wind"]
+__all__ = ["WindEstimate", "estimate_wind", "gps_lag"]
