@@ -143,10 +143,16 @@ def _compare(log: str, aircraft) -> dict:
 
 @pytest.fixture(scope="session")
 def compared(flight, tmp_path_factory):
-    """``perchlink compare`` of the flight with the true model and with Cm_alpha doubled."""
+    """``perchlink compare`` of the flight with the true model, with Cm_alpha doubled, with Cm_q halved
+    and with CL_alpha 15 % low."""
     _, res, _ = flight
-    wrong = _variant(tmp_path_factory.mktemp("variant"), "Cm_alpha = -0.7", "Cm_alpha = -1.4")
-    return _compare(res["log"], AC), _compare(res["log"], wrong)
+    d = tmp_path_factory.mktemp("variant")
+    out = [_compare(res["log"], AC)]
+    for i, (old, new) in enumerate((("Cm_alpha = -0.7", "Cm_alpha = -1.4"), ("Cm_q = -20.0", "Cm_q = -10.0"),
+                                    ("\nCL_alpha = 6.9", "\nCL_alpha = 5.865"))):
+        (d / str(i)).mkdir()
+        out.append(_compare(res["log"], _variant(d / str(i), old, new)))
+    return out
 
 
 def _de_residuals(rec: dict) -> list[float]:
@@ -154,20 +160,43 @@ def _de_residuals(rec: dict) -> list[float]:
             if "delta_e" in s.get("quantities", {})]
 
 
-@pytest.mark.xfail(reason="compare on this flight: its trim alpha reads ~0.13 deg below ArduPilot's truth (and "
-                          "its AOA message), which with dV/dalpha ~7 m/s/deg is a 1.2 m/s V residual, and its wind "
-                          "estimate takes every doublet for disturbed air", strict=False)
-def test_compare_calls_the_true_model_consistent(compared):
-    assert compared[0]["verdict"] == "consistent"
+def test_compare_calls_the_true_model_consistent(compared, flight):
+    """The true model: consistent, with the trims (held at the measured airspeed: ArduPlane's AOA is its
+    own estimate), the doublets' short period and the MANUAL phugoid all compared, not skipped; the
+    predicted trim alpha is ArduPilot's truth within 0.05 deg."""
+    fly, res, tr = flight
+    true = compared[0]
+    assert true["verdict"] == "consistent", true["disagreements"]
+    trims = true["trim_segments"]
+    assert len(trims) >= 2 and all(s["verdict"] == "consistent" and s["anchor"] == "airspeed" for s in trims)
+    assert all({"alpha", "theta", "delta_e", "thrust"} <= set(s["quantities"]) for s in trims)
+    for s in trims:
+        w = fly.window_means(tr, s["t0_s"], s["t1_s"])
+        assert s["quantities"]["alpha"]["predicted"] == pytest.approx(math.degrees(w["alpha"]), abs=0.05)
+    assert any("ArduPlane's own estimate" in n for n in true["notes"])
+    sp = [m for m in true["modes"] if m["name"] == "short_period" and m["verdict"] == "consistent"]
+    assert len(sp) >= 3, [(m["verdict"], m.get("note")) for m in true["modes"]]
+    for m in sp:
+        assert abs(m["wn_rel_error"]) < 0.08 and abs(m["zeta_abs_error"]) < 0.07, m
+        assert abs(m["control_power"]["rel_error"]) < 0.15, m["control_power"]
+    ph = [m for m in true["modes"] if m["name"] == "phugoid" and m["verdict"] == "consistent"]
+    assert ph, [(m["name"], m["verdict"]) for m in true["modes"]]
+    manual = res["manual_trim"]["t0_s"]
+    assert all(d["t1_s"] < manual for d in true["wind"]["disturbed"]), true["wind"]["disturbed"]  # no doublet a gust
 
 
 def test_compare_calls_a_wrong_model_inconsistent(compared):
-    """Cm_alpha doubled: inconsistent, with trim elevator residuals several times the true model's."""
-    true, wrong = compared
-    assert wrong["verdict"] == "inconsistent"
-    assert any("delta_e" in d for d in wrong["disagreements"]), wrong["disagreements"]
-    rt, rw = _de_residuals(true), _de_residuals(wrong)
+    """Cm_alpha doubled: trim elevator residuals several times the true model's; Cm_q halved: the phugoid
+    (its damping); CL_alpha -15 %: the trim alpha at the measured airspeed."""
+    true, cma, cmq, cla = compared
+    assert cma["verdict"] == "inconsistent"
+    assert any("delta_e" in d for d in cma["disagreements"]), cma["disagreements"]
+    rt, rw = _de_residuals(true), _de_residuals(cma)
     assert rt and rw and min(rw) > 3 * max(rt), (rt, rw)
+    assert cmq["verdict"] == "inconsistent" and cmq["disagreements"]
+    assert cla["verdict"] == "inconsistent"
+    assert any("trim alpha" in d for d in cla["disagreements"]), cla["disagreements"]
+
 
 def test_two_physics_one_autopilot(flight, tmp_path):
     """The same ArduPlane and parameters fly FBWB at 22 m/s once on ArduPilot's physics (the session's

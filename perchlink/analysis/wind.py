@@ -72,7 +72,8 @@ class WindEstimate:
                 "tail_wind_rms_m_s": float(np.nanstd(sx)) if len(self.wx) else math.nan,
                 "vertical_mean_m_s": float(np.mean(self.wz[fin])) if fin.any() else math.nan,
                 "vertical_rms_m_s": float(np.std(sz)) if fin.any() else math.nan,
-                "gps_lag_s": self.gps_lag_s, "deviation_scatter_m_s": self.scatter, "gust_threshold_m_s": self.threshold,
+                "gps_lag_s": self.gps_lag_s, "deviation_scatter_m_s": self.scatter,
+                "gust_threshold_m_s": self.threshold,
                 "disturbed": [{"t0_s": a, "t1_s": b, "peak_m_s": p} for a, b, p in self.disturbed],
                 "notes": self.notes}
 
@@ -160,8 +161,8 @@ LAG_GRID = np.arange(0.0, 0.5001, 0.02)
 
 
 def gps_lag(t, spd, vd, air) -> float:
-    """The GPS velocity's delay behind the air data: the lag that leaves the least wind variance (1 s
-    means taken out, so a steady or slowly varying wind does not matter). A receiver's delay shows
+    """The GPS velocity's delay behind the air data: the lag that leaves the least wind variance (a
+    steady or slowly varying wind adds the same to every lag). A receiver's delay shows
     wherever the flight path moves faster than the wind: a doublet swings the climb rate by metres per
     second within tenths of a second, so 0.1 s of delay reads as a 1 m/s vertical "gust" at each
     doublet. 0 when no lag clearly beats none (less than 10 % less variance)."""
@@ -171,12 +172,9 @@ def gps_lag(t, spd, vd, air) -> float:
 
     def cost(lag):
         V, gam = air(t - lag)
-        c = 0.0
-        for w in (spd - V * np.cos(gam), (vd + V * np.sin(gam)) if fin.all() else None):
-            if w is None:
-                continue
-            r = w - _moving_average(t, w, SMOOTH_S)
-            c += float(np.mean(r * r))
+        c = float(np.var(spd - V * np.cos(gam)))
+        if fin.all():
+            c += float(np.var(vd + V * np.sin(gam)))
         return c
 
     costs = np.array([cost(lag) for lag in LAG_GRID])
