@@ -1,6 +1,6 @@
 """The coupled pair's speed: a real ArduPlane SITL flying perchlink's physics through the JSON backend.
 
-    python benchmarks/bench_ardupilot.py [--rates 400,1200] [--speedups 1,10,1000] [--json]
+    python benchmarks/bench_ardupilot.py [--rates 200] [--speedups 1,10,1000] [--json]
 
 For each frame rate (ArduPlane's SIM_RATE_HZ: one UDP round trip and one physics frame each) and
 each ``--speedup`` (1000 = flat out: ArduPlane never sleeps), the pair is started (the physics in
@@ -8,13 +8,20 @@ its own process, as the CLI runs it; this process is the ground station), air-st
 switched to AUTO on a straight track, and measured over a window of simulated time:
 
 * simulated s per wall s of the pair;
-* the physics side's wall time per frame (packet in -> reply out: servo map, RK4 steps, reply,
-  MCAP logging), and the rest of each frame (ArduPlane's side and the two UDP hops);
+* the physics side's wall time per frame (packet in -> reply sent: servo map, RK4 steps, reply, MCAP
+  logging, the sendto), split into the handling (packet -> reply bytes) and the send, and the rest
+  of each frame (ArduPlane's side and the UDP hops);
+* the CPU time per frame of each process (the physics from ``os.times``, ArduPlane from
+  /proc/PID/stat): the frame is physics CPU + ArduPlane CPU + time neither runs (wake-ups);
 * the physics' share of each frame (goal flat out: under 25 %) and the pair's speed (goal: at
   least 10x real time).
 
-Baseline, in the same process: the physics side alone (``JsonBackend.handle`` on prepared packets,
-no sockets), its time per frame; the pair's flat-out frame time is printed as a ratio to it.
+Baseline, in the same process: the free-flight packets the physics received from ArduPlane in the
+flat-out run (captured by the physics process) are replayed through ``JsonBackend.handle`` (no
+sockets, MCAP logging on) by the current code and by the code before the FlightCore speed-up
+(``benchmarks/legacy_physics.py``: the previous FlightCore, frame and reply), alternating, best of
+several rounds; both must give the same reply bytes. Printed: us per frame of each, their ratio, the
+RK4 right-hand-side evaluations per step, and where the current code's time per frame goes.
 Needs ArduPlane ($ARDUPLANE_BIN or ../shared/ardupilot/arduplane).
 """
 
@@ -22,47 +29,139 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import pickle
 import subprocess
 import sys
 import tempfile
 import time
+from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from legacy_physics import LegacyBackend  # noqa: E402
 
 from perchlink.dynamics import load_model  # noqa: E402
+from perchlink.sitl import ardupilot as ap_mod  # noqa: E402
 from perchlink.sitl.ardupilot import JsonBackend, pack_packet  # noqa: E402
 from perchlink.sitl.arduplane import ArduPlane, find_arduplane, free_instance, straight_mission  # noqa: E402
 
 MAP = ROOT / "sim" / "ardupilot" / "ares_c_servos.toml"
 PARM = ROOT / "sim" / "ardupilot" / "ares_c.parm"
+CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
 
-def physics_alone(model, rate: int, frames: int = 4000) -> float:
-    """us per frame of JsonBackend.handle without sockets (free flight on trim-ish PWM, logging on)."""
-    with tempfile.TemporaryDirectory() as d:
-        be = JsonBackend(model, port=0, servo_map=MAP, start_free=True, log=Path(d) / "b.mcap")
-        pwm = [1500, 1542, 1450, 1542, 0, 0, 0, 0, 2000, 2000, 1833]
-        pk = [pack_packet(rate, k, pwm) for k in range(frames)]
-        be.handle(pk[0])
+def synthetic_packets(rate: int, frames: int) -> list[bytes]:
+    """Free-flight packets without ArduPlane: trim PWM, the V-tail and throttle moving at 50 Hz."""
+    out = []
+    for k in range(frames):
+        j = k * 50 // rate
+        e = 1542 + (j % 7 - 3) * 3
+        out.append(pack_packet(rate, k, [1500, e, 1450 + j % 3, e, 0, 0, 0, 0, 2000, 2000, 1833]))
+    return out
+
+
+def _replay(cls, model, packets: list[bytes], log_dir: Path, timers: dict | None = None) -> tuple[float, list, float]:
+    """(us per frame, replies, evaluations per step) of ``cls`` (a JsonBackend) answering ``packets``."""
+    be = cls(model, port=0, servo_map=MAP, start_free=True, log=log_dir / f"{cls.__name__}.mcap")
+    saved = {k: getattr(ap_mod, k) for k in ("encode_longitudinal", "parse_packet")}
+    try:
+        be.handle(packets[0])
+        if timers is not None:
+            _time_parts(be, timers)
+        handle, out = be.handle, []
         t0 = time.perf_counter()
-        for p in pk[1:]:
-            be.handle(p)
+        for p in packets[1:]:
+            out.append(handle(p))
         dt = time.perf_counter() - t0
+        evals = be.core.evaluations / max(be.core.steps, 1)
+    finally:
         be.close()
-    return 1e6 * dt / (frames - 1)
+        for k, v in saved.items():  # the module-level timers off again
+            setattr(ap_mod, k, v)
+    return 1e6 * dt / (len(packets) - 1), out, evals
+
+
+def _time_parts(be, acc: dict) -> None:
+    """Wrap the pieces of one frame with timers (for the breakdown; the wrappers cost ~0.2 us each)."""
+    pc = time.perf_counter
+
+    def wrap(obj, name, key):
+        f = getattr(obj, name)
+
+        def g(*a, **k):
+            t0 = pc()
+            r = f(*a, **k)
+            acc[key] += pc() - t0
+            return r
+        try:
+            setattr(obj, name, g)
+        except AttributeError:  # a frozen dataclass (the servo map): on this instance only
+            object.__setattr__(obj, name, g)
+
+    core = be.core
+    wrap(core, "step", "RK4 step (4 evaluations, one of them the end loads)")
+    wrap(core, "_end_eval", "end-of-step loads (right-hand side with loads)")
+    wrap(be.recorder, "state", "MCAP /sim/state (every k-th frame)")
+    wrap(be.recorder, "command", "MCAP /sim/command (when the servos moved)")
+    wrap(ap_mod, "encode_longitudinal", "reply JSON encoding")
+    wrap(core, "record", "state record (dict of the logged frame)")
+    wrap(be.servo_map, "commands", "servo map")
+    wrap(ap_mod, "parse_packet", "packet parsing")
+
+
+def physics_alone(model, packets: list[bytes], rounds: int = 5) -> dict:
+    """The captured (or synthetic) packets through the current and the previous code, alternating."""
+    with tempfile.TemporaryDirectory() as d:
+        new, old = [], []
+        for _ in range(rounds):
+            t_new, r_new, e_new = _replay(JsonBackend, model, packets, Path(d))
+            t_old, r_old, e_old = _replay(LegacyBackend, model, packets, Path(d))
+            new.append(t_new)
+            old.append(t_old)
+        same = r_new == r_old
+        acc: dict = defaultdict(float)
+        t_timed, _, _ = _replay(JsonBackend, model, packets, Path(d), acc)
+    n = len(packets) - 1
+    parts = {k: 1e6 * v / n for k, v in acc.items()}
+    return {"frames": n, "us_per_frame": min(new), "legacy_us_per_frame": min(old), "speedup": min(old) / min(new),
+            "evaluations_per_step": e_new, "legacy_evaluations_per_step": e_old, "same_replies": same,
+            "timed_us_per_frame": t_timed, "parts_us": parts}
 
 
 CHILD = r"""
-import json, sys
+import json, os, pickle, sys
 from perchlink.dynamics import load_model
 from perchlink.sitl.ardupilot import JsonBackend
 be = JsonBackend(load_model(), port=int(sys.argv[1]), servo_map=sys.argv[2], log=sys.argv[3])
+captured, handle = [], be.handle
+def capture(data):
+    if not be.held and len(captured) < 12000:
+        captured.append(data)
+    return handle(data)
+be.handle = capture
 print("ready", flush=True)
+c0 = os.times()
 st = be.run(idle_timeout=1.5, wall_timeout=900)
-print(json.dumps(st.as_dict()), flush=True)
+c1 = os.times()
+with open(sys.argv[4], "wb") as f:
+    pickle.dump(captured, f)
+d = st.as_dict()
+d["cpu_s"] = (c1.user - c0.user) + (c1.system - c0.system)
+print(json.dumps(d), flush=True)
 """
+
+
+def _proc_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (all its threads), from /proc/PID/stat."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / CLK_TCK
+    except (OSError, IndexError, ValueError):
+        return float("nan")
 
 
 def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: Path) -> dict:
@@ -71,9 +170,10 @@ def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: 
     inst = free_instance(1)
     rate_parm = workdir / f"rate{rate}.parm"
     rate_parm.write_text(f"SIM_RATE_HZ {rate}\n")
+    cap = workdir / f"packets_{rate}_{speedup:g}.pkl"
     child = subprocess.Popen([sys.executable, "-c", CHILD, str(9002 + 10 * inst), str(MAP),
-                              str(workdir / f"pair_{rate}_{speedup:g}.mcap")], stdout=subprocess.PIPE, text=True,
-                             cwd=ROOT)
+                              str(workdir / f"pair_{rate}_{speedup:g}.mcap"), str(cap)], stdout=subprocess.PIPE,
+                             text=True, cwd=ROOT)
     try:
         assert child.stdout.readline().strip() == "ready"
         with ArduPlane(workdir / f"ap_{rate}_{speedup:g}", speedup=speedup, instance=inst,
@@ -83,9 +183,9 @@ def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: 
             ap.air_start(1450, settle_s=3.0)
             ap.set_mode("AUTO")
             ap.rc_override(None)
-            s0, w0 = ap.sim_time, time.perf_counter()
+            s0, w0, a0 = ap.sim_time, time.perf_counter(), _proc_cpu_s(ap.proc.pid)
             ap.run_for(window_s, timeout=60 + 3 * window_s / min(speedup, 5))
-            s1, w1 = ap.sim_time, time.perf_counter()
+            s1, w1, a1 = ap.sim_time, time.perf_counter(), _proc_cpu_s(ap.proc.pid)
         out, _ = child.communicate(timeout=60)
     finally:
         if child.poll() is None:
@@ -95,46 +195,79 @@ def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: 
     frames = (s1 - s0) * st["frame_rate"]
     period = (w1 - w0) / frames
     phys = st["free_time_per_frame_us"] * 1e-6
+    send = st["send_s"] / st["frames"]
+    with open(cap, "rb") as f:
+        packets = pickle.load(f)
     return {"rate_hz": rate, "speedup": speedup, "sim_s": s1 - s0, "wall_s": w1 - w0, "frames": frames,
             "realtime_factor": (s1 - s0) / (w1 - w0), "frame_us": 1e6 * period, "physics_us": 1e6 * phys,
+            "physics_handle_us": 1e6 * (phys - send), "physics_send_us": 1e6 * send,
             "rest_us": 1e6 * (period - phys), "physics_share": phys / period,
-            "frame_rate_seen": st["frame_rate"], "bad_packets": st["bad_packets"], "duplicates": st["duplicates"]}
+            "physics_cpu_us": 1e6 * st["cpu_s"] / st["frames"], "arduplane_cpu_us": 1e6 * (a1 - a0) / frames,
+            "frame_rate_seen": st["frame_rate"], "bad_packets": st["bad_packets"], "duplicates": st["duplicates"],
+            "packets": packets}
+
+
+def _print_alone(tag: str, b: dict) -> None:
+    print(f"{tag}: {b['frames']} frames through JsonBackend.handle (no sockets, logging on): "
+          f"{b['us_per_frame']:.1f} us per frame, previous code {b['legacy_us_per_frame']:.1f} us: "
+          f"{b['speedup']:.2f}x faster; right-hand-side evaluations per RK4 step {b['evaluations_per_step']:.2f} "
+          f"(previously {b['legacy_evaluations_per_step']:.2f}); same reply bytes: {b['same_replies']}", flush=True)
+    parts = b["parts_us"]
+    step = parts.get("RK4 step (4 evaluations, one of them the end loads)", 0.0)
+    end = parts.get("end-of-step loads (right-hand side with loads)", 0.0)
+    named = sum(parts.values()) - parts.get("state record (dict of the logged frame)", 0.0)
+    print(f"  where the time goes (timed run {b['timed_us_per_frame']:.1f} us per frame, timers included):")
+    print(f"    RK4: three stage evaluations and the step {step:.1f} us + end-of-step loads (the next "
+          f"step's first stage) {end:.1f} us")
+    for k, v in parts.items():
+        if not k.startswith(("RK4", "end-of-step")):
+            print(f"    {k}: {v:.1f} us")
+    print(f"    the rest of handle (frame bookkeeping, command clamping, finiteness checks): "
+          f"{b['timed_us_per_frame'] - named:.1f} us")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rates", default="400,1200")
+    ap.add_argument("--rates", default="200")
     ap.add_argument("--speedups", default="1,10,1000")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    model = load_model()
     try:
         binary = find_arduplane()
     except Exception as e:  # noqa: BLE001
-        print(f"skipped: {e}")
+        print(f"ArduPlane not found ({e}): the physics alone on synthetic packets only")
+        _print_alone("SIM_RATE_HZ 200 (synthetic packets)", physics_alone(model, synthetic_packets(200, 4000)))
         return 0
     plane_parm = binary.with_name("plane.parm")
-    model = load_model()
-    rows, base = [], {}
+    rows = []
     with tempfile.TemporaryDirectory() as d:
         for rate in [int(r) for r in args.rates.split(",")]:
-            base[rate] = physics_alone(model, rate)
-            print(f"SIM_RATE_HZ {rate}: physics alone (baseline, no sockets) {base[rate]:.1f} us per frame", flush=True)
-            for sp in [float(s) for s in args.speedups.split(",")]:
+            print(f"SIM_RATE_HZ {rate}:", flush=True)
+            captured = None
+            for sp in sorted(float(s) for s in args.speedups.split(",")):
                 window = 5.0 if sp <= 1 else 30.0 if sp <= 10 else 60.0
                 r = pair(plane_parm, rate, sp, window, Path(d))
-                r["baseline_physics_us"] = base[rate]
-                r["frame_over_baseline"] = r["frame_us"] / base[rate]
+                captured = r.pop("packets") or captured
                 rows.append(r)
                 print(f"  --speedup {sp:g}: {r['realtime_factor']:.2f}x real time ({r['sim_s']:.1f} s in "
                       f"{r['wall_s']:.2f} s), frame {r['frame_us']:.0f} us = physics {r['physics_us']:.0f} us "
-                      f"({100 * r['physics_share']:.0f} %) + ArduPlane and UDP {r['rest_us']:.0f} us; frame "
-                      f"{r['frame_over_baseline']:.1f}x the physics baseline; {r['duplicates']} duplicates",
-                      flush=True)
-    flat = [r for r in rows if r["speedup"] >= 100]
-    for r in flat:
-        print(f"goal check SIM_RATE_HZ {r['rate_hz']}: physics share {100 * r['physics_share']:.0f} % "
-              f"({'<' if r['physics_share'] < 0.25 else 'NOT <'} 25 %), pair {r['realtime_factor']:.1f}x "
-              f"({'>=' if r['realtime_factor'] >= 10 else 'NOT >='} 10x)")
+                      f"({100 * r['physics_share']:.0f} %: handling {r['physics_handle_us']:.0f} + sendto "
+                      f"{r['physics_send_us']:.0f}) + ArduPlane and UDP {r['rest_us']:.0f} us; CPU per frame: "
+                      f"physics {r['physics_cpu_us']:.0f} us, ArduPlane {r['arduplane_cpu_us']:.0f} us; "
+                      f"{r['duplicates']} duplicates", flush=True)
+            packets = captured if captured and len(captured) > 100 else synthetic_packets(rate, 4000)
+            b = physics_alone(model, packets)
+            b["rate_hz"] = rate
+            rows.append({"physics_alone": b})
+            _print_alone(f"  physics alone, SIM_RATE_HZ {rate} (ArduPlane's packets of the fastest run)", b)
+    for r in rows:
+        if r.get("speedup", 0) >= 100:
+            need = r["rest_us"] / 3
+            print(f"goal check SIM_RATE_HZ {r['rate_hz']}: physics share {100 * r['physics_share']:.0f} % "
+                  f"({'<' if r['physics_share'] < 0.25 else 'NOT <'} 25 %; under 25 % needs the physics side "
+                  f"<= {need:.0f} us per frame against this ArduPlane + UDP {r['rest_us']:.0f} us), pair "
+                  f"{r['realtime_factor']:.1f}x ({'>=' if r['realtime_factor'] >= 10 else 'NOT >='} 10x)")
     if args.json:
         print(json.dumps(rows, indent=1))
     return 0

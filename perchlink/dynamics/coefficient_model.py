@@ -34,6 +34,9 @@ from .model import Loads, _floats
 class CoefficientFlightModel:
     """Aircraft given by derivatives + environment, evaluated as plain functions of the state."""
 
+    #: The entries of ``act_rate`` the right-hand side reads: none (nothing moves mass).
+    act_rate_used = ()
+
     def __init__(self, aircraft: Aircraft, env: Environment | None = None, *, drag_scale: float = 1.0):
         if not aircraft.is_coefficient or aircraft.coefficients is None:
             raise InputError("not a coefficient aircraft ([aerodynamics] model = \"coefficients\")",

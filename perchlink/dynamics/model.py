@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.aircraft import Aircraft, mass_properties, tail_incidence, tail_pivot
-from .derivatives import DatcomGeometry, datcom_derivatives, derived_channels, rotary_terms
+from .derivatives import DatcomGeometry, datcom_derivatives, derived_channels
 from .environment import Environment
 
 #: Actuator order used in state vectors and actuator arrays.
@@ -47,6 +47,11 @@ class FlightModel:
     ``db`` is a :class:`perchlink.aero.database.AeroDatabase`; the Datcom slopes are derived from it
     once, here, and looked up together with the static coefficients in one call.
     """
+
+    #: The entries of ``act_rate`` the right-hand side reads (theta_b, theta_t: the actuators that move
+    #: mass, Eq. 3's dI_y/dt). Two evaluations whose other arguments agree and whose rates agree here are
+    #: the same evaluation (FlightCore reuses its end-of-step one as the next step's first stage).
+    act_rate_used = (1, 2)
 
     def __init__(self, aircraft: Aircraft, db, env: Environment | None = None, *, drag_scale: float = 1.0):
         self.aircraft = aircraft
@@ -155,16 +160,23 @@ class FlightModel:
         integrators call. Same arithmetic: both are :meth:`_rhs`."""
         return self._rhs(t, y, act, act_rate, False)[0]
 
-    def _shape_terms(self, tb: float, tt: float) -> tuple[float, float, float, float, float]:
-        """(m, x_cg, z_cg, I_y, tail arm) of the boom and tail angles, cached for the last pair."""
+    def _shape_terms(self, tb: float, tt: float) -> tuple:
+        """(m, x_cg, z_cg, I_y, tail arm, mass tuple, dx, dz, l_t/c, rpx, rpz) of the boom and tail angles,
+        cached for the last pair: the mass properties and the lever arms that depend only on them (dx, dz:
+        table reference point to cg over c, as in :meth:`_static`; rpx, rpz: cg to the thrust line)."""
         key = (tb, tt)
         if key != self._shape_key:
             m, x_cg, z_cg, iy = mp = self.mass({"theta_b": tb, "theta_t": tt})
-            self._shape_val = (m, x_cg, z_cg, iy, self.tail_arm({"theta_b": tb, "theta_t": tt}, x_cg), mp)
+            l_t = self.tail_arm({"theta_b": tb, "theta_t": tt}, x_cg)
+            _, xp, zp, _ = self._prop
+            self._shape_val = (m, x_cg, z_cg, iy, l_t, mp, -(self.x_ref - x_cg) / self.c,
+                               -(self.z_ref - z_cg) / self.c, l_t / self.c, -(xp - x_cg), -(zp - z_cg))
             self._shape_key = key
         return self._shape_val
 
     def _rhs(self, t: float, y, act, act_rate, want_loads: bool) -> tuple[list[float], Loads | None]:
+        # The hot path of every integrator: _static and rotary_terms are written out here (the same
+        # operations in the same order, so the same floats), sin/cos of alpha taken once.
         u, w, q, theta, _, z = y
         iota, tb, tt, de, da, throttle = act
         env = self.env
@@ -186,27 +198,37 @@ class FlightModel:
         alpha = math.atan2(wa, ua)
         rho = self._rho if self._rho is not None else env.density(z)
         qbar = 0.5 * rho * V * V
-        m, x_cg, z_cg, iy, l_t, _ = self._shape_terms(tb, tt)
+        sv = self._shape_val if (tb, tt) == self._shape_key else self._shape_terms(tb, tt)
+        m, x_cg, _, iy, _, _, dx, dz, lc, rpx, rpz = sv
         c = self.c
         qhat = q * c / (2 * V)
         v = self.table.lookup_list(alpha, iota, tb, tt - tb, da, de)
-        CL, CD, Cm = self._static(v, alpha, x_cg, z_cg)
+        # _static: static CL, CD, Cm transferred from the table's reference point to the cg
+        k = self._k
+        CL = v[k[0]] + v[k[1]]
+        CD = (v[k[2]] + v[k[3]] + self._cd_parasite) * self.drag_scale
+        cm_ref = v[k[4]] + v[k[5]]
+        sa, ca = math.sin(alpha), math.cos(alpha)
+        cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
+        Cm = cm_ref + dz * cx - dx * cz
+        # rotary_terms: Datcom q and alpha-dot derivatives about the cg
         i_at, i_deps, i_cla, i_xac = self._kd
         deps = v[i_deps]
-        clq_t, cmq_t, clq_w, cmq_w = rotary_terms(v[i_at], v[i_cla], (v[i_xac] - x_cg) / c, l_t / c, self._wing_k)
-        CL_q, Cm_q = clq_t + clq_w, cmq_t + cmq_w
+        xbar_c = (v[i_xac] - x_cg) / c
+        k1, A, wd, k3 = self._wing_k
+        clq_t = 2.0 * v[i_at] * lc
+        cmq_t = -clq_t * lc
+        CL_q = clq_t + (0.5 + 2.0 * xbar_c) * v[i_cla]
+        Cm_q = cmq_t + k1 * (A * (2.0 * xbar_c * xbar_c + 0.5 * xbar_c) / wd + k3)
         CL_ad, Cm_ad = clq_t * deps, cmq_t * deps
-        sa, ca = math.sin(alpha), math.cos(alpha)
         CL += CL_q * qhat
         Cm += Cm_q * qhat
         qS = qbar * self.S
         L, D = qS * CL, qS * CD
-        tmax, xp, zp, eps_t = self._prop
-        T = throttle * tmax
+        T = throttle * self._prop[0]
         tx, tz = T * self._cos_eps, -T * self._sin_eps
         fx = tx + L * sa - D * ca
         fz = tz - L * ca - D * sa
-        rpx, rpz = -(xp - x_cg), -(zp - z_cg)
         my = qS * c * Cm + rpz * tx - rpx * tz
         udot0 = fx / m - w * q - g * st  # Eq. (5), dm/dt = 0 (electric)
         wdot0 = fz / m + u * q + g * ct  # Eq. (6)
@@ -216,7 +238,7 @@ class FlightModel:
         dl = kad * adot
         udot, wdot = udot0 + dl * sa / m, wdot0 - dl * ca / m
         my += qS * c * Cm_ad * adot * c / (2 * V)
-        rb, rt = act_rate[1], act_rate[2]
+        rb, rt = act_rate[1], act_rate[2]  # (act_rate_used)
         if rb == 0.0 and rt == 0.0:  # only the boom and the tail move mass (iy_rate)
             qdot = my / iy  # Eq. (9)
         else:

@@ -144,6 +144,15 @@ class FlightCore:
 
     Commands are held between steps; actuators move toward them at their rate limits. ``step()``
     advances one physics step of ``dt`` seconds.
+
+    The state, actuator positions and rates are kept as lists of floats inside (``y``, ``act`` and
+    ``_rate`` give read-only arrays, built when asked; assigning them replaces the state). ``cmd``,
+    ``rate``, ``lo`` and ``hi`` are plain arrays that callers may change in place.
+
+    :attr:`loads` (and :meth:`record`) evaluate the right-hand side at the end of the step; the next
+    step's first RK4 stage is that same evaluation (same time, state, actuators, and the same values
+    of the actuator rates the model reads: ``model.act_rate_used``), so it is reused rather than
+    repeated: an RK4 step costs four evaluations whether or not the loads are asked for.
     """
 
     def __init__(self, model: FlightModel, tp: TrimPoint, *, altitude: float = 100.0, rate_hz: float = 250.0,
@@ -152,8 +161,8 @@ class FlightCore:
         self.dt = 1.0 / rate_hz
         self.t0 = self.t = t0
         self._rate = np.zeros(len(ACTUATORS))
-        self.y = trim_state(tp, altitude, model.env.wind(t0)) if y0 is None else np.array(y0, float)
-        self.act = np.array([tp.config[n] for n in ACTUATORS], float)
+        self.y = trim_state(tp, altitude, model.env.wind(t0)) if y0 is None else y0
+        self.act = [tp.config[n] for n in ACTUATORS]
         self.cmd = self.act.copy()
         acts = model.aircraft.actuators
         self.rate = np.array([acts[n].rate for n in ACTUATORS])
@@ -161,7 +170,65 @@ class FlightCore:
         self.hi = np.array([acts[n].max for n in ACTUATORS])
         self.index = {n: k for k, n in enumerate(ACTUATORS)}
         self.steps = 0
-        self.loads = model.derivatives(self.t, self.y, self.act, np.zeros(len(ACTUATORS)))[1]
+        used = getattr(model, "act_rate_used", None)
+        self._rates_read = tuple(range(len(ACTUATORS))) if used is None else tuple(used)
+        # a subclass that moves the actuators its own way (``_act_at``) bypasses the inline rate limit
+        self._own_actuators = type(self)._act_at is FlightCore._act_at
+        #: The last end-of-step evaluation: (t, y list, act list, rate list, dy, loads or None).
+        self._end = None
+        self._mass_act, self._mass_val = None, None
+        self.evaluations = 0  # right-hand-side evaluations so far (reused ones not counted)
+
+    # ------------------------------------------------------------------ state as arrays, lists inside
+    @staticmethod
+    def _frozen(v: list[float]) -> np.ndarray:
+        a = np.array(v)
+        a.flags.writeable = False  # a write into a copy would be lost: assign the whole vector instead
+        return a
+
+    @property
+    def y(self) -> np.ndarray:
+        """The rigid-body state (u, w, q, theta, x, z), read-only; assign a new vector to change it."""
+        a = self._y_arr
+        if a is None:
+            a = self._y_arr = self._frozen(self._y)
+        return a
+
+    @y.setter
+    def y(self, v) -> None:
+        self._y = [float(x) for x in v]
+        self._y_arr = None
+
+    @property
+    def y_list(self) -> list[float]:
+        """The state as a list of floats (no array built; do not change it in place)."""
+        return self._y
+
+    @property
+    def act(self) -> np.ndarray:
+        """Actuator positions (ACTUATORS order), read-only; assign a new vector to change them."""
+        a = self._act_arr
+        if a is None:
+            a = self._act_arr = self._frozen(self._act)
+        return a
+
+    @act.setter
+    def act(self, v) -> None:
+        self._act = [float(x) for x in v]
+        self._act_arr = None
+
+    @property
+    def act_list(self) -> list[float]:
+        return self._act
+
+    @property
+    def _rate(self) -> np.ndarray:
+        """Actuator rates over the last half step (rad/s, 1/s), read-only."""
+        return self._frozen(self._rate_l1)
+
+    @_rate.setter
+    def _rate(self, v) -> None:
+        self._rate_l1 = [float(x) for x in v]
 
     def set_command(self, name: str, value: float) -> None:
         """Command one actuator (SI: rad, throttle 0..1). Out of range or not finite: InputError, no change."""
@@ -177,35 +244,79 @@ class FlightCore:
     def _act_at(self, h: float) -> list[float]:
         return [advance(p, c, r, h) for p, c, r in zip(self._act_l, self._cmd_l, self._rate_l)]
 
+    # ------------------------------------------------------------------ the end-of-step evaluation
+    def _end_eval(self, want_loads: bool):
+        """(dy, loads) of the right-hand side at the current time, state, actuators and rates, cached."""
+        e = self._end
+        y, a, r = self._y, self._act, self._rate_l1
+        if e is None or e[0] != self.t or e[1] is not y or e[2] is not a or e[3] != r \
+                or (want_loads and e[5] is None):
+            dy, loads = self.model._rhs(self.t, y, a, r, want_loads)
+            self.evaluations += 1
+            self._end = e = (self.t, y, a, r, dy, loads)
+        return e[4], e[5]
+
+    @property
+    def loads(self) -> Loads:
+        """Loads at the end of the last step (the current state, actuators and rates)."""
+        return self._end_eval(True)[1]
+
     def step(self) -> None:
         dt, t = self.dt, self.t
-        y = self.y.tolist()
-        self._act_l = a0 = self.act.tolist()
-        self._cmd_l = self.cmd.tolist()
-        self._rate_l = self.rate.tolist()  # the SITL sets rate limits at run time
+        y = self._y
+        self._act_l = a0 = self._act
+        self._cmd_l = cmd = self.cmd.tolist()
+        self._rate_l = rate = self.rate.tolist()  # the SITL sets rate limits at run time
         hd = 0.5 * dt
-        am, a1 = self._act_at(hd), self._act_at(dt)
-        r0 = [(m - a) / hd for m, a in zip(am, a0)]
-        r1 = [(b - m) / hd for b, m in zip(a1, am)]
-        f = self.model.rhs
-        k1 = f(t, y, a0, r0)
-        k2 = f(t + hd, [a + hd * b for a, b in zip(y, k1)], am, r0)
-        k3 = f(t + hd, [a + hd * b for a, b in zip(y, k2)], am, r1)
-        y4 = [a + dt * b for a, b in zip(y, k3)]
-        k4, self.loads = self.model._rhs(t + dt, y4, a1, r1, True)
+        if self._own_actuators:  # advance() inline; an actuator at its command stays (rate 0)
+            am, a1, r0, r1 = [], [], [], []
+            for p, c, rt in zip(a0, cmd, rate):
+                if p == c:  # advance() returns the command
+                    am.append(c)
+                    a1.append(c)
+                    r0.append(0.0)
+                    r1.append(0.0)
+                    continue
+                m, b = advance(p, c, rt, hd), advance(p, c, rt, dt)
+                am.append(m)
+                a1.append(b)
+                r0.append((m - p) / hd)
+                r1.append((b - m) / hd)
+        else:
+            am, a1 = [float(v) for v in self._act_at(hd)], [float(v) for v in self._act_at(dt)]
+            r0 = [(m - a) / hd for m, a in zip(am, a0)]
+            r1 = [(b - m) / hd for b, m in zip(a1, am)]
+        rhs = self.model.rhs
+        e = self._end
+        if e is not None and e[0] == t and e[1] is y and e[2] is a0 and all(e[3][i] == r0[i] for i in self._rates_read):
+            k1 = e[4]  # the end-of-step evaluation of the previous step: same arguments as far as the model reads
+        else:
+            k1 = rhs(t, y, a0, r0)
+            self.evaluations += 1
+        k2 = rhs(t + hd, [a + hd * b for a, b in zip(y, k1)], am, r0)
+        k3 = rhs(t + hd, [a + hd * b for a, b in zip(y, k2)], am, r1)
+        k4 = rhs(t + dt, [a + dt * b for a, b in zip(y, k3)], a1, r1)
+        self.evaluations += 3
         d6 = dt / 6.0
-        self.y = np.array([a + d6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(y, k1, k2, k3, k4)])
-        self.act = np.array(a1)
+        self._y = [a + d6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(y, k1, k2, k3, k4)]
+        self._act = a1
+        self._y_arr = self._act_arr = None
+        self._rate_l1 = r1
         self.steps += 1
         self.t = self.t0 + self.steps * dt  # on the step grid, no accumulated rounding
-        self._rate = np.array(r1)
 
     def record(self) -> dict:
         """The ``/sim/state`` payload of the current step (loads evaluated at the step's end)."""
-        loads = self.model.derivatives(self.t, self.y, self.act, self._rate)[1]
-        return state_record(self.t, self.y, self.act, self.cmd, loads,
-                            self.model.mass(dict(zip(ACTUATORS, self.act))))
+        return state_record(self.t, self._y, self._act, self.cmd, self.loads, self.mass())
+
+    def mass(self) -> tuple[float, float, float, float]:
+        """(m, x_cg, z_cg, I_y) of the current actuator positions (cached while they stay the same)."""
+        a = self._act
+        if self._mass_act != a:
+            self._mass_val = self.model.mass(dict(zip(ACTUATORS, a)))
+            self._mass_act = a
+        return self._mass_val
 
     @property
     def state(self) -> dict[str, float]:
-        return dict(zip(STATE, (float(v) for v in self.y)))
+        return dict(zip(STATE, self._y))

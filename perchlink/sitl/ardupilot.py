@@ -55,6 +55,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
 import socket
 import struct
 import threading
@@ -64,7 +65,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..dynamics.environment import isa
-from ..dynamics.model import ACTUATORS
 from ..errors import InputError
 from ..geometry.servo_map import (  # noqa: F401 (re-exported)
     DEFAULT_FUNCTIONS,
@@ -79,7 +79,7 @@ from ..geometry.servo_map import (  # noqa: F401 (re-exported)
     shipped_servo_map_path,
 )
 from ..simulation.scenario import Scenario
-from ..simulation.simulator import FlightCore, state_record, trim_state
+from ..simulation.simulator import FlightCore, trim_state
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 9002
 MAGIC_16, MAGIC_32 = 18458, 29569
@@ -148,6 +148,22 @@ def encode_reply(timestamp: float, gyro, accel_body, position, velocity, attitud
     return (_REPLY % vals).encode()
 
 
+#: :data:`_REPLY` with the held axes (roll, yaw, east) written as the 0 that ``%.9g`` gives for 0.0.
+_REPLY_LON = ('\n{"timestamp":%.12g,"imu":{"gyro":[0,%.9g,0],"accel_body":[%.9g,0,%.9g]},'
+              '"position":[%.12g,0,%.12g],"velocity":[%.9g,0,%.9g],"attitude":[0,%.9g,0],'
+              '"airspeed":%.9g}\n').encode()
+
+
+def encode_longitudinal(timestamp: float, q: float, ax: float, az: float, north: float, down: float, vn: float,
+                        vd: float, theta: float, airspeed: float) -> bytes:
+    """:func:`encode_reply` of a pitch-plane state (p = r = 0, no lateral force, east = 0, roll = yaw = 0):
+    the same bytes, fewer numbers to format (the backend's reply, every frame)."""
+    vals = (timestamp, q, ax, az, north, down, vn, vd, theta, airspeed)
+    if not math.isfinite(sum(vals)) and not all(map(math.isfinite, vals)):  # a finite sum: all finite
+        raise ValueError(f"reply values not finite: {vals}")
+    return _REPLY_LON % vals
+
+
 # ------------------------------------------------------------------ servo mapping
 # The map is plain airframe data, shared with the log reader: perchlink.geometry.servo_map.
 
@@ -167,6 +183,8 @@ class JsonStats:
     physics_s: float = 0.0  # wall time spent handling packets (physics, reply, log)
     free_frames: int = 0  # frames flown free (after the air-start hold), and their handling time
     free_physics_s: float = 0.0
+    send_s: float = 0.0  # of physics_s: the sendto calls (the kernel's loopback delivery; the wall time can
+    #                      include ArduPlane running on this core once woken)
     frame_rate: int = 0
     released_at: float | None = None
     halted: str | None = None
@@ -182,6 +200,7 @@ class JsonStats:
     def as_dict(self) -> dict:
         d = {k: v for k, v in self.__dict__.items()}
         d.update(time_per_frame_us=self.time_per_frame_us, free_time_per_frame_us=self.free_time_per_frame_us,
+                 send_per_frame_us=1e6 * self.send_s / self.frames if self.frames else 0.0,
                  realtime_factor=self.realtime_factor)
         return d
 
@@ -257,7 +276,7 @@ class JsonBackend:
             if self._own_recorder:
                 recorder.close()
             raise InputError(f"cannot bind UDP {host}:{port} for ArduPilot's JSON packets: {e}") from None
-        self.sock.settimeout(0.05)  # blocking receive: one system call per frame; stop() is seen within 50 ms
+        _receive_timeout(self.sock, 0.05)  # stop() is seen within 50 ms
         self._stop = threading.Event()
         self.ready = threading.Event()
         self._thread: threading.Thread | None = None
@@ -279,6 +298,7 @@ class JsonBackend:
         self.last_count: int | None = None
         self.last_reply: bytes | None = None
         self._last_cmd: dict[str, float] = {}
+        self._cmds_applied = None
         self._frames_since_log = 0
         self.halted: str | None = None
 
@@ -372,33 +392,37 @@ class JsonBackend:
             return
         if self.held:
             n = self._steps_per_frame
-            x = core.y[4] + n * core.dt * (self._y_trim[0] * math.cos(self._y_trim[3])
-                                           + self._y_trim[1] * math.sin(self._y_trim[3]))
-            core.y = self._y_trim.copy()
-            core.y[4] = x
+            x = core.y_list[4] + n * core.dt * (self._y_trim[0] * math.cos(self._y_trim[3])
+                                                + self._y_trim[1] * math.sin(self._y_trim[3]))
+            y = self._y_trim.tolist()
+            y[4] = x
+            core.y = y
             core.steps += n
             core.t = core.t0 + core.steps * core.dt
         else:
-            cmds = self.servo_map.commands(pwm)
-            changed = {}
-            for name, v in cmds.items():
-                k = core.index[name]
-                v = min(max(v, core.lo[k]), core.hi[k])
-                core.cmd[k] = v
-                if abs(v - self._last_cmd.get(name, math.inf)) > 1e-9:
-                    changed[name] = v
-            if changed and self.recorder is not None:
-                self._last_cmd.update(changed)
-                p = dict(changed)
-                p["source"] = "ardupilot"
-                try:
-                    self.recorder.command(core.t, p)
-                except Exception:  # noqa: BLE001
-                    pass
+            cmds = self.servo_map.commands(pwm)  # the same dict object for the same PWM values
+            if cmds is not self._cmds_applied:  # else the commands are already applied (and logged)
+                self._cmds_applied = cmds
+                changed = {}
+                for name, v in cmds.items():
+                    k = core.index[name]
+                    v = min(max(v, core.lo[k]), core.hi[k])
+                    core.cmd[k] = v
+                    if abs(v - self._last_cmd.get(name, math.inf)) > 1e-9:
+                        changed[name] = v
+                if changed and self.recorder is not None:
+                    self._last_cmd.update(changed)
+                    p = dict(changed)
+                    p["source"] = "ardupilot"
+                    try:
+                        self.recorder.command(core.t, p)
+                    except Exception:  # noqa: BLE001
+                        pass
             try:
                 for _ in range(self._steps_per_frame):
                     core.step()
-                if not all(math.isfinite(v) for v in core.y.tolist()):
+                y = core.y_list
+                if not math.isfinite(sum(y)) and not all(map(math.isfinite, y)):  # (a finite sum: all finite)
                     raise FloatingPointError("the state is no longer finite")
             except (FloatingPointError, ValueError, ZeroDivisionError, OverflowError) as e:
                 self.halted = self.stats.halted = str(e)
@@ -406,19 +430,18 @@ class JsonBackend:
 
     def _reply(self) -> bytes:
         core, m = self.core, self.model
-        y = core.y.tolist()
-        u, w, q, theta, x, z = y
-        loads = m.derivatives(core.t, y, core.act, core._rate)[1]
-        mass = m.mass(dict(zip(ACTUATORS, core.act.tolist())))
+        u, w, q, theta, x, z = core.y_list
+        loads = core.loads  # the end-of-step evaluation: the next step's first RK4 stage reuses it
+        mass = core.mass()
         ct, st = math.cos(theta), math.sin(theta)
         eas = loads.V * math.sqrt(m.env.density(z) / RHO0)
-        reply = encode_reply(core.t, (0.0, q, 0.0), (loads.fx / mass[0], 0.0, loads.fz / mass[0]), (x, 0.0, z),
-                             (u * ct + w * st, 0.0, -u * st + w * ct), (0.0, theta, 0.0), eas)
+        reply = encode_longitudinal(core.t, q, loads.fx / mass[0], loads.fz / mass[0], x, z, u * ct + w * st,
+                                    -u * st + w * ct, theta, eas)
         self._frames_since_log += 1
         if self.recorder is not None and self._frames_since_log >= getattr(self, "_log_every", 1):
             self._frames_since_log = 0
             try:
-                self.recorder.state(core.t, state_record(core.t, core.y, core.act, core.cmd, loads, mass))
+                self.recorder.state(core.t, core.record())
             except Exception as e:  # noqa: BLE001 - e.g. a full disk: fly on without the log
                 self.recorder = None
                 self.stats.halted = self.stats.halted or None
@@ -448,7 +471,7 @@ class JsonBackend:
                     break
                 try:
                     data, addr = sock.recvfrom(4096)
-                except TimeoutError:
+                except (TimeoutError, BlockingIOError):  # the receive timeout: nothing came
                     continue
                 except OSError:
                     if self._stop.is_set():
@@ -459,12 +482,17 @@ class JsonBackend:
                 reply = self.handle(data)
                 if reply is not None:
                     self.peer = addr
+                    t1 = clock()
                     try:
                         sock.sendto(reply, addr)
                         st.replies += 1
                     except OSError:
                         pass
-                dt = clock() - t0
+                    t2 = clock()
+                    st.send_s += t2 - t1
+                    dt = t2 - t0
+                else:
+                    dt = clock() - t0
                 st.physics_s += dt
                 if not self.held:
                     st.free_frames += 1
@@ -512,6 +540,22 @@ class JsonBackend:
             self._thread.join(timeout=10)
             if self._error is not None:
                 raise self._error
+
+
+def _receive_timeout(sock: socket.socket, seconds: float) -> None:
+    """A receive timeout the kernel keeps (SO_RCVTIMEO) on a blocking socket: one system call per receive
+    and per send. (``settimeout`` makes Python poll before every recvfrom and every sendto: twice the
+    system calls per frame.) Where SO_RCVTIMEO is not a timeval (Windows), ``settimeout``."""
+    if os.name == "posix":
+        try:
+            sock.settimeout(None)
+            sec = int(seconds)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                            struct.pack("ll", sec, int(round((seconds - sec) * 1e6))))
+            return
+        except (OSError, struct.error):
+            pass
+    sock.settimeout(seconds)
 
 
 def parse_host_port(text: str | None) -> tuple[str, int]:
