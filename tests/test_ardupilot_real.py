@@ -217,3 +217,43 @@ def test_pitch_up_contrast_needs_the_elevator(maneuvers):
     change_u = abs(u["delta_e_after_deg"] - u["delta_e_before_deg"])
     change_p = abs(p["delta_e_after_deg"] - p["delta_e_before_deg"])
     assert change_u > 2.0 and change_u > 5 * change_p
+
+
+def test_perch_dataflash_log_closes_the_loop(maneuvers, model, tmp_path, capsys):
+    """ArduPlane's own DataFlash log of the perch flight (kept by the fixture: no second flight) goes
+    through ``log import``, ``view`` and ``compare --aircraft``: consistent with the model it flew, the
+    morph read from the log's RCOU through the aircraft's servo map where the ground station put it.
+    (Most of the wall time is compare's short-period fits, not the log reading.)"""
+    pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
+    from perchlink.analysis.compare import compare_log
+    from perchlink.cli import main
+    from perchlink.sitl.ardupilot_flights import PERCH_END
+
+    p = maneuvers["perch"]
+    mcap, rrd = tmp_path / "perch.mcap", tmp_path / "perch.rrd"
+    assert main(["log", "import", p["dataflash"], "-o", str(mcap)]) == 0
+    assert main(["view", str(mcap), "--aircraft", "ares_c", "--no-predict", "--save", str(rrd)]) == 0
+    capsys.readouterr()
+    seen: dict[str, list[float]] = {}
+    for ch in RrdReader(str(rrd)).stream():
+        b = ch.to_record_batch()
+        if "Scalars:scalars" in b.schema.names:
+            seen.setdefault(ch.entity_path, []).extend(v[0] for v in b.column("Scalars:scalars").to_pylist())
+    run = "/" + mcap.stem
+    for a, end in PERCH_END.items():  # the morph, in degrees, read through the servo map
+        assert seen[f"{run}/plot/actuators/{a}/actual"][-1] == pytest.approx(end, abs=0.2)
+    assert len(seen[f"{run}/plot/servo/9"]) > 100 and f"{run}/plot/theta/measured" in seen
+
+    c = compare_log(mcap, model)
+    print("\n".join(f"{r['t0_s']:.1f}-{r['t1_s']:.1f} s {r['config_deg']} {r.get('verdict')}" for r in c.trims))
+    assert c.verdict == "consistent", c.disagreements
+    act = c.telemetry.actuators
+    end = {a: math.degrees(float(act[a][-1])) for a in PERCH_END}
+    assert end == {a: pytest.approx(v, abs=0.2) for a, v in PERCH_END.items()}
+    cruise = [r for r in c.trims if r["t1_s"] < p["marks"]["start"]]
+    morphed = [r for r in c.trims if r["t0_s"] > p["marks"]["ramp_end"]]
+    assert cruise and morphed  # both configurations compared, each in its own logged configuration
+    assert all(abs(cruise[0]["config_deg"][a]) < 0.1 for a in PERCH_END)  # before the first DO_SET_SERVO
+    assert morphed[-1]["config_deg"]["theta_b"] == pytest.approx(-60.0, abs=0.2)
