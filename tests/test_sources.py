@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -131,3 +132,90 @@ def test_px4_vtol_transition_splits_the_modes():
         ("MANUAL (multicopter)", True), ("MANUAL", False), ("AUTO_MISSION", True), ("MANUAL (multicopter)", True)]
     assert [m["t0"] for m in tel.modes] == [0.0, 20.0, 30.0, 40.0]
     assert tel.vehicle == "VTOL (multicopter and fixed-wing phases)"
+
+
+# ------------------------------------------------------- the aircraft's ArduPilot servo map on a DataFlash log
+
+ROOT = Path(__file__).resolve().parents[1]
+ARES_C = ROOT / "sim" / "aircraft" / "ares_c.toml"
+#: The ARES-C's outputs as sim/ardupilot/ares_c.parm sets them (V-tail 2/4, throttle 3, morph 9-11 pass-through).
+ARES_PARAMS = {"MIXING_GAIN": 1.0,
+               **{f"SERVO{c}_{k}": v for c, f in ((2, 79), (3, 70), (4, 80), (9, 0), (10, 0), (11, 0))
+                  for k, v in (("FUNCTION", f), ("MIN", 1000), ("MAX", 2000), ("TRIM", 1500), ("REVERSED", 0))}}
+
+
+def _rcou(t, **ch) -> dict:
+    return {"t": t, "TimeUS": t * 1e6, **{k: np.asarray(v, float) for k, v in ch.items()}}
+
+
+def test_morph_read_from_rcou_through_the_servo_map():
+    """Synthetic RCOU: the morph channels read 0 (not output) until a ground station's first DO_SET_SERVO,
+    then ramp. The map (sim/ardupilot/ares_c_servos.toml) says PWM 1000..2000 = iota -15..0, theta_b
+    -60..0, theta_t -75..15 deg: written out here from the file's numbers, not from its code."""
+    from perchlink.geometry.aircraft import load_aircraft
+    from perchlink.recording.sources import load_telemetry
+
+    ac = load_aircraft(ARES_C)
+    t = np.linspace(0.0, 10.0, 101)
+    ramp = np.where(t < 3.0, 0.0, np.clip(2000 - (t - 3.0) * 100, 1000, 2000))  # 2000 -> 1300 us over 3..10 s
+    rcou = _rcou(t, C2=np.full(len(t), 1450.0), C3=np.full(len(t), 1400.0), C4=np.full(len(t), 1470.0),
+                 C9=ramp, C10=ramp, C11=ramp)
+    tel = load_telemetry(_FakeLog({"/ardupilot/RCOU": rcou}, ARES_PARAMS), ac)
+    act = tel.actuators
+    on = t >= 3.0
+    x = (ramp[on] - 1000.0) / 1000.0
+    for name, lo, hi in (("iota", -15.0, 0.0), ("theta_b", -60.0, 0.0), ("theta_t", -75.0, 15.0)):
+        np.testing.assert_allclose(np.degrees(act[name][on]), lo + x * (hi - lo), atol=1e-9)
+        assert np.all(act[name][~on] == ac.actuators[name].default)  # before the first output: the start position
+        assert "C9" in tel.channels["iota"] and "servo map ares_c_servos.toml" in tel.channels["iota"]
+    assert math.degrees(act["iota"][-1]) == pytest.approx(-15.0 + 0.3 * 15.0)
+    assert any("PWM 0 (not output) until t = 3.0 s" in n for n in tel.notes)
+    # ruddervators (V-tail mixed back with the log's MIXING_GAIN 1) and throttle as before
+    assert np.allclose(np.degrees(act["delta_e"]), -20.0 * (-0.1 - 0.06) / 2) and np.allclose(act["throttle"], 0.4)
+    # the log alone does not say what output 9 moves: without the aircraft (its servo map) no morph
+    bare = load_telemetry(_FakeLog({"/ardupilot/RCOU": rcou}, ARES_PARAMS), elevator_range=math.radians(20))
+    assert "iota" not in bare.actuators and np.allclose(bare.actuators["delta_e"], act["delta_e"])
+
+
+def test_servo_map_and_log_parameters_disagree():
+    """The log's SERVOn_* against the map: a channel the log gives another function is not read (the log
+    wins); a pass-through channel's MIN/MAX differing is noted and the map converts (ArduPilot does not
+    scale a DO_SET_SERVO PWM); a ruddervator's end points differing are noted, the log's scaling used."""
+    from perchlink.geometry.aircraft import load_aircraft
+    from perchlink.recording.sources import load_telemetry
+
+    t = np.linspace(0.0, 2.0, 21)
+    rcou = _rcou(t, C2=np.full(len(t), 1600.0), C3=np.full(len(t), 1500.0), C4=np.full(len(t), 1600.0),
+                 C9=np.full(len(t), 1500.0), C10=np.full(len(t), 1500.0), C11=np.full(len(t), 1500.0))
+    P = dict(ARES_PARAMS, SERVO10_FUNCTION=33, SERVO11_MIN=1100, SERVO2_MAX=1900, SERVO4_MAX=1900)
+    tel = load_telemetry(_FakeLog({"/ardupilot/RCOU": rcou}, P), load_aircraft(ARES_C))
+    assert "theta_b" not in tel.actuators
+    assert any("SERVO10_FUNCTION 33 in the log, 0 in the servo map" in n and "log wins" in n for n in tel.notes)
+    assert any("SERVO11_MIN 1100 (map 1000)" in n and "the map wins" in n for n in tel.notes)
+    assert math.degrees(tel.actuators["theta_t"][0]) == pytest.approx(-30.0)  # the map's 1500 us, not the log's
+    assert any("SERVO2_MAX 1900 (map 2000)" in n and "log's parameters" in n for n in tel.notes)
+    assert math.degrees(tel.actuators["delta_e"][0]) == pytest.approx(-20.0 * 100 / 400)  # the log's 1500..1900
+
+
+def test_json_backend_and_log_mapping_agree_on_the_same_pwm():
+    """The PWM a DataFlash log records means the same actuator positions to the log reader as to the
+    JSON backend that flew them (ServoMap.commands: the backend's per-packet conversion)."""
+    from perchlink.geometry.aircraft import load_aircraft
+    from perchlink.recording.sources import load_telemetry
+    from perchlink.sitl.ardupilot import resolve_servo_map
+
+    ac = load_aircraft(ARES_C)
+    smap = resolve_servo_map(ac)  # what `perchlink sitl --ardupilot --aircraft ares_c` flies with
+    rng = np.random.default_rng(3)
+    n = 200
+    pwm = rng.integers(1000, 2001, size=(n, 16)).astype(float)
+    pwm[:5, 8:11] = 1700.0
+    t = np.arange(n) * 0.02
+    tel = load_telemetry(_FakeLog({"/ardupilot/RCOU": _rcou(t, **{f"C{c + 1}": pwm[:, c] for c in range(16)})},
+                                  ARES_PARAMS), ac)
+    backend = [smap.commands(tuple(int(v) for v in row)) for row in pwm]
+    for name in ("delta_e", "throttle", "iota", "theta_b", "theta_t"):
+        np.testing.assert_allclose(tel.actuators[name], [b[name] for b in backend], rtol=0, atol=1e-12, err_msg=name)
+    # ServoChannel.value: one PWM (the backend) and an array (the log reader) give the same numbers
+    c = smap.for_actuator("theta_t")[0]
+    assert np.array_equal(c.value(pwm[:, 10]), [c.value(p) for p in pwm[:, 10]])
