@@ -169,7 +169,7 @@ def test_morph_read_from_rcou_through_the_servo_map():
         assert np.all(act[name][~on] == ac.actuators[name].default)  # before the first output: the start position
         assert "C9" in tel.channels["iota"] and "servo map ares_c_servos.toml" in tel.channels["iota"]
     assert math.degrees(act["iota"][-1]) == pytest.approx(-15.0 + 0.3 * 15.0)
-    assert any("PWM 0 (not output) until t = 3.0 s" in n for n in tel.notes)
+    assert any("C9 (iota) until t = 3.0 s" in n and "read PWM 0 (not output)" in n for n in tel.notes)
     # ruddervators (V-tail mixed back with the log's MIXING_GAIN 1) and throttle as before
     assert np.allclose(np.degrees(act["delta_e"]), -20.0 * (-0.1 - 0.06) / 2) and np.allclose(act["throttle"], 0.4)
     # the log alone does not say what output 9 moves: without the aircraft (its servo map) no morph
@@ -190,7 +190,7 @@ def test_servo_map_and_log_parameters_disagree():
     P = dict(ARES_PARAMS, SERVO10_FUNCTION=33, SERVO11_MIN=1100, SERVO2_MAX=1900, SERVO4_MAX=1900)
     tel = load_telemetry(_FakeLog({"/ardupilot/RCOU": rcou}, P), load_aircraft(ARES_C))
     assert "theta_b" not in tel.actuators
-    assert any("SERVO10_FUNCTION 33 in the log, 0 in the servo map" in n and "log wins" in n for n in tel.notes)
+    assert any("SERVO10_FUNCTION 33 (map 0: theta_b)" in n and "the log wins" in n for n in tel.notes)
     assert any("SERVO11_MIN 1100 (map 1000)" in n and "the map wins" in n for n in tel.notes)
     assert math.degrees(tel.actuators["theta_t"][0]) == pytest.approx(-30.0)  # the map's 1500 us, not the log's
     assert any("SERVO2_MAX 1900 (map 2000)" in n and "log's parameters" in n for n in tel.notes)

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -695,74 +696,83 @@ def _hold_valid(pwm: np.ndarray) -> tuple[np.ndarray, int] | None:
 def _servo_map_actuators(rd: _Reader, tel: Telemetry, aircraft) -> None:
     """The morph (and other) actuators the aircraft's ArduPilot servo map names, from RCOU, converted
     by the map's own :meth:`~perchlink.geometry.servo_map.ServoChannel.value` (the JSON backend's
-    conversion), checked against the log's SERVOn_FUNCTION/MIN/MAX/TRIM/REVERSED.
+    conversion), checked against the log's SERVOn_FUNCTION/MIN/MAX/TRIM/REVERSED (one note per kind
+    of disagreement).
 
     Which wins: on a pass-through channel (SERVOn_FUNCTION 0 or 1: the PWM is the ground station's
     DO_SET_SERVO value, which ArduPilot does not scale) the map converts PWM to the actuator and the
     log's MIN/MAX/REVERSED are only checked; a channel whose logged function differs from the map's is
     not read (the log wins: the channel carries something else). ``delta_e`` and ``throttle`` stay
-    read through the log's own parameters (ArduPilot scaled its output with them); a map that
-    disagrees with them is noted."""
+    read through the log's own parameters (ArduPilot scaled its output with them); a map of the
+    aircraft's own that disagrees with them is noted. A channel reading PWM 0 (not output) holds the
+    actuator where it was, at the aircraft's default before its first output, as the JSON backend does;
+    a channel never output is left out (the configuration is the aircraft's default)."""
     from ..geometry.servo_map import PASS_THROUGH_FUNCTIONS, resolve_servo_map
 
     if tel.servo_pwm is None or not getattr(aircraft, "actuators", None):
         return
     try:
         smap = resolve_servo_map(aircraft)
-    except Exception as e:  # an invalid [ardupilot] table: say so, read the log without it
+    except Exception as e:  # noqa: BLE001 - an unusable [ardupilot] table: said, the log read without it
         tel.notes.append(f"servo map of {getattr(aircraft, 'name', 'the aircraft')} not usable ({e}): morph "
                          "actuators not read from RCOU")
         return
     P = tel.parameters
     t = np.asarray(tel.servo_pwm["t"], float)
-    where = f"servo map {smap.source}"
+    own = not smap.source.startswith("default")
+    where = ("servo map " + (Path(smap.source).name if smap.source.endswith(".toml") else smap.source) if own
+             else "default servo map (morph on 9-11; the aircraft has none of its own)")
     read: dict[str, list[np.ndarray]] = {}
     how: dict[str, list[str]] = {}
+    funcs, scaled, passed, never, late = [], [], [], [], []
     for c in sorted(smap.channels, key=lambda c: c.channel):
         pre = f"SERVO{c.channel}_"
         fn = P.get(pre + "FUNCTION")
         passthrough = c.function in PASS_THROUGH_FUNCTIONS
         if fn is not None and int(fn) != c.function and not (passthrough and int(fn) in PASS_THROUGH_FUNCTIONS):
-            tel.notes.append(f"{pre}FUNCTION {int(fn)} in the log, {c.function} in the {where} ({c.actuator}): the "
-                             f"log wins, C{c.channel} not read as {c.actuator}")
+            funcs.append(f"{pre}FUNCTION {int(fn)} (map {c.function}: {c.actuator})")
             continue
+        angle_type = not passthrough and c.actuator != "throttle"  # a range-type output (throttle) has no trim
         diff = [f"{k} {P[pre + k]:g} (map {v:g})" for k, v in
                 (("MIN", c.pwm_min), ("MAX", c.pwm_max), ("TRIM", c.pwm_trim)) if pre + k in P and P[pre + k] != v
-                and not (passthrough and k == "TRIM")]
+                and (k != "TRIM" or angle_type)]
         if pre + "REVERSED" in P and P[pre + "REVERSED"] not in (0, 0.0):
-            diff.append(f"REVERSED {P[pre + 'REVERSED']:g} (the map gives the sign)")
+            diff.append(f"REVERSED {P[pre + 'REVERSED']:g}")
         if c.actuator in ("delta_e", "throttle"):
-            if diff:
-                tel.notes.append(f"{pre}{', '.join(diff)} in the log disagree with the {where}: {c.actuator} is read "
-                                 "with the log's parameters (ArduPilot scaled its output with them)")
+            if diff and own:
+                scaled.append(f"{pre}{', '.join(diff)}")
             continue
         if c.actuator not in aircraft.actuators:
             continue
-        if diff:
-            tel.notes.append(f"{pre}{', '.join(diff)} in the log disagree with the {where} on pass-through output "
-                             f"{c.channel} ({c.actuator}): the map wins (ArduPilot does not scale a "
-                             "DO_SET_SERVO PWM; the airframe's servo does)")
         raw = tel.servo_pwm.get(str(c.channel))
-        if raw is None:
-            continue
-        held = _hold_valid(np.asarray(raw, float))
-        dflt = aircraft.actuators[c.actuator].default
+        held = _hold_valid(np.asarray(raw, float)) if raw is not None else None
         if held is None:
-            tel.notes.append(f"RCOU C{c.channel} ({c.actuator} in the {where}) never output (PWM 0): {c.actuator} "
-                             f"taken at the aircraft's default {math.degrees(dflt):g} deg, where the JSON backend "
-                             "holds it")
-            read.setdefault(c.actuator, []).append(np.full(len(t), dflt))
-            how.setdefault(c.actuator, []).append(f"C{c.channel} (never output)")
+            never.append(f"C{c.channel} ({c.actuator})")
             continue
+        if diff:
+            passed.append(f"{pre}{', '.join(diff)}")
         pwm, first = held
         v = c.value(pwm)
         if first > 0:
-            v[:first] = dflt
-            tel.notes.append(f"RCOU C{c.channel} ({c.actuator}) reads PWM 0 (not output) until t = {t[first]:.1f} s: "
-                             f"{c.actuator} taken at the aircraft's default {math.degrees(dflt):g} deg until then "
-                             "(the JSON backend holds a channel reading 0 at its start position)")
+            v[:first] = aircraft.actuators[c.actuator].default
+            late.append(f"C{c.channel} ({c.actuator}) until t = {t[first]:.1f} s")
         read.setdefault(c.actuator, []).append(v)
         how.setdefault(c.actuator, []).append(f"C{c.channel}")
+    if funcs:
+        tel.notes.append(f"the log's servo functions differ from the {where}: {'; '.join(funcs)}: the log wins, those "
+                         "outputs are not read as the map says")
+    if scaled:
+        tel.notes.append(f"the log's {'; '.join(scaled)} differ from the {where}: delta_e and throttle are read with "
+                         "the log's parameters (ArduPilot scaled its output with them)")
+    if passed:
+        tel.notes.append(f"the log's {'; '.join(passed)} differ from the {where} on pass-through outputs: the map "
+                         "wins (ArduPilot does not scale a DO_SET_SERVO PWM; the airframe's servo does)")
+    if never and own:
+        tel.notes.append(f"RCOU {', '.join(never)} never output (PWM 0): the aircraft's default configuration "
+                         "there, where the JSON backend holds it")
+    if late:
+        tel.notes.append(f"RCOU {', '.join(late)} read PWM 0 (not output): the aircraft's default until then (the "
+                         "JSON backend holds a channel reading 0 at its start position)")
     if not read:
         return
     if tel.actuators is None:
