@@ -3,15 +3,23 @@
 In the same process, as a baseline: the previous path (scipy ``solve_ivp`` RK45 around the same
 right-hand side, same tolerances); the cost of one right-hand-side call; the scalar look-up of the
 right-hand side (``lookup_list``, cached slow axes) against the previous one (``lookup``); and
-FlightCore (fixed-step RK4 of the SITL) steps per second. Best of several runs (shared machine).
+FlightCore (fixed-step RK4 of the SITL) steps per second, with and without the loads asked after each
+step, against the FlightCore before its speed-up (``benchmarks/legacy_physics.py``: arrays per step,
+the end-of-step loads evaluated on top of the four stages). Best of several runs (shared machine).
 Run: python benchmarks/bench_simulate.py
 """
 
 from __future__ import annotations
 
+import os
+import sys
 import time
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from legacy_physics import LegacyFlightCore, legacy_rhs
 
 from perchlink.dynamics import load_model
 from perchlink.dynamics.model import ACTUATORS
@@ -40,26 +48,38 @@ def main() -> None:
               f"solve_ivp baseline {sc.duration / w_old:.0f} s/s; ratio {w_old / w_new:.2f}")
     sc = load_scenario(resolve_scenario("perch"))
     sched, tp0 = command_schedules(model, sc)
-    core = FlightCore(model, tp0, rate_hz=250.0)
     n_steps = 2500
+    cmds = [[(n, sched[n](k / 250.0)) for n in ACTUATORS] for k in range(n_steps)]
 
-    def fly():
-        for _ in range(n_steps):
-            for n in ACTUATORS:
-                core.set_command(n, sched[n](core.t))
-            core.step()
+    def fly(cls, loads: bool):
+        core = cls(model, tp0, rate_hz=250.0)
 
-    wf = best(fly, 3)
-    print(f"FlightCore RK4 250 Hz: {n_steps / wf:.0f} steps/s ({wf / n_steps * 1e3:.3f} ms per step, "
-          f"with set_command), {n_steps / 250 / wf:.0f} simulated s per wall s")
+        def run():
+            for c in cmds:
+                for n, v in c:
+                    core.set_command(n, v)
+                core.step()
+                if loads:
+                    core.record()
+        return run
+
+    for loads in (False, True):
+        what = "a /sim/state record (loads) after every step" if loads else "no loads asked"
+        wf = best(fly(FlightCore, loads), 3)
+        wl = best(fly(LegacyFlightCore, loads), 3)
+        print(f"FlightCore RK4 250 Hz, perch commands, {what}: {n_steps / wf:.0f} steps/s ({wf / n_steps * 1e6:.1f} us "
+              f"per step), {n_steps / 250 / wf:.0f} simulated s per wall s; previous FlightCore "
+              f"(benchmarks/legacy_physics.py) {wl / n_steps * 1e6:.1f} us per step: ratio {wl / wf:.2f}")
     y = trim_state(tp0)
     act = np.array([tp0.config[n] for n in ACTUATORS])
     z = np.zeros(6)
     n = 3000
     yl, al, zl = y.tolist(), act.tolist(), z.tolist()
     rhs = best(lambda: [model.rhs(0.0, yl, al, zl) for _ in range(n)]) / n
+    old_rhs = best(lambda: [legacy_rhs(model, 0.0, yl, al, zl, False) for _ in range(n)]) / n
     der = best(lambda: [model.derivatives(0.0, y, act, z) for _ in range(n)]) / n
-    print(f"one RHS call: rhs() {rhs * 1e6:.1f} us, derivatives() (arrays + loads) {der * 1e6:.1f} us")
+    print(f"one RHS call: rhs() {rhs * 1e6:.1f} us (previous _rhs {old_rhs * 1e6:.1f} us: ratio {old_rhs / rhs:.2f}), "
+          f"derivatives() (arrays + loads) {der * 1e6:.1f} us")
     db, c = model.table, tp0.config
     pt = (0.05, c["iota"], c["theta_b"], c["theta_t"] - c["theta_b"], c["delta_a"], c["delta_e"])
     old = best(lambda: [db.lookup(*pt) for _ in range(n)]) / n

@@ -139,6 +139,10 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
     return SimResult(t, Y, A, C, tp0, scenario, events, nfev, model, paths)
 
 
+#: Actuator rates of a step in which nothing moves (shared, never changed in place).
+_ZEROS = [0.0] * len(ACTUATORS)
+
+
 class FlightCore:
     """Fixed-step RK4 around the same right-hand side, for real-time and lockstep loops.
 
@@ -268,7 +272,14 @@ class FlightCore:
         self._cmd_l = cmd = self.cmd.tolist()
         self._rate_l = rate = self.rate.tolist()  # the SITL sets rate limits at run time
         hd = 0.5 * dt
-        if self._own_actuators:  # advance() inline; an actuator at its command stays (rate 0)
+        if not self._own_actuators:  # a subclass's actuator paths
+            am, a1 = [float(v) for v in self._act_at(hd)], [float(v) for v in self._act_at(dt)]
+            r0 = [(m - a) / hd for m, a in zip(am, a0)]
+            r1 = [(b - m) / hd for b, m in zip(a1, am)]
+        elif a0 == cmd:  # every actuator at its command: advance() keeps it there, rates 0
+            am = a1 = cmd
+            r0 = r1 = _ZEROS
+        else:  # advance() inline; an actuator at its command stays (rate 0)
             am, a1, r0, r1 = [], [], [], []
             for p, c, rt in zip(a0, cmd, rate):
                 if p == c:  # advance() returns the command
@@ -282,23 +293,29 @@ class FlightCore:
                 a1.append(b)
                 r0.append((m - p) / hd)
                 r1.append((b - m) / hd)
-        else:
-            am, a1 = [float(v) for v in self._act_at(hd)], [float(v) for v in self._act_at(dt)]
-            r0 = [(m - a) / hd for m, a in zip(am, a0)]
-            r1 = [(b - m) / hd for b, m in zip(a1, am)]
-        rhs = self.model.rhs
+        f = self.model._rhs
         e = self._end
         if e is not None and e[0] == t and e[1] is y and e[2] is a0 and all(e[3][i] == r0[i] for i in self._rates_read):
             k1 = e[4]  # the end-of-step evaluation of the previous step: same arguments as far as the model reads
         else:
-            k1 = rhs(t, y, a0, r0)
+            k1 = f(t, y, a0, r0, False)[0]
             self.evaluations += 1
-        k2 = rhs(t + hd, [a + hd * b for a, b in zip(y, k1)], am, r0)
-        k3 = rhs(t + hd, [a + hd * b for a, b in zip(y, k2)], am, r1)
-        k4 = rhs(t + dt, [a + dt * b for a, b in zip(y, k3)], a1, r1)
+        # the RK4 stages written out for the six states (the same sums as zip comprehensions, fewer calls)
+        y0, y1, y2, y3, y4, y5 = y
+        d0, d1, d2, d3, d4, d5 = k1
+        k2 = f(t + hd, [y0 + hd * d0, y1 + hd * d1, y2 + hd * d2, y3 + hd * d3, y4 + hd * d4, y5 + hd * d5],
+               am, r0, False)[0]
+        e0, e1, e2, e3, e4, e5 = k2
+        k3 = f(t + hd, [y0 + hd * e0, y1 + hd * e1, y2 + hd * e2, y3 + hd * e3, y4 + hd * e4, y5 + hd * e5],
+               am, r1, False)[0]
+        g0, g1, g2, g3, g4, g5 = k3
+        h0, h1, h2, h3, h4, h5 = f(t + dt, [y0 + dt * g0, y1 + dt * g1, y2 + dt * g2, y3 + dt * g3, y4 + dt * g4,
+                                            y5 + dt * g5], a1, r1, False)[0]
         self.evaluations += 3
         d6 = dt / 6.0
-        self._y = [a + d6 * (p + 2 * q + 2 * r + s) for a, p, q, r, s in zip(y, k1, k2, k3, k4)]
+        self._y = [y0 + d6 * (d0 + 2 * e0 + 2 * g0 + h0), y1 + d6 * (d1 + 2 * e1 + 2 * g1 + h1),
+                   y2 + d6 * (d2 + 2 * e2 + 2 * g2 + h2), y3 + d6 * (d3 + 2 * e3 + 2 * g3 + h3),
+                   y4 + d6 * (d4 + 2 * e4 + 2 * g4 + h4), y5 + d6 * (d5 + 2 * e5 + 2 * g5 + h5)]
         self._act = a1
         self._y_arr = self._act_arr = None
         self._rate_l1 = r1
