@@ -235,3 +235,38 @@ def test_noisy_doublet_consistent_for_other_seeds(model, tmp_path, seed):
     # the doublet's short period (the first window) is within 3 % in wn and 0.05 in zeta
     sp = next(m for m in c.modes if m["name"] == "short_period")
     assert sp["t0_s"] < 2.0 and abs(sp["wn_rel_error"]) < 0.03 and abs(sp["zeta_abs_error"]) < 0.05, sp
+
+
+@pytest.mark.parametrize("amplitude_deg, seed", [(4.0, 0), (4.0, 1), (1.0, 0)])
+def test_coefficient_plane_doublet(tmp_path, amplitude_deg, seed):
+    """ArduPilot's SITL plane (a coefficient model: unit inertia, moments about an offset reference point,
+    1 unit of input = 20 deg) flown by perchlink with the typical sensor noise, doublet at -3 deg trim.
+    At ArduPilot's doublet size (4 deg) the short period and the elevator effectiveness come out at the
+    model's own (wn within 8 %, zeta 0.05, M_de 10 %); at 1 deg (the ARES-C scenario's) the alpha response
+    (~0.4 deg) is under the vane noise (~0.5 deg): the fit identifies no short period, and compare says so
+    instead of calling the true model inconsistent."""
+    from perchlink.analysis.compare import compare_log
+    from perchlink.dynamics import load_model
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.workflows import simulate_to_log
+
+    root = Path(__file__).resolve().parents[1]
+    plane = load_model(root / "sim" / "aircraft" / "ardupilot_sitl_plane.toml", progress=False)
+    text = resolve_scenario("doublet").read_text()
+    for old, new in (("alpha_deg = 3.0", "alpha_deg = -3.0"), ("half_period_s = 0.4", "half_period_s = 0.3"),
+                     ("amplitude_deg = 1.0", f"amplitude_deg = {amplitude_deg}")):
+        assert old in text
+        text = text.replace(old, new)
+    scn = tmp_path / "doublet.toml"
+    scn.write_text(text)
+    out = tmp_path / "d.mcap"
+    simulate_to_log(plane, load_scenario(scn), out, noise=True, seed=seed)
+    c = compare_log(out, plane)
+    assert c.verdict == "consistent", c.disagreements
+    sp = next(m for m in c.modes if m["name"] == "short_period")
+    if amplitude_deg < 2:
+        assert sp["verdict"] in ("not identified", "inconclusive"), sp
+        return
+    assert sp["verdict"] == "consistent", sp
+    assert abs(sp["wn_rel_error"]) < 0.08 and abs(sp["zeta_abs_error"]) < 0.05, sp
+    assert abs(sp["control_power"]["rel_error"]) < 0.10, sp["control_power"]
