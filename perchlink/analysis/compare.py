@@ -211,62 +211,75 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
     sa_cond = math.hypot(sa_bias, math.radians(1.0)) if by_V else sa_bias
     modes = []
     idents = []
-    trs = segments.transients(act, float(est.t[-1]), edges)
-    if act is not None and not trs:
-        notes.append("no ruddervator/throttle transient with the morph actuators still: no mode identification")
-    rate_de = model.aircraft.actuators["delta_e"].rate
-    q_t = tel.imu["t"] if tel.imu is not None else (tel.attitude["t"] if tel.attitude is not None else None)
-    q_y = tel.imu["gyro"] if tel.imu is not None else (tel.attitude["q"] if tel.attitude is not None else None)
-    gyro_noise = est.noise.get("gyro", 1e-3)
-    if q_t is not None:
-        gn = band_noise_level(q_t, q_y, gyro_noise)
-        if gn > 1.5 * gyro_noise:
-            notes.append(f"pitch-rate noise {math.degrees(gn):.3f} deg/s per sample (the gyro is low-pass filtered "
-                         f"on board: sample-to-sample it varies by only {math.degrees(gyro_noise):.3f} deg/s); the "
-                         "short-period fits are judged against the former")
-        gyro_noise = gn
-    for tr in trs:
-        de_edges = [e for e in tr.edges if e.actuator == "delta_e"]
-        pre = (est.t >= tr.t_input[0] - 1.0) & (est.t <= tr.t_input[0] + segments.PRE_S)
-        cfg0 = segments.config_at(act, tr.t_input[0])
-        cond = _condition(model, est, pre if pre.any() else np.ones(len(est.t), bool), cfg0, sa_cond)
-        hit = wind.overlaps(*tr.t_input) if wind is not None else None
-        if hit is not None and de_edges:
-            modes.append(_disturbed_record("short_period", tr.t_input, hit))
-        elif de_edges and q_t is not None and all(e.actuator == "delta_e" for e in tr.edges):
-            loop = loop_state(tel, act, est, *tr.t_input)
-            r = identify.fit_short_period(q_t, q_y, est.t, est.alpha, de_edges, (act["t"], act["delta_e"]),
-                                          cfg0.get("delta_e", 0.0), rate_de,
-                                          tr.t_input, sigma_q=max(gyro_noise, 1e-4),
-                                          sigma_a=max(est.noise.get("alpha", 0.0),
-                                                      3 * float(np.median(est.sigma["alpha"])), 1e-4),
-                                          airspeed=(est.t, est.V) if np.all(np.isfinite(est.V)) else None,
-                                          g=model.env.g, closed_loop=bool(loop["closed_loop"]))
+    env0 = model.env
+    k_tas = None
+    if by_V:  # modes predicted at the flight's altitude and its airspeed as TAS
+        k_tas, alt = _eas2tas(tel, float(est.t[0]), float(est.t[-1]))
+        if math.isfinite(alt):
+            import dataclasses
+
+            model.env = dataclasses.replace(env0, altitude_m=alt)
+    try:
+        trs = segments.transients(act, float(est.t[-1]), edges)
+        if act is not None and not trs:
+            notes.append("no ruddervator/throttle transient with the morph actuators still: no mode identification")
+        rate_de = model.aircraft.actuators["delta_e"].rate
+        q_t = tel.imu["t"] if tel.imu is not None else (tel.attitude["t"] if tel.attitude is not None else None)
+        q_y = tel.imu["gyro"] if tel.imu is not None else (tel.attitude["q"] if tel.attitude is not None else None)
+        gyro_noise = est.noise.get("gyro", 1e-3)
+        if q_t is not None:
+            gn = band_noise_level(q_t, q_y, gyro_noise)
+            if gn > 1.5 * gyro_noise:
+                notes.append(f"pitch-rate noise {math.degrees(gn):.3f} deg/s per sample (the gyro is low-pass filtered "
+                             f"on board: sample-to-sample it varies by only {math.degrees(gyro_noise):.3f} deg/s); the "
+                             "short-period fits are judged against the former")
+            gyro_noise = gn
+        for tr in trs:
+            de_edges = [e for e in tr.edges if e.actuator == "delta_e"]
+            pre = (est.t >= tr.t_input[0] - 1.0) & (est.t <= tr.t_input[0] + segments.PRE_S)
+            cfg0 = segments.config_at(act, tr.t_input[0])
+            cond = _condition(model, est, pre if pre.any() else np.ones(len(est.t), bool), cfg0, sa_cond,
+                              k_tas)
+            hit = wind.overlaps(*tr.t_input) if wind is not None else None
+            if hit is not None and de_edges:
+                modes.append(_disturbed_record("short_period", tr.t_input, hit))
+            elif de_edges and q_t is not None and all(e.actuator == "delta_e" for e in tr.edges):
+                loop = loop_state(tel, act, est, *tr.t_input)
+                r = identify.fit_short_period(q_t, q_y, est.t, est.alpha, de_edges, (act["t"], act["delta_e"]),
+                                              cfg0.get("delta_e", 0.0), rate_de,
+                                              tr.t_input, sigma_q=max(gyro_noise, 1e-4),
+                                              sigma_a=max(est.noise.get("alpha", 0.0),
+                                                          3 * float(np.median(est.sigma["alpha"])), 1e-4),
+                                              airspeed=(est.t, est.V) if np.all(np.isfinite(est.V)) else None,
+                                              g=model.env.g, closed_loop=bool(loop["closed_loop"]))
+                if r is not None:
+                    modes.append(_mode_record(model, r, cond, cfg0, tol, bad, loop=loop))
+                    idents.append(r)
+            free = tr.t_free
+            hit = wind.overlaps(*free) if wind is not None else None
+            if hit is not None:  # the free response up to the disturbance
+                notes.append(f"free response {free[0]:.1f}-{free[1]:.1f} s cut at {hit[0]:.1f} s (disturbed air)")
+                free = (free[0], max(free[0], hit[0]))
+            nxt = [float(x["t0"]) - 0.05 for x in fm[1:] if free[0] < float(x["t0"]) <= free[1] + 0.05]
+            if nxt:  # a free response ends where the flight mode changes (the next mode's feedback begins)
+                notes.append(f"free response {free[0]:.1f}-{free[1]:.1f} s cut at {nxt[0]:.1f} s (flight mode change)")
+                free = (free[0], nxt[0])
+            ser = [("V", est.t, est.V, float(np.median(est.sigma["V"])) + 1e-3),
+                   ("theta", est.t, est.theta, float(np.median(est.sigma["theta"])) + 1e-4)]
+            r = identify.fit_phugoid(ser, free)
+            mfree = (est.t >= free[0]) & (est.t <= free[1])
             if r is not None:
-                modes.append(_mode_record(model, r, cond, cfg0, tol, bad, loop=loop))
+                cond_f = _condition(model, est, mfree, tr.config, sa_cond, k_tas)
+                rec = _mode_record(model, r, cond_f, tr.config, tol, bad,
+                                   wind_rms=wind.variability(*free) if wind is not None else math.nan,
+                                   loop=loop_state(tel, act, est, *free))
+                modes.append(rec)
                 idents.append(r)
-        free = tr.t_free
-        hit = wind.overlaps(*free) if wind is not None else None
-        if hit is not None:  # the free response up to the disturbance
-            notes.append(f"free response {free[0]:.1f}-{free[1]:.1f} s cut at {hit[0]:.1f} s (disturbed air)")
-            free = (free[0], max(free[0], hit[0]))
-        nxt = [float(x["t0"]) - 0.05 for x in fm[1:] if free[0] < float(x["t0"]) <= free[1] + 0.05]
-        if nxt:  # a free response ends where the flight mode changes (the next mode's feedback begins)
-            notes.append(f"free response {free[0]:.1f}-{free[1]:.1f} s cut at {nxt[0]:.1f} s (flight mode change)")
-            free = (free[0], nxt[0])
-        ser = [("V", est.t, est.V, float(np.median(est.sigma["V"])) + 1e-3),
-               ("theta", est.t, est.theta, float(np.median(est.sigma["theta"])) + 1e-4)]
-        r = identify.fit_phugoid(ser, free)
-        mfree = (est.t >= free[0]) & (est.t <= free[1])
-        if r is not None:
-            rec = _mode_record(model, r, _condition(model, est, mfree, tr.config, sa_cond), tr.config, tol, bad,
-                               wind_rms=wind.variability(*free) if wind is not None else math.nan,
-                               loop=loop_state(tel, act, est, *free))
-            modes.append(rec)
-            idents.append(r)
-        elif free[1] - free[0] > 1.0:
-            notes.append(f"free response {free[0]:.1f}-{free[1]:.1f} s too short for a phugoid fit "
-                         "(needs 1.5 periods)")
+            elif free[1] - free[0] > 1.0:
+                notes.append(f"free response {free[0]:.1f}-{free[1]:.1f} s too short for a phugoid fit "
+                             "(needs 1.5 periods)")
+    finally:
+        model.env = env0
     if act is not None and not modes:
         notes.append("no mode could be identified")
     verdict = "inconsistent" if bad else "consistent"
@@ -339,7 +352,10 @@ def _trim_at_V(model, V: float, gamma: float, a0: float, cfg: dict):
     from ..dynamics.trim import trim
 
     c = {k: v for k, v in cfg.items() if k in ("iota", "theta_b", "theta_t", "delta_a") and math.isfinite(v)}
-    a, da = a0, math.radians(0.02)
+    da = math.radians(0.02)
+    # start from the nearest trimmable alpha to a0 (a0 may be mid-manoeuvre, beyond the thrust limit)
+    a = next((a0 + math.radians(0.5 * k) for k in (0, 1, -1, 2, -2, 3, -3, 4, -4, 6, -6)
+              if trim(model, a0 + math.radians(0.5 * k), c, gamma).trimmable), a0)
     for _ in range(8):
         tp, tp2 = trim(model, a, c, gamma), trim(model, a + da, c, gamma)
         if not (tp.trimmable and tp2.trimmable):
@@ -474,7 +490,7 @@ def fit_r2(r) -> float:
     return 1.0 - float(np.sum((y - f) ** 2)) / ss if ss > 0 else math.nan
 
 
-def _condition(model, est, m: np.ndarray, cfg: dict, sa_bias: float = 0.0) -> dict:
+def _condition(model, est, m: np.ndarray, cfg: dict, sa_bias: float = 0.0, k_tas: float | None = None) -> dict:
     """The flight condition a mode is predicted at: the trim whose angle of attack and airspeed best match
     the measured ones over the samples ``m``, each weighted by its uncertainty.
 
@@ -493,6 +509,13 @@ def _condition(model, est, m: np.ndarray, cfg: dict, sa_bias: float = 0.0) -> di
     sV = math.hypot(float(np.mean(est.sigma["V"][m])), est.noise.get("airspeed", 0.0) / math.sqrt(max(m.sum() / 5, 1)))
     V_m = float(np.mean(V))
     out["V_measured"], out["V_measured_sigma"] = V_m, sV
+    if k_tas is not None:  # alpha an autopilot estimate (airspeed_anchor): the level trim at the measured TAS
+        tp = _trim_at_V(model, k_tas * V_m, 0.0, a_m, cfg)
+        tp2 = _trim_at_V(model, k_tas * V_m + 0.2, 0.0, a_m, cfg) if tp is not None else None
+        if tp is not None and tp2 is not None:
+            s_a = abs(tp2.alpha - tp.alpha) / 0.2 * k_tas * sV
+            out.update(alpha=tp.alpha, sigma_alpha=s_a, by="airspeed (TAS)")
+            return out
     if not math.isfinite(sa) or sa <= 0:
         sa = math.radians(1.0)
     # Weighted least squares in alpha on the model's trim airspeed V(alpha), linearized; two passes.
