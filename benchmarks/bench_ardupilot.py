@@ -64,25 +64,42 @@ def synthetic_packets(rate: int, frames: int) -> list[bytes]:
     return out
 
 
-def _replay(cls, model, packets: list[bytes], log_dir: Path, timers: dict | None = None) -> tuple[float, list, float]:
-    """(us per frame, replies, evaluations per step) of ``cls`` (a JsonBackend) answering ``packets``."""
+def _replay(cls, model, packets: list[bytes], log_dir: Path, timers: dict | None = None
+            ) -> tuple[float, list, float, float]:
+    """(us per frame, replies, evaluations per step, us per frame after the replies) of ``cls`` (a
+    JsonBackend) answering ``packets``. The current backend as its loop runs it: ``handle(defer=True)``
+    (the reply's path) then ``after_reply()`` (log, stepping ahead), each timed; the previous one has
+    no after-reply work."""
     be = cls(model, port=0, servo_map=MAP, start_free=True, log=log_dir / f"{cls.__name__}.mcap")
     saved = {k: getattr(ap_mod, k) for k in ("encode_longitudinal", "parse_packet")}
     try:
         be.handle(packets[0])
         if timers is not None:
             _time_parts(be, timers)
-        handle, out = be.handle, []
-        t0 = time.perf_counter()
-        for p in packets[1:]:
-            out.append(handle(p))
-        dt = time.perf_counter() - t0
+        handle, out, pc = be.handle, [], time.perf_counter
+        after = getattr(be, "after_reply", None) if cls is not LegacyBackend else None
+        dt = da = 0.0
+        if after is None:
+            t0 = pc()
+            for p in packets[1:]:
+                out.append(handle(p))
+            dt = pc() - t0
+        else:
+            for p in packets[1:]:
+                t0 = pc()
+                out.append(handle(p, defer=True))
+                t1 = pc()
+                after()
+                dt += t1 - t0
+                da += pc() - t1
         evals = be.core.evaluations / max(be.core.steps, 1)
+        hits = be.stats.lookahead_hits
     finally:
         be.close()
         for k, v in saved.items():  # the module-level timers off again
             setattr(ap_mod, k, v)
-    return 1e6 * dt / (len(packets) - 1), out, evals
+    n = len(packets) - 1
+    return 1e6 * dt / n, out, evals, 1e6 * da / n, hits / n
 
 
 def _time_parts(be, acc: dict) -> None:
@@ -109,6 +126,7 @@ def _time_parts(be, acc: dict) -> None:
     wrap(be.recorder, "command", "MCAP /sim/command (when the servos moved)")
     wrap(ap_mod, "encode_longitudinal", "reply JSON encoding")
     wrap(core, "record", "state record (dict of the logged frame)")
+    wrap(core, "lookahead", "stepping ahead (after the reply; RK4 steps + end loads)")
     wrap(be.servo_map, "commands", "servo map")
     wrap(ap_mod, "parse_packet", "packet parsing")
 
@@ -118,18 +136,20 @@ def physics_alone(model, packets: list[bytes], rounds: int = 5) -> dict:
     with tempfile.TemporaryDirectory() as d:
         new, old = [], []
         for _ in range(rounds):
-            t_new, r_new, e_new = _replay(JsonBackend, model, packets, Path(d))
-            t_old, r_old, e_old = _replay(LegacyBackend, model, packets, Path(d))
-            new.append(t_new)
+            t_new, r_new, e_new, t_after, hit = _replay(JsonBackend, model, packets, Path(d))
+            t_old, r_old, e_old, _, _ = _replay(LegacyBackend, model, packets, Path(d))
+            new.append((t_new + t_after, t_new, t_after))
             old.append(t_old)
         same = r_new == r_old
         acc: dict = defaultdict(float)
-        t_timed, _, _ = _replay(JsonBackend, model, packets, Path(d), acc)
+        t_timed, _, _, t_timed_after, _ = _replay(JsonBackend, model, packets, Path(d), acc)
     n = len(packets) - 1
     parts = {k: 1e6 * v / n for k, v in acc.items()}
-    return {"frames": n, "us_per_frame": min(new), "legacy_us_per_frame": min(old), "speedup": min(old) / min(new),
-            "evaluations_per_step": e_new, "legacy_evaluations_per_step": e_old, "same_replies": same,
-            "timed_us_per_frame": t_timed, "parts_us": parts}
+    tot, crit, aft = min(new)
+    return {"frames": n, "us_per_frame": tot, "reply_path_us": crit, "after_reply_us": aft,
+            "legacy_us_per_frame": min(old), "speedup": min(old) / tot, "reply_path_speedup": min(old) / crit,
+            "lookahead_hit_rate": hit, "evaluations_per_step": e_new, "legacy_evaluations_per_step": e_old,
+            "same_replies": same, "timed_us_per_frame": t_timed + t_timed_after, "parts_us": parts}
 
 
 CHILD = r"""
@@ -138,10 +158,10 @@ from perchlink.dynamics import load_model
 from perchlink.sitl.ardupilot import JsonBackend
 be = JsonBackend(load_model(), port=int(sys.argv[1]), servo_map=sys.argv[2], log=sys.argv[3])
 captured, handle = [], be.handle
-def capture(data):
+def capture(data, **kw):
     if not be.held and len(captured) < 12000:
         captured.append(data)
-    return handle(data)
+    return handle(data, **kw)
 be.handle = capture
 print("ready", flush=True)
 c0 = os.times()
@@ -164,9 +184,19 @@ def _proc_cpu_s(pid: int) -> float:
         return float("nan")
 
 
-def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: Path) -> dict:
+def _pin(pid: int, cpu: int) -> None:
+    """Every thread of a process onto one CPU (Linux)."""
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            os.sched_setaffinity(int(tid), {cpu})
+        except OSError:
+            pass
+
+
+def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: Path, pin: bool = False) -> dict:
     """The physics in its own process (as ``perchlink sitl --ardupilot`` runs), ArduPlane, and this
-    process as the ground station (streams at 2 Hz)."""
+    process as the ground station (streams at 2 Hz). ``pin``: the physics on CPU 0 and ArduPlane on
+    CPU 1 (``taskset``), so that neither runs on the other's core once woken by its packet."""
     inst = free_instance(1)
     rate_parm = workdir / f"rate{rate}.parm"
     rate_parm.write_text(f"SIM_RATE_HZ {rate}\n")
@@ -179,6 +209,9 @@ def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: 
         with ArduPlane(workdir / f"ap_{rate}_{speedup:g}", speedup=speedup, instance=inst,
                        defaults=[plane_parm, PARM, rate_parm]) as ap:
             ap.wait_ready(120, streams_hz=2)
+            if pin:
+                _pin(child.pid, 0)
+                _pin(ap.proc.pid, 1)
             ap.upload_mission(straight_mission(ap.home, [(300, 100), (60000, 100)]))
             ap.air_start(1450, settle_s=3.0)
             ap.set_mode("AUTO")
@@ -200,7 +233,10 @@ def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: 
         packets = pickle.load(f)
     return {"rate_hz": rate, "speedup": speedup, "sim_s": s1 - s0, "wall_s": w1 - w0, "frames": frames,
             "realtime_factor": (s1 - s0) / (w1 - w0), "frame_us": 1e6 * period, "physics_us": 1e6 * phys,
-            "physics_handle_us": 1e6 * (phys - send), "physics_send_us": 1e6 * send,
+            "physics_handle_us": st["free_reply_per_frame_us"], "physics_send_us": 1e6 * send,
+            "physics_send_cpu_us": st["send_cpu_per_frame_us"],
+            "physics_cpu_path_share": 1e-6 * (st["free_reply_per_frame_us"] + st["send_cpu_per_frame_us"]) / period,
+            "physics_after_us": st["after_per_frame_us"], "lookahead_hit_rate": st["lookahead_hits"] / st["frames"],
             "rest_us": 1e6 * (period - phys), "physics_share": phys / period,
             "physics_cpu_us": 1e6 * st["cpu_s"] / st["frames"], "arduplane_cpu_us": 1e6 * (a1 - a0) / frames,
             "frame_rate_seen": st["frame_rate"], "bad_packets": st["bad_packets"], "duplicates": st["duplicates"],
@@ -209,21 +245,16 @@ def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: 
 
 def _print_alone(tag: str, b: dict) -> None:
     print(f"{tag}: {b['frames']} frames through JsonBackend.handle (no sockets, logging on): "
-          f"{b['us_per_frame']:.1f} us per frame, previous code {b['legacy_us_per_frame']:.1f} us: "
-          f"{b['speedup']:.2f}x faster; right-hand-side evaluations per RK4 step {b['evaluations_per_step']:.2f} "
+          f"{b['us_per_frame']:.1f} us per frame of CPU, previous code {b['legacy_us_per_frame']:.1f} us: "
+          f"{b['speedup']:.2f}x less; on the reply's path {b['reply_path_us']:.1f} us "
+          f"({b['reply_path_speedup']:.2f}x less than the previous code), after the reply (log, stepping ahead) "
+          f"{b['after_reply_us']:.1f} us; frames stepped ahead {100 * b['lookahead_hit_rate']:.0f} %; "
+          f"right-hand-side evaluations per RK4 step taken {b['evaluations_per_step']:.2f} "
           f"(previously {b['legacy_evaluations_per_step']:.2f}); same reply bytes: {b['same_replies']}", flush=True)
-    parts = b["parts_us"]
-    step = parts.get("RK4 step (4 evaluations, one of them the end loads)", 0.0)
-    end = parts.get("end-of-step loads (right-hand side with loads)", 0.0)
-    named = sum(parts.values()) - parts.get("state record (dict of the logged frame)", 0.0)
-    print(f"  where the time goes (timed run {b['timed_us_per_frame']:.1f} us per frame, timers included):")
-    print(f"    RK4: three stage evaluations and the step {step:.1f} us + end-of-step loads (the next "
-          f"step's first stage) {end:.1f} us")
-    for k, v in parts.items():
-        if not k.startswith(("RK4", "end-of-step")):
-            print(f"    {k}: {v:.1f} us")
-    print(f"    the rest of handle (frame bookkeeping, command clamping, finiteness checks): "
-          f"{b['timed_us_per_frame'] - named:.1f} us")
+    print(f"  where the time goes (a run with timers around the pieces, {b['timed_us_per_frame']:.1f} us per frame "
+          "with the timers; nested: stepping ahead contains RK4 steps and end-of-step loads):")
+    for k, v in b["parts_us"].items():
+        print(f"    {k}: {v:.1f} us per frame")
 
 
 def main() -> int:
@@ -231,6 +262,7 @@ def main() -> int:
     ap.add_argument("--rates", default="200")
     ap.add_argument("--speedups", default="1,10,1000")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--pin", action="store_true", help="also run flat out with the physics on CPU 0, ArduPlane on 1")
     args = ap.parse_args()
     model = load_model()
     try:
@@ -245,15 +277,25 @@ def main() -> int:
         for rate in [int(r) for r in args.rates.split(",")]:
             print(f"SIM_RATE_HZ {rate}:", flush=True)
             captured = None
-            for sp in sorted(float(s) for s in args.speedups.split(",")):
+            runs = [(sp, False) for sp in sorted(float(s) for s in args.speedups.split(","))]
+            can_pin = hasattr(os, "sched_setaffinity") and len(os.sched_getaffinity(0)) >= 2
+            if args.pin and can_pin:
+                runs.append((max(sp for sp, _ in runs), True))
+            for sp, pin in runs:
                 window = 5.0 if sp <= 1 else 30.0 if sp <= 10 else 60.0
-                r = pair(plane_parm, rate, sp, window, Path(d))
+                r = pair(plane_parm, rate, sp, window, Path(d), pin)
+                r["pinned"] = pin
                 captured = r.pop("packets") or captured
                 rows.append(r)
-                print(f"  --speedup {sp:g}: {r['realtime_factor']:.2f}x real time ({r['sim_s']:.1f} s in "
+                print(f"  --speedup {sp:g}{' (pinned: physics CPU 0, ArduPlane CPU 1)' if pin else ''}: "
+                      f"{r['realtime_factor']:.2f}x real time ({r['sim_s']:.1f} s in "
                       f"{r['wall_s']:.2f} s), frame {r['frame_us']:.0f} us = physics {r['physics_us']:.0f} us "
                       f"({100 * r['physics_share']:.0f} %: handling {r['physics_handle_us']:.0f} + sendto "
-                      f"{r['physics_send_us']:.0f}) + ArduPlane and UDP {r['rest_us']:.0f} us; CPU per frame: "
+                      f"{r['physics_send_us']:.0f} of which CPU {r['physics_send_cpu_us']:.0f}: handling + sendto CPU "
+                      f"= {100 * r['physics_cpu_path_share']:.0f} % of the frame; "
+                      f"after the reply, in ArduPlane's time: {r['physics_after_us']:.0f}, "
+                      f"{100 * r['lookahead_hit_rate']:.0f} % of frames stepped ahead) + ArduPlane and UDP "
+                      f"{r['rest_us']:.0f} us; CPU per frame: "
                       f"physics {r['physics_cpu_us']:.0f} us, ArduPlane {r['arduplane_cpu_us']:.0f} us; "
                       f"{r['duplicates']} duplicates", flush=True)
             packets = captured if captured and len(captured) > 100 else synthetic_packets(rate, 4000)
@@ -264,10 +306,13 @@ def main() -> int:
     for r in rows:
         if r.get("speedup", 0) >= 100:
             need = r["rest_us"] / 3
-            print(f"goal check SIM_RATE_HZ {r['rate_hz']}: physics share {100 * r['physics_share']:.0f} % "
+            tag = " pinned" if r["pinned"] else ""
+            print(f"goal check SIM_RATE_HZ {r['rate_hz']}{tag}: physics share {100 * r['physics_share']:.0f} % "
                   f"({'<' if r['physics_share'] < 0.25 else 'NOT <'} 25 %; under 25 % needs the physics side "
                   f"<= {need:.0f} us per frame against this ArduPlane + UDP {r['rest_us']:.0f} us), pair "
-                  f"{r['realtime_factor']:.1f}x ({'>=' if r['realtime_factor'] >= 10 else 'NOT >='} 10x)")
+                  f"{r['realtime_factor']:.1f}x ({'>=' if r['realtime_factor'] >= 10 else 'NOT >='} 10x); counting "
+                  f"only the physics' CPU on the reply's path (the sendto's wall time is mostly ArduPlane running "
+                  f"once woken): {100 * r['physics_cpu_path_share']:.0f} %")
     if args.json:
         print(json.dumps(rows, indent=1))
     return 0

@@ -189,3 +189,47 @@ def test_longitudinal_reply_is_the_general_reply():
         encode_longitudinal(0.0, float("nan"), 0, 0, 0, 0, 0, 0, 0, 0)
     big = encode_longitudinal(1.0, 1e308, 1e308, 0, 0, 0, 0, 0, 0, 0)  # finite, though the sum overflows
     assert decode_reply(big)["imu"]["accel_body"][0] == 1e308
+
+
+def test_json_backend_stepping_ahead_changes_nothing(model, tmp_path):
+    """The JSON backend's loop sends each reply first, then writes the frame's log and steps ahead with
+    the servos as they are (FlightCore.lookahead/adopt). Frames whose servos hold (most: ArduPlane's
+    outputs change at its loop rate) take those steps. Replies and logs are those of stepping each
+    frame as it comes: a servo change every 4th frame, a morph command, a duplicate and a restart."""
+    from pathlib import Path
+
+    from perchlink.recording.reader import read_log
+    from perchlink.sitl.ardupilot import JsonBackend, pack_packet
+
+    servo_map = Path(__file__).resolve().parents[1] / "sim" / "ardupilot" / "ares_c_servos.toml"
+    packets = []
+    for k in range(400):
+        j = k // 4  # ArduPlane at 50 Hz, frames at 200 Hz
+        e = 1542 + (j % 9 - 4) * 4
+        boom, tail = (2000, 1833) if k < 200 else (1950, 1800)  # a morph command half way
+        packets.append(pack_packet(200, k, [1500, e, 1450 + 10 * (j % 3), e, 0, 0, 0, 0, 2000, boom, tail]))
+    packets.insert(150, packets[149])  # a duplicate (a lost reply resent)
+    packets += [pack_packet(200, k, [1500, 1542, 1450, 1542, 0, 0, 0, 0, 2000, 2000, 1833]) for k in range(30)]
+
+    def fly(ahead: bool, path):
+        be = JsonBackend(model, port=0, servo_map=servo_map, start_free=True, log=path)
+        out = []
+        for p in packets:
+            if ahead:
+                out.append(be.handle(p, defer=True))
+                be.after_reply()
+            else:
+                out.append(be.handle(p))
+        stats = be.stats
+        be.close()
+        return out, stats
+
+    plain, _ = fly(False, tmp_path / "plain.mcap")
+    ahead, st = fly(True, tmp_path / "ahead.mcap")
+    assert ahead == plain and st.restarts == 1 and st.duplicates == 1
+    assert st.lookahead_hits > 0.7 * len(packets) and st.lookahead_misses > 0.1 * len(packets) / 4
+    a, b = read_log(tmp_path / "plain.mcap"), read_log(tmp_path / "ahead.mcap")
+    for topic in ("/sim/state", "/sim/command"):
+        pa = [(t, p) for t, _, p in a.iter_messages(topic)]
+        pb = [(t, p) for t, _, p in b.iter_messages(topic)]
+        assert pa == pb and len(pa) > 20, topic

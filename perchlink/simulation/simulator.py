@@ -322,6 +322,49 @@ class FlightCore:
         self.steps += 1
         self.t = self.t0 + self.steps * dt  # on the step grid, no accumulated rounding
 
+    # ------------------------------------------------------------------ stepping ahead
+    def lookahead(self, n: int = 1):
+        """The next ``n`` steps (and their end-of-step loads) with the commands and rate limits as they are
+        now, computed without changing this core: a loop waiting for its next input (a lockstep peer's
+        frame) steps ahead in the wait, and if that input leaves the commands as they were, :meth:`adopt`
+        takes the steps instead of computing them again. None if stepping fails (the steps, when due, fail
+        the same way). The table's out-of-range counters and warnings see these evaluations even if the
+        steps are not taken."""
+        before = self._snapshot()
+        cmd, rate = self.cmd.tolist(), self.rate.tolist()
+        after = None
+        try:
+            for _ in range(n):
+                self.step()
+            self._end_eval(True)
+            after = self._snapshot()
+        except (FloatingPointError, ValueError, ZeroDivisionError, OverflowError):
+            pass
+        finally:
+            self._restore(before)
+        return None if after is None else (before, cmd, rate, self.dt, n, after)
+
+    def adopt(self, ahead, n: int = 1) -> bool:
+        """Take the steps of a :meth:`lookahead` if they are the ones due now: ``n`` steps from the same
+        state and time, with the same step, commands and rate limits (so the same floats as stepping).
+        Returns whether they were taken."""
+        if ahead is None:
+            return False
+        before, cmd, rate, dt, k, after = ahead
+        if (k != n or dt != self.dt or self._y is not before[0] or self._act is not before[1]
+                or self._rate_l1 is not before[2] or self.steps != before[3] or self.t != before[4]
+                or self.t0 != before[5] or self.cmd.tolist() != cmd or self.rate.tolist() != rate):
+            return False
+        self._restore(after)
+        return True
+
+    def _snapshot(self) -> tuple:
+        return self._y, self._act, self._rate_l1, self.steps, self.t, self.t0, self._end, self.evaluations
+
+    def _restore(self, s: tuple) -> None:
+        self._y, self._act, self._rate_l1, self.steps, self.t, self.t0, self._end, self.evaluations = s
+        self._y_arr = self._act_arr = None
+
     def record(self) -> dict:
         """The ``/sim/state`` payload of the current step (loads evaluated at the step's end)."""
         return state_record(self.t, self._y, self._act, self.cmd, self.loads, self.mass())

@@ -180,9 +180,14 @@ class JsonStats:
     replies: int = 0
     sim_time: float = 0.0
     wall_time: float = 0.0
-    physics_s: float = 0.0  # wall time spent handling packets (physics, reply, log)
+    physics_s: float = 0.0  # wall time from a packet in to its reply sent (the physics on the frame's path)
     free_frames: int = 0  # frames flown free (after the air-start hold), and their handling time
     free_physics_s: float = 0.0
+    after_s: float = 0.0  # wall time after the replies (MCAP logging, stepping ahead), while ArduPilot computes
+    lookahead_hits: int = 0  # frames whose steps were already computed while waiting (the servos held)
+    lookahead_misses: int = 0
+    free_reply_s: float = 0.0  # of free_physics_s: packet in -> reply ready (before the sendto)
+    send_cpu_s: float = 0.0  # CPU time of the sendto calls (send_s less any time this thread waited)
     send_s: float = 0.0  # of physics_s: the sendto calls (the kernel's loopback delivery; the wall time can
     #                      include ArduPlane running on this core once woken)
     frame_rate: int = 0
@@ -201,6 +206,9 @@ class JsonStats:
         d = {k: v for k, v in self.__dict__.items()}
         d.update(time_per_frame_us=self.time_per_frame_us, free_time_per_frame_us=self.free_time_per_frame_us,
                  send_per_frame_us=1e6 * self.send_s / self.frames if self.frames else 0.0,
+                 after_per_frame_us=1e6 * self.after_s / self.frames if self.frames else 0.0,
+                 send_cpu_per_frame_us=1e6 * self.send_cpu_s / self.frames if self.frames else 0.0,
+                 free_reply_per_frame_us=1e6 * self.free_reply_s / self.free_frames if self.free_frames else 0.0,
                  realtime_factor=self.realtime_factor)
         return d
 
@@ -299,6 +307,9 @@ class JsonBackend:
         self.last_reply: bytes | None = None
         self._last_cmd: dict[str, float] = {}
         self._cmds_applied = None
+        self._cmd_due: tuple[float, dict] | None = None
+        self._log_due = False
+        self._ahead = None
         self._frames_since_log = 0
         self.halted: str | None = None
 
@@ -316,6 +327,8 @@ class JsonBackend:
                 + f"; {HELD_AXES}; {self.servo_map.describe()}")
 
     def event(self, kind: str, text: str, **fields) -> None:
+        if self._cmd_due is not None:  # in the order things happened
+            self._write_commands()
         if self.recorder is not None:
             try:
                 self.recorder.event(self.core.t, kind, text, **fields)
@@ -338,8 +351,11 @@ class JsonBackend:
             self.event("rate", f"frame rate {frame_rate} Hz: {n} physics step(s) of {core.dt * 1e3:.3f} ms per frame")
 
     # ------------------------------------------------------------------ one packet
-    def handle(self, data: bytes) -> bytes | None:
-        """One datagram from ArduPilot -> the reply to send back (None: a bad packet, ignored)."""
+    def handle(self, data: bytes, *, defer: bool = False) -> bytes | None:
+        """One datagram from ArduPilot -> the reply to send back (None: a bad packet, ignored).
+
+        ``defer``: leave the frame's MCAP messages for :meth:`after_reply` (the loop sends the reply
+        first: ArduPilot computes its next frame meanwhile)."""
         try:
             rate, count, pwm = parse_packet(data)
         except BadPacket as e:
@@ -372,7 +388,44 @@ class JsonBackend:
         self.last_reply = self._reply()
         self.stats.frames += 1
         self.stats.sim_time = self.core.t
+        if not defer:
+            self._write_log()
         return self.last_reply
+
+    def after_reply(self) -> None:
+        """The work that need not delay a reply, done once it is sent: the frame's MCAP messages, then the
+        next frame's steps computed ahead with the servos as they are (ArduPlane's outputs change at its
+        loop rate, slower than the frame rate: most frames hold them), taken by the next frame if its
+        servo values give the same commands (:meth:`FlightCore.adopt`: the same floats as stepping)."""
+        self._write_log()
+        core = self.core
+        if self.held or self.halted is not None or self.last_count is None:
+            return
+        ahead = self._ahead
+        if ahead is not None and ahead[0][0] is core.y_list and ahead[0][3] == core.steps:
+            return  # already ahead of this state (a duplicate frame)
+        self._ahead = core.lookahead(self._steps_per_frame)
+
+    def _write_commands(self) -> None:
+        (t, p), self._cmd_due = self._cmd_due, None
+        if self.recorder is not None:
+            try:
+                self.recorder.command(t, p)
+            except Exception:  # noqa: BLE001
+                pass
+
+    def _write_log(self) -> None:
+        if self._cmd_due is not None:
+            self._write_commands()
+        if self._log_due and self.recorder is not None:
+            self._log_due = False
+            core = self.core
+            try:
+                self.recorder.state(core.t, core.record())
+            except Exception as e:  # noqa: BLE001 - e.g. a full disk: fly on without the log
+                self.recorder = None
+                self.stats.halted = self.stats.halted or None
+                print(f"perchlink sitl --ardupilot: logging stopped: {type(e).__name__}: {e}")
 
     def _frame(self, pwm, advance: bool) -> None:
         core = self.core
@@ -412,15 +465,21 @@ class JsonBackend:
                         changed[name] = v
                 if changed and self.recorder is not None:
                     self._last_cmd.update(changed)
+                    if self._cmd_due is not None:
+                        self._write_commands()
                     p = dict(changed)
                     p["source"] = "ardupilot"
-                    try:
-                        self.recorder.command(core.t, p)
-                    except Exception:  # noqa: BLE001
-                        pass
+                    self._cmd_due = (core.t, p)  # written after the reply (_write_log)
             try:
-                for _ in range(self._steps_per_frame):
-                    core.step()
+                n = self._steps_per_frame
+                if core.adopt(self._ahead, n):
+                    self.stats.lookahead_hits += 1
+                else:
+                    if self._ahead is not None:
+                        self.stats.lookahead_misses += 1
+                    for _ in range(n):
+                        core.step()
+                self._ahead = None
                 y = core.y_list
                 if not math.isfinite(sum(y)) and not all(map(math.isfinite, y)):  # (a finite sum: all finite)
                     raise FloatingPointError("the state is no longer finite")
@@ -440,12 +499,7 @@ class JsonBackend:
         self._frames_since_log += 1
         if self.recorder is not None and self._frames_since_log >= getattr(self, "_log_every", 1):
             self._frames_since_log = 0
-            try:
-                self.recorder.state(core.t, core.record())
-            except Exception as e:  # noqa: BLE001 - e.g. a full disk: fly on without the log
-                self.recorder = None
-                self.stats.halted = self.stats.halted or None
-                print(f"perchlink sitl --ardupilot: logging stopped: {type(e).__name__}: {e}")
+            self._log_due = True  # written after the reply (_write_log)
         return reply
 
     # ------------------------------------------------------------------ the loop
@@ -455,7 +509,7 @@ class JsonBackend:
         without a packet (after the first), or :meth:`stop`. Closes the socket and the log at the end."""
         if self._closed:
             raise RuntimeError("this JsonBackend has already run; make a new one")
-        clock = time.perf_counter
+        clock, cpu = time.perf_counter, time.thread_time
         start = last_rx = clock()
         wall_end = None if wall_timeout is None else start + wall_timeout
         self.ready.set()
@@ -479,10 +533,10 @@ class JsonBackend:
                     continue
                 t0 = clock()
                 last_rx = t0
-                reply = self.handle(data)
+                reply = self.handle(data, defer=True)
                 if reply is not None:
                     self.peer = addr
-                    t1 = clock()
+                    t1, c1 = clock(), cpu()
                     try:
                         sock.sendto(reply, addr)
                         st.replies += 1
@@ -490,6 +544,9 @@ class JsonBackend:
                         pass
                     t2 = clock()
                     st.send_s += t2 - t1
+                    st.send_cpu_s += cpu() - c1
+                    if not self.held:
+                        st.free_reply_s += t1 - t0
                     dt = t2 - t0
                 else:
                     dt = clock() - t0
@@ -497,6 +554,9 @@ class JsonBackend:
                 if not self.held:
                     st.free_frames += 1
                     st.free_physics_s += dt
+                t3 = clock()
+                self.after_reply()
+                st.after_s += clock() - t3
         finally:
             st.wall_time = clock() - start
             st.sim_time = self.core.t
@@ -510,6 +570,7 @@ class JsonBackend:
         if self._closed:
             return
         self._closed = True
+        self._write_log()  # a frame handled with defer=True and no after_reply
         self.event("phase", "stop: " + self.stats.summary())
         try:
             self.sock.close()
