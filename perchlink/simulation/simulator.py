@@ -157,6 +157,9 @@ class FlightCore:
     step's first RK4 stage is that same evaluation (same time, state, actuators, and the same values
     of the actuator rates the model reads: ``model.act_rate_used``), so it is reused rather than
     repeated: an RK4 step costs four evaluations whether or not the loads are asked for.
+
+    :meth:`lookahead` computes the next steps without taking them; :meth:`adopt` takes them when they
+    are due and their inputs have not changed (a lockstep loop steps ahead while it waits).
     """
 
     def __init__(self, model: FlightModel, tp: TrimPoint, *, altitude: float = 100.0, rate_hz: float = 250.0,
@@ -338,22 +341,23 @@ class FlightCore:
                 self.step()
             self._end_eval(True)
             after = self._snapshot()
-        except (FloatingPointError, ValueError, ZeroDivisionError, OverflowError):
+        except Exception:  # noqa: BLE001 - whatever it is, the due step raises it again
             pass
         finally:
             self._restore(before)
-        return None if after is None else (before, cmd, rate, self.dt, n, after)
+        return None if after is None else (before, cmd, rate, self.dt, n, after, self.model.env)
 
     def adopt(self, ahead, n: int = 1) -> bool:
         """Take the steps of a :meth:`lookahead` if they are the ones due now: ``n`` steps from the same
-        state and time, with the same step, commands and rate limits (so the same floats as stepping).
-        Returns whether they were taken."""
+        state and time, with the same step, commands, rate limits and environment (so the same floats as
+        stepping). Returns whether they were taken."""
         if ahead is None:
             return False
-        before, cmd, rate, dt, k, after = ahead
-        if (k != n or dt != self.dt or self._y is not before[0] or self._act is not before[1]
-                or self._rate_l1 is not before[2] or self.steps != before[3] or self.t != before[4]
-                or self.t0 != before[5] or self.cmd.tolist() != cmd or self.rate.tolist() != rate):
+        before, cmd, rate, dt, k, after, env = ahead
+        if (k != n or dt != self.dt or env is not self.model.env or self._y is not before[0]
+                or self._act is not before[1] or self._rate_l1 is not before[2] or self.steps != before[3]
+                or self.t != before[4] or self.t0 != before[5] or self.cmd.tolist() != cmd
+                or self.rate.tolist() != rate):
             return False
         self._restore(after)
         return True

@@ -30,6 +30,13 @@ Protocol (ArduPilot's libraries/SITL/SIM_JSON.cpp):
 Each frame advances the physics by 1/frame_rate s, in ``n`` equal FlightCore steps (``n`` = 1 unless
 the frame rate is below ``min_physics_hz``).
 
+**The loop** sends each reply before anything that need not delay it: the frame's MCAP messages are
+written after the send, and then the next frame's steps are computed ahead with the servo values as
+they are (ArduPlane's outputs change at its loop rate, 50 Hz for the plane, so at SIM_RATE_HZ 200 most
+frames repeat the last values). A frame whose servos give the same commands takes those steps
+(:meth:`FlightCore.adopt <perchlink.simulation.simulator.FlightCore.adopt>`: the same floats as stepping
+then); any other frame steps as it comes. Both run while ArduPlane computes its next frame.
+
 **Roll and yaw are held at 0**: the model is longitudinal (pitch plane). The aircraft flies north
 from home at the altitude of the start trim. Meaningful ArduPlane modes: MANUAL, FBWA, FBWB/CRUISE
 and AUTO on a straight track north; LOITER, RTL, GUIDED and turns need roll.
@@ -224,6 +231,7 @@ class JsonStats:
                 f"{self.restarts} restarts, {self.skipped_frames} frame-count gaps, {self.bad_packets} bad packets"
                 + (f" ({bad})" if bad else "")
                 + ("" if self.released_at is None else f"; flown free from t = {self.released_at:.3f} s")
+                + (f"; {self.lookahead_hits} frames stepped ahead" if self.lookahead_hits else "")
                 + ("" if self.halted is None else f"; HALTED: {self.halted}"))
 
 
