@@ -85,11 +85,15 @@ def run(args) -> int:
         return 0
     print(f"estimator: {c.estimator['method']}, {c.estimator['samples']} samples")
     for s in c.trims:
-        print(f"trim {s['t0_s']:6.1f}-{s['t1_s']:6.1f} s  alpha {s['alpha_deg']:.2f} deg  [{s['verdict']}]"
+        held = s.get("held")
+        at = (f"  at {held['V_tas_m_s']:.2f} m/s TAS (EAS {held['V_eas_m_s']:.2f}), climb {held['gamma_deg']:+.2f} deg"
+              if held else "")
+        print(f"trim {s['t0_s']:6.1f}-{s['t1_s']:6.1f} s  alpha {s['alpha_deg']:.2f} deg{at}  [{s['verdict']}]"
               + _loop_tag(s))
         for k, q in s["quantities"].items():
             print(f"    {k:<8} measured {q['measured']:9.3f}  predicted {q['predicted']:9.3f}  residual "
-                  f"{q['residual']:+8.3f} +- {q['sigma']:.3f} {q['unit']}  {'ok' if q['consistent'] else 'DISAGREES'}")
+                  f"{q['residual']:+8.3f} +- {q['sigma']:.3f} {q['unit']}  {'ok' if q['consistent'] else 'DISAGREES'}"
+                  + (f"  ({q['note']})" if q.get("note") else ""))
     for m in c.modes:
         i, p = m["identified"], m.get("predicted", {})
         print(f"{m['name']:<13} {m['t0_s']:6.1f}-{m['t1_s']:6.1f} s  wn {i['wn_rad_s']:.3f} +- {i['wn_sigma']:.3f} "
