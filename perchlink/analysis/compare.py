@@ -321,6 +321,12 @@ def band_noise_level(t: np.ndarray, x: np.ndarray, white: float) -> float:
     return out
 
 
+#: 1-sigma of an airspeed sensor's scale (its pitot calibration, ArduPilot's ARSPD_RATIO): carried into the
+#: trims held at the measured airspeed. ArduPilot's SITL pitot reads 0.3-0.5 % below its own EAS (SIM2.As)
+#: in cruise; a real one is rarely calibrated better than 1 %.
+AIRSPEED_SCALE_SIGMA = 0.01
+
+
 def airspeed_anchor(tel) -> bool:
     """Whether the trims are compared at the measured airspeed rather than at the measured angle of
     attack: when the log's alpha is the autopilot's estimate (ArduPilot's AOA is computed from the
@@ -388,7 +394,8 @@ def _trim_at_airspeed(model, tel, est, s, m, tol: Tolerances, bad: list[str], sl
     avg = min(1.0, t_ph / (math.pi * max(s.duration, 1e-3)))
     unst = {k: math.sqrt(2.0) * float(np.mean(slow[k][m][np.isfinite(slow[k][m])])) * avg
             if np.isfinite(slow[k][m]).any() else 0.0 for k in slow}
-    sV = math.hypot(k_tas * est.noise.get("airspeed", 0.0) / math.sqrt(max(ma.sum() / 5, 1)), unst["V"])
+    sV = math.sqrt((k_tas * est.noise.get("airspeed", 0.0)) ** 2 / max(ma.sum() / 5, 1) + unst["V"] ** 2
+                   + (AIRSPEED_SCALE_SIGMA * V) ** 2)
     # climb angle from the altitude's slope over the segment (the filter's baro/GPS altitude)
     tt, hh = est.t[m], est.h[m]
     gamma, sg = 0.0, math.radians(0.1)
