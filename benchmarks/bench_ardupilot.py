@@ -164,13 +164,15 @@ def capture(data, **kw):
     return handle(data, **kw)
 be.handle = capture
 print("ready", flush=True)
-c0 = os.times()
+import resource
+c0, r0 = os.times(), resource.getrusage(resource.RUSAGE_SELF)
 st = be.run(idle_timeout=1.5, wall_timeout=900)
-c1 = os.times()
+c1, r1 = os.times(), resource.getrusage(resource.RUSAGE_SELF)
 with open(sys.argv[4], "wb") as f:
     pickle.dump(captured, f)
 d = st.as_dict()
 d["cpu_s"] = (c1.user - c0.user) + (c1.system - c0.system)
+d["involuntary_switches"] = r1.ru_nivcsw - r0.ru_nivcsw  # preempted (e.g. by ArduPlane, once woken)
 print(json.dumps(d), flush=True)
 """
 
@@ -238,7 +240,9 @@ def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: 
             "physics_cpu_path_share": 1e-6 * (st["free_reply_per_frame_us"] + st["send_cpu_per_frame_us"]) / period,
             "physics_after_us": st["after_per_frame_us"], "lookahead_hit_rate": st["lookahead_hits"] / st["frames"],
             "rest_us": 1e6 * (period - phys), "physics_share": phys / period,
-            "physics_cpu_us": 1e6 * st["cpu_s"] / st["frames"], "arduplane_cpu_us": 1e6 * (a1 - a0) / frames,
+            "physics_cpu_us": 1e6 * st["cpu_s"] / st["frames"],
+            "physics_preempted_per_frame": st["involuntary_switches"] / st["frames"],
+            "arduplane_cpu_us": 1e6 * (a1 - a0) / frames,
             "frame_rate_seen": st["frame_rate"], "bad_packets": st["bad_packets"], "duplicates": st["duplicates"],
             "packets": packets}
 
@@ -297,6 +301,7 @@ def main() -> int:
                       f"{100 * r['lookahead_hit_rate']:.0f} % of frames stepped ahead) + ArduPlane and UDP "
                       f"{r['rest_us']:.0f} us; CPU per frame: "
                       f"physics {r['physics_cpu_us']:.0f} us, ArduPlane {r['arduplane_cpu_us']:.0f} us; "
+                      f"physics preempted {r['physics_preempted_per_frame']:.2f} times per frame; "
                       f"{r['duplicates']} duplicates", flush=True)
             packets = captured if captured and len(captured) > 100 else synthetic_packets(rate, 4000)
             b = physics_alone(model, packets)
