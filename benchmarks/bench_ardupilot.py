@@ -1,6 +1,6 @@
 """The coupled pair's speed: a real ArduPlane SITL flying perchlink's physics through the JSON backend.
 
-    python benchmarks/bench_ardupilot.py [--rates 200] [--speedups 1,10,1000] [--json]
+    python benchmarks/bench_ardupilot.py [--rates 200] [--speedups 1,10,1000] [--pin] [--json]
 
 For each frame rate (ArduPlane's SIM_RATE_HZ: one UDP round trip and one physics frame each) and
 each ``--speedup`` (1000 = flat out: ArduPlane never sleeps), the pair is started (the physics in
@@ -238,7 +238,8 @@ def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: 
             "physics_handle_us": st["free_reply_per_frame_us"], "physics_send_us": 1e6 * send,
             "physics_send_cpu_us": st["send_cpu_per_frame_us"],
             "physics_cpu_path_share": 1e-6 * (st["free_reply_per_frame_us"] + st["send_cpu_per_frame_us"]) / period,
-            "physics_after_us": st["after_per_frame_us"], "lookahead_hit_rate": st["lookahead_hits"] / st["frames"],
+            "physics_after_us": st["after_per_frame_us"],
+            "lookahead_hit_rate": st["lookahead_hits"] / max(st["free_frames"], 1),
             "rest_us": 1e6 * (period - phys), "physics_share": phys / period,
             "physics_cpu_us": 1e6 * st["cpu_s"] / st["frames"],
             "physics_preempted_per_frame": st["involuntary_switches"] / st["frames"],
@@ -298,7 +299,7 @@ def main() -> int:
                       f"{r['physics_send_us']:.0f} of which CPU {r['physics_send_cpu_us']:.0f}: handling + sendto CPU "
                       f"= {100 * r['physics_cpu_path_share']:.0f} % of the frame; "
                       f"after the reply, in ArduPlane's time: {r['physics_after_us']:.0f}, "
-                      f"{100 * r['lookahead_hit_rate']:.0f} % of frames stepped ahead) + ArduPlane and UDP "
+                      f"{100 * r['lookahead_hit_rate']:.0f} % of free frames stepped ahead) + ArduPlane and UDP "
                       f"{r['rest_us']:.0f} us; CPU per frame: "
                       f"physics {r['physics_cpu_us']:.0f} us, ArduPlane {r['arduplane_cpu_us']:.0f} us; "
                       f"physics preempted {r['physics_preempted_per_frame']:.2f} times per frame; "
