@@ -6,6 +6,10 @@ doublets and a pulse), its DataFlash log written into the session's tmp folder. 
 ArduPilot's own SIM/SIM2 messages, read with pymavlink here. Needs ArduPlane (``$ARDUPLANE_BIN`` or
 ``../shared/ardupilot/arduplane``); skipped with the reason otherwise.
 
+``perchlink compare`` of the same log: consistent with the true model (trims held at the measured
+airspeed, the doublets' short periods and the MANUAL phugoid compared), inconsistent with Cm_alpha
+doubled, Cm_q halved and CL_alpha 15 % low.
+
 Tolerances: ArduPilot integrates by semi-implicit Euler at 400 Hz (its short period runs ~1.5 % faster
 than the continuous model: the same integration of perchlink's equations shows it) and adds noise to
 its true rates each step (one doublet's fitted wn scatters by ~3 %, so five are averaged); the

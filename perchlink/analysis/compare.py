@@ -13,6 +13,12 @@ Trim residual uncertainty (reported, 1 sigma, per quantity)::
 samples; the estimated alpha's uncertainty carried through the prediction). A residual is
 consistent when ``|residual| <= model_tol + 2 sigma``; the model tolerances are
 :data:`DEFAULT_TOL` (user-settable).
+
+When the log's alpha is the autopilot's estimate (ArduPilot's AOA, :func:`airspeed_anchor`) the trim is
+held at the measured airspeed (EAS -> TAS at the GPS altitude) and climb angle instead, and the model
+predicts alpha, pitch, elevator and thrust; the prediction's sigma comes through d pred / d V and
+d pred / d gamma from the airspeed's (noise, phugoid, :data:`AIRSPEED_SCALE_SIGMA`) and the climb
+angle's sigmas (:func:`_trim_at_airspeed`).
 """
 
 from __future__ import annotations
