@@ -14,23 +14,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_fixtures import ARDUPLANE, NEEDS_ARDUPLANE
 
 from perchlink.sitl import ardupilot as apj
-from perchlink.sitl.arduplane import ArduPlane, ArduPlaneNotFound, find_arduplane, free_instance, straight_mission
+from perchlink.sitl.arduplane import ArduPlane, free_instance, straight_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 MAP = ROOT / "sim" / "ardupilot" / "ares_c_servos.toml"
 PARM = ROOT / "sim" / "ardupilot" / "ares_c.parm"
 SPEEDUP = 1000.0
 
-try:
-    BINARY = find_arduplane()
-except ArduPlaneNotFound as e:
-    BINARY, WHY = None, str(e)
-else:
-    WHY = ""
-
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(BINARY is None, reason=f"no ArduPlane SITL: {WHY}")]
+BINARY = ARDUPLANE
+pytestmark = NEEDS_ARDUPLANE
 
 
 def _defaults() -> list[Path]:

@@ -26,23 +26,17 @@ import sys
 from pathlib import Path
 
 import pytest
+from shared_fixtures import ARDUPLANE, NEEDS_ARDUPLANE
 
 from perchlink.dynamics import load_model
 from perchlink.dynamics.environment import Environment
 from perchlink.dynamics.modes import linear_modes
-from perchlink.sitl.arduplane import ArduPlaneNotFound, find_arduplane
 
 ROOT = Path(__file__).resolve().parents[1]
 AC = ROOT / "sim" / "aircraft" / "ardupilot_sitl_plane.toml"
 
-try:
-    BINARY = find_arduplane()
-except ArduPlaneNotFound as e:
-    BINARY, WHY = None, str(e)
-else:
-    WHY = ""
-
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(BINARY is None, reason=f"no ArduPlane SITL: {WHY}")]
+BINARY = ARDUPLANE
+pytestmark = NEEDS_ARDUPLANE
 
 
 def _script():

@@ -10,25 +10,19 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_fixtures import ROOT, shared_log
 
-ROOT = Path(__file__).resolve().parents[1]
-LOGS = Path(os.environ.get("PERCHLINK_SHARED_LOGS", ROOT.parent / "shared" / "logs"))
 SITL = "arduplane_4.7_sitl_takeoff_guided.BIN"
 ERLE = "erle_pxf_plane_2014-12-04_real.BIN"
 PX4 = "px4_babyshark_vtol_hover_real.ulg"
 CARBONZ = "alfa_carbonz_engine_failure_real_plane.tlog"
 
 
-def _log(name: str) -> Path:
-    p = LOGS / name
-    if not p.is_file():
-        pytest.skip(f"third-party log {name} not found in {LOGS} (set PERCHLINK_SHARED_LOGS)")
-    return p
+_log = shared_log
 
 
 def _identify(path: Path, capsys, *extra: str) -> dict:

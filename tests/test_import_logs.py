@@ -19,26 +19,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from shared_fixtures import LOGS, ROOT, shared_log
 
 from perchlink.cli import main
 from perchlink.errors import InputError
 from perchlink.recording import EVENT_TOPIC, convert, read_log
 from perchlink.recording.formats import check_format, detect_format
 
-ROOT = Path(__file__).resolve().parent.parent
-LOGS = Path(os.environ.get("PERCHLINK_SHARED_LOGS") or ROOT.parent / "shared" / "logs")
 SITL_BIN = "arduplane_4.7_sitl_takeoff_guided.BIN"
 ERLE_BIN = "erle_pxf_plane_2014-12-04_real.BIN"
 PX4_ULG = "px4_babyshark_vtol_hover_real.ulg"
 ALFA_TLOG = "alfa_carbonz_engine_failure_real_plane.tlog"
 
 
-def _log(name: str) -> Path:
-    p = LOGS / name
-    if not p.is_file():
-        pytest.skip(f"third-party log {name} not found in {LOGS} (set PERCHLINK_SHARED_LOGS to the folder "
-                    "holding the shared logs)")
-    return p
+_log = shared_log
 
 
 def _run(argv, capsys):
