@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MAVLINK20", "1")  # before anything imports pymavlink's mavutil
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # as the CLI does (perchlink.cli)
+    os.environ.setdefault(_var, "1")
 
 import pytest  # noqa: E402
 

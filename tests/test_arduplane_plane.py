@@ -132,11 +132,22 @@ def test_model_flown_with_the_logs_inputs_tracks_ardupilot(flight):
     assert pa["wn"] == pytest.approx(pb["wn"], rel=0.1) and pa["zeta"] == pytest.approx(pb["zeta"], abs=0.08)
 
 
-def _compare(log: str, aircraft) -> dict:
-    out = subprocess.run([sys.executable, "-m", "perchlink", "compare", log, "--aircraft", str(aircraft), "--json"],
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode in (0, 1), out.stderr
-    return json.loads(out.stdout)
+def _compare_all(log: str, aircraft: list) -> list[dict]:
+    """``perchlink compare --json`` of one log against several aircraft files, run side by side."""
+    procs = [subprocess.Popen([sys.executable, "-m", "perchlink", "compare", log, "--aircraft", str(a), "--json"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for a in aircraft]
+    out = []
+    try:
+        for p in procs:
+            stdout, stderr = p.communicate(timeout=300)
+            assert p.returncode in (0, 1), stderr
+            out.append(json.loads(stdout))
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    return out
 
 
 @pytest.fixture(scope="session")
@@ -145,12 +156,12 @@ def compared(flight, tmp_path_factory):
     and with CL_alpha 15 % low."""
     _, res, _ = flight
     d = tmp_path_factory.mktemp("variant")
-    out = [_compare(res["log"], AC)]
+    files = [AC]
     for i, (old, new) in enumerate((("Cm_alpha = -0.7", "Cm_alpha = -1.4"), ("Cm_q = -20.0", "Cm_q = -10.0"),
                                     ("\nCL_alpha = 6.9", "\nCL_alpha = 5.865"))):
         (d / str(i)).mkdir()
-        out.append(_compare(res["log"], _variant(d / str(i), old, new)))
-    return out
+        files.append(_variant(d / str(i), old, new))
+    return _compare_all(res["log"], files)
 
 
 def _de_residuals(rec: dict) -> list[float]:

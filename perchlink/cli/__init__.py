@@ -8,9 +8,16 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
-from ..errors import PerchlinkError
+# Before numpy loads: the analysis works on small matrices (filters, fits), where BLAS threads cost
+# more than they give (a compare ran 1.3x slower with them, and 4x slower with four running side by
+# side on two cores). A user's own setting wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from ..errors import PerchlinkError  # noqa: E402 (after the thread settings)
 
 #: Subcommand modules, in the order ``perchlink --help`` lists them. A module that is missing
 #: (a feature not installed) is skipped rather than breaking every other subcommand.
