@@ -138,6 +138,11 @@ def test_sitl_compare_with_the_sitl_plane_aircraft(sitl_mcap, capsys):
     out = capsys.readouterr().out
     rec = json.loads(out[out.index("{"):])
     assert rec["estimator"]["missing_messages"] == [] and rec["estimator"]["method"].startswith("EKF")
+    # a closed-loop take-off and GUIDED flight: no steady segment, no identified mode, so nothing is held
+    # against the model, and the verdict says that instead of a quiet "consistent"
+    judged = [r for r in rec["trim_segments"] + rec["modes"] if r["verdict"] in ("consistent", "inconsistent")]
+    assert not judged and rec["verdict"] == "nothing compared", rec["verdict"]
+    assert any("neither supports nor contradicts" in n for n in rec["notes"])
 
 
 def test_sitl_identify(capsys):

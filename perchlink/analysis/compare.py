@@ -288,13 +288,26 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
         model.env = env0
     if act is not None and not modes:
         notes.append("no mode could be identified")
-    verdict = "inconsistent" if bad else "consistent"
+    verdict = "inconsistent" if bad else ("consistent" if compared_any(trims, modes) else NOTHING_COMPARED)
+    if verdict == NOTHING_COMPARED:  # no quiet "consistent": nothing was held against the model
+        notes.append("no trim segment and no identified mode was compared with the model (see the segment and "
+                     "mode verdicts and the notes above): the log neither supports nor contradicts it")
     return Comparison(verdict, bad, trims, modes, cannot, notes,
                       {"method": est.method, "samples": len(est.t), "noise": est.noise, "biases": est.biases,
                        "missing_messages": tel.missing()},
                       {k: getattr(tol, k) for k in DEFAULT_TOL}, est, tel, idents, wind,
                       [{"t0_s": x["t0"], "t1_s": x["t1"], "name": x["name"], "closed_loop": bool(x.get("closed_loop"))}
                        for x in (getattr(tel, "modes", None) or [])])
+
+
+#: Verdict of a comparison in which nothing was held against the model.
+NOTHING_COMPARED = "nothing compared"
+
+
+def compared_any(trims: list[dict], modes: list[dict]) -> bool:
+    """Whether any trim segment or mode was actually compared (its verdict is a judgement)."""
+    judged = ("consistent", "inconsistent")  # "inconclusive": the sigma was too wide to judge
+    return any(r.get("verdict") in judged for r in [*trims, *modes])
 
 
 #: Longest sample spacing (s) over which :func:`band_noise_level` looks for a filtered channel's per-sample
