@@ -273,4 +273,7 @@ def test_identify_same_through_the_dataflash_text_form(tmp_path, capsys):
     b = _identify(_log(SITL), capsys)
     assert a["input_format"] == "dataflash_text" and b["input_format"] == "dataflash_bin"
     assert a["flight_modes"] == b["flight_modes"] and a["channels"] == b["channels"]
-    assert a["summary"]["short_period"] == pytest.approx(b["summary"]["short_period"], rel=1e-9)
+    sa, sb = a["summary"]["short_period"], b["summary"]["short_period"]
+    assert sa.keys() == sb.keys()
+    for k, v in sb.items():  # numbers to rounding (the text form prints floats), labels exactly
+        assert sa[k] == (pytest.approx(v, rel=1e-9) if isinstance(v, (int, float)) else v), k
