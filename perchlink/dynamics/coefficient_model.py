@@ -113,6 +113,8 @@ class CoefficientFlightModel:
     def _rhs(self, t: float, y, act, act_rate, want_loads: bool) -> tuple[list[float], Loads | None]:
         u, w, q, theta, _, z = y
         _, _, _, de, da, throttle = act
+        # The air-relative preamble is FlightModel._rhs's, written out again on purpose: shared through a
+        # helper it cost 7 % per evaluation (measured), on the path every integrator and the SITL run.
         env = self.env
         if env is not self._env_seen:
             self._env_seen = env
