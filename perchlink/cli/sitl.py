@@ -98,7 +98,7 @@ def run_ardupilot(args) -> int:
         if args.write_parm:
             text = ap.format_parm(ap.arduplane_params(model, tp, alt, smap),
                                   f"ArduPlane parameters for {model.aircraft.name} on perchlink's JSON physics\n"
-                                  f"written by perchlink sitl --ardupilot --write-parm ({smap.source})")
+                                  f"written by perchlink sitl --ardupilot --write-parm ({Path(smap.source).name})")
             Path(args.write_parm).write_text(text)
             print(f"perchlink sitl: wrote {args.write_parm}")
         if args.print_commands:
