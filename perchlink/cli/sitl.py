@@ -106,24 +106,10 @@ def run_ardupilot(args) -> int:
         return 0
     backend = ap.JsonBackend(model, scenario=args.scenario, host=host, port=port, servo_map=args.servo_map,
                              start_free=args.start_free, log=args.log)
-
-    def on_signal(signum, frame):
-        backend.stop()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        print(backend.describe(), flush=True)
-        print(f"perchlink sitl: waiting for ArduPilot's servo packets on udp {host}:{backend.address[1]} "
-              "(start ArduPlane with --model JSON:127.0.0.1; --print-commands shows how)", flush=True)
-        stats = backend.run(args.duration)
-    finally:
-        backend.close()
-        for s, h in old.items():
-            signal.signal(s, h)
-    print(f"perchlink sitl: stopped: {stats.summary()}", flush=True)
-    if stats.halted:
-        print(f"perchlink sitl: the physics stopped early: {stats.halted}", file=sys.stderr)
-    return 0
+    return _run_until_signal(backend, args.duration,
+                             f"perchlink sitl: waiting for ArduPilot's servo packets on udp {host}:"
+                             f"{backend.address[1]} (start ArduPlane with --model JSON:127.0.0.1; "
+                             "--print-commands shows how)")
 
 
 def ardupilot_commands(args, host: str, port: int) -> str:
@@ -183,15 +169,23 @@ def run(args) -> int:
                         seed=args.seed, play=bool(args.scenario) and not args.start_only,
                         rerun=True if args.rerun else None)
 
+    return _run_until_signal(server, args.duration)
+
+
+def _run_until_signal(loop, duration, waiting: str | None = None) -> int:
+    """Run a SitlServer or JsonBackend in the foreground until its end, SIGINT or SIGTERM; close it and
+    print its summary."""
     def on_signal(signum, frame):
-        server.stop()
+        loop.stop()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        print(server.describe(), flush=True)
-        stats = server.run(args.duration)
+        print(loop.describe(), flush=True)
+        if waiting:
+            print(waiting, flush=True)
+        stats = loop.run(duration)
     finally:
-        server.close()
+        loop.close()
         for s, h in old.items():
             signal.signal(s, h)
     print(f"perchlink sitl: stopped: {stats.summary()}", flush=True)

@@ -67,7 +67,6 @@ import socket
 import struct
 import threading
 import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -587,28 +586,11 @@ class JsonBackend:
         if self._own_recorder and self.recorder is not None:
             self.recorder.close()
 
-    @contextmanager
     def background(self, duration: float | None = None, *, wall_timeout: float | None = None):
         """Run in a daemon thread for the ``with`` block; stop, join and re-raise its error at the end."""
-        def target():
-            try:
-                self.run(duration, wall_timeout=wall_timeout)
-            except BaseException as e:  # noqa: BLE001 - handed to the caller
-                self._error = e
-                self.ready.set()
+        from .server import run_in_background
 
-        self._thread = threading.Thread(target=target, name="perchlink-ardupilot-json", daemon=True)
-        self._thread.start()
-        self.ready.wait(10.0)
-        if self._error is not None:
-            raise self._error
-        try:
-            yield self
-        finally:
-            self.stop()
-            self._thread.join(timeout=10)
-            if self._error is not None:
-                raise self._error
+        return run_in_background(self, "perchlink-ardupilot-json", duration, wall_timeout)
 
 
 def _receive_timeout(sock: socket.socket, seconds: float) -> None:

@@ -524,35 +524,44 @@ class SitlServer:
         """Release the sockets and the log without running (run() does this itself)."""
         self._close()
 
-    @contextmanager
     def background(self, duration: float | None = None, *, wall_timeout: float | None = None,
                    ready_timeout: float = 10.0):
         """Run in a daemon thread for the ``with`` block; stop, join and re-raise its error at the end."""
-        def target():
-            try:
-                self.run(duration, wall_timeout=wall_timeout)
-            except BaseException as e:  # noqa: BLE001 - handed to the caller
-                self._error = e
-                self.ready.set()
-
-        self._thread = threading.Thread(target=target, name="perchlink-sitl", daemon=True)
-        self._thread.start()
-        if not self.ready.wait(ready_timeout):
-            self.stop()
-            raise RuntimeError("the SITL did not start")
-        if self._error is not None:
-            raise self._error
-        try:
-            yield self
-        finally:
-            self.stop()
-            self._thread.join(timeout=10)
-            if self._error is not None:
-                raise self._error
+        return run_in_background(self, "perchlink-sitl", duration, wall_timeout, ready_timeout)
 
     @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
 
-__all__ = ["SitlServer", "SitlStats", "initial_point"]
+@contextmanager
+def run_in_background(loop, name: str, duration: float | None, wall_timeout: float | None,
+                      ready_timeout: float = 10.0):
+    """``loop.run(duration, wall_timeout=...)`` in a daemon thread for a ``with`` block (the SITL server
+    and the ArduPilot JSON backend alike): waits for ``loop.ready``, yields ``loop``, then stops, joins
+    and re-raises the thread's error. ``loop`` has ``run``, ``stop``, ``ready`` (an Event) and the
+    ``_thread`` / ``_error`` slots."""
+    def target():
+        try:
+            loop.run(duration, wall_timeout=wall_timeout)
+        except BaseException as e:  # noqa: BLE001 - handed to the caller
+            loop._error = e
+            loop.ready.set()
+
+    loop._thread = threading.Thread(target=target, name=name, daemon=True)
+    loop._thread.start()
+    if not loop.ready.wait(ready_timeout):
+        loop.stop()
+        raise RuntimeError(f"{name} did not start within {ready_timeout:g} s")
+    if loop._error is not None:
+        raise loop._error
+    try:
+        yield loop
+    finally:
+        loop.stop()
+        loop._thread.join(timeout=10)
+        if loop._error is not None:
+            raise loop._error
+
+
+__all__ = ["SitlServer", "SitlStats", "initial_point", "run_in_background"]
