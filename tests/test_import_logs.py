@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from shared_fixtures import LOGS, ROOT, shared_log
+from shared_fixtures import LOGS, MAVPROXY, ROOT, MavProxy, free_udp_port, shared_log
 
 from perchlink.cli import main
 from perchlink.errors import InputError
@@ -603,45 +603,25 @@ def test_replay_of_an_imported_flight(imported):
 
 
 def test_mavproxy_watches_an_imported_dataflash_flight(imported, tmp_path):
-    import shutil
-    import socket
     import threading
 
     from perchlink.replay import TelemetryReplay
 
-    exe = shutil.which("mavproxy.py")
-    if exe is None:
+    if MAVPROXY is None:
         pytest.skip("mavproxy.py is not installed")
     _res, log = _imp(imported, SITL_BIN)
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    proc = subprocess.Popen([exe, f"--master=udpin:127.0.0.1:{port}", f"--state-basedir={tmp_path}",
-                             "--cmd=set param_ftp 0"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
-    lines: list[str] = []
-    guided = threading.Event()
-
-    def read():
-        for line in proc.stdout:
-            lines.append(line)
-            if "Mode GUIDED" in line:
-                guided.set()
-
-    th = threading.Thread(target=read, daemon=True)
-    th.start()
+    port = free_udp_port()
+    mp = MavProxy(port, tmp_path)
     r = TelemetryReplay(log.path, out=f"udpout:127.0.0.1:{port}", speed=8.0, interactive=False, progress=False)
     player = threading.Thread(target=r.run, daemon=True)
     try:
         player.start()
-        assert guided.wait(40), "".join(lines[-30:])
+        mp.expect("Mode GUIDED", timeout=40)
     finally:
         r.stop()
         player.join(5)
-        proc.kill()
-        proc.wait(5)
-    text = "".join(lines)
+        mp.close()
+    text = "\n".join(mp.all)
     assert "online system 1" in text and "Mode MANUAL" in text
     assert "AP: ArduPlane V4.7.0-dev (1a102416)" in text
     assert not player.is_alive()

@@ -13,6 +13,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+from shared_fixtures import MAVPROXY, MavProxy, free_udp_port  # noqa: E402
 
 from perchlink.errors import InputError  # noqa: E402
 from perchlink.recording import Recorder, read_log  # noqa: E402
@@ -418,50 +419,22 @@ def sitl_log(model, tmp_path_factory):
 
 
 def test_mavproxy_sees_the_replayed_vehicle(sitl_log, tmp_path):
-    import shutil
-    import subprocess
-
-    exe = shutil.which("mavproxy.py")
-    if exe is None:
+    if MAVPROXY is None:
         pytest.skip("mavproxy.py is not installed")
     frames = list(TelemetryReplay(sitl_log, out=None).frames())
     names = {f.name for f in frames}
     assert {"HEARTBEAT", "ATTITUDE", "GLOBAL_POSITION_INT"} <= names
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    proc = subprocess.Popen([exe, f"--master=udpin:127.0.0.1:{port}", f"--state-basedir={tmp_path}",
-                             '--cmd=set param_ftp 0'], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
-    lines: list[str] = []
-    online = threading.Event()
-
-    def read():
-        for line in proc.stdout:
-            lines.append(line)
-            if "online system 1" in line:
-                online.set()
-
-    th = threading.Thread(target=read, daemon=True)
-    th.start()
+    port = free_udp_port()
+    mp = MavProxy(port, tmp_path)
     r = TelemetryReplay(sitl_log, out=f"udpout:127.0.0.1:{port}", speed=1.0, loop=True)
     player = threading.Thread(target=r.run, daemon=True)
     try:
         player.start()
-        assert online.wait(30), "".join(lines[-30:])
+        mp.expect("online system 1", timeout=30)
     finally:
         r.stop()
         player.join(5)
-        try:
-            proc.stdin.write("exit\n")
-            proc.stdin.flush()
-            proc.wait(10)
-        except (OSError, subprocess.TimeoutExpired):
-            pass
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
+        mp.close()
     assert not player.is_alive()
 
 
