@@ -8,7 +8,6 @@ import io
 import json
 import os
 import shutil
-import socket
 import struct
 import subprocess
 import sys
@@ -18,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from shared_fixtures import free_udp_port
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
@@ -308,12 +308,6 @@ def test_tlog_mcap_tlog_byte_for_byte(tmp_path, capsys):
     assert (tmp_path / "again.tlog").read_bytes() == expect
 
 
-def _free_udp_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 VEHICLE = """
 import os, sys, time
 os.environ["MAVLINK20"] = "1"
@@ -330,7 +324,7 @@ while True:
 
 @pytest.mark.skipif(shutil.which("mavproxy.py") is None, reason="MAVProxy not installed")
 def test_real_mavproxy_tlog_round_trip(tmp_path, capsys):
-    port = _free_udp_port()
+    port = free_udp_port()
     tlog = tmp_path / "mavproxy.tlog"
     veh = subprocess.Popen([sys.executable, "-c", VEHICLE, str(port)], stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)

@@ -21,6 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
+from shared_fixtures import free_udp_port  # noqa: E402
 
 from perchlink.errors import InputError  # noqa: E402
 from perchlink.sitl import SitlServer  # noqa: E402
@@ -94,14 +95,6 @@ class Client:
 
     def close(self) -> None:
         self.conn.close()
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def stamp(m) -> float:
