@@ -472,8 +472,10 @@ def test_lockstep_morph_response_matches_flightcore(model):
 
 def test_ground_station_leaves_and_comes_back(model, monkeypatch):
     import perchlink.sitl.adapter as adapter_mod
+    import perchlink.sitl.links as links_mod
 
-    monkeypatch.setattr(adapter_mod, "PEER_TIMEOUT_S", 0.4)
+    monkeypatch.setattr(links_mod, "PEER_TIMEOUT_S", 0.4)  # Link.expire_peers reads it there
+    monkeypatch.setattr(adapter_mod, "PEER_TIMEOUT_S", 0.4)  # and the adapter's "peer lost" event names it
     srv = SitlServer(model, gcs="udpin:127.0.0.1:0", speedup=2.0)
     port = srv.addresses["gcs"][1]
     with srv.background():
