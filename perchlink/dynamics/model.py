@@ -52,6 +52,9 @@ class FlightModel:
     #: mass, Eq. 3's dI_y/dt). Two evaluations whose other arguments agree and whose rates agree here are
     #: the same evaluation (FlightCore reuses its end-of-step one as the next step's first stage).
     act_rate_used = (1, 2)
+    #: Ground and perch contact (a :class:`perchlink.dynamics.contact.Contact`), set by the simulation layer
+    #: for a scenario; None: free flight, and the right-hand side pays one attribute test for it.
+    contact = None
 
     def __init__(self, aircraft: Aircraft, db, env: Environment | None = None, *, drag_scale: float = 1.0):
         self.aircraft = aircraft
@@ -194,7 +197,9 @@ class FlightModel:
             wa = w - (wx * st + wz * ct)
         V = math.hypot(ua, wa)
         if V < 1e-3:
-            raise FloatingPointError("airspeed fell to zero: the model is not valid at rest")
+            if self.contact is None:
+                raise FloatingPointError("airspeed fell to zero: the model is not valid at rest")
+            V = 1e-3  # at rest on the gear or the perch: aerodynamic loads ~1e-7 N, the rate terms finite
         alpha = math.atan2(wa, ua)
         rho = self._rho if self._rho is not None else env.density(z)
         qbar = 0.5 * rho * V * V
@@ -230,6 +235,8 @@ class FlightModel:
         fx = tx + L * sa - D * ca
         fz = tz - L * ca - D * sa
         my = qS * c * Cm + rpz * tx - rpx * tz
+        if self.contact is not None:  # ground and perch loads about the cg, before the alpha-dot solve
+            fx, fz, my = self.contact.loads(t, y, tb, tt, sv, fx, fz, my)
         udot0 = fx / m - w * q - g * st  # Eq. (5), dm/dt = 0 (electric)
         wdot0 = fz / m + u * q + g * ct  # Eq. (6)
         # Alpha-dot lift and moment (Datcom), solved implicitly.
