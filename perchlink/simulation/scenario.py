@@ -18,6 +18,7 @@ from ..dynamics.actuators import PiecewiseLinear
 from ..dynamics.environment import Environment, Gust, Turbulence
 from ..dynamics.model import ACTUATORS, FlightModel
 from ..dynamics.trim import TrimPoint, trim
+from ..dynamics.turbulence import dryden_from_table
 from ..errors import InputError
 from ..geometry.aircraft import _Fields, read_toml
 
@@ -93,6 +94,8 @@ def load_scenario(path: str | Path) -> Scenario:
         gusts += (Turbulence(tt.num("sigma_x_m_s", 0.0, nonneg=True), tt.num("sigma_z_m_s", 0.0, nonneg=True),
                              tt.num("corner_hz", 0.1, positive=True), int(tt.num("seed", 0.0, nonneg=True)),
                              tt.num("t_start_s", 0.0), tt.num("t_end_s", math.inf)),)
+    if envt.has("dryden"):
+        gusts += (dryden_from_table(envt.table("dryden"), ini.num("altitude_m", 100.0)),)
     env = Environment(envt.num("altitude_m", 0.0), envt.num("wind_x_m_s", 0.0), envt.num("wind_z_m_s", 0.0),
                       gusts)
     duration = top.num("duration_s", positive=True)
