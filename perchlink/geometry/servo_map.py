@@ -27,6 +27,19 @@ SHIPPED_DIR = Path(__file__).resolve().parents[2] / "sim" / "ardupilot"
 #: ArduPilot SERVOn_FUNCTION values under which the output PWM is the commanded PWM itself (0 disabled:
 #: MAV_CMD_DO_SET_SERVO drives it; 1 RCPassThru): SERVOn_MIN/MAX/TRIM do not scale it.
 PASS_THROUGH_FUNCTIONS = (0, 1)
+#: The PWM range of a servo output, us (what a servo channel spans unless its map says otherwise).
+PWM_MIN, PWM_MAX = 1000, 2000
+#: Servo channel -> actuator of perchlink's own SITL and of its logs read without a map: the default of
+#: the SITL's SERVOn_FUNCTION parameters (MAV_CMD_DO_SET_SERVO, SERVO_OUTPUT_RAW, RC_CHANNELS_OVERRIDE), the
+#: channels model replay and the log reader map SERVO_OUTPUT_RAW through. (ArduPilot's defaults, without
+#: the aileron on 1, are :func:`default_servo_map`.)
+DEFAULT_SERVOS = {1: "delta_a", 2: "delta_e", 3: "throttle", 9: "iota", 10: "theta_b", 11: "theta_t"}
+
+
+def pwm_to_si(pwm, lo: float, hi: float):
+    """PWM over [PWM_MIN, PWM_MAX] to an actuator position over [lo, hi] (linear, not clamped): one
+    value or an array. The inverse of :func:`perchlink.sitl.telemetry.si_to_pwm` inside the range."""
+    return lo + (pwm - PWM_MIN) / (PWM_MAX - PWM_MIN) * (hi - lo)
 
 
 @dataclass(frozen=True)
@@ -36,9 +49,9 @@ class ServoChannel:
 
     channel: int
     actuator: str
-    pwm_min: int = 1000
-    pwm_trim: int = 1500
-    pwm_max: int = 2000
+    pwm_min: int = PWM_MIN
+    pwm_trim: int = (PWM_MIN + PWM_MAX) // 2
+    pwm_max: int = PWM_MAX
     at_min: float = 0.0
     at_trim: float = 0.0
     at_max: float = 0.0
@@ -133,7 +146,7 @@ class ServoMap:
 DEFAULT_FUNCTIONS = {"delta_e": 19, "throttle": 70, "delta_a": 3, "iota": 0, "theta_b": 0, "theta_t": 0}
 
 
-def _channel(aircraft, ch: int, actuator: str, *, reverse: bool = False, pwm_min: int = 1000, pwm_max: int = 2000,
+def _channel(aircraft, ch: int, actuator: str, *, reverse: bool = False, pwm_min: int = PWM_MIN, pwm_max: int = PWM_MAX,
              pwm_trim: int | None = None, at_min: float | None = None, at_max: float | None = None,
              at_trim: float | None = None, function: int | None = None) -> ServoChannel:
     a = aircraft.actuators[actuator]
@@ -211,7 +224,7 @@ def parse_servo_map(data: dict, aircraft, source: str) -> ServoMap:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                     raise InputError(f"must be a finite number, got {v!r}", file=source, field=f"{where}.{kk}")
                 vals[k] = float(v) if thr else math.radians(v)
-        pmin, pmax = integer("pwm_min", 1000), integer("pwm_max", 2000)
+        pmin, pmax = integer("pwm_min", PWM_MIN), integer("pwm_max", PWM_MAX)
         if not pmin < pmax:
             raise InputError(f"pwm_min {pmin} must be below pwm_max {pmax}", file=source, field=where)
         ptrim = integer("pwm_trim", (pmin + pmax) // 2)
@@ -276,6 +289,7 @@ def resolve_servo_map(aircraft, servo_map: ServoMap | str | Path | None = None) 
     return default_servo_map(aircraft)
 
 
-__all__ = ["ServoChannel", "ServoMap", "DEFAULT_FUNCTIONS", "PASS_THROUGH_FUNCTIONS", "SHIPPED_DIR",
+__all__ = ["ServoChannel", "ServoMap", "DEFAULT_FUNCTIONS", "PASS_THROUGH_FUNCTIONS", "SHIPPED_DIR", "PWM_MIN",
+           "PWM_MAX", "DEFAULT_SERVOS", "pwm_to_si",
            "default_servo_map", "parse_servo_map", "load_servo_map", "aircraft_servo_map", "shipped_servo_map_path",
            "resolve_servo_map"]

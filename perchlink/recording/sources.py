@@ -367,7 +367,7 @@ def _load_mavlink_inner(log, aircraft) -> Telemetry:
         if v is not None and v.ndim == 2 and v.shape[1] >= len(ACTUATORS) and len(a["t"]) > 1:
             tel.actuators = {"t": a["t"], **{n: v[:, k] for k, n in enumerate(ACTUATORS)}}
     if tel.actuators is None and "SERVO_OUTPUT_RAW" in tops and aircraft is not None:
-        from ..sitl.adapter import DEFAULT_SERVOS, PWM_MAX, PWM_MIN
+        from ..geometry.servo_map import DEFAULT_SERVOS, pwm_to_si
 
         a = _cols(log, tops["SERVO_OUTPUT_RAW"])
         if len(a["t"]) > 1:
@@ -377,7 +377,7 @@ def _load_mavlink_inner(log, aircraft) -> Telemetry:
                 pwm = a.get(f"servo{ch}_raw")
                 if pwm is None:
                     break
-                act[name] = lim.min + (pwm - PWM_MIN) / (PWM_MAX - PWM_MIN) * (lim.max - lim.min)
+                act[name] = pwm_to_si(pwm, lim.min, lim.max)
             else:
                 tel.actuators = act
                 tel.notes.append("actuator positions from SERVO_OUTPUT_RAW (PWM, 1 us = "

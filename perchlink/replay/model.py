@@ -43,6 +43,7 @@ import numpy as np
 from ..dynamics.actuators import ActuatorPaths
 from ..dynamics.model import ACTUATORS
 from ..errors import InputError
+from ..geometry.servo_map import DEFAULT_SERVOS, PWM_MAX, PWM_MIN, pwm_to_si
 from ..simulation.simulator import FlightCore
 
 #: Compared quantities: (unit in reports, factor from SI, default threshold in report units).
@@ -53,8 +54,6 @@ QUANTITIES: dict[str, tuple[str, float, float]] = {
     "V": ("m/s", 1.0, 0.5),
     "altitude": ("m", 1.0, 1.0),
 }
-PWM_MIN, PWM_MAX = 1000.0, 2000.0
-DEFAULT_SERVOS = {1: "delta_a", 2: "delta_e", 3: "throttle", 9: "iota", 10: "theta_b", 11: "theta_t"}
 PREDICTED_TOPIC, MEASURED_TOPIC, ERROR_TOPIC = "/replay/predicted", "/replay/measured", "/replay/error"
 
 
@@ -146,7 +145,7 @@ def _actuators_from_log(log, model) -> tuple[str, str, dict[str, tuple[np.ndarra
             if not ok.any():
                 continue
             lo, hi = acts[n].min, acts[n].max
-            out[n] = (c["t"][ok], lo + (np.clip(pwm[ok], PWM_MIN, PWM_MAX) - PWM_MIN) / (PWM_MAX - PWM_MIN) * (hi - lo))
+            out[n] = (c["t"][ok], pwm_to_si(np.clip(pwm[ok], PWM_MIN, PWM_MAX), lo, hi))
         if out:
             return f"{sorted(sor)[0]} (PWM, default servo map)", "positions", out, \
                 [n for n in ACTUATORS if n not in out]

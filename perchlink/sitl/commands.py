@@ -12,6 +12,7 @@ import struct
 from collections.abc import Callable
 
 from ..dynamics.model import ACTUATORS
+from ..geometry.servo_map import pwm_to_si
 from .streams import REQUESTABLE, STREAM_IDS
 from .telemetry import N_SERVOS, PWM_MAX, PWM_MIN, mavlink, si_to_pwm
 
@@ -115,8 +116,7 @@ class CommandsMixin:
 
     def pwm_to_si(self, name: str, pwm: float) -> float:
         k = self.core.index[name]
-        lo, hi = self.core.lo[k], self.core.hi[k]
-        return lo + (pwm - PWM_MIN) / (PWM_MAX - PWM_MIN) * (hi - lo)
+        return pwm_to_si(pwm, self.core.lo[k], self.core.hi[k])
 
     def limits(self, name: str) -> tuple[float, float]:
         """Current command limits of an actuator (SI; the <ACT>_MIN/_MAX parameters)."""

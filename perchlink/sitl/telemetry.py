@@ -18,17 +18,15 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from ..dynamics.model import ACTUATORS  # noqa: E402
+from ..geometry.servo_map import DEFAULT_SERVOS, PWM_MAX, PWM_MIN  # noqa: E402
 
 SYSTEM_ID = 1
 COMPONENT_ID = 1
 EARTH_RADIUS = 6378137.0
 #: Default home: where x = 0 (x points north), the field at earth z = 0.
 DEFAULT_HOME = (47.397742, 8.545594)
-#: Servo channel -> actuator, the default of the SERVOn_FUNCTION parameters (MAV_CMD_DO_SET_SERVO,
-#: SERVO_OUTPUT_RAW, RC_CHANNELS_OVERRIDE).
-DEFAULT_SERVOS = {1: "delta_a", 2: "delta_e", 3: "throttle", 9: "iota", 10: "theta_b", 11: "theta_t"}
+#: Servo channels a SERVO_OUTPUT_RAW carries (DEFAULT_SERVOS and the PWM range: perchlink.geometry.servo_map).
 N_SERVOS = 16
-PWM_MIN, PWM_MAX = 1000, 2000
 #: Messages made from the record and the measurements (rates in docs/sitl.md).
 TELEMETRY = ("ATTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "VFR_HUD", "SERVO_OUTPUT_RAW",
              "ACTUATOR_OUTPUT_STATUS", "AOA_SSA", "SCALED_PRESSURE", "SYSTEM_TIME", "HIGHRES_IMU")
