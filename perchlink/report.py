@@ -83,7 +83,7 @@ def trim_figure(model, out: Path, alphas_deg=TRIM_ALPHAS_DEG, flaperons_deg=(0.0
 
 def write_report(model, out_dir: str | Path) -> dict:
     """Write every figure and ``report.md``; returns {figure name: path} plus key numbers."""
-    from .cli.modes import mode_records
+    from .dynamics.modes import mode_records
     from .dynamics.trim import trim
     from .simulation.scenario import initial_trim, load_scenario, maneuver_trims, resolve_scenario
     from .simulation.simulator import simulate

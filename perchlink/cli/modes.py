@@ -23,23 +23,9 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def mode_records(model, points, with_matrix=False):
-    from ..dynamics.modes import linear_modes
-
-    out = []
-    for tp in points:
-        rec = {"alpha_deg": math.degrees(tp.alpha), "trim": tp.as_record(), "modes": []}
-        if tp.trimmable:
-            modes, A = linear_modes(model, tp)
-            rec["modes"] = [m.as_record() for m in modes]
-            if with_matrix:
-                rec["plant_matrix"] = A.tolist()
-        out.append(rec)
-    return out
-
-
 def run(args) -> int:
     from ..dynamics import load_model
+    from ..dynamics.modes import mode_records
     from ..dynamics.trim import trim
     from ..geometry.aircraft import config_from_args
 

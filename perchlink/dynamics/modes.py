@@ -151,6 +151,22 @@ def linear_modes(model: FlightModel, tp: TrimPoint) -> tuple[list[Mode], np.ndar
     return name_modes(np.linalg.eigvals(A), tp.V, model.env.g), A
 
 
+def mode_records(model: FlightModel, points, with_matrix: bool = False) -> list[dict]:
+    """One record per trim point (``perchlink modes --json``, the report's eigenvalue figures): the
+    trim alpha (deg), the trim record, the named modes (none for an untrimmable point) and, with
+    ``with_matrix``, the plant matrix."""
+    out = []
+    for tp in points:
+        rec = {"alpha_deg": math.degrees(tp.alpha), "trim": tp.as_record(), "modes": []}
+        if tp.trimmable:
+            modes, A = linear_modes(model, tp)
+            rec["modes"] = [m.as_record() for m in modes]
+            if with_matrix:
+                rec["plant_matrix"] = A.tolist()
+        out.append(rec)
+    return out
+
+
 def lanchester_period(V: float, g: float = 9.80665) -> float:
     """Phugoid period estimate pi sqrt(2) V / g (Lanchester)."""
     return math.pi * math.sqrt(2) * V / g
