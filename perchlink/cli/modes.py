@@ -25,6 +25,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from ..dynamics import load_model
+    from ..dynamics.envelope import describe
     from ..dynamics.modes import mode_records
     from ..dynamics.trim import trim
     from ..geometry.aircraft import config_from_args
@@ -44,7 +45,7 @@ def run(args) -> int:
         pts = [trim(model, math.radians(a), cfg) for a in args.alpha]
     recs = mode_records(model, pts, args.matrix)
     if args.plot:
-        from ..report import plot_eigen_migration
+        from ..reporting.paper import plot_eigen_migration
 
         label = (f"along {args.morph_path}" if args.morph_path
                  else "trim alpha " + ", ".join(f"{a:g}" for a in args.alpha) + " deg")
@@ -58,6 +59,8 @@ def run(args) -> int:
         t = r["trim"]
         print(f"alpha {r['alpha_deg']:6.2f} deg  V {t['V_m_s']:.2f} m/s  delta_e {t['delta_e_deg']:.2f} deg  "
               f"[{t['status']}]")
+        for name, e in r["out_of_table"].items():
+            print(f"    note: {describe(name, e)}")
         for m in r["modes"]:
             e = m["eigenvalues"][0]
             print(f"    {m['name']:<13} {e[0]:9.4f} {e[1]:+9.4f}j  wn {m['wn_rad_s']:7.3f} rad/s  "

@@ -41,4 +41,14 @@ def run(args) -> int:
         print_json(rows)
     else:
         print_table(rows, COLUMNS)
+        print_envelope_notes(rows)
     return 0
+
+
+def print_envelope_notes(rows) -> None:
+    """Below a table of trim records: one line per point computed outside the aerodynamic table."""
+    from ..dynamics.envelope import describe
+
+    for r in rows:
+        for name, e in r.get("out_of_table", {}).items():
+            print(f"note: alpha {r['alpha_deg']:.2f} deg [{r['status']}]: {describe(name, e)}")

@@ -24,7 +24,9 @@ import math
 
 import numpy as np
 
+from ..aero.coefficients import attached_range
 from ..aero.coefficients import coefficients as aero_coefficients
+from ..aero.post_stall import read_coefficient_params
 from ..errors import InputError
 from ..geometry.aircraft import Aircraft, mass_properties
 from .environment import RHO0, Environment
@@ -56,6 +58,24 @@ class CoefficientFlightModel:
         self._eas = self.ca.dynamic_pressure == "eas"
         self._env_seen = None
         self._rho = None
+        self.post_stall = read_coefficient_params(aircraft)  # [post_stall]: None = ArduPilot's lift-only blend
+        if self.post_stall is not None and self.ca.stall_M is None:
+            raise InputError("[post_stall] needs the sigmoid of [aerodynamics.stall] (M, alpha0_rad)",
+                             file=aircraft.source, field="post_stall")
+
+    def envelope(self, alpha: float, config: dict[str, float]) -> dict[str, dict]:
+        """As :meth:`FlightModel.envelope`: {} inside the attached range |alpha| <= alpha0 of the sigmoid,
+        else the alpha record (``table_deg`` is that attached range; treatment ``"post_stall"``)."""
+        r = attached_range(self.ca)
+        if r is None or abs(alpha) <= r + 1e-9:
+            return {}
+        edge = r if alpha > 0 else -r
+        full = self.post_stall is not None
+        return {"alpha": {"value_deg": math.degrees(alpha), "table_deg": [-math.degrees(r), math.degrees(r)],
+                          "beyond_deg": math.degrees(alpha - edge), "treatment": "post_stall",
+                          "model": ("Beard-McLain sigmoid blend of lift, drag and moment into the flat plate" if full
+                                    else "Beard-McLain sigmoid on the lift only (ArduPilot's form): drag and "
+                                         "moment are the linear model extrapolated")}}
 
     # ------------------------------------------------------------------ pieces
     def mass(self, config: dict[str, float]) -> tuple[float, float, float, float]:
@@ -92,7 +112,7 @@ class CoefficientFlightModel:
         _, x_cg, z_cg, _ = mass or self._mp
         k = self.rate_scale(0.0)
         de, da = config.get("delta_e", 0.0), config.get("delta_a", 0.0)
-        CL, CD, cm_ref = aero_coefficients(self.ca, alpha, qhat * k, adhat * k, de, da)
+        CL, CD, cm_ref = aero_coefficients(self.ca, alpha, qhat * k, adhat * k, de, da, self.post_stall)
         CD *= self.drag_scale
         cm_cg = self._static(CL, CD, cm_ref, alpha, x_cg, z_cg)
         ca = self.ca
@@ -142,7 +162,7 @@ class CoefficientFlightModel:
         c = self.c
         ca = self.ca
         qhat = q * c / (2 * Vq)
-        CL, CD, cm_ref = aero_coefficients(ca, alpha, qhat, 0.0, de, da)
+        CL, CD, cm_ref = aero_coefficients(ca, alpha, qhat, 0.0, de, da, self.post_stall)
         CD *= self.drag_scale
         Cm = self._static(CL, CD, cm_ref, alpha, x_cg, z_cg)
         sa, ca_ = math.sin(alpha), math.cos(alpha)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..aero.post_stall import FullEnvelope, read_params, wrap
 from ..geometry.aircraft import Aircraft, mass_properties, tail_incidence, tail_pivot
 from .derivatives import DatcomGeometry, datcom_derivatives, derived_channels
 from .environment import Environment
@@ -86,6 +87,19 @@ class FlightModel:
         self._shape_val = None
         self._env_seen = None
         self._still, self._rho = False, None
+        # Full envelope (perchlink.aero.post_stall): beyond the table's alpha edges the flight model uses
+        # the post-stall blend; [post_stall] enabled = false keeps the table's clamped (flagged) edge.
+        ax = self.table.axes["alpha"]
+        self._alpha_edges = (float(ax[0]), float(ax[-1]))
+        ps = read_params(aircraft)
+        self.post_stall = (FullEnvelope(aircraft, self.table.names, self._alpha_edges, ps)
+                           if ps.enabled and len(ax) > 1 else None)
+        if self.post_stall is None:
+            self._a_lo, self._a_hi = -math.inf, math.inf  # the table clamps, counts and warns
+        else:
+            self._a_lo, self._a_hi = self._alpha_edges[0] - 1e-9, self._alpha_edges[1] + 1e-9
+        self.post_stall_calls = 0  # look-ups answered by the post-stall model (trial stages included)
+        self._pivot_key, self._pivot = None, (0.0, 0.0)
 
     # ------------------------------------------------------------------ pieces
     def mass(self, config: dict[str, float]) -> tuple[float, float, float, float]:
@@ -114,8 +128,49 @@ class FlightModel:
         return px + self._tail_ac[0] - x_cg
 
     def lookup(self, alpha: float, config: dict[str, float]) -> np.ndarray:
+        """Table channels at ``alpha`` and the configuration; beyond the table's alpha range the
+        post-stall blend (:mod:`perchlink.aero.post_stall`), every angle of attack (period 2 pi)."""
+        if not self._a_lo <= alpha <= self._a_hi:
+            tb = config.get("theta_b", 0.0)
+            return np.array(self._post_row(alpha, config.get("iota", 0.0), tb, config.get("theta_t", 0.0),
+                                           config.get("delta_a", 0.0), config.get("delta_e", 0.0)))
         return self.table.lookup(alpha, config.get("iota", 0.0), config.get("theta_b", 0.0),
                                  tail_incidence(config), config.get("delta_a", 0.0), config.get("delta_e", 0.0))
+
+    def _post_row(self, alpha: float, iota: float, tb: float, tt: float, da: float, de: float) -> list[float]:
+        """The row of :meth:`lookup` for an alpha outside the table: the table at its alpha edge (the
+        other axes clamped and flagged as always) extended by the post-stall model."""
+        a = wrap(alpha)
+        ti = tt - tb
+        if self._a_lo <= a <= self._a_hi:  # alpha + 2 pi k
+            return self.table.lookup_list(a, iota, tb, ti, da, de)
+        lo, hi = self._alpha_edges
+        edge = hi if a > hi else lo
+        v = self.table.lookup_list(edge, iota, tb, ti, da, de)
+        self.post_stall_calls += 1
+        if tb != self._pivot_key:
+            self._pivot_key, self._pivot = tb, tail_pivot(self.aircraft, {"theta_b": tb})
+        return self.post_stall.row(v, a, edge, ti, self._pivot)
+
+    def envelope(self, alpha: float, config: dict[str, float]) -> dict[str, dict]:
+        """Where (alpha, configuration) lies against the aerodynamic table: {} inside; otherwise, per
+        axis outside, its value, the table's range and how far beyond (degrees, signed), and the
+        treatment: ``"post_stall"`` (alpha, the blend model) or ``"clamped"`` (the table's edge value)."""
+        t = self.table
+        vals = (alpha, config.get("iota", 0.0), config.get("theta_b", 0.0), tail_incidence(config),
+                config.get("delta_a", 0.0), config.get("delta_e", 0.0))
+        out = {}
+        for k, (name, v) in enumerate(zip(t._axis_names, vals)):
+            lo, hi = t._lo[k], t._hi[k]
+            if lo - 1e-9 <= v <= hi + 1e-9:
+                continue
+            beyond = v - (hi if v > hi else lo)
+            post = name == "alpha" and self.post_stall is not None
+            out[name] = {"value_deg": math.degrees(v), "table_deg": [math.degrees(lo), math.degrees(hi)],
+                         "beyond_deg": math.degrees(beyond), "treatment": "post_stall" if post else "clamped",
+                         "model": ("flat-plate / Viterna blend matched at the table edge" if post
+                                   else "table edge value (clamped)")}
+        return out
 
     def coefficients(self, alpha: float, config: dict[str, float], qhat: float = 0.0, adhat: float = 0.0,
                      mass: tuple[float, float, float, float] | None = None) -> tuple[float, float, float, dict]:
@@ -207,7 +262,10 @@ class FlightModel:
         m, x_cg, _, iy, _, _, dx, dz, lc, rpx, rpz = sv
         c = self.c
         qhat = q * c / (2 * V)
-        v = self.table.lookup_list(alpha, iota, tb, tt - tb, da, de)
+        if self._a_lo <= alpha <= self._a_hi:
+            v = self.table.lookup_list(alpha, iota, tb, tt - tb, da, de)
+        else:  # beyond the table's alpha range: the post-stall blend
+            v = self._post_row(alpha, iota, tb, tt, da, de)
         # _static: static CL, CD, Cm transferred from the table's reference point to the cg
         k = self._k
         CL = v[k[0]] + v[k[1]]

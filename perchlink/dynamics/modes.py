@@ -157,7 +157,10 @@ def mode_records(model: FlightModel, points, with_matrix: bool = False) -> list[
     ``with_matrix``, the plant matrix."""
     out = []
     for tp in points:
-        rec = {"alpha_deg": math.degrees(tp.alpha), "trim": tp.as_record(), "modes": []}
+        tr = tp.as_record()
+        # status and out_of_table repeated at the top: modes from aerodynamics outside the table say so
+        rec = {"alpha_deg": math.degrees(tp.alpha), "status": tr["status"], "out_of_table": tr["out_of_table"],
+               "trim": tr, "modes": []}
         if tp.trimmable:
             modes, A = linear_modes(model, tp)
             rec["modes"] = [m.as_record() for m in modes]

@@ -12,10 +12,15 @@ from dataclasses import asdict, dataclass, field
 
 from scipy.optimize import brentq
 
+from .envelope import describe, envelope_status, point_envelope
 from .model import FlightModel
 
 STATUSES = {
     "ok": "trimmed within the actuator limits",
+    "post_stall": "trimmed, but beyond the lifting-line table in alpha: from the post-stall blend model "
+                  "(see out_of_table)",
+    "out_of_table": "trimmed, but with aerodynamics clamped at the table's edge on a morph or control axis "
+                    "(see out_of_table)",
     "elevator_limit": "no ruddervator deflection within its limits gives zero pitching moment",
     "no_lift": "lift cannot carry the weight at this angle of attack",
     "thrust_limit": "the thrust needed exceeds the propulsion's maximum",
@@ -40,10 +45,17 @@ class TrimPoint:
     CD: float = math.nan
     cm_residual: float = math.nan
     datcom: dict[str, float] = field(default_factory=dict)
+    #: Axes outside the aerodynamic table at this point (``model.envelope``; {} inside).
+    out_of_table: dict[str, dict] = field(default_factory=dict)
 
     @property
     def trimmable(self) -> bool:
-        return self.status == "ok"
+        """A trim exists (possibly from aerodynamics outside the table: see :attr:`in_table`)."""
+        return self.status in ("ok", "post_stall", "out_of_table")
+
+    @property
+    def in_table(self) -> bool:
+        return not self.out_of_table
 
     def as_record(self) -> dict:
         """The CLI/JSON view: degrees at the edge, SI otherwise."""
@@ -51,7 +63,10 @@ class TrimPoint:
              "V_m_s": self.V, "thrust_N": self.thrust, "thrust_to_weight": self.thrust_to_weight,
              "power_W": self.power, "theta_deg": math.degrees(self.theta), "throttle": self.throttle,
              "CL": self.CL, "CD": self.CD, "trimmable": self.trimmable, "status": self.status,
-             "reason": STATUSES[self.status]}
+             "reason": STATUSES[self.status], "in_table": self.in_table, "out_of_table": self.out_of_table,
+             "aero_status": envelope_status(self.out_of_table)}
+        if self.out_of_table:
+            d["reason"] += "; " + "; ".join(describe(k, r) for k, r in self.out_of_table.items())
         d["config_deg"] = {k: (v if k == "throttle" else math.degrees(v)) for k, v in self.config.items()}
         return d
 
@@ -121,6 +136,9 @@ def trim(model: FlightModel, alpha: float, config: dict[str, float], gamma: floa
     cm_res = model.coefficients(alpha, cfg, mass=mp)[2] if math.isfinite(delta_e) else math.nan
     if status in ("elevator_limit", "no_lift"):
         V = T = math.nan
+    env = point_envelope(model, alpha, cfg)
+    if status == "ok":  # a trim from aerodynamics outside the table is never a quiet "ok"
+        status = envelope_status(env)
     return TrimPoint(alpha, delta_e, V, T, T / tmax if math.isfinite(T) else math.nan,
                      T / W if math.isfinite(T) else math.nan, T * V if math.isfinite(T) else math.nan,
-                     theta, gamma, dict(cfg), status, CL, CD, cm_res, d)
+                     theta, gamma, dict(cfg), status, CL, CD, cm_res, d, env)
