@@ -21,6 +21,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -123,9 +124,15 @@ def test_model_flown_with_the_logs_inputs_tracks_ardupilot(flight):
     assert sim["rms"]["alpha"] < math.radians(0.2) and sim["rms"]["V"] < 1.0, sim["rms"]
     fa = [fly.fit_short_period(tr, d["start_s"] - 0.5, d["end_s"] + 1.5) for d in res["doublets"]]
     fb = [fly.fit_short_period(sim, d["start_s"] - 0.5, d["end_s"] + 1.5) for d in res["doublets"]]
-    mean = lambda fs, k: sum(f[k] for f in fs) / len(fs)  # noqa: E731
-    assert mean(fa, "wn") == pytest.approx(mean(fb, "wn"), rel=0.05), (fa, fb)
-    assert mean(fa, "zeta") == pytest.approx(mean(fb, "zeta"), abs=0.05), (fa, fb)
+    # One doublet's fit scatters by ~3 % in wn and ~0.04 in zeta (ArduPilot's noise, the short window):
+    # medians over the doublets, so that one stray fit cannot carry the comparison; and every doublet
+    # of the two fits paired within twice that.
+    med = lambda fs, k: statistics.median(f[k] for f in fs)  # noqa: E731
+    summary = [(round(a["wn"], 2), round(b["wn"], 2), round(a["zeta"], 3), round(b["zeta"], 3)) for a, b in zip(fa, fb)]
+    assert med(fa, "wn") == pytest.approx(med(fb, "wn"), rel=0.05), summary
+    assert med(fa, "zeta") == pytest.approx(med(fb, "zeta"), abs=0.05), summary
+    assert sum(abs(a["wn"] / b["wn"] - 1) < 0.1 and abs(a["zeta"] - b["zeta"]) < 0.1 for a, b in zip(fa, fb)) >= 4, \
+        summary
     p = res["phugoid_pulse"]
     pa, pb = fly.fit_phugoid(tr, p["end_s"] + 0.5, p["end_s"] + 15.5), fly.fit_phugoid(sim, p["end_s"] + 0.5,
                                                                                         p["end_s"] + 15.5)
@@ -185,9 +192,14 @@ def test_compare_calls_the_true_model_consistent(compared, flight):
     assert any("ArduPlane's own estimate" in n for n in true["notes"])
     sp = [m for m in true["modes"] if m["name"] == "short_period" and m["verdict"] == "consistent"]
     assert len(sp) >= 3, [(m["verdict"], m.get("note")) for m in true["modes"]]
-    for m in sp:
-        assert abs(m["wn_rel_error"]) < 0.08 and abs(m["zeta_abs_error"]) < 0.07, m
-        assert abs(m["control_power"]["rel_error"]) < 0.15, m["control_power"]
+    # Each doublet's identified mode scatters (over repeated flights: wn +-2 %, zeta +-0.03, control power
+    # +-6 %, one sigma): each within ~3.5 sigma, and their mean within ~3 sigma of the mean, of the truth.
+    errs = [(m["wn_rel_error"], m["zeta_abs_error"], m["control_power"]["rel_error"]) for m in sp]
+    for e in errs:
+        assert abs(e[0]) < 0.08 and abs(e[1]) < 0.11 and abs(e[2]) < 0.22, errs
+    assert abs(statistics.mean(e[0] for e in errs)) < 0.035, errs
+    assert abs(statistics.mean(e[1] for e in errs)) < 0.05, errs
+    assert abs(statistics.mean(e[2] for e in errs)) < 0.1, errs
     ph = [m for m in true["modes"] if m["name"] == "phugoid" and m["verdict"] == "consistent"]
     assert ph, [(m["name"], m["verdict"]) for m in true["modes"]]
     manual = res["manual_trim"]["t0_s"]
