@@ -67,9 +67,9 @@ def run_demo(out_dir="perchlink-demo", *, progress=print, viewer: bool | None = 
 
     from .aero.database import cache_path
     from .analysis.compare import compare_log
-    from .analysis.report import comparison_to_rerun, write_report
     from .dynamics import load_model
     from .geometry.aircraft import load_aircraft, resolve_aircraft
+    from .reporting.compare import comparison_to_rerun, write_report
     from .simulation.scenario import load_scenario, resolve_scenario
     from .viz.view import log_to_rerun, viewer_available
 

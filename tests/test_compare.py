@@ -166,7 +166,7 @@ def _png_size(path: Path) -> tuple[int, int]:
 
 
 def test_report_figures_and_page(nominal, tmp_path):
-    from perchlink.analysis.report import write_report
+    from perchlink.reporting.compare import write_report
 
     files = write_report(nominal, tmp_path / "rep", log_name="full.mcap")
     assert set(files) == {"states", "modes", "poles", "markdown"}
@@ -184,7 +184,7 @@ def test_report_figures_and_page(nominal, tmp_path):
 def test_rerun_overlays(model, nominal, logs, tmp_path):
     from rerun.chunk import RrdReader
 
-    from perchlink.analysis.report import comparison_to_rerun
+    from perchlink.reporting.compare import comparison_to_rerun
 
     out = tmp_path / "full.compare.rrd"
     r = comparison_to_rerun(nominal, logs["full"], model, save=out, run="full")

@@ -69,13 +69,13 @@ def run(args) -> int:
         mcap, _fmt = import_any(args.log, tmp)
         c = compare_log(mcap, model, tol, elevator_range=rng)
         if args.rerun or args.rerun_save:
-            from ..analysis.report import comparison_to_rerun
+            from ..reporting.compare import comparison_to_rerun
 
             save = args.rerun_save or (None if mcap == args.log else str(Path(args.log).with_suffix(".compare.rrd")))
             rerun_out = comparison_to_rerun(c, mcap, model, save=save, quiet=args.json)
     outputs: dict[str, object] = {}
     if args.report:
-        from ..analysis.report import write_report
+        from ..reporting.compare import write_report
 
         outputs["report"] = write_report(c, args.report, log_name=Path(args.log).name)
     if args.rerun or args.rerun_save:

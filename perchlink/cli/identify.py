@@ -111,7 +111,7 @@ def run(args) -> int:
     rec = s.as_record()
     rec["input_format"] = fmt
     if args.report:
-        from ..analysis.survey import write_report
+        from ..reporting.survey import write_report
 
         rec["outputs"] = {"report": write_report(s, args.report)}
     if args.json:

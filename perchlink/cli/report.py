@@ -15,7 +15,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from ..dynamics import load_model
-    from ..report import write_report
+    from ..reporting.paper import write_report
 
     res = write_report(load_model(args.aircraft, progress=True), args.out)
     if args.json:

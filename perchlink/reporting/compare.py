@@ -3,7 +3,7 @@
 ::
 
     from perchlink.analysis.compare import compare_log
-    from perchlink.analysis.report import write_report, comparison_to_rerun
+    from perchlink.reporting.compare import write_report, comparison_to_rerun
 
     c = compare_log("doublet.mcap", model)
     write_report(c, "report/")                      # states.png, modes.png, poles.png, report.md
@@ -25,18 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
+from . import fmt as _fmt
+from . import pyplot as _plt
+
 #: Signals of the mode fits: name -> (label, unit, factor from SI).
 SIGNALS = {"q": ("pitch rate q", "deg/s", 180 / math.pi), "V": ("airspeed V", "m/s", 1.0),
            "theta": ("pitch angle theta", "deg", 180 / math.pi), "alpha": ("alpha", "deg", 180 / math.pi)}
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _states_figure(c, path: Path) -> None:
@@ -136,10 +130,6 @@ def _poles_figure(c, path: Path) -> bool:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return True
-
-
-def _fmt(v, spec=".3f") -> str:
-    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
 
 
 def _markdown(c, files: dict[str, str], log_name: str) -> str:

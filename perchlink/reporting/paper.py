@@ -12,14 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+from . import pyplot as _plt
 
 
 def plot_eigen_migration(series: dict[str, list[dict]], path: str | Path, title: str = "Eigenvalue migration") -> Path:
@@ -55,7 +48,7 @@ TRIM_ALPHAS_DEG = tuple(float(a) for a in np.arange(-2.0, 10.01, 1.0))
 
 def trim_figure(model, out: Path, alphas_deg=TRIM_ALPHAS_DEG, flaperons_deg=(0.0, 5.0, 10.0)) -> Path:
     """Fig. 9: ruddervator, velocity, thrust and power to trim vs alpha, one curve per flaperon."""
-    from .dynamics.trim import trim
+    from ..dynamics.trim import trim
 
     plt = _plt()
     fig, ax = plt.subplots(2, 2, figsize=(10, 7))
@@ -83,13 +76,13 @@ def trim_figure(model, out: Path, alphas_deg=TRIM_ALPHAS_DEG, flaperons_deg=(0.0
 
 def write_report(model, out_dir: str | Path) -> dict:
     """Write every figure and ``report.md``; returns {figure name: path} plus key numbers."""
-    from .dynamics.modes import mode_records
-    from .dynamics.trim import trim
-    from .simulation.scenario import initial_trim, load_scenario, maneuver_trims, resolve_scenario
-    from .simulation.simulator import simulate
+    from ..dynamics.modes import mode_records
+    from ..dynamics.trim import trim
+    from ..simulation.scenario import initial_trim, load_scenario, maneuver_trims, resolve_scenario
+    from ..simulation.simulator import simulate
 
     if getattr(model.aircraft, "is_coefficient", False):
-        from .errors import InputError
+        from ..errors import InputError
 
         raise InputError("the report is the paper's morphing study (flaperon sweeps, the perch and pitch-up "
                          "maneuvers); an aircraft given by coefficients does not morph: use trim, modes and "
