@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..dynamics.actuators import PiecewiseLinear
+from ..dynamics.contact import PERCH_KINDS, Perch
 from ..dynamics.environment import Environment, Gust, Turbulence
 from ..dynamics.model import ACTUATORS, FlightModel
 from ..dynamics.trim import TrimPoint, trim
@@ -63,6 +64,11 @@ class Scenario:
     source: str = ""
     text: str = ""
     extras: dict = field(default_factory=dict)
+    #: Ground altitude (m, the frame of ``altitude0``: -z), None: no ground; a perch target; whether a
+    #: batch run ends at a crash (perchlink.dynamics.contact).
+    ground: float | None = 0.0
+    perch: Perch | None = None
+    stop_at_crash: bool = True
 
 
 def _angle_or_throttle(name: str, v: float) -> float:
@@ -78,6 +84,13 @@ def _config_table(t: _Fields) -> dict[str, float]:
                              field=t.path(k))
         out[name] = _angle_or_throttle(name, t.num(k))
     return out
+
+
+def _flag(t: _Fields, key: str, default: bool) -> bool:
+    v = t.d.get(key, default)
+    if not isinstance(v, bool):
+        raise InputError("must be true or false", file=t.file, field=t.path(key))
+    return v
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -132,10 +145,24 @@ def load_scenario(path: str | Path) -> Scenario:
         man = Maneuver(t0, t1, math.radians(mt.num("alpha_start_deg", ini.num("alpha_deg", 0.0))),
                        math.radians(mt.num("alpha_end_deg")), _config_table(mt.table("config_end", False)),
                        int(mt.num("steps", 21, positive=True)))
+    gt = top.table("ground", required=False)
+    ground = gt.num("altitude_m", 0.0) if _flag(gt, "enabled", True) else None
+    perch = None
+    if top.has("perch"):
+        pt = top.table("perch")
+        kind = pt.text("kind", "point", PERCH_KINDS)
+        perch = Perch(pt.num("x_m"), pt.num("altitude_m"), kind,
+                      pt.num("length_m", positive=True) if kind == "bar" else 0.0,
+                      pt.num("capture_radius_m", 0.1, positive=True),
+                      pt.num("capture_speed_m_s", positive=True) if pt.has("capture_speed_m_s") else None)
+        if ground is not None and perch.altitude <= ground:
+            raise InputError(f"the perch ({perch.altitude:g} m) must be above the ground ({ground:g} m)",
+                             file=path, field="perch.altitude_m")
     return Scenario(top.text("name", path.stem), top.text("description", ""), duration,
                     math.radians(ini.num("alpha_deg", 0.0)), math.radians(ini.num("gamma_deg", 0.0)),
                     ini.num("altitude_m", 100.0), _config_table(ini.table("config", False)), env,
-                    tuple(cmds), man, top.num("output_rate_hz", 250.0, positive=True), str(path), text)
+                    tuple(cmds), man, top.num("output_rate_hz", 250.0, positive=True), str(path), text,
+                    ground=ground, perch=perch, stop_at_crash=_flag(gt, "stop_at_crash", True))
 
 
 def resolve_scenario(arg: str | Path) -> Path:

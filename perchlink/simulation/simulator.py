@@ -10,12 +10,14 @@ Both produce the same ``/sim/state`` records (:func:`state_record`).
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
 from ..dynamics.actuators import ActuatorPaths, PiecewiseLinear, advance, rate_limited_path
+from ..dynamics.contact import Contact, ContactMonitor
 from ..dynamics.model import ACTUATORS, STATE, FlightModel, Loads
 from ..dynamics.trim import TrimPoint
 from ..errors import InputError
@@ -51,10 +53,30 @@ class SimResult:
     """A batch run sampled at the scenario's output rate. ``records`` (the ``/sim/state`` payloads,
     with loads) are computed on first use: integration alone is what the hot path pays for."""
 
-    def __init__(self, t, y, act, cmd, trim0, scenario, events, nfev, model, paths):
+    def __init__(self, t, y, act, cmd, trim0, scenario, events, nfev, model, paths, monitor=None, stopped=None):
         self.t, self.y, self.act, self.cmd = t, y, act, cmd
         self.trim0, self.scenario, self.events, self.nfev = trim0, scenario, events, nfev
         self._model, self._paths, self._records = model, paths, None
+        #: The run's ContactMonitor (None without ground and perch); why the run ended early (or None).
+        self.monitor, self.stopped = monitor, stopped
+
+    @property
+    def contact_events(self) -> list[dict]:
+        """Touchdown, lift-off, perch capture or miss, crash and rest events (dicts, SI, pitch in degrees)."""
+        return [] if self.monitor is None else list(self.monitor.events)
+
+    def contact_summary(self) -> dict:
+        """What the simulate summary says about the ground and the perch."""
+        mon = self.monitor
+        if mon is None:
+            return {"ground_altitude_m": None, "contact_events": [], "landed": None, "stopped": self.stopped}
+        c = mon.contact
+        out = {"ground_altitude_m": c.ground, "contact_events": self.contact_events, "landed": mon.state,
+               "stopped": self.stopped}
+        if c.perch is not None:
+            out["perch"] = {"x_m": c.perch.x, "altitude_m": c.perch.altitude, "kind": c.perch.kind,
+                            "captured": c.grasp is not None, "closest": mon.closest}
+        return out
 
     @property
     def records(self) -> list[dict]:
@@ -81,14 +103,46 @@ MAX_STEP = 0.1
 ATOL_SCALE = np.array([10.0, 10.0, 1.0, 0.1, 1000.0, 1000.0])
 
 
+def scenario_contact(model: FlightModel, scenario: Scenario | None) -> Contact | None:
+    """The ground and perch of a scenario for this aircraft (None: neither). Without a scenario: the
+    ground at altitude 0 (the field)."""
+    ground = 0.0 if scenario is None else scenario.ground
+    perch = None if scenario is None else scenario.perch
+    if ground is None and perch is None:
+        return None
+    return Contact(model.aircraft, ground=ground, perch=perch)
+
+
+def with_contact(model: FlightModel, contact: Contact | None) -> FlightModel:
+    """A shallow copy of ``model`` whose right-hand side includes ``contact`` (the model itself if None)."""
+    if contact is None:
+        return model
+    m = copy.copy(model)
+    m.contact = contact
+    return m
+
+
+#: Batch runs with contact integrate in pieces this long (s): the events are checked on the output
+#: samples, and a capture or a crash ends a piece there.
+CONTACT_PIECE_S = 2.0
+
+
 def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol: float = 1e-6,
              output_rate: float | None = None, y0: np.ndarray | None = None,
-             schedules: dict[str, PiecewiseLinear] | None = None, integrator: str = "dopri") -> SimResult:
+             schedules: dict[str, PiecewiseLinear] | None = None, integrator: str = "dopri",
+             contact: Contact | None | bool = True) -> SimResult:
     """Fly a scenario open-loop: Eqs. (5)-(10) integrated by RK45 from its initial trim.
 
     ``integrator``: ``"dopri"`` (default), the float-level Dormand-Prince 5(4) of
     :mod:`perchlink.simulation.dopri`, which takes scipy's RK45 steps without its per-step numpy
     overhead; ``"scipy"``: ``solve_ivp(method="RK45")`` itself (same tolerances, same right-hand side).
+
+    ``contact``: True (default): the scenario's ground and perch (:func:`scenario_contact`); a
+    :class:`~perchlink.dynamics.contact.Contact`; or False/None for free flight. With contact the run is
+    integrated in pieces and a :class:`~perchlink.dynamics.contact.ContactMonitor` checks every output
+    sample: a perch capture restarts the integration there with the grasp closed, and a crash ends the
+    run at the impact (the last sample is the state at the crossing) unless ``scenario.stop_at_crash``
+    is false. The model passed in is not changed (a copy carries the contact).
     """
     sched, tp0 = command_schedules(model, scenario) if schedules is None else (schedules, None)
     if tp0 is None:
@@ -102,6 +156,10 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
                                                         else sched[n](0.0), acts[n].rate, 0.0, T)
                                       for n in ACTUATORS])
 
+    if contact is True:
+        contact = scenario_contact(model, scenario)
+    contact = contact or None
+    model = with_contact(model, contact)
     rhs, at = model.rhs, paths.at_list
 
     def f(t, y):
@@ -110,22 +168,33 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
 
     rate = output_rate or scenario.output_rate
     t_eval = np.linspace(0.0, T, int(round(T * rate)) + 1)
-    # One solve over the whole run: the actuator corners are kinks, not jumps, in the right-hand side,
-    # and the step is bounded by the short period's stability limit anyway (|h lambda| < ~3).
-    # Steps are held near the short period's stability limit: longer trial steps only get rejected,
-    # after evaluating wild stage states (and counting spurious out-of-table look-ups).
-    if integrator == "dopri":
-        sol = dopri45(f, (0.0, T), y0.tolist(), t_eval=t_eval, rtol=rtol, atol=(atol * ATOL_SCALE).tolist(),
-                      first_step=min(0.01, T / 100), max_step=MAX_STEP)
-    elif integrator == "scipy":
-        sol = solve_ivp(lambda t, y: f(t, y.tolist()), (0.0, T), y0, method="RK45", t_eval=t_eval, rtol=rtol,
-                        atol=atol * ATOL_SCALE, first_step=min(0.01, T / 100), max_step=MAX_STEP)
-    else:
+    if integrator not in ("dopri", "scipy"):
         raise InputError(f"unknown integrator '{integrator}' (dopri, scipy)")
-    if sol.status < 0:
-        raise InputError(f"integration failed at t = {sol.t[-1]:.3f} s: {sol.message}", file=scenario.source)
-    nfev = sol.nfev
-    t, Y = sol.t, sol.y.T
+
+    def solve(t0: float, t1: float, ya: list[float], te: np.ndarray):
+        # The actuator corners are kinks, not jumps, in the right-hand side, and the step is bounded by the
+        # short period's stability limit anyway (|h lambda| < ~3): longer trial steps only get rejected,
+        # after evaluating wild stage states (and counting spurious out-of-table look-ups).
+        first = min(0.01, (t1 - t0) / 100, T / 100)
+        if integrator == "dopri":
+            sol = dopri45(f, (t0, t1), ya, t_eval=te, rtol=rtol, atol=(atol * ATOL_SCALE).tolist(),
+                          first_step=first, max_step=MAX_STEP)
+        else:
+            sol = solve_ivp(lambda t, y: f(t, y.tolist()), (t0, t1), np.array(ya), method="RK45", t_eval=te,
+                            rtol=rtol, atol=atol * ATOL_SCALE, first_step=first, max_step=MAX_STEP)
+        if sol.status < 0:
+            raise InputError(f"integration failed at t = {sol.t[-1]:.3f} s: {sol.message}", file=scenario.source)
+        return sol
+
+    monitor, stopped = None, None
+    if contact is None:  # one solve over the whole run
+        sol = solve(0.0, T, y0.tolist(), t_eval)
+        nfev = sol.nfev
+        t, Y = sol.t, sol.y.T
+    else:
+        monitor = ContactMonitor(contact)
+        t, Y, nfev, stopped = _solve_with_contact(solve, monitor, at, t_eval, y0.tolist(), T,
+                                                  scenario.stop_at_crash)
     A = np.stack([np.interp(t, paths.t, paths.p[:, k]) for k in range(len(ACTUATORS))], axis=1)
     C = np.stack([np.interp(t, sched[n].t, sched[n].v) if len(sched[n].t) > 1 else np.full(len(t), sched[n].v[0])
                   for n in ACTUATORS], axis=1)
@@ -135,8 +204,59 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
                    (scenario.maneuver.t_end, "phase", "maneuver end")]
     for c in scenario.commands:
         events.append((c.t_start, "command", f"{c.kind} on {c.actuator}"))
+    if monitor is not None:
+        events += [(e["t"], e["kind"], e["text"], {k: v for k, v in e.items() if k not in ("t", "kind", "text")})
+                   for e in monitor.events]
+    if stopped:
+        events.append((float(t[-1]), "phase", f"run stopped: {stopped}"))
     events.sort(key=lambda e: e[0])
-    return SimResult(t, Y, A, C, tp0, scenario, events, nfev, model, paths)
+    return SimResult(t, Y, A, C, tp0, scenario, events, nfev, model, paths, monitor, stopped)
+
+
+def _solve_with_contact(solve, monitor: ContactMonitor, at, t_eval: np.ndarray, y0: list[float], T: float,
+                        stop_at_crash: bool):
+    """Integrate in pieces, the monitor watching every output sample: (t, Y, nfev, why it stopped)."""
+    ts, ys = [0.0], [list(y0)]
+    monitor.observe(0.0, y0, at(0.0)[0])
+    nfev, stopped = 0, None
+    k = 0  # index into t_eval of the last sample taken
+    ta, ya = 0.0, list(y0)
+    n = len(t_eval)
+    while k < n - 1 and stopped is None:
+        kb = min(n - 1, k + max(1, int(round(CONTACT_PIECE_S / max(t_eval[1] - t_eval[0], 1e-9)))))
+        sol = solve(ta, float(t_eval[kb]), ya, t_eval[k + 1:kb + 1])
+        nfev += sol.nfev
+        restart = False
+        for j in range(sol.t.size):
+            tj, yj = float(sol.t[j]), sol.y[:, j].tolist()
+            evs = monitor.observe(tj, yj, at(tj)[0])
+            crash = next((e for e in evs if e["kind"] == "crash"), None)
+            if crash is not None and stop_at_crash:
+                # the run ends at the impact: the state at the crossing is the last sample
+                yc = _interp_state(ts[-1], ys[-1], tj, yj, crash["t"])
+                if crash["t"] > ts[-1]:
+                    ts.append(crash["t"])
+                    ys.append(yc)
+                stopped = (f"crash at t = {crash['t']:.3f} s ({crash['point']}, impact "
+                           f"{crash['impact_speed_m_s']:.2f} m/s)")
+                break
+            ts.append(tj)
+            ys.append(yj)
+            k += 1
+            if any(e["kind"] == "perch" for e in evs):  # the grasp closed: the dynamics change here
+                restart = True
+                break
+        ta, ya = ts[-1], ys[-1]
+        if not restart and stopped is None and k < kb:  # the solver stopped short of the piece (it says why)
+            break
+    return np.array(ts), np.array(ys), nfev, stopped
+
+
+def _interp_state(t0: float, y0: list[float], t1: float, y1: list[float], t: float) -> list[float]:
+    if t1 <= t0:
+        return list(y1)
+    f = min(max((t - t0) / (t1 - t0), 0.0), 1.0)
+    return [a + f * (b - a) for a, b in zip(y0, y1)]
 
 
 #: Actuator rates of a step in which nothing moves (shared, never changed in place).
