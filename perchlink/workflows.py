@@ -19,7 +19,8 @@ def summarize(result) -> dict:
             "alpha_final_deg": math.degrees(float(a[-1])), "V_initial_m_s": float(V[0]), "V_final_m_s": float(V[-1]),
             "altitude_change_m": float(-(z[-1] - z[0])), "x_final_m": float(result.y[-1, 4]),
             "delta_e_final_deg": math.degrees(float(result.column("delta_e")[-1])),
-            "thrust_final_N": float(result.column("thrust")[-1]), "rhs_evaluations": result.nfev}
+            "thrust_final_N": float(result.column("thrust")[-1]), "rhs_evaluations": result.nfev,
+            **result.contact_summary()}  # ground, perch, contact events, why a run ended early
 
 
 def simulate_to_log(model, scenario, out, *, noise: bool = False, seed: int = 0, rerun: bool = False,

@@ -45,4 +45,8 @@ def run(args) -> int:
         print(f"  alpha peak {summary['alpha_peak_deg']:.2f} deg, final alpha {summary['alpha_final_deg']:.2f} deg,"
               f" V {summary['V_initial_m_s']:.2f} -> {summary['V_final_m_s']:.2f} m/s, altitude change "
               f"{summary['altitude_change_m']:+.2f} m")
+        for e in summary.get("contact_events", []):  # touchdown, perch, crash, rest (perchlink.dynamics.contact)
+            print(f"  t = {e['t']:.3f} s {e['text']}")
+        if summary.get("stopped"):
+            print(f"  run stopped: {summary['stopped']}")
     return 0

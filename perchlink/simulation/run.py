@@ -37,15 +37,15 @@ def run_metadata(model, scenario=None, *, seed: int | None = None, kind: str = "
 
 def record_result(recorder, result, *, telemetry=None) -> None:
     """Write a batch SimResult through a Recorder: /sim/state every sample, /sim/command whenever a
-    command changes, /sim/event for phases; ``telemetry(t, record)`` (optional) emits sensor data."""
+    command changes, /sim/event for phases and contact events (``result.events``: (t, kind, text) or
+    (t, kind, text, fields)); ``telemetry(t, record)`` (optional) emits sensor data."""
     last = None
     events = list(result.events)
     ei = 0
     for rec in result.records:
         t = rec["t"]
         while ei < len(events) and events[ei][0] <= t + 1e-12:
-            te, kind, text = events[ei]
-            recorder.event(te, kind, text)
+            _event(recorder, events[ei])
             ei += 1
         cmd = tuple(rec[n + "_cmd"] for n in ACTUATORS)
         if cmd != last:
@@ -54,8 +54,13 @@ def record_result(recorder, result, *, telemetry=None) -> None:
         recorder.state(t, rec)
         if telemetry is not None:
             telemetry(t, rec)
-    for te, kind, text in events[ei:]:
-        recorder.event(te, kind, text)
+    for e in events[ei:]:
+        _event(recorder, e)
+
+
+def _event(recorder, e) -> None:
+    te, kind, text = e[:3]
+    recorder.event(te, kind, text, **(e[3] if len(e) > 3 else {}))
 
 
 def degrees(rec: dict) -> dict:
