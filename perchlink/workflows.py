@@ -6,6 +6,8 @@ from __future__ import annotations
 import math
 import time
 
+from .dynamics.envelope import run_envelope
+from .dynamics.model import ACTUATORS
 from .simulation.run import record_result, run_metadata
 from .simulation.simulator import simulate
 
@@ -31,6 +33,8 @@ def simulate_to_log(model, scenario, out, *, noise: bool = False, seed: int = 0,
     t0 = time.perf_counter()
     result = simulate(model, scenario)
     sim_wall = time.perf_counter() - t0
+    aero, aero_events = run_envelope(model, result.t, result.column("alpha"), result.act, ACTUATORS)
+    result.events = sorted(result.events + aero_events, key=lambda e: e[0])  # /sim/event: table excursions
     meta, att = run_metadata(model, scenario, seed=seed if noise else None, kind="simulate",
                              extra={"noise": noise})
     sinks = list(extra_sinks)
@@ -47,6 +51,7 @@ def simulate_to_log(model, scenario, out, *, noise: bool = False, seed: int = 0,
         record_result(rec, result, telemetry=telemetry)
         n = sum(rec.counts().values())
     s = summarize(result)
+    s.update(aero)  # aero_status, out_of_table (perchlink.dynamics.envelope)
     s.update({"out": str(out), "messages": int(n), "sim_wall_s": sim_wall,
               "realtime_factor": float(result.t[-1] / max(sim_wall, 1e-9)), "noise": noise,
               "seed": seed if noise else None})

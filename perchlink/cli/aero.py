@@ -25,6 +25,17 @@ def register(subparsers) -> None:
     add_json_arg(c)
     c.set_defaults(func=_coeffs)
 
+    t = sub.add_parser("table", help="the flight model's coefficients (database + post-stall blend), any alpha",
+                       description="CL, CD, Cm about the cg, per component, as the flight model uses them: the "
+                                   "aerodynamic database inside its range, the post-stall blend beyond it in alpha "
+                                   "(-180..180 deg), clamped and flagged on the other axes (docs/aero.md).")
+    add_aircraft_arg(t, positional=True)
+    t.add_argument("--alpha", type=angle_list, default=angle_list("-180:180:15"), metavar="DEG",
+                   help="angles of attack in degrees: A, A,B,C or START:STOP:STEP (default -180:180:15)")
+    add_set_arg(t)
+    add_json_arg(t)
+    t.set_defaults(func=_table)
+
     b = sub.add_parser("build", help="build the aerodynamic database (.npz) over the aircraft's [database] grid")
     add_aircraft_arg(b, positional=True)
     b.add_argument("--out", default=None, help="output file (default: the cache file load_or_build uses)")
@@ -65,6 +76,7 @@ def _coeffs(args) -> int:
     if ac.is_coefficient:
         return _coefficient_table(ac, alpha_deg, args.json)
     r = Weissinger(ac, cfg, panels=_panels(args.panels)).run(np.deg2rad(alpha_deg))
+    lo, hi = (float(v) for v in ac.database["alpha"][:2]) if "alpha" in ac.database else (-math.inf, math.inf)
     rows = []
     for k, a in enumerate(alpha_deg):
         row = {"alpha_deg": a, "CL": r.CL[k], "CD": r.CD[k], "CDi": r.CDi[k], "Cm": r.Cm[k],
@@ -73,6 +85,7 @@ def _coeffs(args) -> int:
         for comp, p in r.parts.items():
             for q in ("CL", "CD", "CDi", "Cm"):
                 row[f"{comp}.{q}"] = getattr(p, q)[k]
+        row["in_table"] = lo <= a <= hi
         rows.append(row)
     if args.json:
         ref = ac.reference
@@ -92,14 +105,20 @@ def _coeffs(args) -> int:
                        ("eps_deg", "eps_deg", "{:.2f}"), ("iterations", "iter", "{:d}")])
     if not all(r["converged"] for r in rows):
         print("note: some cases did not meet the iteration tolerance (sections past stall)")
+    out = [r["alpha_deg"] for r in rows if not r["in_table"]]
+    if out:
+        print(f"note: alpha {', '.join(f'{a:g}' for a in out)} deg outside the database's alpha range "
+              f"[{lo:g}, {hi:g}] deg: the lifting line here is beyond its section data; the flight model uses "
+              "the post-stall blend there ('perchlink aero table')")
     return 0
 
 
 def _coefficient_table(ac, alpha_deg, as_json: bool) -> int:
     """``aero coeffs`` of an aircraft given by derivatives: its static table (no lifting line)."""
     from ..aero.coefficients import table_rows
+    from ..aero.post_stall import read_coefficient_params
 
-    rows = table_rows(ac.coefficients, [math.radians(a) for a in alpha_deg])
+    rows = table_rows(ac.coefficients, [math.radians(a) for a in alpha_deg], read_coefficient_params(ac))
     if as_json:
         ref = ac.reference
         print_json({"aircraft": ac.name, "aircraft_sha256": ac.sha256, "model": "coefficients",
@@ -110,8 +129,67 @@ def _coefficient_table(ac, alpha_deg, as_json: bool) -> int:
           f"z = {ac.reference.z:g} m (the table's reference point), elevator and rates at 0")
     print_table(rows, [("alpha_deg", "alpha", "{:.2f}"), ("CL", "CL", "{:.4f}"), ("CD", "CD", "{:.4f}"),
                        ("Cm", "Cm_ref", "{:.4f}"), ("L_over_D", "L/D", "{:.3f}"),
-                       ("stall_blend", "sigma", "{:.4f}")])
+                       ("stall_blend", "sigma", "{:.4f}"), ("regime", "regime", "{}")])
+    if any(r["regime"] == "post_stall" for r in rows):
+        full = read_coefficient_params(ac) is not None
+        print("note: post_stall rows are past the sigmoid's alpha0 = "
+              f"{math.degrees(ac.coefficients.stall_alpha0):.4g} deg: "
+              + ("lift, drag and moment blended into the flat plate ([post_stall])" if full else
+                 "the lift is blended into the flat plate, drag and moment are the linear model extrapolated "
+                 "(ArduPilot's form; [post_stall] enabled = true blends them too)"))
     return 0
+
+
+def _table(args) -> int:
+    """``aero table``: the flight model's own coefficients at each alpha, with where they come from."""
+    from ..dynamics import load_model
+    from ..dynamics.envelope import describe, envelope_status
+    from ..geometry.aircraft import config_from_args
+
+    model = load_model(args.aircraft, progress=True)
+    ac = model.aircraft
+    cfg = dict(ac.default_config())
+    cfg.update(config_from_args(ac, args.set))
+    rows = []
+    for a in args.alpha:
+        ar = math.radians(a)
+        CL, CD, Cm, _ = model.coefficients(ar, cfg)
+        env = model.envelope(ar, cfg)
+        row = {"alpha_deg": a, "CL": CL, "CD": CD, "Cm": Cm, "status": envelope_status(env), "out_of_table": env}
+        if model.db is not None:
+            v = model.lookup(ar, cfg)
+            i = model.table.names.index
+            for n in ("wing_body.CL", "wing_body.CD", "wing_body.Cm", "tail.CL", "tail.CD", "tail.Cm"):
+                row[n] = float(v[i(n)])
+        rows.append(row)
+    if args.json:
+        print_json({"aircraft": ac.name, "aircraft_sha256": ac.sha256,
+                    "config_deg": {k: (v if ac.actuators[k].kind == "throttle" else math.degrees(v))
+                                   for k, v in cfg.items()},
+                    "post_stall": _post_stall_info(model), "rows": rows})
+        return 0
+    print(f"{ac.name}: the flight model's coefficients (Cm about the cg; component Cm about the reference point)")
+    cols = [("alpha_deg", "alpha", "{:.2f}"), ("CL", "CL", "{:.4f}"), ("CD", "CD", "{:.4f}"), ("Cm", "Cm_cg", "{:.4f}")]
+    if model.db is not None:
+        cols += [("wing_body.CL", "CL_wb", "{:.4f}"), ("tail.CL", "CL_tail", "{:.4f}"),
+                 ("wing_body.CD", "CD_wb", "{:.4f}"), ("tail.CD", "CD_tail", "{:.4f}")]
+    print_table(rows, cols + [("status", "status", "{}")])
+    seen = set()
+    for r in rows:  # one note per axis, treatment and side: the first row met
+        for name, e in r["out_of_table"].items():
+            if (name, e["treatment"], e["beyond_deg"] > 0) not in seen:
+                seen.add((name, e["treatment"], e["beyond_deg"] > 0))
+                print(f"note: {describe(name, e)}")
+    return 0
+
+
+def _post_stall_info(model) -> dict | None:
+    p = model.post_stall
+    if p is None:
+        return None
+    q = getattr(p, "params", p)
+    return {"cd_max_wing_body": q.cd_max_wing_body, "cd_max_tail": q.cd_max_tail, "cd_min": q.cd_min,
+            "cp_travel": q.cp_travel}
 
 
 def _build(args) -> int:

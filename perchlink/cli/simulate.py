@@ -49,4 +49,10 @@ def run(args) -> int:
             print(f"  t = {e['t']:.3f} s {e['text']}")
         if summary.get("stopped"):
             print(f"  run stopped: {summary['stopped']}")
+        if summary.get("aero_status", "ok") != "ok":
+            from ..dynamics.envelope import summary_lines
+
+            print(f"  aerodynamics: {summary['aero_status']} (outside the aerodynamic table; events in /sim/event)")
+            for line in summary_lines(summary):
+                print(line)
     return 0
