@@ -11,7 +11,9 @@ angle is factored once and all of its cases are right-hand-side columns, in chun
 (local processes, in-process, or a Dask cluster) runs in parallel.
 
 Look-ups are multilinear on the grid; outside it they clamp to the edge, count, and warn once per axis
-(``strict=True`` raises instead): never silent extrapolation.
+(``strict=True`` raises instead): never silent extrapolation. The flight model extends alpha beyond
+the grid with the post-stall blend of :mod:`perchlink.aero.post_stall` (the other axes stay clamped),
+and reports both (:mod:`perchlink.dynamics.envelope`).
 """
 
 from __future__ import annotations
