@@ -26,8 +26,9 @@ def summarize(result) -> dict:
 
 
 def simulate_to_log(model, scenario, out, *, noise: bool = False, seed: int = 0, rerun: bool = False,
-                    extra_sinks=()) -> dict:
-    """Simulate and write one MCAP log (truth, commands, events; sensor telemetry with ``noise``)."""
+                    extra_sinks=(), foxglove=None) -> dict:
+    """Simulate and write one MCAP log (truth, commands, events; sensor telemetry with ``noise``;
+    the Foxglove topics unless ``foxglove`` is False, see :meth:`perchlink.recording.Recorder.mcap`)."""
     from .recording.recorder import Recorder
 
     t0 = time.perf_counter()
@@ -43,7 +44,8 @@ def simulate_to_log(model, scenario, out, *, noise: bool = False, seed: int = 0,
 
         sinks.append(RerunSink.live(model.aircraft, name=scenario.name, model=model))
     telemetry = None
-    with Recorder.mcap(out, metadata=meta, attachments=att, extra_sinks=sinks) as rec:
+    with Recorder.mcap(out, metadata=meta, attachments=att, extra_sinks=sinks, aircraft=model.aircraft,
+                       foxglove=foxglove) as rec:
         if noise:
             from .sitl.telemetry import batch_telemetry
 

@@ -66,7 +66,12 @@ class McapSink:
     ``flush_interval_s``: the longest stretch of log time or wall time that may sit in memory
     (None: flush only when a chunk reaches ``chunk_size`` bytes, i.e. no crash safety).
     ``level``: the zstd level (None: 3, zstandard's default).
+    ``on_close``: callables ``f(sink)`` run first thing in :meth:`close`, while the sink still writes
+    (an import adds its Foxglove topics there, derived from what it wrote).
     """
+
+    #: The Recorder sends this sink its Foxglove topics (:mod:`perchlink.recording.foxglove`).
+    takes_foxglove = True
 
     def __init__(
         self,
@@ -79,7 +84,9 @@ class McapSink:
         compression: str | None = "zstd",
         flush_thread: bool = True,
         level: int | None = None,
+        on_close=(),
     ):
+        self.on_close = list(on_close)
         if compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of zstd, lz4, none, got {compression!r}")
         self.path = Path(path)
@@ -156,8 +163,12 @@ class McapSink:
     def write(self, topic: str, t: float, payload: dict, schema_name: str | None = None, *,
               publish_ns: int | None = None) -> None:
         """One JSON message. ``t`` = log time in s (>= 0); ``payload['_seq']``, when present, is the
-        MCAP sequence number (otherwise a per-topic counter)."""
-        data = S.dumps(payload)
+        MCAP sequence number (otherwise a per-topic counter). ``payload`` may also be the message
+        already JSON-encoded (bytes: the Foxglove topics), then with a registered ``schema_name``."""
+        if isinstance(payload, bytes):
+            data, payload = payload, {}
+        else:
+            data = S.dumps(payload)
         with self._lock:
             ch = self._chans.get(topic)
             if ch is None:
@@ -270,6 +281,14 @@ class McapSink:
         """Write the ``perchlink.summary`` metadata record, the MCAP summary and index, and close."""
         if self._closed:
             return
+        hooks, self.on_close = self.on_close, []
+        try:
+            for f in hooks:
+                f(self)
+        finally:
+            self._close()
+
+    def _close(self) -> None:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5)

@@ -13,6 +13,10 @@
 
 Times are simulation times in seconds (>= 0). Payloads are flat dicts of numbers (numpy scalars
 are fine); NaN and infinities are recorded as null.
+
+With a Foxglove layer (``Recorder.mcap(..., aircraft=ac)`` makes one unless ``foxglove=False``), every
+state record and event also gives the Foxglove topics (:mod:`perchlink.recording.foxglove`: frame
+transforms, the aircraft scene, the cg pose, the events log), sent to the sinks that take them (MCAP).
 """
 
 from __future__ import annotations
@@ -47,7 +51,9 @@ class Recorder:
     Thread-safe: the physics loop and a MAVLink receive thread may both record.
     """
 
-    def __init__(self, sinks: Sink | Iterable[Sink]):
+    def __init__(self, sinks: Sink | Iterable[Sink], *, foxglove=None):
+        #: the :class:`~perchlink.recording.foxglove.FoxgloveLayer` deriving the Foxglove topics (or None)
+        self.foxglove = foxglove
         if isinstance(sinks, Sink) and not isinstance(sinks, (list, tuple)):
             sinks = [sinks]
         self.sinks: list[Sink] = list(sinks)
@@ -64,12 +70,20 @@ class Recorder:
     @classmethod
     def mcap(cls, path: str | os.PathLike, *, metadata: dict[str, dict[str, Any]] | None = None,
              attachments: dict[str, bytes | str] | None = None, flush_interval_s: float | None = 1.0,
-             extra_sinks: Iterable[Sink] = ()) -> Recorder:
-        """A recorder writing to a new MCAP file (and to ``extra_sinks``)."""
+             extra_sinks: Iterable[Sink] = (), aircraft=None, foxglove=None) -> Recorder:
+        """A recorder writing to a new MCAP file (and to ``extra_sinks``).
+
+        ``foxglove``: the Foxglove topics (True / False / a FoxgloveLayer; None: on unless the process
+        turned them off, :func:`perchlink.recording.foxglove.set_default_enabled`), drawing ``aircraft``
+        (an :class:`~perchlink.geometry.aircraft.Aircraft`; None: the body pose and events only)."""
+        from .foxglove import make_layer
         from .mcap_sink import McapSink
 
+        layer = make_layer(foxglove, aircraft)
+        if layer is not None:
+            metadata = {**(metadata or {}), "perchlink.foxglove": layer.metadata()}
         sink = McapSink(path, metadata=metadata, attachments=attachments, flush_interval_s=flush_interval_s)
-        return cls([sink, *extra_sinks])
+        return cls([sink, *extra_sinks], foxglove=layer)
 
     # ------------------------------------------------------------ typed topics
 
@@ -92,6 +106,19 @@ class Recorder:
         """``/sim/state``: one message per physics step (keys: t, u, w, q, theta, x, z, V, alpha,
         gamma, <actuator>_cmd and <actuator>, fx, fz, my, mass, x_cg, z_cg, iy, ...; SI, radians)."""
         self.message(S.STATE_TOPIC, t, payload, S.SCHEMA_STATE)
+        fg = self.foxglove
+        if fg is not None and t >= fg.next_t:  # most records fall between two Foxglove samples
+            with self._lock:
+                self._write_foxglove(t, self.foxglove.from_state(t, payload))
+
+    def _write_foxglove(self, t: float, msgs) -> None:
+        """Foxglove messages (topic, schema, payload) to the sinks that take them (lock held). They
+        carry no ``_seq`` (Foxglove's schemas do not have it); the MCAP sequence counts them all the same."""
+        for topic, schema, p in msgs:
+            self._next(topic)
+            for s in self.sinks:
+                if getattr(s, "takes_foxglove", False):
+                    s.write(topic, t, p, schema)
 
     def command(self, t: float, payload: dict) -> None:
         """``/sim/command``: actuator commands as they reach the simulator (radians, throttle 0..1)."""
@@ -103,6 +130,9 @@ class Recorder:
         p = {"kind": str(kind), "text": str(text)}
         p.update(fields)
         self.message(S.EVENT_TOPIC, t, p, S.SCHEMA_EVENT)
+        if self.foxglove is not None:
+            with self._lock:
+                self._write_foxglove(t, [self.foxglove.event(t, kind, text)])
         ev = {"t": t}
         ev.update(p)
         self.events.append(ev)

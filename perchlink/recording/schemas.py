@@ -103,8 +103,15 @@ def register(name: str, schema: dict) -> None:
 
 
 def get(name: str) -> dict | None:
-    """The registered JSON Schema called ``name``, or None."""
-    return _REGISTRY.get(name)
+    """The registered JSON Schema called ``name``, or None (Foxglove's own for ``foxglove.*`` names)."""
+    s = _REGISTRY.get(name)
+    if s is None and name.startswith("foxglove."):
+        from .foxglove import schemas as foxglove_schemas
+
+        s = foxglove_schemas().get(name)
+        if s is not None:
+            _REGISTRY[name] = s
+    return s
 
 
 def _num(desc: str) -> dict:
