@@ -2,12 +2,16 @@
 
 ::
 
-    +----------------------+-------------------------------+------------------+
-    | aircraft close-up    | alpha    V         q          | poles (complex   |
-    | (tab per run)        | theta    altitude  thrust     |  plane) | modes  |
-    +----------------------+ morph    controls  throttle   +------------------+
-    | flight path (x10)    |                               | events           |
-    +----------------------+-------------------------------+------------------+
+    +-----------------------+----------------------------+------------------------+
+    | aircraft, side view   | alpha    V        q        | poles (fixed bounds)   |
+    | (per run) | readout   | theta    altitude thrust   | phugoid poles (zoom)   |
+    +-----------------------+ morph    controls throttle | wn      | zeta         |
+    | altitude vs distance  |                            | events                 |
+    +-----------------------+----------------------------+------------------------+
+
+Side panels start collapsed (the time panel shows only its playback bar) and playback paused, so
+the whole 1600x1000 screen goes to the views. One hue per run in every view (see
+:data:`perchlink.viz.entities.RUN_COLORS`).
 """
 
 from __future__ import annotations
@@ -15,42 +19,87 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import rerun.blueprint as rrb
+from rerun.blueprint.encodings import TextLogColumn, TimelineColumn
 
-from .entities import TIMELINE, entity_name
+from .entities import PHUGOID_BOUNDS, POLES_BOUNDS, SIDE_EXAGGERATION, TIMELINE, entity_name
 
 PLOTS = (("alpha", "alpha [deg]"), ("V", "V [m/s]"), ("q", "q [deg/s]"), ("theta", "theta [deg]"),
          ("altitude", "altitude [m]"), ("thrust", "thrust [N]"))
 
+#: The close-up camera, in the aircraft's earth-aligned frame at the cg (x forward, y right, z down,
+#: metres): from the left and a little ahead, just above the wing plane (the boom and tail below it
+#: stay visible, the outer wings' incidence shows as a change of chord angle), looking at a point between the cg and
+#: the tail, so the wing, the boom (even swung down 60 deg) and the tail are all in frame.
+MODES = ("short_period", "phugoid")
+CLOSEUP_TARGET = (-0.25, 0.0, 0.15)
+CLOSEUP_EYE = (0.6, -1.9, -0.35)
+
+
+def _bounds(b) -> rrb.VisualBounds2D:
+    """VisualBounds2D of ((re0, re1), (im0, im1)) with imaginary up (entities hold (re, -im))."""
+    (x0, x1), (y0, y1) = b
+    return rrb.VisualBounds2D(x_range=[x0, x1], y_range=[-y1, -y0])
+
+
+def closeup_view(run: str) -> rrb.Spatial3DView:
+    """The aircraft at true size, the camera on its cg (it follows the flight)."""
+    return rrb.Spatial3DView(
+        name=f"{run}: aircraft", origin=f"/{run}/world/pos", contents="$origin/**",
+        eye_controls=rrb.EyeControls3D(position=CLOSEUP_EYE, look_target=CLOSEUP_TARGET, eye_up=(0.0, 0.0, -1.0)),
+        line_grid=rrb.LineGrid3D(visible=False))
+
 
 def default_blueprint(runs: Sequence[str], *, scale: float = 10.0) -> rrb.Blueprint:
-    """The layout for one or several runs (run names as given to the loggers)."""
+    """The layout for one or several runs (run names as given to the loggers). ``scale`` is kept for
+    callers of the earlier layout (the flight-path view is the altitude-vs-distance view now)."""
     runs = [entity_name(r) for r in runs] or ["run"]
 
-    def each(sub: str) -> list[str]:
-        return [f"/{r}/{sub}" for r in runs]
+    def each(*subs: str) -> list[str]:
+        return [f"/{r}/{s}" for r in runs for s in subs]
 
-    plots = [rrb.TimeSeriesView(name=title, origin="/", contents=each(f"plot/{key}/**")) for key, title in PLOTS]
+    legend = rrb.PlotLegend(corner="LeftBottom")
+    plots = [rrb.TimeSeriesView(name=title, origin="/", contents=each(f"plot/{key}/**"), plot_legend=legend)
+             for key, title in PLOTS]
     plots += [
-        rrb.TimeSeriesView(name="morph: iota, theta_b, theta_t [deg]", origin="/",
-                           contents=[f"/{r}/plot/actuators/{a}/**" for r in runs
-                                     for a in ("iota", "theta_b", "theta_t")]),
-        rrb.TimeSeriesView(name="controls: delta_e, delta_a [deg]", origin="/",
-                           contents=[f"/{r}/plot/actuators/{a}/**" for r in runs for a in ("delta_e", "delta_a")]
-                           + [f"/{r}/command/{a}" for r in runs for a in ("delta_e", "delta_a")]),
-        rrb.TimeSeriesView(name="throttle [0..1]", origin="/",
-                           contents=each("plot/actuators/throttle/**") + each("command/throttle")),
+        rrb.TimeSeriesView(name="morph [deg]", origin="/", plot_legend=legend,
+                           contents=each(*(f"plot/actuators/{a}/**" for a in ("iota", "theta_b", "theta_t")))),
+        rrb.TimeSeriesView(name="controls [deg]", origin="/", plot_legend=legend,
+                           contents=each(*(f"plot/actuators/{a}/**" for a in ("delta_e", "delta_a")),
+                                         "command/delta_e", "command/delta_a")),
+        rrb.TimeSeriesView(name="throttle [0..1]", origin="/", plot_legend=legend,
+                           contents=each("plot/actuators/throttle/**", "command/throttle")),
     ]
-    closeups = [rrb.Spatial3DView(name=f"{r}: aircraft", origin=f"/{r}/world/pos", contents="$origin/**")
+    aircraft = [rrb.Horizontal(closeup_view(r),
+                               rrb.TextDocumentView(name=r, origin=f"/{r}/readout", contents="$origin"),
+                               column_shares=[2, 1], name=f"{r}: aircraft")
                 for r in runs]
-    overview = rrb.Spatial3DView(name=f"flight path (aircraft x{scale:g})", origin="/", contents=each("world/**"))
-    poles = rrb.Spatial2DView(name="poles: predicted (small) vs identified (large)", origin="/",
-                              contents=each("poles/**") + ["/poles/**"])
-    modes = rrb.TimeSeriesView(name="modes: wn [rad/s], zeta", origin="/", contents=each("plot/modes/**"))
-    events = rrb.TextLogView(name="events", origin="/", contents=each("events") + each("notes"))
+    closeups = rrb.Vertical(*aircraft) if len(aircraft) <= 2 else rrb.Tabs(*aircraft, name="aircraft")
+    side = rrb.Spatial2DView(name=f"altitude vs distance (x{SIDE_EXAGGERATION:g} up)", origin="/",
+                             contents=each("side/**"))
+    poles = rrb.Spatial2DView(name="poles [1/s, rad/s]", origin="/",
+                              contents=each("poles/**") + ["/poles/axes", "/poles/wide/**"],
+                              visual_bounds=_bounds(POLES_BOUNDS))
+    phugoid = rrb.Spatial2DView(name="phugoid poles", origin="/",
+                                contents=each("poles/**") + ["/poles/axes", "/poles/zoom/**"],
+                                visual_bounds=_bounds(PHUGOID_BOUNDS))
+    wn = rrb.TimeSeriesView(name="wn [rad/s]", origin="/", plot_legend=legend,
+                            contents=each(*(f"plot/modes/{m}/wn{x}" for m in MODES
+                                            for x in ("", "_identified", "_sigma"))))
+    zeta = rrb.TimeSeriesView(name="zeta [-]", origin="/", plot_legend=legend,
+                              contents=each(*(f"plot/modes/{m}/zeta{x}" for m in MODES
+                                              for x in ("", "_identified", "_sigma"))))
+    events = rrb.TextLogView(
+        name="events", origin="/", contents=each("events", "notes"),
+        columns=rrb.TextLogColumns(
+            timeline_columns=[TimelineColumn(TIMELINE, visible=True), TimelineColumn("log_time", visible=False),
+                              TimelineColumn("log_tick", visible=False)],
+            text_log_columns=[TextLogColumn("EntityPath", visible=False), TextLogColumn("LogLevel", visible=False),
+                              TextLogColumn("Body", visible=True)]))
     layout = rrb.Horizontal(
-        rrb.Vertical(rrb.Tabs(*closeups, name="aircraft"), overview, row_shares=[3, 2]),
+        rrb.Vertical(closeups, side, row_shares=[3, 1]),
         rrb.Grid(*plots, grid_columns=3),
-        rrb.Vertical(rrb.Tabs(poles, modes, name="modes"), events, row_shares=[3, 2]),
-        column_shares=[3, 5, 2],
+        rrb.Vertical(poles, phugoid, rrb.Horizontal(wn, zeta), events, row_shares=[3, 2, 2, 2]),
+        column_shares=[3.5, 6, 3],
     )
-    return rrb.Blueprint(layout, rrb.TimePanel(state="expanded", timeline=TIMELINE), collapse_panels=False)
+    return rrb.Blueprint(layout, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="paused"))

@@ -42,24 +42,68 @@ import rerun as rr
 from .geometry3d import GEOMETRY_TO_BODY, aircraft_parts, boom_points, mesh_actuators
 
 TIMELINE = "sim_time"
-VELOCITY_SCALE = 0.1  # m of arrow per m/s
-LIFT_SCALE = 0.05  # m of arrow per N
+VELOCITY_SCALE = 0.03  # m of arrow per m/s (25 m/s: 0.75 m, about half the span)
+LIFT_SCALE = 0.015  # m of arrow per N (the weight, ~25 N: 0.4 m)
 MESH_HZ = 25.0  # most mesh updates per second of log time
 MESH_TOL = 1e-4  # rad: configuration change that re-sends the meshes
+READOUT_HZ = 10.0  # rows per second of log time of the readout, the side-view marker and the trail
 PATH_SEGMENT_S = 1.0
+#: Vertical exaggeration of the altitude-vs-distance view (a 20 m climb over 1.2 km must be readable).
+SIDE_EXAGGERATION = 25.0
 ACTUATORS = ("iota", "theta_b", "theta_t", "delta_e", "delta_a", "throttle")
 ANGLES = ("alpha", "theta", "gamma", "iota", "theta_b", "theta_t", "delta_e", "delta_a")
 #: (state key, plot name, to display units) of the measured time series.
 SERIES = (("alpha", "alpha", math.degrees), ("V", "V", None), ("q", "q", math.degrees),
           ("theta", "theta", math.degrees), ("altitude", "altitude", None), ("thrust", "thrust", None))
+#: One hue per run, in every view (plots, 3-D, poles); quantities of a run differ by shade (:func:`run_shade`).
 RUN_COLORS = ((31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189), (255, 127, 14), (23, 190, 207))
-MODE_COLORS = {"short_period": (220, 50, 50), "phugoid": (40, 100, 220), "real": (120, 120, 120),
-               "oscillatory": (150, 80, 160)}
+#: Shade (see :func:`run_shade`) of each actuator's line, and of each mode, within its run's hue.
+ACTUATOR_SHADES = {"iota": 0, "theta_b": 1, "theta_t": 2, "delta_e": 0, "delta_a": 2, "throttle": 0}
+MODE_SHADES = {"short_period": 0, "phugoid": 1, "real": 2, "oscillatory": 2}
 MODE_LABELS = {"short_period": "short period", "phugoid": "phugoid", "real": "real", "oscillatory": "oscillatory"}
+#: Pole markers in UI points (a negative radius is in points on screen, whatever the zoom).
+POLE_RADIUS_PREDICTED = -4.0
+POLE_RADIUS_IDENTIFIED = -7.0
+#: Fixed bounds of the two complex-plane views (real, imaginary; 1/s and rad/s) and their grid steps.
+POLES_BOUNDS = ((-16.0, 2.0), (-2.0, 16.0))
+POLES_GRID = 2.0
+PHUGOID_BOUNDS = ((-1.8, 0.6), (-0.1, 1.2))
+PHUGOID_GRID = 0.1
 
 
 def run_color(index: int, alpha: int = 255) -> tuple[int, int, int, int]:
     return (*RUN_COLORS[index % len(RUN_COLORS)], alpha)
+
+
+def run_shade(index: int, shade: int = 0, alpha: int = 255) -> tuple[int, int, int, int]:
+    """The run's hue in one of four shades: 0 the hue itself, 1 darker, 2 lighter, 3 lightest."""
+    c = np.array(RUN_COLORS[index % len(RUN_COLORS)], float)
+    c = {0: c, 1: 0.6 * c, 2: c + 0.45 * (255 - c), 3: c + 0.7 * (255 - c)}[shade]
+    return (*(int(round(v)) for v in c), alpha)
+
+
+#: The control surfaces' colour in every run (the surfaces themselves take the run's hue).
+CONTROL_COLOR = (240, 200, 40, 255)
+
+
+def part_color(part, index: int) -> tuple[int, int, int, int]:
+    """A mesh part's colour in run ``index``: the centre body lightest, the outer wings the run's hue,
+    the tail darker, the control surfaces yellow in every run."""
+    from .geometry3d import COLORS
+
+    if part.color == COLORS["control"]:
+        return CONTROL_COLOR
+    shade = {COLORS["outer_wing"]: 0, COLORS["tail"]: 1}.get(tuple(part.color), 3)
+    return run_shade(index, shade)
+
+
+def nice_step(span: float, lines: int = 5) -> float:
+    """A round grid step (1, 2 or 5 times a power of ten) giving about ``lines`` lines over ``span``."""
+    if not (span > 0 and math.isfinite(span)):
+        return 1.0
+    raw = span / lines
+    p = 10.0 ** math.floor(math.log10(raw))
+    return next(m * p for m in (1.0, 2.0, 5.0, 10.0) if m * p >= raw)
 
 
 def entity_name(name: str) -> str:
@@ -111,6 +155,9 @@ class RunLogger:
     _path_k: int = 0
     _pred_t: float | None = None
     _pred_status: str = "ok"
+    _readout_t: float | None = None
+    _side_range: tuple | None = None
+    _trail: dict = field(default_factory=dict)  # mode -> [list of upper poles so far]
     _static_done: bool = False
     _builder: object = None
     rows: dict = field(default_factory=dict)  # entity path -> rows sent
@@ -135,52 +182,52 @@ class RunLogger:
         rec = self.rec
         rec.log("/", rr.ViewCoordinates.FRD, static=True)
         rec.log(self.p("world"), rr.ViewCoordinates.FRD, static=True)
-        col, light = run_color(self.index), run_color(self.index, 130)
-        lab = self.label
-        for key, _, _ in SERIES:
-            rec.log(self.p(f"plot/{key}/measured"), rr.SeriesLines(colors=[col], names=[f"{lab} {key}"], widths=[1.5]),
+        col, lab = run_color(self.index), self.label
+        pale = run_shade(self.index, 2, 150)
+        for key, _, _ in SERIES:  # legends: the run's name (the view's title names the quantity)
+            rec.log(self.p(f"plot/{key}/measured"), rr.SeriesLines(colors=[col], names=[lab], widths=[1.5]),
                     static=True)
         for key in ("alpha", "V", "theta", "thrust"):
-            rec.log(self.p(f"plot/{key}/trim"),
-                    rr.SeriesLines(colors=[light], names=[f"{lab} {key} trim"], widths=[3.0]), static=True)
+            rec.log(self.p(f"plot/{key}/trim"), rr.SeriesLines(colors=[pale], names=[f"{lab} trim"], widths=[4.0]),
+                    static=True)
         rec.log(self.p("plot/actuators/throttle/trim"),
-                rr.SeriesLines(colors=[(120, 120, 120, 200)], names=[f"{lab} throttle trim"], widths=[3.0]),
+                rr.SeriesLines(colors=[run_shade(self.index, 3, 200)], names=[f"{lab} trim"], widths=[4.0]),
                 static=True)
-        palette = {"iota": (31, 119, 180), "theta_b": (214, 39, 40), "theta_t": (44, 160, 44),
-                   "delta_e": (255, 127, 14), "delta_a": (148, 103, 189), "throttle": (23, 150, 160)}
         for n in ACTUATORS:
-            c = palette[n] if self.index == 0 else run_color(self.index)[:3]
-            rec.log(self.p(f"plot/actuators/{n}/actual"), rr.SeriesLines(colors=[(*c, 255)], names=[f"{lab} {n}"],
+            c = run_shade(self.index, ACTUATOR_SHADES[n])
+            rec.log(self.p(f"plot/actuators/{n}/actual"), rr.SeriesLines(colors=[c], names=[f"{lab} {n}"],
                                                                          widths=[1.5]), static=True)
             rec.log(self.p(f"plot/actuators/{n}/cmd"),
-                    rr.SeriesLines(colors=[(*c, 110)], names=[f"{lab} {n} cmd"], widths=[3.0]), static=True)
-            rec.log(self.p(f"command/{n}"), rr.SeriesPoints(colors=[(*c, 255)], names=[f"{lab} {n} command msg"],
+                    rr.SeriesLines(colors=[(*c[:3], 90)], names=[f"{lab} {n}"], widths=[4.0]), static=True)
+            rec.log(self.p(f"command/{n}"), rr.SeriesPoints(colors=[c], names=[f"{lab} {n}"],
                                                             marker_sizes=[3.0]), static=True)
-        for mname, c in MODE_COLORS.items():
-            rec.log(self.p(f"plot/modes/{mname}/wn"), rr.SeriesLines(colors=[(*c, 255)],
-                                                                     names=[f"{lab} {MODE_LABELS[mname]} wn"]),
-                    static=True)
-            rec.log(self.p(f"plot/modes/{mname}/zeta"), rr.SeriesLines(colors=[(*c, 140)],
-                                                                       names=[f"{lab} {MODE_LABELS[mname]} zeta"]),
-                    static=True)
+        for mname in ("short_period", "phugoid"):
+            c = run_shade(self.index, MODE_SHADES[mname])
+            for q in ("wn", "zeta"):
+                rec.log(self.p(f"plot/modes/{mname}/{q}"),
+                        rr.SeriesLines(colors=[c], names=[f"{lab} {MODE_LABELS[mname]}"], widths=[1.5]), static=True)
+        rec.log(self.p("readout"), rr.TextDocument.from_fields(media_type="text/markdown"), static=True)
         if self.aircraft is not None:
             parts = aircraft_parts(self.aircraft, self.aircraft.default_config())
             self._mesh_parts = tuple(n for n, p in parts.items() if p.moving)
             base = self.p("world/pos/aircraft/geometry")
             for name, part in parts.items():
+                color = part_color(part, self.index)
                 if part.moving:
                     rec.log(f"{base}/{name}", rr.Mesh3D.from_fields(triangle_indices=part.triangles,
-                                                                    albedo_factor=part.color), static=True)
+                                                                    albedo_factor=color), static=True)
                 else:
                     rec.log(f"{base}/{name}", rr.Mesh3D(vertex_positions=part.vertices,
                                                         triangle_indices=part.triangles,
-                                                        albedo_factor=part.color), static=True)
-            rec.log(f"{base}/boom", rr.LineStrips3D.from_fields(colors=[(40, 40, 40, 255)], radii=[0.012]),
+                                                        albedo_factor=color), static=True)
+            rec.log(f"{base}/boom", rr.LineStrips3D.from_fields(colors=[run_shade(self.index, 1)], radii=[0.015]),
                     static=True)
-        rec.log(self.p("world/pos/aircraft/velocity"), rr.Arrows3D.from_fields(colors=[(40, 170, 60, 255)],
+        rec.log(self.p("world/pos/aircraft/velocity"), rr.Arrows3D.from_fields(colors=[(40, 190, 70, 255)],
                                                                               labels=["V"]), static=True)
-        rec.log(self.p("world/pos/aircraft/lift"), rr.Arrows3D.from_fields(colors=[(60, 90, 230, 255)],
+        rec.log(self.p("world/pos/aircraft/lift"), rr.Arrows3D.from_fields(colors=[(235, 235, 235, 255)],
                                                                           labels=["L"]), static=True)
+        rec.log(self.p("side/aircraft"), rr.Points2D.from_fields(colors=[col], radii=[-5.0], show_labels=True),
+                static=True)
         log_pole_axes(rec)
 
     # ------------------------------------------------------------ /sim/state
@@ -231,8 +278,68 @@ class RunLogger:
                     self._count(path, n)
         if self.aircraft is not None:
             self._meshes(t, cols)
+        self._readout(t, cols)
         if self.predictor is not None:
             self._predictions(cols)
+
+    def _readout(self, t: np.ndarray, cols: dict[str, np.ndarray]) -> None:
+        """The numbers beside the 3-D view (iota, theta_b, theta_t, alpha, theta, V, altitude) and the
+        aircraft's marker in the altitude-vs-distance view, READOUT_HZ rows per second of log time
+        (and the batch's last row, so the end of the flight is shown)."""
+        from .predict import sample_indices
+
+        sel = sample_indices(t, READOUT_HZ, self._readout_t)
+        if len(t) and (not len(sel) or sel[-1] != len(t) - 1):
+            sel = np.r_[sel, len(t) - 1].astype(int)
+        if not len(sel):
+            return
+        self._readout_t = float(t[sel[-1]])
+        rows = [("iota", "iota", True), ("theta_b", "theta_b", True), ("theta_t", "theta_t", True),
+                ("alpha", "alpha", True), ("theta", "theta", True), ("V", "V m/s", False), ("altitude", "h m", False)]
+        have = [r for r in rows if r[0] in cols]
+        if have:
+            vals = {k: np.asarray(cols[k], float)[sel] for k, _, _ in have}
+            texts = []
+            for j, i in enumerate(sel):
+                lines = [f"{key:<7}{(math.degrees(vals[k][j]) if deg else vals[k][j]):6.1f}{'°' if deg else ''}"
+                         for k, key, deg in have]
+                texts.append(f"**{self.label}** {t[i]:.1f} s\n\n```\n" + "\n".join(lines) + "\n```")
+            self.rec.send_columns(self.p("readout"), indexes=[time_column(t[sel])],
+                                  columns=rr.TextDocument.columns(text=texts))
+            self._count(self.p("readout"), len(sel))
+        if "x" in cols and "z" in cols:
+            x, z = np.asarray(cols["x"], float), np.asarray(cols["z"], float)
+            pos = np.column_stack([x[sel], z[sel] * SIDE_EXAGGERATION])
+            labels = [f"{self.label} {-zz:.1f} m" for zz in z[sel]]
+            self.rec.send_columns(self.p("side/aircraft"), indexes=[time_column(t[sel])],
+                                  columns=rr.Points2D.columns(positions=pos, labels=labels))
+            self._count(self.p("side/aircraft"), len(sel))
+            self._side_grid(x, -z)
+
+    def _side_grid(self, x: np.ndarray, h: np.ndarray) -> None:
+        """Grid lines and their labels (distance, altitude in m) under the altitude-vs-distance view,
+        re-sent (static) when the flight leaves the range drawn so far."""
+        ok = np.isfinite(x) & np.isfinite(h)
+        if not ok.any():
+            return
+        lo = np.array([x[ok].min(), h[ok].min()])
+        hi = np.array([x[ok].max(), h[ok].max()])
+        if self._side_range is not None:
+            lo, hi = np.minimum(lo, self._side_range[0]), np.maximum(hi, self._side_range[1])
+            if np.array_equal(lo, self._side_range[0]) and np.array_equal(hi, self._side_range[1]):
+                return
+        self._side_range = (lo, hi)
+        sx, sh = nice_step(hi[0] - lo[0]), nice_step(hi[1] - lo[1])
+        xs = np.arange(math.floor(lo[0] / sx), math.ceil(hi[0] / sx) + 1) * sx
+        hs = np.arange(math.floor(lo[1] / sh), math.ceil(hi[1] / sh) + 1) * sh
+        k = -SIDE_EXAGGERATION
+        strips = [[(xs[0], k * v), (xs[-1], k * v)] for v in hs] + [[(v, k * hs[0]), (v, k * hs[-1])] for v in xs]
+        self.rec.log(self.p("side/grid"), rr.LineStrips2D(strips, colors=[(90, 90, 90, 255)], radii=[-0.5]),
+                     static=True)
+        pts = [(xs[0], k * v) for v in hs] + [(v, k * hs[0]) for v in xs]
+        labels = [f"{v:g} m" for v in hs] + [f"{v:g} m" for v in xs]
+        self.rec.log(self.p("side/ticks"), rr.Points2D(pts, labels=labels, radii=[-1.0], colors=[(150, 150, 150, 255)],
+                                                       show_labels=True), static=True)
 
     def _path(self, t: np.ndarray, pos: np.ndarray) -> None:
         """Line strips of PATH_SEGMENT_S seconds, each logged at its last sample: the path grows with
@@ -255,6 +362,9 @@ class RunLogger:
         self.rec.set_time(TIMELINE, duration=np.timedelta64(int(round(t[-1] * 1e9)), "ns"))
         self.rec.log(self.p(f"world/path/{self._path_k:04d}"),
                      rr.LineStrips3D([pos], colors=[run_color(self.index)], radii=[0.25]))
+        self.rec.log(self.p(f"side/path/{self._path_k:04d}"),
+                     rr.LineStrips2D([pos[:, [0, 2]] * (1.0, SIDE_EXAGGERATION)], colors=[run_color(self.index)],
+                                     radii=[-1.5]))
         self._path_k += 1
 
     def _mesh_rows(self, t: np.ndarray, C: np.ndarray) -> list[int]:
@@ -344,14 +454,38 @@ class RunLogger:
         with_modes = [pr for pr in ok if pr.modes]
         if with_modes:
             log_poles(self.rec, self.p("poles/predicted"), [pr.t for pr in with_modes],
-                      [pr.modes for pr in with_modes], radius=0.06)
+                      [pr.modes for pr in with_modes], run=self.label, index=self.index)
             self._count(self.p("poles/predicted"), len(with_modes))
+            self._trails(with_modes)
             for mname in ("short_period", "phugoid"):
                 rows = [(pr.t, m) for pr in with_modes for m in pr.modes if m.name == mname]
                 if rows:
                     tt = np.array([r[0] for r in rows])
                     _scalars(self.rec, self.p(f"plot/modes/{mname}/wn"), tt, np.array([r[1].wn for r in rows]))
                     _scalars(self.rec, self.p(f"plot/modes/{mname}/zeta"), tt, np.array([r[1].zeta for r in rows]))
+
+    def _trails(self, preds) -> None:
+        """The migration of each predicted mode: a line through every pole so far (upper and lower
+        half plane), a row each time it moved, so the trail grows with the time cursor."""
+        for pr in preds:
+            for m in pr.modes:
+                if m.name not in ("short_period", "phugoid"):
+                    continue
+                e = max(np.atleast_1d(np.asarray(m.eigenvalues, complex)), key=lambda v: v.imag)
+                pts = self._trail.setdefault(m.name, [])
+                p = (float(e.real), -abs(float(e.imag)))
+                if pts and math.hypot(p[0] - pts[-1][0], p[1] - pts[-1][1]) < 1e-3 * max(1.0, abs(e)):
+                    continue
+                pts.append(p)
+                if len(pts) < 2:
+                    continue
+                upper = np.array(pts)
+                lower = upper * (1.0, -1.0)
+                path = self.p(f"poles/trail/{m.name}")
+                self.rec.set_time(TIMELINE, duration=np.timedelta64(int(round(pr.t * 1e9)), "ns"))
+                self.rec.log(path, rr.LineStrips2D([upper, lower], radii=[-1.0],
+                                                   colors=[run_shade(self.index, MODE_SHADES[m.name], 160)]))
+                self._count(path, 1)
 
     # ------------------------------------------------------------ other topics
 
@@ -360,14 +494,14 @@ class RunLogger:
         if not len(t):
             return
         levels = [_LEVELS.get(str(k), "INFO") for k in kinds]
-        lines = [f"[{k}] {x}" for k, x in zip(kinds, texts)]
+        lines = [f"{self.label} [{k}] {x}" for k, x in zip(kinds, texts)]  # the run: the view hides the path
         self.rec.send_columns(self.p("events"), indexes=[time_column(t)],
                               columns=rr.TextLog.columns(text=lines, level=levels))
         self._count(self.p("events"), len(t))
 
     def log_note(self, t: float, text: str, level: str = "INFO") -> None:
         self.rec.set_time(TIMELINE, duration=np.timedelta64(int(round(t * 1e9)), "ns"))
-        self.rec.log(self.p("notes"), rr.TextLog(text, level=level))
+        self.rec.log(self.p("notes"), rr.TextLog(f"{self.label}: {text}", level=level))
         self._count(self.p("notes"), 1)
 
     def log_commands(self, cols: dict[str, np.ndarray]) -> None:
@@ -416,35 +550,84 @@ def lift_vectors(cols: dict[str, np.ndarray], aircraft=None) -> np.ndarray | Non
     return np.column_stack([L * np.sin(a), np.zeros(len(a)), -L * np.cos(a)])
 
 
+def _grid_2d(rec: rr.RecordingStream, path: str, bounds, step: float, label_every: int) -> None:
+    """Grid lines every ``step`` over ``bounds`` ((x0, x1), (y0, y1) in the complex plane), labelled
+    along the left and bottom edges; the view draws imaginary up (positions are (real, -imag))."""
+    (x0, x1), (y0, y1) = bounds
+    xs = np.arange(math.ceil(x0 / step - 1e-9), math.floor(x1 / step + 1e-9) + 1) * step
+    ys = np.arange(math.ceil(y0 / step - 1e-9), math.floor(y1 / step + 1e-9) + 1) * step
+    strips = [[(v, -y0), (v, -y1)] for v in xs] + [[(x0, -v), (x1, -v)] for v in ys]
+    rec.log(f"{path}/grid", rr.LineStrips2D(strips, colors=[(70, 70, 70, 255)], radii=[-0.5]), static=True)
+    k = np.round(xs / step).astype(int)
+    tx = [v for v, j in zip(xs, k) if j % label_every == 0]
+    k = np.round(ys / step).astype(int)
+    ty = [v for v, j in zip(ys, k) if j % label_every == 0 and abs(v) > 1e-12]
+    ix, iy = x0 + 0.03 * (x1 - x0), y0 + 0.04 * (y1 - y0)  # labels just inside the bounds
+    pts = [(v, -iy) for v in tx] + [(ix, -v) for v in ty]
+    pts += [(x1 - 0.08 * (x1 - x0), 0.0), (0.0, -(y1 - 0.03 * (y1 - y0)))]
+    labels = [f"{v:g}" for v in tx] + [f"{v:g}j" for v in ty] + ["Re [1/s]", "Im [rad/s]"]
+    rec.log(f"{path}/ticks", rr.Points2D(pts, labels=labels, radii=[-1.0], colors=[(170, 170, 170, 255)],
+                                         show_labels=True), static=True)
+
+
 def log_pole_axes(rec: rr.RecordingStream) -> None:
-    """The real and imaginary axes of the complex plane (shared by every run)."""
-    rec.log("/poles/axes", rr.LineStrips2D([[(-12.0, 0.0), (1.0, 0.0)], [(0.0, -10.0), (0.0, 10.0)]],
-                                           colors=[(160, 160, 160, 255)], radii=[0.01]), static=True)
+    """The complex plane shared by every run: axes, and a grid with ticks and units for each of the
+    two pole views (``/poles/wide`` at POLES_BOUNDS, ``/poles/zoom`` at PHUGOID_BOUNDS)."""
+    (x0, x1), (y0, y1) = POLES_BOUNDS
+    rec.log("/poles/axes", rr.LineStrips2D([[(x0, 0.0), (x1, 0.0)], [(0.0, -y0), (0.0, -y1)]],
+                                           colors=[(170, 170, 170, 255)], radii=[-1.0]), static=True)
+    _grid_2d(rec, "/poles/wide", POLES_BOUNDS, POLES_GRID, 2)
+    _grid_2d(rec, "/poles/zoom", PHUGOID_BOUNDS, PHUGOID_GRID, 2)
 
 
-def _pole_rows(modes) -> tuple[list, list, list]:
-    """Positions, labels and colours of the eigenvalues of named modes (Mode objects, or
-    (name, eigenvalues) pairs, or a dict name -> eigenvalues)."""
+def _mode_items(modes) -> list[tuple[str, np.ndarray, dict]]:
+    """(name, eigenvalues, extras) of named modes given as Mode objects (``name``, ``eigenvalues``),
+    identification results (``mode``, ``eigenvalues``, and ``wn``, ``zeta``, ``wn_sigma``,
+    ``zeta_sigma``, ``t0``), ``(name, eigenvalues[, extras])`` tuples or a dict name -> eigenvalues."""
     if isinstance(modes, dict):
         modes = list(modes.items())
-    pos, lab, col = [], [], []
+    out = []
     for m in modes:
-        name, eig = (m.name, m.eigenvalues) if hasattr(m, "eigenvalues") else (m[0], m[1])
-        for e in np.atleast_1d(np.asarray(eig, complex)):
-            pos.append((float(e.real), float(e.imag)))
-            lab.append(MODE_LABELS.get(name, str(name)))
-            col.append((*MODE_COLORS.get(name, (120, 120, 120)), 255))
+        if hasattr(m, "eigenvalues"):
+            name = getattr(m, "name", None) or getattr(m, "mode", "mode")
+            extra = {k: getattr(m, k) for k in ("wn", "zeta", "wn_sigma", "zeta_sigma", "t0") if hasattr(m, k)}
+            eig = m.eigenvalues
+        else:
+            name, eig = m[0], m[1]
+            extra = dict(m[2]) if len(m) > 2 else {}
+        if eig is None:
+            continue
+        out.append((str(name), np.atleast_1d(np.asarray(eig, complex)), extra))
+    return out
+
+
+def _pole_rows(modes, *, run: str = "", index: int = 0, suffix: str = "",
+               shade: int | None = None) -> tuple[list, list, list]:
+    """Positions (real, -imag: imaginary up on screen), labels and colours of the eigenvalues of named
+    modes (see :func:`_mode_items`). One label per conjugate pair, on the upper pole: "RUN MODE"."""
+    pos, lab, col = [], [], []
+    for name, eig, _ in _mode_items(modes):
+        labelled = False
+        c = run_shade(index, MODE_SHADES.get(name, 2) if shade is None else shade)
+        for e in sorted(eig, key=lambda e: -e.imag):
+            pos.append((float(e.real), -float(e.imag)))
+            text = ""
+            if not labelled and e.imag >= -1e-12:
+                text = " ".join(x for x in (run, MODE_LABELS.get(name, name)) if x) + suffix
+                labelled = True
+            lab.append(text)
+            col.append(c)
     return pos, lab, col
 
 
-def log_poles(rec: rr.RecordingStream, path: str, times, modes_per_time, *, radius: float = 0.06,
-              suffix: str = "") -> None:
-    """Poles as labelled 2-D points (real, imaginary), one row per time."""
+def log_poles(rec: rr.RecordingStream, path: str, times, modes_per_time, *, radius: float = POLE_RADIUS_PREDICTED,
+              suffix: str = "", run: str = "", index: int = 0, shade: int | None = None) -> None:
+    """Poles as labelled 2-D points (real, -imaginary), one row per time; ``radius`` < 0 is in UI points."""
     P, L, C, lengths = [], [], [], []
     for modes in modes_per_time:
-        pos, lab, col = _pole_rows(modes)
+        pos, lab, col = _pole_rows(modes, run=run, index=index, suffix=suffix, shade=shade)
         P += pos
-        L += [x + suffix for x in lab]
+        L += lab
         C += col
         lengths.append(len(pos))
     if not P:
@@ -454,16 +637,53 @@ def log_poles(rec: rr.RecordingStream, path: str, times, modes_per_time, *, radi
                                                  radii=np.full(len(P), radius, np.float32)).partition(lengths))
 
 
-def log_identified_poles(rec: rr.RecordingStream, t: float, modes, *, run: str = "run") -> None:
+def identified_pole_path(run: str, mode: str) -> str:
+    """Entity of one identified mode's poles: each mode has its own, so all stay shown together."""
+    return f"/{entity_name(run)}/poles/identified/{entity_name(mode)}"
+
+
+def log_identified_poles(rec: rr.RecordingStream, t: float, modes, *, run: str = "run", index: int = 0) -> list[str]:
     """Hook for the poles identified from a log (the compare tool): drawn beside the predicted ones.
 
     ``rec`` is a ``rerun.RecordingStream`` (or a :class:`~perchlink.viz.rerun_sink.RerunSink`, whose
-    stream is used); ``t`` the log time (s) they belong to; ``modes`` named modes: a list of
-    :class:`~perchlink.dynamics.modes.Mode`, of ``(name, eigenvalues)`` pairs, or a dict
-    ``name -> eigenvalues``. They go to ``/RUN/poles/identified`` as larger, hollow-looking points
-    labelled "short period (identified)" etc.
+    stream and run are used); ``t`` the log time (s) they belong to (the end of the identified
+    segment); ``modes`` named modes: :class:`~perchlink.analysis.identify.Identified` results,
+    :class:`~perchlink.dynamics.modes.Mode` objects, ``(name, eigenvalues[, extras])`` tuples or a
+    dict ``name -> eigenvalues``. Each mode goes to its own entity ``/RUN/poles/identified/MODE``
+    (larger points, labelled "RUN MODE (identified)"), so the short period and the phugoid are shown
+    together, and its wn and zeta to ``/RUN/plot/modes/MODE/{wn,zeta}_identified`` (a bar over the
+    segment, from ``t0`` when known) with their 1-sigma (``wn_sigma``, ``zeta_sigma``, when known) as
+    an error bar ``.../{wn,zeta}_sigma``. Returns the entity paths written.
     """
     logger = getattr(rec, "run_logger", None)
-    if logger is not None:  # a RerunSink: its stream and run name
-        rec, run = logger.rec, logger.run
-    log_poles(rec, f"/{entity_name(run)}/poles/identified", [t], [modes], radius=0.12, suffix=" (identified)")
+    if logger is not None:  # a RerunSink: its stream, run name and colour
+        rec, run, index = logger.rec, logger.run, logger.index
+    run = entity_name(run)
+    paths = []
+    for name, eig, extra in _mode_items(modes):
+        path = identified_pole_path(run, name)
+        log_poles(rec, path, [t], [[(name, eig)]], radius=POLE_RADIUS_IDENTIFIED, suffix=" (identified)",
+                  run=run, index=index, shade=3)
+        paths.append(path)
+        up = max(eig, key=lambda e: e.imag)
+        wn = float(extra.get("wn", abs(up)))
+        zeta = float(extra.get("zeta", -up.real / abs(up) if abs(up) > 0 else math.nan))
+        t0 = float(extra.get("t0", t))
+        c = run_shade(index, 3)
+        for q, v in (("wn", wn), ("zeta", zeta)):
+            if not math.isfinite(v):
+                continue
+            base = f"/{run}/plot/modes/{entity_name(name)}/{q}"
+            rec.log(f"{base}_identified", rr.SeriesLines(colors=[c], widths=[5.0],
+                                                         names=[f"{run} {MODE_LABELS.get(name, name)} identified"]),
+                    static=True)
+            _scalars(rec, f"{base}_identified", np.array([t0, t, t]), np.array([v, v, np.nan]))
+            paths.append(f"{base}_identified")
+            s = float(extra.get(f"{q}_sigma", math.nan))
+            if math.isfinite(s) and s > 0:
+                rec.log(f"{base}_sigma", rr.SeriesLines(colors=[c], widths=[2.0],
+                                                        names=[f"{run} {MODE_LABELS.get(name, name)} ±1 sigma"]),
+                        static=True)
+                _scalars(rec, f"{base}_sigma", np.array([t, t, t]), np.array([v - s, v + s, np.nan]))
+                paths.append(f"{base}_sigma")
+    return paths

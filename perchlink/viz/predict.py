@@ -22,6 +22,11 @@ import numpy as np
 
 MORPH = ("iota", "theta_b", "theta_t", "delta_a")
 _KEY_RES = 1e-5  # rad
+#: A ruddervator excursion that comes back to where it started within HOLD_S seconds (a doublet, a
+#: pulse) is an input, not a new trim: the predictions hold the ruddervator from before it.
+HOLD_S = 5.0
+HOLD_TOL = math.radians(0.2)  # rad: "back where it started"
+HOLD_SETTLE_S = 0.5  # s it must stay there to count as back
 
 
 @dataclass
@@ -39,6 +44,70 @@ class Prediction:
     @property
     def ok(self) -> bool:
         return self.status == "ok"
+
+
+def sample_indices(t: np.ndarray, rate_hz: float, t_last: float | None = None) -> np.ndarray:
+    """Indices of ``t``: the first sample (or the first 1/rate_hz after ``t_last``), then one every
+    1/rate_hz seconds."""
+    t = np.asarray(t, float)
+    if not len(t):
+        return np.zeros(0, int)
+    dt = 1.0 / rate_hz
+    out = []
+    nxt = t[0] if t_last is None else t_last + dt
+    for i, ti in enumerate(t):
+        if ti >= nxt - 1e-9:
+            out.append(i)
+            nxt = ti + dt
+    return np.array(out, int)
+
+
+def hold_short_inputs(t: np.ndarray, x: np.ndarray, *, hold_s: float = HOLD_S, tol: float = HOLD_TOL,
+                      settle_s: float = HOLD_SETTLE_S) -> np.ndarray:
+    """``x`` (e.g. the ruddervator) with every short input replaced by the value before it.
+
+    A short input is a departure by more than ``tol`` from the level held so far that comes back
+    within ``tol`` of that level, and stays there for ``settle_s``, no later than ``hold_s`` after it
+    began (a doublet, a pulse). A departure that does not come back (a new trim, the ramp of a
+    perch) is followed: the level moves with it. Slow drifts (less than ``tol`` per sample) are
+    followed too."""
+    t, x = np.asarray(t, float), np.asarray(x, float)
+    y = x.copy()
+    n = len(x)
+    if n < 3:
+        return y
+    ref = x[0]
+    i = 1
+    while i < n:
+        if not math.isfinite(x[i]) or abs(x[i] - ref) <= tol:
+            if math.isfinite(x[i]):
+                ref = x[i]
+            i += 1
+            continue
+        k_end = int(np.searchsorted(t, t[i] + hold_s, side="right"))
+        k_set = int(np.searchsorted(t, t[min(k_end, n - 1)] + settle_s, side="right"))
+        win = np.abs(x[i:k_set] - ref) <= tol
+        back = None
+        if win.any():
+            cs = np.r_[0, np.cumsum(~win)]  # departures so far in the window
+            for j in np.flatnonzero(win):
+                jj = i + int(j)
+                if jj >= k_end:
+                    break
+                m = int(np.searchsorted(t, t[jj] + settle_s, side="left"))
+                if m > n - 1 and t[-1] - t[jj] < settle_s:
+                    break  # the log ends before it has settled: not known to be back
+                m = min(m, n)
+                if cs[m - i] - cs[int(j)] == 0:
+                    back = jj
+                    break
+        if back is None:
+            ref = x[i]
+            i += 1
+            continue
+        y[i:back] = ref
+        i = back
+    return y
 
 
 class Predictor:
@@ -144,21 +213,15 @@ class Predictor:
 
     def sample_indices(self, t: np.ndarray, t_last: float | None = None) -> np.ndarray:
         """Indices of ``t`` at which to predict: the first sample, then one every 1/rate_hz seconds."""
-        if not len(t):
-            return np.zeros(0, int)
-        dt = 1.0 / self.rate_hz
-        out = []
-        nxt = t[0] if t_last is None else t_last + dt
-        for i, ti in enumerate(t):
-            if ti >= nxt - 1e-9:
-                out.append(i)
-                nxt = ti + dt
-        return np.array(out, int)
+        return sample_indices(t, self.rate_hz, t_last)
 
     def predict_columns(self, cols: dict[str, np.ndarray], t_last: float | None = None) -> list[Prediction]:
         """Predictions at a few hertz along /sim/state columns (needs the actual actuator columns)."""
         t = cols["t"]
         idx = self.sample_indices(t, t_last)
+        cols = dict(cols)
+        if "delta_e" in cols and len(idx):  # doublets and pulses are inputs, not trims: hold across them
+            cols["delta_e"] = hold_short_inputs(t, cols["delta_e"])
         out = []
         for i in idx:
             cfg = {k: float(cols[k][i]) for k in (*MORPH, "delta_e") if k in cols and math.isfinite(cols[k][i])}
