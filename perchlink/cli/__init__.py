@@ -42,6 +42,15 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         mod.register(sub)
+    from ._common import allow_negative_values
+
+    todo = [p]
+    while todo:  # every parser and sub-parser: '--alpha -3:10:1' is a value, not an option
+        q = todo.pop()
+        allow_negative_values(q)
+        for a in q._actions:  # noqa: SLF001 - argparse keeps its sub-parsers here
+            if isinstance(a, argparse._SubParsersAction):  # noqa: SLF001
+                todo += list(a.choices.values())
     return p
 
 
@@ -55,6 +64,12 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except PerchlinkError as e:
         print(f"perchlink {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a file the command could not write (or read): the path and the reason, no traceback
+        if e.filename is None or isinstance(e, (ConnectionError, TimeoutError)):
+            raise
+        what = f"{e.filename}: {e.strerror or e}"
+        print(f"perchlink {args.command}: error: {what}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from ._common import add_json_arg, print_json
+from ._common import add_json_arg, check_output_dir, print_json
 
 
 def register(sub) -> None:
@@ -24,6 +24,8 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from ..workflows import run_demo
+
+    check_output_dir(args.out)
 
     def progress(msg: str) -> None:  # with --json, progress goes to stderr and stdout stays JSON
         print(msg, file=sys.stderr if args.json else sys.stdout, flush=True)

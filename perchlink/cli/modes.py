@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from ._common import add_aircraft_arg, add_json_arg, add_set_arg, angle_list, print_json
+from ._common import add_aircraft_arg, add_json_arg, add_set_arg, angle_list, print_json, typed_values
 
 
 def register(sub) -> None:
@@ -53,7 +53,7 @@ def run(args) -> int:
                              "Eigenvalue migration along the maneuver (Fig. 13)" if args.morph_path
                              else "Eigenvalue migration as trim alpha varies (Fig. 10)")
     if args.json:
-        print_json(recs)
+        print_json(recs, typed=typed_values(args))
         return 0
     for r in recs:
         t = r["trim"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from ._common import add_aircraft_arg, add_json_arg, number, print_json
+from ._common import add_aircraft_arg, add_json_arg, check_output, number, print_json
 
 
 def register(sub) -> None:
@@ -30,6 +30,7 @@ def run(args) -> int:
     from ..workflows import simulate_to_log
 
     sc = load_scenario(resolve_scenario(args.scenario))
+    check_output(args.out or f"{sc.name}.mcap", "log")
     if args.duration is not None:
         sc.duration = args.duration
     model = load_model(args.aircraft, env=sc.environment, progress=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from ._common import add_aircraft_arg, add_json_arg, add_set_arg, angle_list, print_json, print_table
+from ._common import add_aircraft_arg, add_json_arg, add_set_arg, angle_list, print_json, print_table, typed_values
 
 COLUMNS = [("alpha_deg", "alpha_deg", "{:.2f}"), ("delta_e_deg", "delta_e_deg", "{:.3f}"), ("V_m_s", "V_m_s", "{:.3f}"),
            ("thrust_N", "thrust_N", "{:.3f}"), ("thrust_to_weight", "T/W", "{:.4f}"), ("power_W", "power_W", "{:.2f}"),
@@ -38,7 +38,7 @@ def run(args) -> int:
     _, pts = trim_points(args)
     rows = [p.as_record() for p in pts]
     if args.json:
-        print_json(rows)
+        print_json(rows, typed=typed_values(args))
     else:
         print_table(rows, COLUMNS)
         print_envelope_notes(rows)

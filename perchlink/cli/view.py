@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from ._common import add_json_arg, print_json, require_file
+from ._common import add_json_arg, check_output, print_json, require_file
 
 
 def register(sub) -> None:
@@ -35,6 +35,8 @@ def run(args) -> int:
 
     for f in args.logs:
         require_file(f, "log")
+    if args.save:
+        check_output(args.save, "recording")
     if not (args.predict_hz > 0 and math.isfinite(args.predict_hz)):
         raise InputError(f"--predict-hz must be a positive number, got {args.predict_hz}")
     if not (args.scale > 0 and math.isfinite(args.scale)):
