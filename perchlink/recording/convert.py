@@ -127,7 +127,7 @@ def _mavlink():
     return ardupilotmega
 
 
-def import_tlog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
+def import_tlog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) -> dict:
     """Convert a .tlog to an MCAP recording; returns the statistics (also written as metadata)."""
     src, dst = Path(src), Path(dst)
     if not src.is_file():
@@ -164,7 +164,7 @@ def import_tlog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
             "perchlink.import": {"source_file": src.name, "first_epoch_us": str(t0),
                                  "first_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t0 / 1e6)),
                                  "log_time": "tlog time minus first_epoch_us"}}
-    sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False)
+    sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False, on_close=on_close)
     ev = _TlogEvents(sink)
     try:
         for ts, frame in iter_tlog(data, stats):
@@ -235,10 +235,20 @@ def import_tlog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
     return result
 
 
-def import_log(src: str | os.PathLike, dst: str | os.PathLike, fmt: str = "auto") -> dict:
+def import_log(src: str | os.PathLike, dst: str | os.PathLike, fmt: str = "auto", *, foxglove=None,
+               aircraft=None) -> dict:
     """Convert a flight log to MCAP, choosing the reader by content (``fmt`` = ``auto``, ``tlog``,
     ``dataflash`` or ``ulog``: a file that is not what ``fmt`` says is refused with the reason).
-    Returns the importer's statistics with ``source_format`` set."""
+    Returns the importer's statistics with ``source_format`` set, and under ``foxglove`` what the
+    Foxglove topics were derived from (attitude, position; see :mod:`perchlink.recording.foxglove`):
+    ``foxglove`` = True / False / None (the process default); ``aircraft`` (an Aircraft) is drawn in the
+    3-D scene at its default configuration (without one: the body frame and the cg only)."""
+    from .foxglove import make_layer, write_flight_topics
+
+    return _import(src, dst, fmt, make_layer(foxglove, aircraft), write_flight_topics)
+
+
+def _import(src, dst, fmt: str, layer, write_flight_topics) -> dict:
     from .formats import check_format
 
     src, dst = Path(src), Path(dst)
@@ -248,19 +258,32 @@ def import_log(src: str | os.PathLike, dst: str | os.PathLike, fmt: str = "auto"
                          file=src)
     if dst.exists() and src.resolve() == dst.resolve():
         raise InputError("the output would overwrite the input", file=dst)
+    fox: dict = {}
+
+    def add_foxglove(sink) -> None:
+        try:
+            fox.update(write_flight_topics(sink, layer) or {})
+        except Exception as e:  # noqa: BLE001 - the import itself stands; say why the 3-D topics are missing
+            fox["error"] = f"Foxglove topics not written: {type(e).__name__}: {e}"
+
+    hooks = [add_foxglove] if layer is not None else []
     if kind == "tlog":
-        res = import_tlog(src, dst)
+        res = import_tlog(src, dst, on_close=hooks)
         res["source_format"] = "tlog"
-        return res
-    if kind == "ulog":
+    elif kind == "ulog":
         from .ulog import import_ulog
 
-        return import_ulog(src, dst)
-    from . import dataflash
+        res = import_ulog(src, dst, on_close=hooks)
+    else:
+        from . import dataflash
 
-    if kind == "dataflash_bin":
-        return dataflash.import_dataflash_bin(src, dst)
-    return dataflash.import_dataflash_text(src, dst)
+        if kind == "dataflash_bin":
+            res = dataflash.import_dataflash_bin(src, dst, on_close=hooks)
+        else:
+            res = dataflash.import_dataflash_text(src, dst, on_close=hooks)
+    if layer is not None:
+        res["foxglove"] = fox
+    return res
 
 
 _TLOG_EVENTS = frozenset(("HEARTBEAT", "STATUSTEXT", "PARAM_VALUE"))

@@ -554,7 +554,7 @@ def _write_all(items, clock: str | None, t: float, imp: _Importer, stats: Datafl
         stats.stopped_at["time"] = t
 
 
-def import_dataflash_bin(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
+def import_dataflash_bin(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) -> dict:
     """Convert a DataFlash binary log to MCAP; returns the statistics (also in the metadata)."""
     import mmap
 
@@ -567,7 +567,8 @@ def import_dataflash_bin(src: str | os.PathLike, dst: str | os.PathLike) -> dict
         recs, types, tables = scan_binary(data, stats)
         if not recs[0]:
             raise InputError("no DataFlash records found (0xA3 0x95 header + FMT definitions)", file=src)
-        sink = McapSink(dst, metadata=_meta(src, "dataflash_bin"), flush_interval_s=None, flush_thread=False)
+        sink = McapSink(dst, metadata=_meta(src, "dataflash_bin"), flush_interval_s=None, flush_thread=False,
+                        on_close=on_close)
         imp = _Importer(sink, stats)
 
         def items(count: bool = True):
@@ -640,7 +641,7 @@ def _text_fmt(DF: Any, e: list[str], delim: str) -> Any:
     return DF.DFFormat(int(e[0]), e[2], int(e[1]), e[3], cols)
 
 
-def import_dataflash_text(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
+def import_dataflash_text(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) -> dict:
     """Convert a DataFlash text log (``FMT, ...`` lines: Mission Planner, pymavlink's text form) to
     MCAP. The lines are parsed as pymavlink's ``DFReader_text`` parses them (delimiter ``", "``, or
     ``","`` when the first FMT line has no space; a line with fewer values than its format is
@@ -752,7 +753,8 @@ def import_dataflash_text(src: str | os.PathLike, dst: str | os.PathLike) -> dic
             yield types[name], vals
 
     by_id = dict(enumerate(types.values()))
-    sink = McapSink(dst, metadata=_meta(src, "dataflash_text"), flush_interval_s=None, flush_thread=False)
+    sink = McapSink(dst, metadata=_meta(src, "dataflash_text"), flush_interval_s=None, flush_thread=False,
+                    on_close=on_close)
     imp = _Importer(sink, stats)
     try:
         clock = _clock(by_id)

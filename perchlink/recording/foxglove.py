@@ -509,14 +509,45 @@ def _f(v: Any) -> float:
     return v if v == v else 0.0
 
 
-def make_layer(foxglove: Any, aircraft=None) -> FoxgloveLayer | None:
+def make_layer(foxglove: Any, aircraft=None, attachments: dict | None = None) -> FoxgloveLayer | None:
     """The layer a recording gets: ``foxglove`` = a :class:`FoxgloveLayer` (used as is), True / False,
-    or None (the process default, :func:`set_default_enabled`)."""
+    or None (the process default, :func:`set_default_enabled`). Without ``aircraft``, a shipped aircraft
+    file among ``attachments`` (same bytes) is drawn."""
     if isinstance(foxglove, FoxgloveLayer):
         return foxglove
     if foxglove is None:
         foxglove = _DEFAULT_ENABLED
-    return FoxgloveLayer(aircraft) if foxglove else None
+    if not foxglove:
+        return None
+    if aircraft is None and attachments:
+        aircraft = shipped_aircraft_in(attachments)
+    return FoxgloveLayer(aircraft)
+
+
+_SHIPPED: dict[str, Any] = {}
+
+
+def shipped_aircraft_in(attachments: dict) -> Any:
+    """The shipped aircraft (``sim/aircraft/*.toml``) whose file is byte for byte one of the ``.toml``
+    attachments, loaded; None if there is none. (The viewer's ``aircraft_from_log`` also loads
+    attachments that differ from the shipped files.)"""
+    import hashlib
+
+    from .. import SIM_DIR
+
+    if not _SHIPPED:
+        for p in sorted((SIM_DIR / "aircraft").glob("*.toml")):
+            _SHIPPED[hashlib.sha256(p.read_bytes()).hexdigest()] = p
+    for name, data in attachments.items():
+        if not str(name).endswith(".toml"):
+            continue
+        blob = data.encode() if isinstance(data, str) else bytes(data)
+        path = _SHIPPED.get(hashlib.sha256(blob).hexdigest())
+        if path is not None:
+            from ..geometry.aircraft import load_aircraft
+
+            return load_aircraft(path)
+    return None
 
 
 # ---------------------------------------------------------------- imported flight logs
@@ -542,8 +573,8 @@ def flight_messages(log, layer: FoxgloveLayer) -> tuple[list[tuple[str, str, flo
         if pos is not None and len(pos.get("t", ())):
             lat, lon, alt = (np.asarray(pos[k], float) for k in ("lat", "lon", "alt"))
             good = np.isfinite(lat) & np.isfinite(lon) & np.isfinite(alt) & ((lat != 0) | (lon != 0))
-            if "fix_type" in pos:
-                good &= np.nan_to_num(np.asarray(pos["fix_type"], float), nan=3.0) >= 3
+            if "fix" in pos:
+                good &= np.nan_to_num(np.asarray(pos["fix"], float), nan=3.0) >= 3
             if good.sum() >= 1:
                 tp, lat, lon, alt = np.asarray(pos["t"], float)[good], lat[good], lon[good], alt[good]
                 lat0, lon0, alt0 = lat[0], lon[0], alt[0]

@@ -75,11 +75,12 @@ class Recorder:
 
         ``foxglove``: the Foxglove topics (True / False / a FoxgloveLayer; None: on unless the process
         turned them off, :func:`perchlink.recording.foxglove.set_default_enabled`), drawing ``aircraft``
-        (an :class:`~perchlink.geometry.aircraft.Aircraft`; None: the body pose and events only)."""
+        (an :class:`~perchlink.geometry.aircraft.Aircraft`; None: a shipped aircraft file among the
+        ``attachments``, else the body pose and events only)."""
         from .foxglove import make_layer
         from .mcap_sink import McapSink
 
-        layer = make_layer(foxglove, aircraft)
+        layer = make_layer(foxglove, aircraft, attachments)
         if layer is not None:
             metadata = {**(metadata or {}), "perchlink.foxglove": layer.metadata()}
         sink = McapSink(path, metadata=metadata, attachments=attachments, flush_interval_s=flush_interval_s)

@@ -166,7 +166,7 @@ def _mav_type_name(v: Any) -> str | None:
         return None
 
 
-def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
+def import_ulog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) -> dict:
     """Convert a PX4 ULog to MCAP; returns the statistics (also in the ``perchlink.import`` metadata)."""
     from pyulog import ULog
 
@@ -207,7 +207,8 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike) -> dict:
             times.append(ts)
     n_all = sum(len(t) for t in times)
     meta = {"perchlink": {"source": "ulog import", "source_file": src.name}}
-    sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False, level=_ZSTD_LEVEL)
+    sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False, level=_ZSTD_LEVEL,
+                    on_close=on_close)
     stats: dict[str, Any] = {"messages": n_all, "topics": len(topics),
                              "types": len({d.name for d in u.data_list}), "bytes": len(data),
                              "bytes_read": frame["end"], "file_corruption": bool(u.file_corruption),
