@@ -8,7 +8,7 @@ import signal
 import sys
 from pathlib import Path
 
-from ._common import add_aircraft_arg, number
+from ._common import add_aircraft_arg, add_foxglove_arg, foxglove_arg, number
 
 _positive = number(positive=True)
 
@@ -42,6 +42,7 @@ def register(sub) -> None:
                    help="advance only when the offboard client sends HIL_ACTUATOR_CONTROLS (reproducible runs)")
     p.add_argument("--lock-steps", type=int, default=1, metavar="N", help="physics steps per lockstep frame")
     p.add_argument("--log", default=None, metavar="MCAP", help="record the run (truth, sensors, MAVLink) to MCAP")
+    add_foxglove_arg(p)
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="require MAVLink 2 signing; FILE holds a passphrase (key = sha256, as MAVProxy's "
                         "'signing key') or 64 hex characters")
@@ -154,6 +155,7 @@ def run(args) -> int:
     misuse = _ardupilot_only_misuse(args)
     if misuse:
         raise InputError(misuse)
+    foxglove_arg(args)
     if args.ardupilot is not None:
         return run_ardupilot(args)
     from ..dynamics import load_model
