@@ -102,6 +102,21 @@ def add_json_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print machine-readable JSON instead of a table")
 
 
+def add_foxglove_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-foxglove", action="store_true",
+                   help="leave the Foxglove topics (3-D frames, aircraft, cg pose, events log) out of the MCAP log")
+
+
+def foxglove_arg(args: argparse.Namespace) -> bool:
+    """Whether this command's MCAP logs carry the Foxglove topics (also made the process default, for
+    the recorders the command's API calls open)."""
+    from ..recording.foxglove import set_default_enabled
+
+    on = not getattr(args, "no_foxglove", False)
+    set_default_enabled(on)
+    return on
+
+
 def _plain(o: Any) -> Any:
     if isinstance(o, dict):
         return {str(k): _plain(v) for k, v in o.items()}

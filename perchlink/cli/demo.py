@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from ._common import add_json_arg, check_output_dir, print_json
+from ._common import add_foxglove_arg, add_json_arg, check_output_dir, foxglove_arg, print_json
 
 
 def register(sub) -> None:
@@ -18,6 +18,7 @@ def register(sub) -> None:
                    help="output folder (default: perchlink-demo/ in the current folder)")
     p.add_argument("--aircraft", default=None, help="aircraft file (TOML) or shipped name (default: ares_c)")
     p.add_argument("--no-viewer", action="store_true", help="save .rrd files even where a viewer could open")
+    add_foxglove_arg(p)
     add_json_arg(p)
     p.set_defaults(func=run)
 
@@ -26,6 +27,7 @@ def run(args) -> int:
     from ..workflows import run_demo
 
     check_output_dir(args.out)
+    foxglove_arg(args)
 
     def progress(msg: str) -> None:  # with --json, progress goes to stderr and stdout stays JSON
         print(msg, file=sys.stderr if args.json else sys.stdout, flush=True)

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ._common import add_json_arg, print_json, print_table, require_file
+from ._common import add_foxglove_arg, add_json_arg, foxglove_arg, print_json, print_table, require_file
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -47,6 +47,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     q.add_argument("-o", "--output", required=True, help="MCAP file to write")
     q.add_argument("--format", choices=("auto", "tlog", "dataflash", "ulog"), default="auto",
                    help="what the file must be (default: auto = detect from the content)")
+    q.add_argument("--aircraft", default=None, metavar="FILE|NAME",
+                   help="aircraft to draw in Foxglove's 3-D panel (default: none, the body frame only)")
+    add_foxglove_arg(q)
     add_json_arg(q)
     q.set_defaults(func=_import)
 
@@ -314,7 +317,12 @@ def _import(args: argparse.Namespace) -> int:
 
     require_file(args.file, "flight log")
     _check_out(args.output, args.file)
-    res = convert.import_log(args.file, args.output, args.format)
+    aircraft = None
+    if args.aircraft is not None:
+        from ..geometry.aircraft import load_aircraft, resolve_aircraft
+
+        aircraft = load_aircraft(resolve_aircraft(args.aircraft))
+    res = convert.import_log(args.file, args.output, args.format, foxglove=foxglove_arg(args), aircraft=aircraft)
     if args.json:
         print_json(res)
         return 0
@@ -322,6 +330,10 @@ def _import(args: argparse.Namespace) -> int:
         _print_tlog(res)
     else:
         _print_import(res)
+    fox = res.get("foxglove")
+    if fox:
+        print(f"  Foxglove topics: {fox.get('error') or 'attitude ' + fox.get('attitude', '?')}; position "
+              f"{fox.get('position', '?')}; aircraft {fox.get('aircraft') or 'none (--aircraft draws one)'}")
     return 0
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from ._common import add_aircraft_arg, add_json_arg, check_output, number, print_json
+from ._common import add_aircraft_arg, add_foxglove_arg, add_json_arg, check_output, foxglove_arg, number, print_json
 
 
 def register(sub) -> None:
@@ -20,6 +20,7 @@ def register(sub) -> None:
     p.add_argument("--duration", type=number(positive=True, what="a number of seconds"), default=None, metavar="S",
                    help="override the scenario's duration")
     p.add_argument("--rerun", action="store_true", help="also stream the run to a rerun viewer")
+    add_foxglove_arg(p)
     add_json_arg(p)
     p.set_defaults(func=run)
 
@@ -36,7 +37,8 @@ def run(args) -> int:
     model = load_model(args.aircraft, env=sc.environment, progress=True)
     out = args.out or f"{sc.name}.mcap"
     t0 = time.perf_counter()
-    summary = simulate_to_log(model, sc, out, noise=args.noise, seed=args.seed, rerun=args.rerun)
+    summary = simulate_to_log(model, sc, out, noise=args.noise, seed=args.seed, rerun=args.rerun,
+                              foxglove=foxglove_arg(args))
     summary["wall_s"] = time.perf_counter() - t0
     if args.json:
         print_json(summary)
