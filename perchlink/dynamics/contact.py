@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -82,8 +83,8 @@ class Claw:
     frame: str = "body"
     stiffness: float = 4000.0  # N/m
     damping: float = 150.0  # N s/m
-    angular_stiffness: float = 20.0  # N m/rad, about the pitch at capture
-    angular_damping: float = 2.0  # N m s/rad
+    angular_stiffness: float = 200.0  # N m/rad, about the pitch at capture
+    angular_damping: float = 10.0  # N m s/rad
     capture_speed: float = 2.0  # m/s
     close_time: float = 0.1  # s
 
@@ -136,8 +137,8 @@ def _read_points(aircraft: Aircraft) -> tuple[tuple[ContactPoint, ...], Claw | N
         t = top.table("perch")
         claw = Claw(t.num("x_m"), t.num("z_m"), t.text("frame", "body", CONTACT_FRAMES),
                     t.num("stiffness_n_m", 4000.0, positive=True), t.num("damping_n_s_m", 150.0, nonneg=True),
-                    t.num("angular_stiffness_n_m_rad", 20.0, nonneg=True),
-                    t.num("angular_damping_n_m_s_rad", 2.0, nonneg=True),
+                    t.num("angular_stiffness_n_m_rad", 200.0, nonneg=True),
+                    t.num("angular_damping_n_m_s_rad", 10.0, nonneg=True),
                     t.num("capture_speed_m_s", 2.0, positive=True), t.num("close_time_s", 0.1, positive=True))
     return tuple(pts), claw
 
@@ -334,14 +335,20 @@ class ContactMonitor:
     ``altitude_m``, and per kind ``point``, ``impact_speed_m_s``...). Kinds: ``touchdown``, ``liftoff``,
     ``crash`` (a gear point touching down faster than its rated sink rate, a structure point or the cg
     reaching the ground), ``perch`` (capture: closes the grasp on the contact), ``perch_miss`` (within
-    the capture radius, too fast), ``rest``. A crash or a capture between two states is placed at the
-    crossing, interpolated linearly between them.
+    the capture radius, too fast), ``rest``.
+
+    A touchdown or a crash between two states is placed where the first point crossed the ground:
+    with ``propagate(t0, y0, t1) -> y1`` (the batch run's integrator) found by a secant search on the
+    trajectory from the previous state, which is free of contact up to the crossing, so the impact
+    speed is the one of the flight before contact; without it (the SITL, 250 Hz) interpolated linearly.
     """
 
     contact: Contact
+    propagate: Callable | None = None
     state: str = "air"  # "air", "ground", "perched", "crashed"
     events: list = field(default_factory=list)
     closest: dict | None = None  # the perch point's closest approach to the perch
+    crash_state: tuple | None = None  # (t, y) at the crash's crossing
     _prev: tuple | None = None
     _clear_since: float | None = None
     _still_since: float | None = None
@@ -355,6 +362,7 @@ class ContactMonitor:
     def reset(self) -> None:
         self.contact.release()
         self.state, self._prev, self._clear_since, self._still_since = "air", None, None, None
+        self.crash_state = None
         self._at_rest = self._missed = False
 
     def observe(self, t: float, y, act) -> list[dict]:
@@ -362,28 +370,26 @@ class ContactMonitor:
             return []
         c = self.contact
         y = [float(v) for v in y]
+        act = [float(v) for v in act]
         pts, claw = c.states(y, act)
         out: list[dict] = []
         prev = self._prev
-        if self._prev is None and self.state == "air" and any(p.depth > 0 for p in pts if p.kind == "gear"):
-            self.state = "ground"  # starts on the ground
-        self._prev = (t, y, list(act), pts)
-        cg_depth = (y[5] + c.ground) if c.ground is not None else -math.inf
-        hit = [p for p in pts if p.depth > 0 and p.kind == "structure"]
-        if c.ground is not None and (hit or cg_depth > 0):
-            out.append(self._crash(t, y, act, pts, prev, hit))
-            self.events += out
-            return out
+        self._prev = (t, y, act, pts)
         gear_in = [p for p in pts if p.kind == "gear" and p.depth > 0]
-        if self.state == "air" and gear_in:
-            ev = self._touchdown(t, y, act, pts, prev, gear_in)
-            out.append(ev)
-            if ev["kind"] == "crash":
-                self.events += out
-                return out
-            self.state = "ground"
-            self._clear_since = None
-        elif self.state == "ground":
+        if prev is None and gear_in:
+            self.state = "ground"  # starts on the ground
+        if c.ground is not None:
+            hit = [p for p in pts if p.depth > 0 and (p.kind == "structure" or (p.kind == "gear"
+                                                                                   and self.state == "air"))]
+            if hit or y[5] + c.ground > 0:
+                ev = self._impact(t, y, act, prev, hit)
+                if ev is not None:
+                    out.append(ev)
+                    if ev["kind"] == "crash":
+                        self.events += out
+                        return out
+                    self.state, self._clear_since = "ground", None
+        if self.state == "ground" and not out:
             if gear_in:
                 self._clear_since = None
             else:
@@ -408,49 +414,57 @@ class ContactMonitor:
         self.events += out
         return out
 
-    def _crossing(self, t, y, act, prev, depth_now: float, name: str):
-        """(t, y) where the point ``name`` crossed the ground between the previous state and this one."""
+    def _depth(self, y, act, name: str) -> float:
+        if name == "the cg":
+            return y[5] + self.contact.ground
+        return next(p.depth for p in self.contact.states(y, act)[0] if p.name == name)
+
+    def _cross(self, t, y, act, prev, name: str) -> tuple[float, list[float]]:
+        """(t, y) where ``name`` (a point, or "the cg") reached the ground after the previous state."""
         if prev is None:
             return t, y
-        tp, yp, _, pts_p = prev
-        dp = next((p.depth for p in pts_p if p.name == name), None)
-        if dp is None or dp > 0 or depth_now <= dp:
+        tp, yp, ap, _ = prev
+        dp, dn = self._depth(yp, ap, name), self._depth(y, act, name)
+        if dp > 0 or dn <= dp:
             return t, y
-        f = -dp / (depth_now - dp)
-        return tp + f * (t - tp), [a + f * (b - a) for a, b in zip(yp, y)]
+        f = -dp / (dn - dp)
+        tc, yc = tp + f * (t - tp), [a + f * (b - a) for a, b in zip(yp, y)]
+        if self.propagate is None:
+            return tc, yc
+        lo, dlo, hi, dhi = tp, dp, t, dn  # the depth brackets zero: secant steps kept inside the bracket
+        for _ in range(8):
+            yc = self.propagate(tp, yp, tc)
+            d = self._depth(yc, act, name)
+            if abs(d) < 1e-6:
+                break
+            if d > 0:
+                hi, dhi = tc, d
+            else:
+                lo, dlo = tc, d
+            tc = lo + (hi - lo) * (-dlo / (dhi - dlo))
+        return tc, yc
 
-    def _touchdown(self, t, y, act, pts, prev, gear_in) -> dict:
-        first = max(gear_in, key=lambda p: p.depth)
-        tc, yc = self._crossing(t, y, act, prev, first.depth, first.name)
-        pc = next(p for p in self.contact.states(yc, act)[0] if p.name == first.name)
-        sink = pc.vz  # the point's speed into the ground at the crossing
+    def _impact(self, t, y, act, prev, hit: list[PointState]) -> dict | None:
+        """The first point to reach the ground: a touchdown, or a crash (see the class docstring)."""
+        cands = [(self._cross(t, y, act, prev, p.name), p) for p in hit]
+        if y[5] + self.contact.ground > 0:
+            cands.append((self._cross(t, y, act, prev, "the cg"), None))
+        (tc, yc), p = min(cands, key=lambda c: c[0][0])
         speed = math.hypot(yc[0], yc[1])
-        if sink > first.max_sink_rate:
+        self.crash_state = (tc, list(yc))  # kept only if this is a crash
+        if p is None or p.kind == "structure":
             self.state = "crashed"
-            return _event("crash", tc, yc, f"crash: {first.name} touched down at {sink:.2f} m/s, over its "
-                          f"rated {first.max_sink_rate:g} m/s", point=first.name, point_sink_m_s=sink,
-                          impact_speed_m_s=speed, cause="sink rate over the gear's rating")
-        return _event("touchdown", tc, yc, f"touchdown on {first.name}", point=first.name, point_sink_m_s=sink,
+            what = "the cg" if p is None else p.name
+            return _event("crash", tc, yc, f"crash: {what} hit the ground", point=what, impact_speed_m_s=speed,
+                          cause="a part that is not landing gear hit the ground")
+        sink = next(q for q in self.contact.states(yc, act)[0] if q.name == p.name).vz  # into the ground
+        if sink > p.max_sink_rate:
+            self.state = "crashed"
+            return _event("crash", tc, yc, f"crash: {p.name} touched down at {sink:.2f} m/s, over its rated "
+                          f"{p.max_sink_rate:g} m/s", point=p.name, point_sink_m_s=sink, impact_speed_m_s=speed,
+                          cause="sink rate over the gear's rating")
+        return _event("touchdown", tc, yc, f"touchdown on {p.name}", point=p.name, point_sink_m_s=sink,
                       impact_speed_m_s=speed)
-
-    def _crash(self, t, y, act, pts, prev, hit) -> dict:
-        self.state = "crashed"
-        if hit:
-            first = max(hit, key=lambda p: p.depth)
-            tc, yc = self._crossing(t, y, act, prev, first.depth, first.name)
-            what = first.name
-        else:
-            tc, yc = t, y
-            if prev is not None:
-                zg = -self.contact.ground
-                dp, dn = prev[1][5] - zg, y[5] - zg
-                if dp < 0 < dn:
-                    f = -dp / (dn - dp)
-                    tc, yc = prev[0] + f * (t - prev[0]), [a + f * (b - a) for a, b in zip(prev[1], y)]
-            what = "the cg"
-        return _event("crash", tc, yc, f"crash: {what} hit the ground", point=what,
-                      impact_speed_m_s=math.hypot(yc[0], yc[1]), cause="a part that is not landing gear hit "
-                      "the ground")
 
     def _perch(self, t, y, claw: PointState) -> list[dict]:
         c = self.contact

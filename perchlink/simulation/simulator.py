@@ -130,7 +130,7 @@ CONTACT_PIECE_S = 2.0
 def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol: float = 1e-6,
              output_rate: float | None = None, y0: np.ndarray | None = None,
              schedules: dict[str, PiecewiseLinear] | None = None, integrator: str = "dopri",
-             contact: Contact | None | bool = True) -> SimResult:
+             contact: Contact | None | bool = True, act0: dict[str, float] | None = None) -> SimResult:
     """Fly a scenario open-loop: Eqs. (5)-(10) integrated by RK45 from its initial trim.
 
     ``integrator``: ``"dopri"`` (default), the float-level Dormand-Prince 5(4) of
@@ -143,6 +143,9 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
     sample: a perch capture restarts the integration there with the grasp closed, and a crash ends the
     run at the impact (the last sample is the state at the crossing) unless ``scenario.stop_at_crash``
     is false. The model passed in is not changed (a copy carries the contact).
+
+    ``act0``: actuator positions at t = 0 (SI) that differ from the initial trim's (e.g. the throttle
+    of an aircraft started on the ground with ``y0``); from there they follow the schedules at their rates.
     """
     sched, tp0 = command_schedules(model, scenario) if schedules is None else (schedules, None)
     if tp0 is None:
@@ -152,8 +155,9 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
     y0 = trim_state(tp0, scenario.altitude0, model.env.wind(0.0)) if y0 is None else np.asarray(y0, float)
     T = scenario.duration
     acts = model.aircraft.actuators
-    paths = ActuatorPaths(ACTUATORS, [rate_limited_path(sched[n], tp0.config[n] if n in tp0.config
-                                                        else sched[n](0.0), acts[n].rate, 0.0, T)
+    start = {n: tp0.config[n] if n in tp0.config else sched[n](0.0) for n in ACTUATORS}
+    start.update(act0 or {})
+    paths = ActuatorPaths(ACTUATORS, [rate_limited_path(sched[n], start[n], acts[n].rate, 0.0, T)
                                       for n in ACTUATORS])
 
     if contact is True:
@@ -192,7 +196,10 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
         nfev = sol.nfev
         t, Y = sol.t, sol.y.T
     else:
-        monitor = ContactMonitor(contact)
+        def propagate(t0: float, ya: list[float], t1: float) -> list[float]:
+            return ya if t1 <= t0 else solve(t0, t1, ya, np.array([t1])).y[:, -1].tolist()
+
+        monitor = ContactMonitor(contact, propagate)
         t, Y, nfev, stopped = _solve_with_contact(solve, monitor, at, t_eval, y0.tolist(), T,
                                                   scenario.stop_at_crash)
     A = np.stack([np.interp(t, paths.t, paths.p[:, k]) for k in range(len(ACTUATORS))], axis=1)
@@ -233,10 +240,9 @@ def _solve_with_contact(solve, monitor: ContactMonitor, at, t_eval: np.ndarray, 
             crash = next((e for e in evs if e["kind"] == "crash"), None)
             if crash is not None and stop_at_crash:
                 # the run ends at the impact: the state at the crossing is the last sample
-                yc = _interp_state(ts[-1], ys[-1], tj, yj, crash["t"])
                 if crash["t"] > ts[-1]:
                     ts.append(crash["t"])
-                    ys.append(yc)
+                    ys.append(list(monitor.crash_state[1]))
                 stopped = (f"crash at t = {crash['t']:.3f} s ({crash['point']}, impact "
                            f"{crash['impact_speed_m_s']:.2f} m/s)")
                 break
@@ -250,13 +256,6 @@ def _solve_with_contact(solve, monitor: ContactMonitor, at, t_eval: np.ndarray, 
         if not restart and stopped is None and k < kb:  # the solver stopped short of the piece (it says why)
             break
     return np.array(ts), np.array(ys), nfev, stopped
-
-
-def _interp_state(t0: float, y0: list[float], t1: float, y1: list[float], t: float) -> list[float]:
-    if t1 <= t0:
-        return list(y1)
-    f = min(max((t - t0) / (t1 - t0), 0.0), 1.0)
-    return [a + f * (b - a) for a, b in zip(y0, y1)]
 
 
 #: Actuator rates of a step in which nothing moves (shared, never changed in place).
@@ -465,7 +464,7 @@ class FlightCore:
             pass
         finally:
             self._restore(before)
-        return None if after is None else (before, cmd, rate, self.dt, n, after, self.model.env)
+        return None if after is None else (before, cmd, rate, self.dt, n, after, self.model.env, self._grasp_rev())
 
     def adopt(self, ahead, n: int = 1) -> bool:
         """Take the steps of a :meth:`lookahead` if they are the ones due now: ``n`` steps from the same
@@ -473,14 +472,28 @@ class FlightCore:
         stepping). Returns whether they were taken."""
         if ahead is None:
             return False
-        before, cmd, rate, dt, k, after, env = ahead
-        if (k != n or dt != self.dt or env is not self.model.env or self._y is not before[0]
+        before, cmd, rate, dt, k, after, env, rev = ahead
+        if (k != n or dt != self.dt or env is not self.model.env or rev != self._grasp_rev() or self._y is not before[0]
                 or self._act is not before[1] or self._rate_l1 is not before[2] or self.steps != before[3]
                 or self.t != before[4] or self.t0 != before[5] or self.cmd.tolist() != cmd
                 or self.rate.tolist() != rate):
             return False
         self._restore(after)
         return True
+
+    # ------------------------------------------------------------------ contact
+    def _grasp_rev(self) -> int:
+        c = getattr(self.model, "contact", None)
+        return -1 if c is None else c.revision
+
+    def contact_events(self, monitor: ContactMonitor) -> list[dict]:
+        """The contact events of the step just taken (``monitor.observe`` on the current state). A perch
+        capture changes the right-hand side from now on: the cached end-of-step evaluation is dropped."""
+        rev = self._grasp_rev()
+        events = monitor.observe(self.t, self._y, self._act)
+        if self._grasp_rev() != rev:
+            self._end = None
+        return events
 
     def _snapshot(self) -> tuple:
         return self._y, self._act, self._rate_l1, self.steps, self.t, self.t0, self._end, self.evaluations

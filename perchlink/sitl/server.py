@@ -31,14 +31,16 @@ from pathlib import Path
 
 import numpy as np
 
+from ..dynamics.contact import ContactMonitor
 from ..dynamics.model import ACTUATORS
 from ..dynamics.trim import TrimPoint, trim
 from ..errors import InputError
 from ..simulation.scenario import Scenario, command_schedules, initial_trim, load_scenario, resolve_scenario
 from ..simulation.sensors import SensorLevels, SensorModel
-from ..simulation.simulator import FlightCore, trim_state
+from ..simulation.simulator import FlightCore, scenario_contact, trim_state
 from .adapter import DEFAULT_HOME, MavlinkAdapter, mavlink
 from .scenario_player import ScenarioPlayer, scenario_phases
+from .telemetry import extended_sys_state
 
 #: The default start when no scenario file is at hand: level trim at this angle of attack.
 DEFAULT_ALPHA_DEG = 4.0
@@ -53,6 +55,8 @@ DEADLINE_TEXT_INTERVAL_S = 10.0
 #: Live rerun streaming: messages per batch handed to the sink's sender thread, and wall seconds.
 RERUN_BATCH_ROWS = 2000
 RERUN_BATCH_S = 0.5
+#: EXTENDED_SYS_STATE (the landed state) is sent at this rate (simulation time) and whenever it changes.
+LANDED_STATE_HZ = 1.0
 
 
 def initial_point(model, scenario: Scenario | str | Path | None = None
@@ -139,6 +143,11 @@ class SitlServer:
         self.trim0, self.altitude0, self.scenario = initial_point(self.model, scenario)
         if self.scenario is not None:
             self.model.env = self.scenario.environment
+        # the ground (the scenario's, or the field at altitude 0) and the scenario's perch: contact
+        # loads in the model's right-hand side, their events from the monitor after every step
+        self.model.contact = scenario_contact(self.model, self.scenario)
+        self.monitor = ContactMonitor(self.model.contact) if self.model.contact is not None else None
+        self._landed_sent: tuple[int, float] | None = None  # (state, simulation time) last sent
         self.core = FlightCore(self.model, self.trim0, altitude=self.altitude0, rate_hz=rate_hz)
         play = (scenario is not None) if play is None else play
         self.schedules = None
@@ -277,6 +286,9 @@ class SitlServer:
         core.cmd = core.act.copy()
         core._rate = np.zeros(len(ACTUATORS))
         self.halted = None
+        if self.monitor is not None:
+            self.monitor.reset()  # releases a grasp
+            core._end = None
         self.adapter.status = mavlink.MAV_STATE_ACTIVE
         self.adapter.event("reset", "simulation reset to the initial trim")
 
@@ -323,9 +335,37 @@ class SitlServer:
         except (FloatingPointError, ValueError, ZeroDivisionError, OverflowError) as e:
             self._halt(str(e))
             return
+        if self.monitor is not None:
+            self._contact_events()
         self.adapter.check_rc_timeout()
         self._record()
         self.adapter.emit_streams()
+        if self.monitor is not None:
+            self._landed_state()
+
+    def _contact_events(self) -> None:
+        """Touchdown, perch capture, crash, rest...: a log event and STATUSTEXT each; a crash stops the physics."""
+        a = self.adapter
+        for e in self.core.contact_events(self.monitor):
+            fields = {k: v for k, v in e.items() if k not in ("t", "kind", "text")}
+            a.event(e["kind"], e["text"], **fields)
+            if e["kind"] == "crash":
+                self._halt(e["text"])
+            else:
+                a.statustext(e["text"], mavlink.MAV_SEVERITY_WARNING if e["kind"] == "perch_miss"
+                             else mavlink.MAV_SEVERITY_NOTICE)
+
+    def _landed_state(self) -> None:
+        """EXTENDED_SYS_STATE on every link with a peer: when the landed state changes, and at LANDED_STATE_HZ."""
+        state, t = self.monitor.landed_state, self.core.t
+        last = self._landed_sent
+        if last is not None and last[0] == state and t < last[1] + 1.0 / LANDED_STATE_HZ - 0.5 * self.core.dt:
+            return
+        self._landed_sent = (state, t)
+        msg = extended_sys_state(state)
+        for link in self.adapter.links:
+            if link.targets():
+                link.mav.send(msg)
 
     # ------------------------------------------------------------------ the loop
     def run(self, duration: float | None = None, *, wall_timeout: float | None = None) -> SitlStats:

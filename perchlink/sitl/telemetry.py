@@ -135,6 +135,12 @@ class TelemetryEncoder:
         raise KeyError(name)
 
 
+def extended_sys_state(landed_state: int):
+    """EXTENDED_SYS_STATE: a fixed wing (no VTOL state) and its MAV_LANDED_STATE (ON_GROUND on the ground
+    or the perch, IN_AIR otherwise: perchlink.dynamics.contact.ContactMonitor.landed_state)."""
+    return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, int(landed_state))
+
+
 def batch_telemetry(recorder, model, *, seed: int = 0, levels=None, rates: dict[str, float] | None = None,
                     home: tuple[float, float] = DEFAULT_HOME) -> Callable[[float, dict], None]:
     """A ``telemetry(t, record)`` callback for batch runs: measures every record with a seeded
@@ -169,5 +175,6 @@ def batch_telemetry(recorder, model, *, seed: int = 0, levels=None, rates: dict[
     return telemetry
 
 
-__all__ = ["TelemetryEncoder", "batch_telemetry", "truth_measurement", "next_due", "si_to_pwm", "DEFAULT_SERVOS",
+__all__ = ["TelemetryEncoder", "batch_telemetry", "extended_sys_state",
+           "truth_measurement", "next_due", "si_to_pwm", "DEFAULT_SERVOS",
            "DEFAULT_HOME", "PWM_MIN", "PWM_MAX", "TELEMETRY", "BATCH_RATES"]
