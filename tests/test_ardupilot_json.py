@@ -394,3 +394,72 @@ def test_cli_print_commands_and_misuse(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "perchlink", "sitl", "--start-free"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "needs --ardupilot" in bad.stderr
+
+
+def test_perchlinks_own_telemetry_beside_ardupilot(model):
+    """``mavlink=``: perchlink's telemetry of the physics goes to a ground station as MAVLink system 2
+    (ArduPlane is 1): ATTITUDE and GLOBAL_POSITION_INT carry the state the JSON replies carry at the same
+    instant; it only observes: a DO_SET_SERVO to it is denied with the reason and moves nothing."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(0.0)
+    parser = mav2.MAVLink(None, srcSystem=255, srcComponent=190)
+    parser.robust_parsing = True
+    got: list = []
+
+    def drain():
+        while True:
+            try:
+                data, addr = gcs.recvfrom(65536)
+            except (BlockingIOError, TimeoutError):
+                return
+            got.extend(m for m in parser.parse_buffer(data) or [] if not isinstance(m, mav2.MAVLink_bad_data))
+
+    be = JsonBackend(model, port=0, servo_map=MAP, mavlink=f"udpout:127.0.0.1:{gcs.getsockname()[1]}")
+    replies = {}
+    try:
+        with be.background(wall_timeout=120):
+            peer = Peer(be.address[1])
+            pwm = trim_pwm(be)
+            pwm[2] = 1700  # throttle live: released, the model accelerates and climbs
+            for k in range(800):
+                r = peer.frame(400, k, pwm)
+                replies[round(r["timestamp"] * 1000)] = r
+                drain()
+            link = be.mavlink.links[0]
+            cmd = parser.command_long_encode(2, 1, mav2.MAV_CMD_DO_SET_SERVO, 0, 9, 1000, 0, 0, 0, 0, 0)
+            gcs.sendto(cmd.pack(parser), link.local)
+            rc = parser.rc_channels_override_encode(2, 1, *([1900] * 8))
+            gcs.sendto(rc.pack(parser), link.local)
+            iota_before = be.core.cmd[be.core.index["iota"]]
+            deadline = time.monotonic() + 10
+            k = 800
+            while time.monotonic() < deadline and not any(m.get_type() == "COMMAND_ACK" for m in got):
+                peer.frame(400, k, pwm)  # the adapter reads its sockets between frames
+                k += 1
+                drain()
+            for _ in range(60):  # the STATUSTEXT of the refused override
+                peer.frame(400, k, pwm)
+                k += 1
+                drain()
+            peer.close()
+    finally:
+        gcs.close()
+    types = {m.get_type() for m in got}
+    assert {"HEARTBEAT", "ATTITUDE", "GLOBAL_POSITION_INT"} <= types, types
+    assert {m.get_srcSystem() for m in got} == {2}
+    att = [m for m in got if m.get_type() == "ATTITUDE" and m.time_boot_ms in replies and m.time_boot_ms > 100]
+    assert len(att) > 10
+    for m in att:
+        assert m.pitch == pytest.approx(replies[m.time_boot_ms]["attitude"][1], abs=1e-6)
+    pos = [m for m in got if m.get_type() == "GLOBAL_POSITION_INT" and m.time_boot_ms in replies]
+    assert pos and max(abs(m.relative_alt / 1000 + replies[m.time_boot_ms]["position"][2]) for m in pos) < 0.002
+    climb = pos[-1].relative_alt - pos[0].relative_alt
+    assert climb > 0  # throttle 1700 us: it climbs, and the telemetry shows it
+    ack = [m for m in got if m.get_type() == "COMMAND_ACK"]
+    assert ack and ack[0].command == mav2.MAV_CMD_DO_SET_SERVO and ack[0].result == mav2.MAV_RESULT_DENIED
+    texts = [m.text for m in got if m.get_type() == "STATUSTEXT"]
+    assert any("telemetry only" in t and "RC_CHANNELS_OVERRIDE" in t for t in texts), texts
+    assert be.core.cmd[be.core.index["iota"]] == iota_before

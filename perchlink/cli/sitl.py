@@ -32,7 +32,8 @@ def register(sub) -> None:
                         "$PERCHLINK_RERUN_SAVE, and say where)")
     p.add_argument("--out", action="append", default=None, metavar="LINK",
                    help="ground-station link, udpout:HOST:PORT or udpin:HOST:PORT; repeat for several "
-                        "(default udpout:127.0.0.1:14550)")
+                        "(default udpout:127.0.0.1:14550; with --ardupilot: none, and a link given is "
+                        "perchlink's telemetry of the physics beside ArduPlane's, as MAVLink system --sysid)")
     p.add_argument("--offboard", default=None, metavar="LINK",
                    help="offboard-autopilot link (HIGHRES_IMU, HIL_ACTUATOR_CONTROLS), e.g. udpin:127.0.0.1:14540 "
                         "(default: none, or that address with --lockstep)")
@@ -59,6 +60,9 @@ def register(sub) -> None:
                    help="ArduPilot output channel -> actuator map ([[ardupilot.servo]] TOML; default: the aircraft "
                         "file's [ardupilot] table, else a shipped aircraft's sim/ardupilot/<name>_servos.toml "
                         "(ARES-C: V-tail on 2 and 4), else elevator 2, throttle 3, morph 9-11)")
+    a.add_argument("--sysid", type=int, default=None, metavar="N",
+                   help="MAVLink system id of perchlink's telemetry with --ardupilot --out (default 2; ArduPlane "
+                        "is 1); it only observes: commands go to ArduPlane")
     a.add_argument("--start-free", action="store_true",
                    help="no air-start hold: the servo outputs drive the model from the first frame")
     a.add_argument("--print-commands", action="store_true",
@@ -71,12 +75,14 @@ def register(sub) -> None:
 
 def _ardupilot_only_misuse(args) -> str | None:
     if args.ardupilot is None:
-        for flag, v in (("--servo-map", args.servo_map), ("--start-free", args.start_free),
+        for flag, v in (("--servo-map", args.servo_map), ("--start-free", args.start_free), ("--sysid", args.sysid),
                         ("--print-commands", args.print_commands), ("--write-parm", args.write_parm)):
             if v:
                 return f"{flag} needs --ardupilot"
         return None
-    for flag, v in (("--lockstep", args.lockstep), ("--offboard", args.offboard), ("--out", args.out),
+    if args.sysid is not None and not 1 <= args.sysid <= 255:
+        return f"--sysid {args.sysid}: a MAVLink system id is 1..255"
+    for flag, v in (("--lockstep", args.lockstep), ("--offboard", args.offboard),
                     ("--signing-key", args.signing_key), ("--noise", args.noise), ("--rerun", args.rerun),
                     ("--speedup", args.speedup != 1.0), ("--rate", args.rate != 250.0)):
         if v:
@@ -106,7 +112,8 @@ def run_ardupilot(args) -> int:
             print(ardupilot_commands(args, host, port))
         return 0
     backend = ap.JsonBackend(model, scenario=args.scenario, host=host, port=port, servo_map=args.servo_map,
-                             start_free=args.start_free, log=args.log)
+                             start_free=args.start_free, log=args.log, mavlink=args.out,
+                             mavlink_system=args.sysid if args.sysid is not None else ap.MAVLINK_SYSTEM)
     return _run_until_signal(backend, args.duration,
                              f"perchlink sitl: waiting for ArduPilot's servo packets on udp {host}:"
                              f"{backend.address[1]} (start ArduPlane with --model JSON:127.0.0.1; "
@@ -127,6 +134,10 @@ def ardupilot_commands(args, host: str, port: int) -> str:
         me += ["--servo-map", args.servo_map]
     if args.start_free:
         me.append("--start-free")
+    for link in args.out or []:
+        me += ["--out", link]
+    if args.out and args.sysid is not None:
+        me += ["--sysid", str(args.sysid)]
     me += ["--log", args.log or "ardupilot_run.mcap"]
     try:
         binary = str(find_arduplane())

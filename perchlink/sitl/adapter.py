@@ -17,6 +17,7 @@ One module per concern; this one receives, dispatches and sends, and composes th
 - :mod:`.commands`: COMMAND_LONG/COMMAND_INT, actuator commands, lockstep frames;
 - :mod:`.rc`: RC_CHANNELS_OVERRIDE, MANUAL_CONTROL and the RC failsafe;
 - :mod:`.streams`: telemetry streams, HEARTBEAT, SYS_STATUS;
+- :mod:`.modes`: the flight mode (HEARTBEAT custom_mode, AVAILABLE_MODES, CURRENT_MODE);
 - :mod:`.telemetry`: the physics record -> MAVLink messages (shared with the batch simulator).
 """
 
@@ -39,6 +40,7 @@ from .links import (
     parse_link,
     split_frames,
 )
+from .modes import ModesMixin
 from .params import PARAM_PREFIX, Param, ParamsMixin, ParamStore, _param_id
 from .rc import INT16_MAX, RcMixin
 from .signing import SIGNING_EPOCH, SigningMixin, load_signing_key, signing_timestamp_now
@@ -56,20 +58,28 @@ from .telemetry import (
 )
 
 
-class MavlinkAdapter(ParamsMixin, CommandsMixin, RcMixin, StreamsMixin, SigningMixin):
+class MavlinkAdapter(ParamsMixin, CommandsMixin, RcMixin, StreamsMixin, ModesMixin, SigningMixin):
     """Everything MAVLink for one simulated vehicle.
 
     ``core``: the FlightCore the server steps; ``sensors``: a SensorModel (its levels are parameters);
     ``set_wind(wx, wz)``: changes the environment's constant wind; ``recorder``: optional
     :class:`perchlink.recording.Recorder`; ``signing_key``: 32 bytes, or None for no signing.
     ``lockstep``: HIL_ACTUATOR_CONTROLS on any link is then a lockstep frame (see docs/sitl.md).
+    ``system_id``: the MAVLink system id it speaks as (default 1). ``observer``: telemetry only, for a
+    physics another autopilot flies (``sitl --ardupilot --mavlink``): commands, RC, actuator controls
+    and parameter changes are refused with the reason (queries and stream requests are answered).
     """
 
     def __init__(self, core, *, gcs: list[str] | tuple[str, ...] = ("udpout:127.0.0.1:14550",),
                  offboard: str | None = None, sensors=None, set_wind: Callable[[float, float], None] | None = None,
                  wind: tuple[float, float] = (0.0, 0.0), recorder=None, signing_key: bytes | None = None,
                  lockstep: bool = False, lock_steps: int = 1, home: tuple[float, float] = DEFAULT_HOME,
-                 field_elevation: float = 0.0, speedup: float = 1.0):
+                 field_elevation: float = 0.0, speedup: float = 1.0, system_id: int = SYSTEM_ID,
+                 observer: bool = False):
+        if not 1 <= int(system_id) <= 255:
+            raise InputError(f"MAVLink system id {system_id} is not in 1..255")
+        self.system_id = int(system_id)
+        self.observer = bool(observer)
         self.core = core
         self.sensors = sensors
         self.recorder = recorder
@@ -86,9 +96,11 @@ class MavlinkAdapter(ParamsMixin, CommandsMixin, RcMixin, StreamsMixin, SigningM
         self.links: list[Link] = []
         try:
             for k, spec in enumerate(gcs):
-                self.links.append(Link(f"gcs{k}" if len(gcs) > 1 else "gcs", spec, "gcs", k, self.counters))
+                self.links.append(Link(f"gcs{k}" if len(gcs) > 1 else "gcs", spec, "gcs", k, self.counters,
+                                       system_id=self.system_id))
             if offboard:
-                self.links.append(Link("offboard", offboard, "offboard", len(gcs), self.counters))
+                self.links.append(Link("offboard", offboard, "offboard", len(gcs), self.counters,
+                                       system_id=self.system_id))
         except Exception:
             self.close()
             raise
@@ -125,6 +137,7 @@ class MavlinkAdapter(ParamsMixin, CommandsMixin, RcMixin, StreamsMixin, SigningM
         self.drop_rate = 0.0
         self.log: list[tuple[float, str, str]] = []  # events (also recorded) for API users
         self._unsupported_seen: set[tuple[str, int]] = set()
+        self._standard_mode_links: set[str] = set()  # links that asked for AVAILABLE_MODES / CURRENT_MODE
         #: Set by the server when it plays a scenario (a ScenarioPlayer): commands take actuators from it.
         self.player = None
         self.encoder = TelemetryEncoder(self.limits, home=home, field_elevation=field_elevation,
@@ -282,13 +295,15 @@ class MavlinkAdapter(ParamsMixin, CommandsMixin, RcMixin, StreamsMixin, SigningM
     def _for_us(self, msg, sys_field="target_system", comp_field="target_component") -> bool:
         ts = getattr(msg, sys_field, 0)
         tc = getattr(msg, comp_field, 0)
-        if ts not in (0, SYSTEM_ID) or tc not in (0, COMPONENT_ID):
+        if ts not in (0, self.system_id) or tc not in (0, COMPONENT_ID):
             self.counters.inc("not_for_us")
             return False
         return True
 
     def _dispatch(self, link: Link, addr, msg) -> bool:
         t = msg.get_type()
+        if self.observer and self._observer_refuses(link, addr, msg, t):
+            return False
         if t == "COMMAND_LONG":
             if self._for_us(msg):
                 self.counters.inc("commands")
@@ -331,13 +346,36 @@ class MavlinkAdapter(ParamsMixin, CommandsMixin, RcMixin, StreamsMixin, SigningM
             if self._for_us(msg):
                 self._rc_override(link, addr, msg)
         elif t == "MANUAL_CONTROL":
-            if msg.target in (0, SYSTEM_ID):
+            if msg.target in (0, self.system_id):
                 self._manual_control(link, addr, msg)
             else:
                 self.counters.inc("not_for_us")
         elif t == "HEARTBEAT":
             pass  # peers are tracked from every valid packet
         return False
+
+    #: What an observer answers (queries of the telemetry); everything else would move the physics.
+    OBSERVER_COMMANDS = frozenset({mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL,
+                                   mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_GET_HOME_POSITION,
+                                   mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES})
+    OBSERVER_REFUSED = frozenset({"HIL_ACTUATOR_CONTROLS", "RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL", "PARAM_SET"})
+    OBSERVER_REASON = "telemetry only: another autopilot flies this physics, send commands to it"
+
+    def _observer_refuses(self, link: Link, addr, msg, t: str) -> bool:
+        """In observer mode: refuse (and say why, once per kind) what would change the physics."""
+        if t in ("COMMAND_LONG", "COMMAND_INT"):
+            if msg.command in self.OBSERVER_COMMANDS or not self._for_us(msg):
+                return False
+            self.counters.inc("commands")
+            self._ack(link, addr, msg, msg.command, mavlink.MAV_RESULT_DENIED, self.OBSERVER_REASON)
+            return True
+        if t not in self.OBSERVER_REFUSED:
+            return False
+        self.counters.inc("refused_observer")
+        if (t, 0) not in self._unsupported_seen:
+            self._unsupported_seen.add((t, 0))
+            self.statustext(f"{t} ignored: {self.OBSERVER_REASON}"[:150], mavlink.MAV_SEVERITY_WARNING, link)
+        return True
 
     def second_tick(self) -> None:
         """Once per wall second: drop-rate window, peers, and a counters event when something changed."""
@@ -348,6 +386,7 @@ class MavlinkAdapter(ParamsMixin, CommandsMixin, RcMixin, StreamsMixin, SigningM
         for link in self.links:
             for a in link.expire_peers(now):
                 self.event("link", f"{link.name}: peer {a[0]}:{a[1]} lost (silent for {PEER_TIMEOUT_S:g} s)")
+        self._mode_tick()
         snap = self.counters.snapshot()
         if snap != getattr(self, "_last_snapshot", None):
             self._last_snapshot = snap

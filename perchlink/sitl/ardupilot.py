@@ -100,6 +100,10 @@ LIVE_THROTTLE_US = 20
 LIVE_FRAMES = 10
 #: Log every k-th frame so that /sim/state stays near this rate (Hz).
 LOG_RATE_HZ = 100.0
+#: perchlink's own MAVLink telemetry (``mavlink=``): its system id (ArduPlane is 1) and how often (wall s) its
+#: sockets are read and its heartbeats checked (its streams are sent on simulation time, every frame).
+MAVLINK_SYSTEM = 2
+MAVLINK_POLL_S = 0.02
 HELD_AXES = "roll and yaw are held at 0 (longitudinal model, flying north): meaningful ArduPlane modes are " \
             "MANUAL, FBWA, FBWB/CRUISE and AUTO on a straight track north"
 RHO0 = isa(0.0)[0]
@@ -242,12 +246,16 @@ class JsonBackend:
     (default: :func:`resolve_servo_map`); ``start_free``: no air-start hold; ``log``: an MCAP path
     (or ``recorder``: a Recorder) for /sim/state, /sim/command, /sim/event; ``port=0`` binds any free
     port (see :attr:`address`); ``start``: (TrimPoint, altitude m) instead of a scenario's start.
+    ``mavlink``: ground-station links (``udpout:HOST:PORT`` ...) for perchlink's own telemetry of the
+    physics (the truth, as the standalone SITL streams it) as MAVLink system ``mavlink_system``
+    (default 2: ArduPlane is system 1): an observer, which refuses commands (ArduPlane is the vehicle).
     """
 
     def __init__(self, model, *, scenario: Scenario | str | Path | None = None, host: str = DEFAULT_HOST,
                  port: int = DEFAULT_PORT, servo_map: ServoMap | str | Path | None = None, start_free: bool = False,
                  log: str | Path | None = None, recorder=None, min_physics_hz: float = MIN_PHYSICS_HZ,
-                 log_rate_hz: float = LOG_RATE_HZ, live_frames: int = LIVE_FRAMES, start=None):
+                 log_rate_hz: float = LOG_RATE_HZ, live_frames: int = LIVE_FRAMES, start=None,
+                 mavlink: list[str] | str | None = None, mavlink_system: int = MAVLINK_SYSTEM):
         from .server import initial_point
 
         self.model = copy.copy(model)
@@ -298,6 +306,20 @@ class JsonBackend:
         self._error: BaseException | None = None
         self._closed = False
         self.peer: tuple[str, int] | None = None
+        self.mavlink = None
+        self._mav_next = 0.0
+        if mavlink:
+            from .adapter import MavlinkAdapter
+
+            try:
+                self.mavlink = MavlinkAdapter(self.core, gcs=[mavlink] if isinstance(mavlink, str) else list(mavlink),
+                                              field_elevation=self.model.env.altitude_m, system_id=mavlink_system,
+                                              observer=True)
+            except Exception:
+                self.sock.close()
+                if self._own_recorder:
+                    recorder.close()
+                raise
         self.event("phase", "start: " + self.describe())
 
     # ------------------------------------------------------------------ state
@@ -331,7 +353,9 @@ class JsonBackend:
                 f"{math.degrees(tp.alpha):.2f} deg, {self.altitude0:g} m; "
                 + ("starts free" if self.start_free else "air start: holds the trim until ArduPlane's throttle "
                    f"is live ({LIVE_THROTTLE_US} us above its minimum for {self.live_frames} frames)")
-                + f"; {HELD_AXES}; {self.servo_map.describe()}")
+                + f"; {HELD_AXES}; {self.servo_map.describe()}"
+                + (f"; perchlink's telemetry of the physics as MAVLink system {self.mavlink.system_id} on "
+                   + ", ".join(self.mavlink.describe()) if self.mavlink is not None else ""))
 
     def event(self, kind: str, text: str, **fields) -> None:
         if self._cmd_due is not None:  # in the order things happened
@@ -405,6 +429,8 @@ class JsonBackend:
         loop rate, slower than the frame rate: most frames hold them), taken by the next frame if its
         servo values give the same commands (:meth:`FlightCore.adopt`: the same floats as stepping)."""
         self._write_log()
+        if self.mavlink is not None:
+            self._mavlink_tick()
         core = self.core
         if self.held or self.halted is not None or self.last_count is None:
             return
@@ -412,6 +438,31 @@ class JsonBackend:
         if ahead is not None and ahead[0][0] is core.y_list and ahead[0][3] == core.steps:
             return  # already ahead of this state (a duplicate frame)
         self._ahead = core.lookahead(self._steps_per_frame)
+
+    def _mavlink_tick(self) -> None:
+        """perchlink's own telemetry (``mavlink``): the streams due on simulation time every frame; the
+        sockets read, heartbeats and the once-a-second bookkeeping every MAVLINK_POLL_S of wall time."""
+        a = self.mavlink
+        if a.core is not self.core:  # ArduPilot restarted: a new core from t = 0, the streams from it
+            a.core = self.core
+            for link in a.links:
+                for st in link.streams.values():
+                    st[1] = 0.0
+        try:
+            a.emit_streams()
+            now = time.perf_counter()
+            if now >= self._mav_next:
+                a.poll(now + 0.001)
+                beat = now >= getattr(self, "_mav_beat", 0.0)
+                if beat:
+                    self._mav_beat = now + 1.0
+                    for link in a.links:
+                        if link.targets():
+                            link.mav.send(a.encode("HEARTBEAT", link))
+                    a.second_tick()
+                self._mav_next = now + MAVLINK_POLL_S
+        except OSError:  # a ground station gone: the physics goes on
+            pass
 
     def _write_commands(self) -> None:
         (t, p), self._cmd_due = self._cmd_due, None
@@ -583,6 +634,8 @@ class JsonBackend:
             self.sock.close()
         except OSError:
             pass
+        if self.mavlink is not None:
+            self.mavlink.close()
         if self._own_recorder and self.recorder is not None:
             self.recorder.close()
 

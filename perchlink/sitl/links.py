@@ -88,7 +88,7 @@ COUNTERS = ("rx_datagrams", "rx_bytes", "rx_packets", "tx_packets", "tx_errors",
             "malformed", "unknown_id", "unsigned", "bad_signature", "replay", "dropped_flood", "kernel_drops",
             "not_for_us", "commands", "commands_accepted", "commands_denied", "commands_unsupported",
             "param_sets", "param_denied", "ftp_naks", "lockstep_frames", "lockstep_stale", "rc_failsafes",
-            "manual_control", "missed_deadlines", "lag_resyncs")
+            "manual_control", "missed_deadlines", "lag_resyncs", "refused_observer")
 
 
 @dataclass
@@ -135,7 +135,8 @@ class Link:
     (and, with signing, correctly signed) packet recently.
     """
 
-    def __init__(self, name: str, spec: str, kind: str, link_id: int, counters: Counters):
+    def __init__(self, name: str, spec: str, kind: str, link_id: int, counters: Counters, *,
+                 system_id: int = SYSTEM_ID):
         self.name, self.spec, self.kind, self.link_id = name, spec, kind, link_id
         self.mode, host, port = parse_link(spec)
         self.counters = counters
@@ -168,7 +169,7 @@ class Link:
             self.sock.close()
             raise InputError(f"link '{spec}': cannot bind: {e.strerror}") from None
         self.local = self.sock.getsockname()
-        self.mav = mavlink.MAVLink(_Writer(self), srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self.mav = mavlink.MAVLink(_Writer(self), srcSystem=system_id, srcComponent=COMPONENT_ID)
         self.mav.signing.link_id = link_id
         defaults = OFFBOARD_STREAMS if kind == "offboard" else GCS_STREAMS
         self.default_hz = dict(defaults)
