@@ -555,12 +555,12 @@ def shipped_aircraft_in(attachments: dict) -> Any:
 _EARTH_RADIUS = 6_378_137.0
 
 
-def flight_messages(log, layer: FoxgloveLayer) -> tuple[list[tuple[str, str, float, dict]], dict[str, str]]:
-    """Foxglove messages (topic, schema, t, payload) for an imported log with a known attitude (and,
+def flight_messages(log, layer: FoxgloveLayer) -> tuple[list[tuple[str, str, float, bytes]], dict[str, str]]:
+    """Foxglove messages (topic, schema, t, JSON bytes) for an imported log with a known attitude (and,
     where logged, GPS position: flat-earth north/east/down from the first fix), plus what was used."""
     from .flight import attitude, position
 
-    out: list[tuple[str, str, float, dict]] = []
+    out: list[tuple[str, str, float, bytes]] = []
     info = {"attitude": "none", "position": "none"}
     att = attitude(log)
     if att is not None and len(att["t"]):
@@ -606,7 +606,6 @@ def write_flight_topics(sink, layer: FoxgloveLayer | None) -> dict[str, str] | N
     wrote so far and add the Foxglove topics derived from its attitude, position and events."""
     if layer is None:
         return None
-    from . import schemas as S
     from .reader import read_log
 
     sink.flush()
@@ -622,7 +621,7 @@ def write_flight_topics(sink, layer: FoxgloveLayer | None) -> dict[str, str] | N
             sel = which == i
             seqs[sel] = np.arange(int(sel.sum()))
         ns = np.array([max(int(round(m[2] * 1e9)), 0) for m in msgs], np.uint64)
-        sink.write_encoded(chans, which, seqs, ns, [S.dumps(m[3]) for m in msgs])
+        sink.write_encoded(chans, which, seqs, ns, [m[3] for m in msgs])
     meta = {**layer.metadata(), **info}
     sink.add_metadata("perchlink.foxglove", meta)
     return meta
