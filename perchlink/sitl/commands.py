@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 from ..dynamics.model import ACTUATORS
 from ..geometry.servo_map import pwm_to_si
+from .modes import MSG_ID_AVAILABLE_MODES, MSG_ID_CURRENT_MODE
 from .streams import REQUESTABLE, STREAM_IDS
 from .telemetry import N_SERVOS, PWM_MAX, PWM_MIN, mavlink, si_to_pwm
 
@@ -84,6 +85,10 @@ class CommandsMixin:
                 iv = link.streams[name][0]
                 us = -1 if iv <= 0 else int(round(iv * 1e6))
             self._send(link, C.MAVLink_message_interval_message(int(mid), us), addr)
+        elif cmd == C.MAV_CMD_REQUEST_MESSAGE and p[0] in (MSG_ID_AVAILABLE_MODES, MSG_ID_CURRENT_MODE):
+            self._request_modes(link, addr, msg, int(p[0]), p[1])
+        elif cmd in (C.MAV_CMD_DO_SET_MODE, C.MAV_CMD_DO_SET_STANDARD_MODE):
+            self._set_mode(link, addr, msg, cmd, p)
         elif cmd == C.MAV_CMD_REQUEST_MESSAGE:
             mid = p[0]
             name = REQUESTABLE.get(int(mid)) if math.isfinite(mid) and mid == int(mid) else None
@@ -137,6 +142,7 @@ class CommandsMixin:
                 self._rc_saved[name] = v
         if values:
             self._record_command(values, source)
+            self._note_mode()
 
     def _do_set_actuator(self, link, addr, msg, p, source: str = "mavlink:DO_SET_ACTUATOR") -> None:
         cmd = mavlink.MAV_CMD_DO_SET_ACTUATOR

@@ -45,6 +45,7 @@ class RcMixin:
             self.core.set_command(name, v)
         if out:
             self._record_command(out, "mavlink:" + source)
+            self._note_mode()
 
     def _manual_control(self, link, addr, msg) -> None:
         """MANUAL_CONTROL: x (pitch stick, -1000..1000, + forward) -> delta_e normalized over
@@ -72,6 +73,7 @@ class RcMixin:
                 self.core.set_command(n, v)
         if names:
             self._record_command({n: float(self.core.cmd[self.core.index[n]]) for n in names}, "RC release")
+            self._note_mode()
 
     def check_rc_timeout(self) -> None:
         """Failsafe: overrides end RC_TIMEOUT s (simulation time) after the last RC_CHANNELS_OVERRIDE."""

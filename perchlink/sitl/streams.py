@@ -8,6 +8,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from .. import __version__
+from .modes import heartbeat_message
 from .telemetry import clamp_int, mavlink, next_due, truth_measurement
 
 if TYPE_CHECKING:
@@ -80,11 +81,7 @@ class StreamsMixin:
 
     def heartbeat(self) -> None:
         """HEARTBEAT on every link (called on the wall clock)."""
-        hb = mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC,
-            mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED,
-            0, self.status, 3)
-        self.send_all(hb)
+        self.send_all(heartbeat_message(self.mode, self.status))
 
     def send_frame(self, link: Link | None = None) -> None:
         """The lockstep frame: HIGHRES_IMU at the current simulation time, on the offboard link."""
@@ -118,9 +115,7 @@ class StreamsMixin:
         if name == "SYS_STATUS":
             return self.sys_status()
         if name == "HEARTBEAT":
-            return mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_GENERIC,
-                mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 0, self.status, 3)
+            return heartbeat_message(self.mode, self.status)
         if name == "AUTOPILOT_VERSION":
             return self.autopilot_version()
         core = self.core
