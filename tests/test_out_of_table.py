@@ -144,3 +144,24 @@ def test_a_run_inside_the_table_stays_ok(model, capsys, tmp_path):
     out = tmp_path / "cruise.mcap"
     s = run_json(capsys, "simulate", "cruise", "--duration", "2", "--out", str(out), "--json")
     assert s["aero_status"] == "ok" and s["out_of_table"] == {}
+
+
+def test_run_envelope_counts_time_outside_and_bounds_its_events(model):
+    """A synthetic run dithering about the 16 deg edge: time outside from the samples, at most
+    MAX_EVENTS leave/return pairs logged per axis, then one note."""
+    import numpy as np
+
+    from perchlink.dynamics.envelope import MAX_EVENTS, run_envelope
+    from perchlink.dynamics.model import ACTUATORS
+
+    t = np.arange(0.0, 10.0, 0.01)
+    alpha = np.radians(16.0 + 2.0 * np.sin(2 * np.pi * 5.0 * t + 0.1))  # 50 excursions of up to 2 deg
+    act = np.zeros((len(t), len(ACTUATORS)))
+    s, ev = run_envelope(model, t, alpha, act, ACTUATORS)
+    a = s["out_of_table"]["alpha"]
+    assert s["aero_status"] == "post_stall" and a["exits"] == 50
+    assert a["beyond_deg"] == pytest.approx(2.0, abs=1e-2)
+    outside = np.degrees(alpha[:-1]) > 16.0 + 1e-7  # sample-and-hold: each sample outside counts its step
+    assert a["duration_s"] == pytest.approx(0.01 * outside.sum(), rel=1e-9)
+    assert a["duration_s"] == pytest.approx(5.0, abs=0.3)
+    assert len(ev) == 2 * MAX_EVENTS + 1 and "not logged" in ev[-1][2]

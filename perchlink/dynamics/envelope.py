@@ -40,11 +40,16 @@ def describe(name: str, r: dict) -> str:
             f"{r['treatment']} ({r['model']})")
 
 
+#: Leave/return events logged per axis and run; further crossings are counted in the summary only.
+MAX_EVENTS = 20
+
+
 def run_envelope(model, t, alpha, act, actuators) -> tuple[dict, list[tuple[float, str, str]]]:
     """A run's excursions outside the table from its samples (time ``t``, ``alpha``, actuator rows ``act``
     in the order ``actuators``): (summary, events). Summary: ``aero_status`` (the worst status met) and
     ``out_of_table`` (per axis: the farthest excursion, its value and time, the time spent outside, the
-    treatment); events ``(t, "aero", text)`` where an axis leaves the table and where it comes back."""
+    treatment); events ``(t, "aero", text)`` where an axis leaves the table and where it comes back (at most
+    :data:`MAX_EVENTS` per axis: a run dithering about an edge says so once, the summary has the rest)."""
     out: dict[str, dict] = {}
     events: list[tuple[float, str, str]] = []
     inside_prev: dict[str, bool] = {}
@@ -71,10 +76,16 @@ def run_envelope(model, t, alpha, act, actuators) -> tuple[dict, list[tuple[floa
                     o.update(beyond_deg=r["beyond_deg"], value_deg=r["value_deg"], t_s=float(t[k]))
                 o["duration_s"] += dt
                 if not was_out:
-                    events.append((float(t[k]), "aero", "leaves the aerodynamic table: " + describe(name, r)))
+                    o["exits"] = o.get("exits", 0) + 1
+                    if o["exits"] <= MAX_EVENTS:
+                        events.append((float(t[k]), "aero", "leaves the aerodynamic table: " + describe(name, r)))
+                    elif o["exits"] == MAX_EVENTS + 1:
+                        events.append((float(t[k]), "aero", f"{name}: further excursions outside the aerodynamic "
+                                                            "table not logged (see the run summary)"))
                 inside_prev[name] = True
             elif was_out:
-                events.append((float(t[k]), "aero", f"{name} back inside the aerodynamic table"))
+                if out[name]["exits"] <= MAX_EVENTS:
+                    events.append((float(t[k]), "aero", f"{name} back inside the aerodynamic table"))
                 inside_prev[name] = False
     return {"aero_status": worst, "out_of_table": out}, events
 
