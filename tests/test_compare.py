@@ -193,7 +193,8 @@ def test_rerun_overlays(model, nominal, logs, tmp_path):
     for ch in RrdReader(str(out)).stream():
         rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
     n_ident = sum(1 for m in nominal.modes if m["verdict"] != "not identified")
-    assert rows.get("/full/poles/identified", 0) == n_ident >= 2
+    ident = {e: n for e, n in rows.items() if e.startswith("/full/poles/identified/")}  # one entity per mode
+    assert sum(ident.values()) == n_ident >= 2 and len(ident) == 2, ident
     n = len(nominal.estimate.t)
     for k in ("alpha", "q", "theta", "V"):  # every estimate sample, plus the static series style
         assert rows.get(f"/full/plot/{k}/estimated", 0) == n + 1, k

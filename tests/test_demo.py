@@ -44,7 +44,8 @@ def test_demo_cli(model, tmp_path, capsys, monkeypatch):
     both = rrd_entities(tmp_path / files["perch+pitch_up.rrd"])
     assert any(e.startswith("/perch/") for e in both) and any(e.startswith("/pitch_up/") for e in both)
     d = rrd_entities(tmp_path / files["doublet.rrd"])
-    assert d.get("/doublet/poles/identified", 0) >= 1
+    for mode in ("short_period", "phugoid"):  # one entity per identified mode, so both are shown together
+        assert d.get(f"/doublet/poles/identified/{mode}", 0) >= 1, mode
     assert d.get("/doublet/plot/alpha/estimated", 0) > 1000
     for k in ("states", "modes", "poles"):
         png = (tmp_path / files[f"compare/{k}.png"]).read_bytes()

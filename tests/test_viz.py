@@ -140,7 +140,7 @@ def test_view_save_rows_and_values_match_the_log(logs, perch_rrd):
     assert ents["/perch/events"]["rows"] == log.topics["/sim/event"]
     texts = [v[0] for v in ents["/perch/events"]["cols"]["TextLog:text"]]
     ev = log.arrays("/sim/event")
-    assert texts == [f"[{k}] {x}" for k, x in zip(ev["kind"], ev["text"])]
+    assert texts == [f"perch [{k}] {x}" for k, x in zip(ev["kind"], ev["text"])]  # the run: the view hides the path
     assert ents["/perch/command/theta_b"]["rows"] == log.topics["/sim/command"]
 
 
@@ -152,8 +152,10 @@ def test_view_predicted_trim_and_poles(logs, perch_rrd, model):
     ents, _ = read_rrd(perch_rrd)
     poles = ents["/perch/poles/predicted"]
     assert 2 * DURATION <= poles["rows"] <= 2 * DURATION + 2  # ~2 Hz of log time, not every sample
-    labels = poles["cols"]["Points2D:labels"][0]
-    assert labels.count("short period") == 2 and labels.count("phugoid") == 2
+    labels = poles["cols"]["Points2D:labels"][0]  # one label per conjugate pair, with the run's name
+    assert sorted(labels) == ["", "", "perch phugoid", "perch short period"]
+    pos = poles["cols"]["Points2D:positions"][0]
+    assert [p[1] < 0 for p, lab in zip(pos, labels) if lab] == [True, True]  # on the upper pole (drawn at -imag)
     # At t = 0 the configuration is the scenario's initial trim: the predicted trim is that point.
     sc = load_scenario(resolve_scenario("perch"))
     tp = trim(model, sc.alpha0, sc.config0, sc.gamma0)
@@ -273,11 +275,152 @@ def test_live_sink_matches_the_log(model, logs, tmp_path):
     rec2.close()
     verify(tmp_path / "ident.rrd")
     e2, _ = read_rrd(tmp_path / "ident.rrd")
-    idp = e2["/doublet/poles/identified"]
-    assert idp["rows"] == 1
-    assert sorted(idp["cols"]["Points2D:labels"][0]) == sorted(["short period (identified)"] * 2
-                                                               + ["phugoid (identified)"] * 2)
-    np.testing.assert_allclose(sorted(p[0] for p in idp["cols"]["Points2D:positions"][0]), [-8, -8, -0.03, -0.03])
+    for mode, lab, re in (("short_period", "short period", -8), ("phugoid", "phugoid", -0.03)):
+        idp = e2[f"/doublet/poles/identified/{mode}"]
+        assert idp["rows"] == 1
+        assert sorted(idp["cols"]["Points2D:labels"][0]) == ["", f"doublet {lab} (identified)"]
+        np.testing.assert_allclose([p[0] for p in idp["cols"]["Points2D:positions"][0]], [re, re])
+    # converted (not live), the predicted trim holds across the doublet: no spike while the ruddervator moves
+    from perchlink.viz.view import log_to_rerun
+
+    log_to_rerun(tmp_path / "doublet.mcap", save=tmp_path / "conv.rrd", model=model)
+    e3, _ = read_rrd(tmp_path / "conv.rrd")
+    moved = np.ptp(np.degrees(st["delta_e"]))
+    assert moved > 0.5  # the doublet is in the window
+    trim_alpha = [v[0] for v in e3["/doublet/plot/alpha/trim"]["cols"]["Scalars:scalars"]]
+    assert len(trim_alpha) >= 2 * DURATION and np.ptp(trim_alpha) < 1e-6, trim_alpha
+
+
+def _run_hue(rgb) -> float:
+    import colorsys
+
+    return colorsys.rgb_to_hsv(*(c / 255 for c in rgb[:3]))[0]
+
+
+def _hue_distance(a: float, b: float) -> float:
+    d = abs(a - b) % 1.0
+    return min(d, 1.0 - d)
+
+
+def test_view_one_hue_per_run_and_fixed_pole_bounds(logs):
+    """Every series, mesh and pole of a run carries its run's hue (shades of it), the two runs differ;
+    the pole views have the fixed bounds of the entities module; side panels start collapsed, paused."""
+    from perchlink.viz.entities import PHUGOID_BOUNDS, POLES_BOUNDS, RUN_COLORS
+    from perchlink.viz.view import log_to_rerun
+
+    out = logs["dir"] / "hues.rrd"
+    log_to_rerun([logs["perch"], logs["pitch_up"]], save=out, predict=False)
+    ents, bp = read_rrd(out)
+
+    def colours(run: str) -> list:
+        got = []
+        for path, e in ents.items():
+            if path.startswith(f"/{run}/plot/") or path.startswith(f"/{run}/world/pos/aircraft/geometry/"):
+                for k in ("SeriesLines:colors", "Mesh3D:albedo_factor"):
+                    for row in e["static"].get(k, []):
+                        got += [row] if isinstance(row, int) else list(row)
+        return [((c >> 24) & 255, (c >> 16) & 255, (c >> 8) & 255) for c in got]
+
+    control = (240, 200, 40)  # the control surfaces: one colour in every run
+    for i, run in enumerate(("perch", "pitch_up")):
+        cs = [c for c in colours(run) if c != control]
+        assert len(cs) > 20, run
+        h0 = _run_hue(RUN_COLORS[i])
+        assert max(_hue_distance(_run_hue(c), h0) for c in cs) < 0.02, (run, sorted(set(cs)))
+    assert _hue_distance(_run_hue(RUN_COLORS[0]), _run_hue(RUN_COLORS[1])) > 0.3
+    ranges = [(r["x_range"], r["y_range"]) for r in bp_strings(bp, "VisualBounds2D:range")]
+    for (x0, x1), (y0, y1) in (POLES_BOUNDS, PHUGOID_BOUNDS):  # imaginary up: the view holds (re, -im)
+        assert (pytest.approx([x0, x1]), pytest.approx([-y1, -y0])) in ranges, ranges
+    # the grid's tick labels carry the units
+    ticks = ents["/poles/wide/ticks"]["static"]["Points2D:labels"]
+    flat_ticks = [x for row in ticks for x in (row if isinstance(row, list) else [row])]
+    assert "Re [1/s]" in flat_ticks and "Im [rad/s]" in flat_ticks and "-8" in flat_ticks and "8j" in flat_ticks
+    from rerun.blueprint.components import PanelState
+
+    panels = {p: v for p, v in bp.items() if p in ("/time_panel", "/blueprint_panel", "/selection_panel")}
+    states = {p: (v.get("PanelBlueprint:state") or v.get("TimePanelBlueprint:state"))[0][0] for p, v in panels.items()}
+    assert states == dict.fromkeys(panels, PanelState.Collapsed.value) and len(states) == 3, states
+    names = bp_strings(bp, "ViewBlueprint:display_name")
+    assert "wn [rad/s]" in names and "zeta [-]" in names  # separate axes, not tabs
+
+
+def test_view_readout_and_side_view(logs, perch_rrd):
+    """Beside the 3-D view: the morph angles, alpha and V as numbers at READOUT_HZ, equal to the log's;
+    the altitude-vs-distance marker at the aircraft's place."""
+    from perchlink.viz.entities import READOUT_HZ, SIDE_EXAGGERATION
+
+    ents, _ = read_rrd(perch_rrd)
+    st = read_log(logs["perch"]).arrays("/sim/state")
+    ro = ents["/perch/readout"]
+    assert READOUT_HZ * DURATION <= ro["rows"] <= READOUT_HZ * DURATION + 2
+    last = ro["cols"]["TextDocument:text"][-1]
+    last = last[0] if isinstance(last, list) else last
+    for key, v in (("theta_b", math.degrees(st["theta_b"][-1])), ("iota", math.degrees(st["iota"][-1])),
+                   ("alpha", math.degrees(st["alpha"][-1])), ("V m/s", st["V"][-1])):
+        assert f"{key:<7}{v:6.1f}" in last, (key, last)
+    assert min(math.degrees(v) for v in st["theta_b"]) < -59  # the morph is in the window
+    side = ents["/perch/side/aircraft"]
+    p = side["cols"]["Points2D:positions"][-1][0]
+    np.testing.assert_allclose(p, [st["x"][-1], st["z"][-1] * SIDE_EXAGGERATION], rtol=1e-5)
+
+
+def test_hold_short_inputs():
+    from perchlink.viz.predict import hold_short_inputs
+
+    t = np.arange(0, 30, 0.02)
+    x = np.full(len(t), -0.05)
+    x[(t >= 2) & (t < 2.5)] += 0.02  # doublet
+    x[(t >= 2.5) & (t < 3)] -= 0.02
+    x[(t >= 8) & (t < 11)] += 0.03  # 3 s pulse
+    x[t >= 20] = -0.08  # a new trim: followed
+    y = hold_short_inputs(t, x)
+    np.testing.assert_array_equal(y[t < 20], -0.05)
+    np.testing.assert_array_equal(y[t >= 20], -0.08)
+    ramp = np.linspace(-0.05, -0.1, len(t))  # a slow change (a perch): followed exactly
+    np.testing.assert_array_equal(hold_short_inputs(t, ramp), ramp)
+
+
+def test_identified_modes_shown_together(tmp_path):
+    """The compare tool's overlay logs each identified mode at its own segment's end: the short period
+    must still be shown when the phugoid arrives (one entity per mode), with wn, zeta and sigma."""
+    import rerun as rr
+
+    from perchlink.analysis.identify import Identified
+    try:
+        from perchlink.reporting.compare import log_comparison
+    except ImportError:  # before the reporting package
+        from perchlink.analysis.report import log_comparison
+
+    sp = Identified("short_period", 13.0, 0.69, 0.2, 0.02, 1.5, 4.9, "fit", 0.01,
+                    eigenvalues=(complex(-8.97, 9.41), complex(-8.97, -9.41)))
+    ph = Identified("phugoid", 0.72, 0.05, 0.01, 0.01, 14.6, 59.95, "fit", 0.01,
+                    eigenvalues=(complex(-0.036, 0.719), complex(-0.036, -0.719)))
+
+    class C:  # the part of a Comparison log_comparison reads
+        estimate = None
+        identified = [sp, ph]
+        modes = [{"verdict": "consistent"}, {"verdict": "consistent"}]
+
+    out = tmp_path / "ident.rrd"
+    rec = rr.RecordingStream("perchlink-test")
+    rec.save(str(out))
+    log_comparison(rec, C(), run="doublet")
+    from perchlink.viz.entities import log_identified_poles
+
+    log_identified_poles(rec, 59.95, [ph], run="other")  # an Identified as it is, with its sigma
+    rec.flush()
+    rec.disconnect()
+    ents, _ = read_rrd(out)
+    t_end = int(60e9)
+    shown = {m: [t for t in ents[f"/doublet/poles/identified/{m}"]["t"] if t <= t_end]
+             for m in ("short_period", "phugoid")}
+    assert shown["short_period"] and shown["phugoid"]  # both present at t = 60 s (latest-at)
+    assert ents["/doublet/poles/identified/short_period"]["t"] == [int(round(4.9e9))]
+    wn = ents["/other/plot/modes/phugoid/wn_identified"]["cols"]["Scalars:scalars"]
+    assert wn[0][0] == pytest.approx(0.72) and wn[1][0] == pytest.approx(0.72)
+    sig = [v[0] for v in ents["/other/plot/modes/phugoid/wn_sigma"]["cols"]["Scalars:scalars"]]
+    assert sig[:2] == pytest.approx([0.71, 0.73])
+    assert ents["/other/plot/modes/phugoid/wn_identified"]["t"][0] == int(round(14.6e9))  # from the segment's start
 
 
 def test_simulate_rerun_without_display_saves_a_file(model, tmp_path, monkeypatch):
