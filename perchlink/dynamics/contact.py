@@ -369,6 +369,10 @@ class ContactMonitor:
         if self.state == "crashed":
             return []
         c = self.contact
+        if self.state == "air" and self._prev is not None and self._far(y):  # nothing within reach
+            self._prev = (t, y, act, None)
+            self._missed = False
+            return []
         y = [float(v) for v in y]
         act = [float(v) for v in act]
         pts, claw = c.states(y, act)
@@ -413,6 +417,34 @@ class ContactMonitor:
                     self._at_rest = False
         self.events += out
         return out
+
+    def _far(self, y) -> bool:
+        """No contact point within reach of the ground, the cg further than reach + 2 capture radii from
+        the perch: the cheap test that spares the points' geometry on most steps."""
+        c = self.contact
+        if c.ground is not None and -y[5] - c.reach <= c.ground:
+            return False
+        if c.perch is None:
+            return True
+        px, pz = c.perch.nearest(y[4], y[5])
+        return math.hypot(y[4] - px, y[5] - pz) > c.reach + 2.0 * c.perch.capture_radius
+
+    def far_mask(self, Y: np.ndarray) -> np.ndarray:
+        """:meth:`_far` for the rows (states) of ``Y``, vectorized; all False unless in the air."""
+        c = self.contact
+        if self.state != "air":
+            return np.zeros(len(Y), bool)
+        far = np.ones(len(Y), bool) if c.ground is None else -Y[:, 5] - c.reach > c.ground
+        if c.perch is not None:
+            p = c.perch
+            px = np.full(len(Y), p.x) if p.kind == "point" else np.clip(Y[:, 4], p.x, p.x + p.length)
+            far &= np.hypot(Y[:, 4] - px, Y[:, 5] + p.altitude) > c.reach + 2.0 * p.capture_radius
+        return far
+
+    def skip(self, t: float, y, act) -> None:
+        """Take a state that :meth:`far_mask` found far from everything without looking at it."""
+        self._prev = (t, list(y), list(act), None)
+        self._missed = False
 
     def _depth(self, y, act, name: str) -> float:
         if name == "the cg":

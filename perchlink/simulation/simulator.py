@@ -122,11 +122,6 @@ def with_contact(model: FlightModel, contact: Contact | None) -> FlightModel:
     return m
 
 
-#: Batch runs with contact integrate in pieces this long (s): the events are checked on the output
-#: samples, and a capture or a crash ends a piece there.
-CONTACT_PIECE_S = 2.0
-
-
 def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol: float = 1e-6,
              output_rate: float | None = None, y0: np.ndarray | None = None,
              schedules: dict[str, PiecewiseLinear] | None = None, integrator: str = "dopri",
@@ -138,11 +133,12 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
     overhead; ``"scipy"``: ``solve_ivp(method="RK45")`` itself (same tolerances, same right-hand side).
 
     ``contact``: True (default): the scenario's ground and perch (:func:`scenario_contact`); a
-    :class:`~perchlink.dynamics.contact.Contact`; or False/None for free flight. With contact the run is
-    integrated in pieces and a :class:`~perchlink.dynamics.contact.ContactMonitor` checks every output
-    sample: a perch capture restarts the integration there with the grasp closed, and a crash ends the
-    run at the impact (the last sample is the state at the crossing) unless ``scenario.stop_at_crash``
-    is false. The model passed in is not changed (a copy carries the contact).
+    :class:`~perchlink.dynamics.contact.Contact`; or False/None for free flight. With contact a
+    :class:`~perchlink.dynamics.contact.ContactMonitor` checks every output sample (a run that stays
+    clear of the ground and the perch is the free run, to the bit): a perch capture restarts the
+    integration there with the grasp closed, and a crash ends the run at the impact (the last sample is
+    the state at the crossing) unless ``scenario.stop_at_crash`` is false. The model passed in is not
+    changed (a copy carries the contact).
 
     ``act0``: actuator positions at t = 0 (SI) that differ from the initial trim's (e.g. the throttle
     of an aircraft started on the ground with ``y0``); from there they follow the schedules at their rates.
@@ -222,40 +218,53 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
 
 def _solve_with_contact(solve, monitor: ContactMonitor, at, t_eval: np.ndarray, y0: list[float], T: float,
                         stop_at_crash: bool):
-    """Integrate in pieces, the monitor watching every output sample: (t, Y, nfev, why it stopped)."""
-    ts, ys = [0.0], [list(y0)]
+    """Integrate to the end, the monitor watching every output sample (the samples far from the ground
+    and the perch found so at once, vectorized); a perch capture restarts the integration there, a crash
+    ends it: (t, Y, nfev, why it stopped)."""
+    ts, ys = [np.array([0.0])], [np.array([y0], float)]
     monitor.observe(0.0, y0, at(0.0)[0])
     nfev, stopped = 0, None
     k = 0  # index into t_eval of the last sample taken
     ta, ya = 0.0, list(y0)
     n = len(t_eval)
     while k < n - 1 and stopped is None:
-        kb = min(n - 1, k + max(1, int(round(CONTACT_PIECE_S / max(t_eval[1] - t_eval[0], 1e-9)))))
+        kb = n - 1  # to the end, or to the next capture (a run that stays clear is the free run's solve)
         sol = solve(ta, float(t_eval[kb]), ya, t_eval[k + 1:kb + 1])
         nfev += sol.nfev
-        restart = False
-        for j in range(sol.t.size):
-            tj, yj = float(sol.t[j]), sol.y[:, j].tolist()
+        tp, Yp = sol.t, sol.y.T
+        far = monitor.far_mask(Yp)
+        j0 = len(tp) if far.all() else int(np.argmin(far))  # the samples before j0 are far from everything
+        if j0 > 0:
+            monitor.skip(float(tp[j0 - 1]), Yp[j0 - 1], at(float(tp[j0 - 1]))[0])
+        taken, restart = j0, False
+        for j in range(j0, len(tp)):
+            tj, yj = float(tp[j]), Yp[j].tolist()
             evs = monitor.observe(tj, yj, at(tj)[0])
             crash = next((e for e in evs if e["kind"] == "crash"), None)
             if crash is not None and stop_at_crash:
                 # the run ends at the impact: the state at the crossing is the last sample
-                if crash["t"] > ts[-1]:
-                    ts.append(crash["t"])
-                    ys.append(list(monitor.crash_state[1]))
+                tc, yc = monitor.crash_state
+                ts.append(tp[:taken])
+                ys.append(Yp[:taken])
+                if tc > (tp[taken - 1] if taken else ta):
+                    ts.append(np.array([tc]))
+                    ys.append(np.array([yc]))
                 stopped = (f"crash at t = {crash['t']:.3f} s ({crash['point']}, impact "
                            f"{crash['impact_speed_m_s']:.2f} m/s)")
                 break
-            ts.append(tj)
-            ys.append(yj)
-            k += 1
+            taken = j + 1
             if any(e["kind"] == "perch" for e in evs):  # the grasp closed: the dynamics change here
                 restart = True
                 break
-        ta, ya = ts[-1], ys[-1]
-        if not restart and stopped is None and k < kb:  # the solver stopped short of the piece (it says why)
+        if stopped is not None:
             break
-    return np.array(ts), np.array(ys), nfev, stopped
+        ts.append(tp[:taken])
+        ys.append(Yp[:taken])
+        k += taken
+        ta, ya = float(ts[-1][-1]) if taken else ta, (Yp[taken - 1].tolist() if taken else ya)
+        if not restart and k < kb:  # the solver stopped short of the piece
+            break
+    return np.concatenate(ts), np.concatenate(ys), nfev, stopped
 
 
 #: Actuator rates of a step in which nothing moves (shared, never changed in place).
