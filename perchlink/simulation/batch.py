@@ -1,0 +1,728 @@
+"""Many flights at once: the batch form of ``FlightModel._rhs`` over arrays of runs, fixed-step RK4.
+
+What a run is (:func:`setup_run`): the scenario flown by an aircraft and an environment changed by a
+few named parameters (:data:`PARAMETERS`), from its own initial trim, with the scenario's *nominal*
+command schedule shifted by the difference between its trim and the nominal one (the same maneuver
+commanded open-loop, as a pilot or an autopilot flying the nominal schedule would; an off-nominal
+aircraft does not get its own maneuver trims). :func:`single_flight` gives the same run as arguments of
+:func:`perchlink.simulation.simulator.simulate`: the reference the batch engine is tested against.
+
+The engine (:func:`fly_batch`) keeps the states of all runs in arrays (6, n) and evaluates
+Eqs. (5)-(10) as ``FlightModel._rhs`` does, the same operations in the same order on arrays, with the
+same table data and constants: the aero table (its channels summed wing-body + tail before the
+interpolation, a ~1e-16 difference), the Datcom rotary terms, the mass model's sums (per run), the
+propulsion, the air-relative velocity with each run's wind. The table look-up is multilinear and
+separable: the axes that all runs share at an instant (the morph shape and the flaperon, following the
+common schedule) are reduced once per stage time, the per-run ones (angle of attack, ruddervator, and
+the tail incidence when runs differ in it) interpolated over the runs.
+
+Scope, refused or flagged, never quietly extended: the batch right-hand side covers free flight inside
+the aerodynamic table. A run whose angle of attack or control deflection leaves the table (where
+the single-flight model clamps, or blends into its post-stall model), that reaches the ground
+(altitude <= 0: the single-flight model's contact loads are not here), or whose airspeed falls to zero
+or state stops being finite, is flagged with the reason and the time, and frozen from then on (its
+outcome is a failure, not a number). Coefficient aircraft (no table), altitude-dependent density
+and the scenario's ground or perch contact are refused.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import zlib
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..dynamics.actuators import ActuatorPaths, PiecewiseLinear, rate_limited_path
+from ..dynamics.environment import Environment, Gust, Turbulence
+from ..dynamics.model import ACTUATORS, FlightModel
+from ..dynamics.trim import trim
+from ..dynamics.turbulence import Dryden
+from ..errors import InputError
+from ..geometry.aircraft import MassItem, _MassModel, mass_properties
+from .scenario import Scenario, command_schedules
+from .simulator import trim_state
+
+#: Run parameters: name -> (nominal value, meaning). Angles in degrees at this edge, SI otherwise.
+PARAMETERS = {
+    "mass_scale": (1.0, "factor on every mass item's mass and own I_yy (cg unchanged, mass and I_y scaled)"),
+    "cg_dx_m": (0.0, "cg moved aft by this (body-frame items shifted aft by dx m / m_body)"),
+    "iy_scale": (1.0, "factor on I_y about the cg at the initial configuration (a massless inertia added)"),
+    "tail_incidence_deg": (0.0, "tail rigging error: added to theta_t (trim and every command)"),
+    "parasite_scale": (1.0, "factor on the parasite drag area"),
+    "wind_x_m_s": (None, "constant wind, earth x (replaces the scenario's)"),
+    "wind_z_m_s": (None, "constant wind, earth z down (replaces the scenario's)"),
+    "gust_scale": (1.0, "factor on the amplitude of every [[environment.gust]]"),
+    "turbulence_scale": (1.0, "factor on the sigmas of the scenario's Dryden turbulence (each run has its own "
+                              "realization, seeded per run)"),
+    "alpha0_deg": (None, "initial trim angle of attack (replaces the scenario's; sets the initial speed)"),
+    "du0_m_s": (0.0, "initial airspeed perturbation along body x (an off-trim start)"),
+    "altitude0_m": (None, "initial altitude (replaces the scenario's)"),
+}
+#: Flags of a run the engine stopped: reason -> meaning.
+FLAGS = {
+    "setup": "the run could not be set up (untrimmable, or commands outside the actuator limits)",
+    "left_table": "left the aerodynamic table (angle of attack or a control outside it): outside the batch model",
+    "ground": "reached the ground (altitude <= 0): contact is not modelled in the batch engine",
+    "diverged": "airspeed fell to zero or the state stopped being finite",
+}
+#: Table channels the right-hand side reads, combined: (CL, CD, Cm about the reference, a_t, deps, CLa, xac).
+_COMBINED = (("wing_body.CL", "tail.CL"), ("wing_body.CD", "tail.CD"), ("wing_body.Cm", "tail.Cm"), ("a_t",),
+             ("deps_dalpha",), ("CLa_wb",), ("xac_wb",))
+
+
+def parameter_seed(seed: int, run: int, name: str) -> np.random.SeedSequence:
+    """The random stream of one parameter of one run: from the seed, the run index and the name only
+    (independent of the number of runs, of the chunking and of the other parameters)."""
+    return np.random.SeedSequence(int(seed), spawn_key=(int(run), zlib.crc32(name.encode())))
+
+
+def check_parameters(params: dict) -> None:
+    unknown = sorted(set(params) - set(PARAMETERS))
+    if unknown:
+        raise InputError(f"unknown run parameter(s) {', '.join(unknown)} (known: {', '.join(PARAMETERS)})")
+    for k, v in params.items():
+        if not (isinstance(v, (int, float)) and math.isfinite(v)):
+            raise InputError(f"run parameter {k} = {v!r} is not a finite number")
+    for k in ("mass_scale", "iy_scale"):
+        if params.get(k, 1.0) <= 0:
+            raise InputError(f"run parameter {k} must be > 0 (got {params[k]})")
+    for k in ("parasite_scale", "gust_scale", "turbulence_scale"):
+        if params.get(k, 1.0) < 0:
+            raise InputError(f"run parameter {k} must be >= 0 (got {params[k]})")
+
+
+# ------------------------------------------------------------------ one run's set-up
+
+def disperse_aircraft(aircraft, p: dict):
+    """The aircraft with ``mass_scale``, ``cg_dx_m``, ``iy_scale`` and ``parasite_scale`` applied."""
+    ks, dx, ki, kp = (p.get("mass_scale", 1.0), p.get("cg_dx_m", 0.0), p.get("iy_scale", 1.0),
+                      p.get("parasite_scale", 1.0))
+    if ks == 1.0 and dx == 0.0 and ki == 1.0 and kp == 1.0:
+        return aircraft
+    items = [replace(it, mass=it.mass * ks, iyy=it.iyy * ks) for it in aircraft.masses]
+    if dx != 0.0:
+        m = sum(it.mass for it in items)
+        mb = sum(it.mass for it in items if it.frame == "body")
+        if mb <= 0:
+            raise InputError("cg_dx_m needs body-frame mass items to move")
+        items = [replace(it, x=it.x + dx * m / mb) if it.frame == "body" else it for it in items]
+    ac = replace(aircraft, masses=tuple(items), parasite_drag_area=aircraft.parasite_drag_area * kp)
+    if ki != 1.0:
+        iy0 = mass_properties(ac, aircraft.default_config())[3]
+        ac = replace(ac, masses=ac.masses + (MassItem("iy_dispersion", 0.0, 0.0, 0.0, (ki - 1.0) * iy0, "body"),))
+    ac.__dict__.pop("_mass_model", None)  # replace() copies the cache of the original: rebuild it
+    return ac
+
+
+def disperse_environment(env: Environment, p: dict, turbulence_seed: int) -> Environment:
+    kg, kt = p.get("gust_scale", 1.0), p.get("turbulence_scale", 1.0)
+    gusts = []
+    for g in env.gusts:
+        if isinstance(g, Gust):
+            gusts.append(replace(g, wx=g.wx * kg, wz=g.wz * kg))
+        elif isinstance(g, Dryden):
+            gusts.append(replace(g, sigma_u=g.sigma_u * kt, sigma_w=g.sigma_w * kt, seed=int(turbulence_seed)))
+        elif isinstance(g, Turbulence):
+            gusts.append(g)
+        else:
+            raise InputError(f"the batch engine does not know the gust model {type(g).__name__}")
+    wx = p.get("wind_x_m_s")
+    wz = p.get("wind_z_m_s")
+    return replace(env, wind_x=env.wind_x if wx is None else float(wx), wind_z=env.wind_z if wz is None else float(wz),
+                   gusts=tuple(gusts))
+
+
+@dataclass
+class Nominal:
+    """The nominal run: schedules, initial trim and actuator paths, computed once per batch."""
+
+    schedules: dict[str, PiecewiseLinear]
+    trim: object
+    paths: ActuatorPaths
+
+
+def nominal(model: FlightModel, scenario: Scenario) -> Nominal:
+    sched, tp0 = command_schedules(model, scenario)
+    acts = model.aircraft.actuators
+    T = scenario.duration
+    paths = ActuatorPaths(ACTUATORS, [rate_limited_path(sched[n], tp0.config[n], acts[n].rate, 0.0, T)
+                                      for n in ACTUATORS])
+    return Nominal(sched, tp0, paths)
+
+
+@dataclass
+class RunSetup:
+    """One run: its parameters, aircraft, environment, scenario, initial trim and state, and the
+    per-actuator offset of its commands from the nominal schedule (None: the run failed to set up)."""
+
+    params: dict
+    aircraft: object
+    environment: Environment
+    scenario: Scenario
+    trim: object = None
+    y0: np.ndarray | None = None
+    offsets: np.ndarray | None = None
+    error: str = ""
+    turbulence_seed: int = 0
+    nominal_schedules: dict | None = None
+
+
+def setup_run(model: FlightModel, scenario: Scenario, params: dict, nom: Nominal, turbulence_seed: int = 0,
+              trims: dict | None = None) -> RunSetup:
+    """A run's set-up (module docstring). ``trims``: a cache of initial trims shared by runs whose
+    aircraft and initial point agree."""
+    check_parameters(params)
+    ac = disperse_aircraft(model.aircraft, params)
+    env = disperse_environment(model.env, params, turbulence_seed)
+    dti = math.radians(params.get("tail_incidence_deg", 0.0))
+    cfg0 = dict(scenario.config0)
+    if dti:
+        cfg0["theta_t"] = nom.trim.config["theta_t"] + dti
+    a0 = params.get("alpha0_deg")
+    h0 = params.get("altitude0_m")
+    sc = replace(scenario, alpha0=scenario.alpha0 if a0 is None else math.radians(a0),
+                 altitude0=scenario.altitude0 if h0 is None else float(h0), config0=cfg0, environment=env)
+    rs = RunSetup(dict(params), ac, env, sc, turbulence_seed=int(turbulence_seed))
+    key = (ac.masses, ac.parasite_drag_area, sc.alpha0, tuple(sorted(cfg0.items())), sc.gamma0)
+    tp = trims.get(key) if trims is not None else None
+    if tp is None:
+        m = _run_model(model, ac, env)
+        tp = trim(m, sc.alpha0, cfg0, sc.gamma0)
+        if trims is not None:
+            trims[key] = tp
+    if not tp.trimmable:
+        rs.error = f"initial point not trimmable: {tp.status}"
+        return rs
+    off = np.array([tp.config[n] - nom.trim.config[n] for n in ACTUATORS])
+    if off[0] or off[1] or off[4]:  # the shared axes of the batch look-up follow the nominal schedule
+        rs.error = "the run's trim moved iota, theta_b or delta_a from the nominal (not supported in a batch)"
+        return rs
+    for k, n in enumerate(ACTUATORS):
+        a = ac.actuators[n]
+        lo, hi = float(nom.schedules[n].v.min()) + off[k], float(nom.schedules[n].v.max()) + off[k]
+        if lo < a.min - 1e-9 or hi > a.max + 1e-9:
+            rs.error = f"commanded {n} leaves its limits ({math.degrees(lo):.2f}..{math.degrees(hi):.2f} deg)"
+            return rs
+    y0 = trim_state(tp, sc.altitude0, env.wind(0.0))
+    du = params.get("du0_m_s", 0.0)
+    if du:
+        y0[0] += du
+    rs.trim, rs.y0, rs.offsets = tp, y0, off
+    return rs
+
+
+def _run_model(model: FlightModel, aircraft, env: Environment) -> FlightModel:
+    """The single-flight model of a run: the nominal model with the run's aircraft and environment.
+
+    A shallow copy with what ``FlightModel.__init__`` derives from the fields :func:`disperse_aircraft`
+    changes (masses: no derived state but the shape cache; the parasite drag coefficient) set again,
+    instead of a new model per run (which re-derives the geometry and the table: ~10 ms).
+    tests/test_montecarlo.py checks it against a freshly built model."""
+    m = copy.copy(model)
+    m.env = env
+    if aircraft is not model.aircraft:
+        m.aircraft = aircraft
+        m._cd_parasite = aircraft.parasite_drag_area / aircraft.reference.area
+        m._shape_key, m._shape_val = None, None
+    m._env_seen = None
+    return m
+
+
+def single_flight(model: FlightModel, rs: RunSetup) -> tuple[FlightModel, Scenario, dict, np.ndarray]:
+    """(model, scenario, schedules, y0) of one run for :func:`perchlink.simulation.simulator.simulate`:
+    ``simulate(m, sc, schedules=sched, y0=y0)`` flies the run the batch engine flies."""
+    nom_sched = rs.nominal_schedules
+    if nom_sched is None or rs.error:
+        raise InputError(f"no single flight for this run: {rs.error or 'not made by setup_runs'}")
+    sched = {n: PiecewiseLinear(nom_sched[n].t, nom_sched[n].v + rs.offsets[k]) for k, n in enumerate(ACTUATORS)}
+    return _run_model(model, rs.aircraft, rs.environment), rs.scenario, sched, rs.y0.copy()
+
+
+def setup_runs(model: FlightModel, scenario: Scenario, params: list[dict], seeds: list[int] | None = None,
+               nom: Nominal | None = None) -> tuple[Nominal, list[RunSetup]]:
+    _check_scope(model, scenario)
+    nom = nom or nominal(model, scenario)
+    trims: dict = {}
+    seeds = seeds or [0] * len(params)
+    out = []
+    for p, s in zip(params, seeds):
+        rs = setup_run(model, scenario, p, nom, s, trims)
+        rs.nominal_schedules = nom.schedules
+        out.append(rs)
+    return nom, out
+
+
+def _check_scope(model, scenario: Scenario) -> None:
+    if getattr(model, "table", None) is None or not isinstance(model, FlightModel):
+        raise InputError("the batch engine needs a lifting-surface aircraft with an aero table (a coefficient "
+                         "aircraft is not supported: fly it with `perchlink simulate`)")
+    if not model.env.constant_density:
+        raise InputError("the batch engine assumes a constant density (Environment.constant_density)")
+    if getattr(model, "contact", None) is not None:
+        raise InputError("the batch engine covers free flight: ground and perch contact are not modelled")
+    for k in ("ground", "perch", "contact"):
+        if scenario.extras.get(k) or getattr(scenario, k, None):
+            raise InputError(f"the scenario sets {k}: the batch engine covers free flight only (contact is not "
+                             "modelled); fly it with `perchlink simulate`")
+
+
+# ------------------------------------------------------------------ the vectorized table
+
+class BatchTable:
+    """The aero table's combined channels (``_COMBINED``) for array look-ups over runs."""
+
+    def __init__(self, table):
+        names = list(table.names)
+        v = table.values
+        self.data = np.stack([sum(v[..., names.index(n)] for n in group) for group in _COMBINED], axis=-1)
+        self.lo = np.array([a[0] for a in table.axes.values()])
+        self.hi = np.array([a[-1] for a in table.axes.values()])
+        self.n = [len(a) for a in table.axes.values()]
+        self.inv = [1.0 / float(a[1] - a[0]) if len(a) > 1 else 1.0 for a in table.axes.values()]
+        self._key = None
+        self._red = None
+
+    def cell(self, k: int, v):
+        """(index, fraction) along axis k of in-range values (scalars or arrays); the index is kept on the
+        grid (values outside it are flagged by the engine, their runs frozen)."""
+        n = self.n[k]
+        if n == 1:
+            return (np.zeros(np.shape(v), dtype=np.intp) if np.ndim(v) else 0), v * 0.0
+        x = (v - self.lo[k]) * self.inv[k]
+        if np.ndim(x):
+            i = x.astype(np.intp)
+            np.minimum(i, n - 2, out=i)
+            np.maximum(i, 0, out=i)
+        else:
+            i = min(max(int(x), 0), n - 2)
+        return i, x - i
+
+    def reduce(self, iota: float, theta_b: float, delta_a: float, tail: float | None):
+        """The table with the shared axes interpolated out: (alpha, [tail,] delta_e, channel), as rows
+        (alpha * [tail *] delta_e, channel) for gathers over runs (cached for the last shared values)."""
+        key = (iota, theta_b, delta_a, tail)
+        if key == self._key:
+            return self._red
+        sl = [slice(None)] * 7
+        ts = {}
+        for k, v in ((1, iota), (2, theta_b), (3, tail), (4, delta_a)):
+            if v is None:
+                continue
+            if self.n[k] == 1:
+                sl[k] = slice(0, 1)
+                ts[k] = None
+            else:
+                i, t = self.cell(k, v)
+                sl[k] = slice(i, i + 2)
+                ts[k] = t
+        d = self.data[tuple(sl)]  # a view: the 2-point blocks of the shared axes
+        for k in sorted(ts, reverse=True):  # from the last axis down: the lower axes keep their numbers
+            t = ts[k]
+            a = d.take(0, axis=k)
+            d = a if t is None else a + t * (d.take(1, axis=k) - a)  # the lerp of both look-ups
+        self._red = np.ascontiguousarray(d).reshape(-1, d.shape[-1])
+        self._key = key
+        return self._red
+
+    def interp(self, red, alpha, delta_e, tail=None):
+        """Channels (7, n) at per-run alpha, delta_e (and tail incidence) from a reduced table."""
+        ia, ta = self.cell(0, alpha)
+        ie, te = self.cell(5, delta_e)
+        ne = self.n[5]
+        se = 1 if ne > 1 else 0
+        if tail is None:
+            sa = ne if self.n[0] > 1 else 0
+            b = ia * ne + ie
+            corners = ((0, (1.0 - ta) * (1.0 - te)), (se, (1.0 - ta) * te), (sa, ta * (1.0 - te)), (sa + se, ta * te))
+        else:
+            it, tt = self.cell(3, tail)
+            nt = self.n[3]
+            b = (ia * nt + it) * ne + ie
+            sa, st = (nt * ne if self.n[0] > 1 else 0), (ne if nt > 1 else 0)
+            corners = [(da + dt_ + de, wa * wt * we) for da, wa in ((0, 1.0 - ta), (sa, ta))
+                       for dt_, wt in ((0, 1.0 - tt), (st, tt)) for de, we in ((0, 1.0 - te), (se, te))]
+        out = None
+        for off, wgt in corners:
+            r = red.take(b + off, axis=0)
+            r *= wgt[:, None]
+            if out is None:
+                out = r
+            else:
+                out += r
+        return out.T
+
+
+# ------------------------------------------------------------------ the engine
+
+@dataclass
+class BatchResult:
+    """Per-run outcomes of :func:`fly_batch` (arrays over runs) and a few sampled trajectories."""
+
+    outcomes: dict[str, np.ndarray]
+    flags: list[str]  # "" for a run that flew to the end inside the model, else a FLAGS key
+    flag_time: np.ndarray  # s, when the flag was raised (nan: none)
+    notes: list[str]
+    traces: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
+    steps: int = 0
+    evaluations: int = 0
+
+
+class _Runs:
+    """Per-run constants of the right-hand side, as arrays (the nominal model's scalars elsewhere)."""
+
+    def __init__(self, model: FlightModel, setups: list[RunSetup]):
+        mms = [_MassModel(rs.aircraft) for rs in setups]
+        self.fixed = np.array([mm.fixed for mm in mms]).T  # (4, n)
+        self.boom_s = np.array([mm.boom_s for mm in mms]).T
+        self.tail_s = np.array([mm.tail_s for mm in mms]).T
+        self.own = np.array([mm.own for mm in mms])
+        self.total = np.array([mm.total for mm in mms])
+        self.cdp = np.array([rs.aircraft.parasite_drag_area for rs in setups]) / model.S
+        self.off = np.array([rs.offsets for rs in setups]).T  # (6, n)
+        b = model.aircraft.boom
+        self.hinge = (b.hinge_x, b.hinge_z, b.length)
+
+    def mass(self, tb: float, tt):
+        """_MassModel.at over runs (same operations): m, x_cg, z_cg, I_y; tb shared, tt per run."""
+        hx, hz, L = self.hinge
+        cb, sb = math.cos(tb), math.sin(tb)
+        px, pz = hx + L * cb, hz + L * sb
+        s = self.boom_s
+        mx, mz = s[1] * cb - s[2] * sb, s[1] * sb + s[2] * cb
+        bx, bz, b2 = s[0] * hx + mx, s[0] * hz + mz, s[0] * (hx * hx + hz * hz) + 2.0 * (hx * mx + hz * mz) + s[3]
+        phi = tb - tt
+        c, sn = np.cos(phi), np.sin(phi)
+        s = self.tail_s
+        mx, mz = s[1] * c - s[2] * sn, s[1] * sn + s[2] * c
+        tx, tz, t2 = s[0] * px + mx, s[0] * pz + mz, s[0] * (px * px + pz * pz) + 2.0 * (px * mx + pz * mz) + s[3]
+        f = self.fixed
+        m = self.total
+        xc, zc = (f[1] + bx + tx) / m, (f[2] + bz + tz) / m
+        iy = self.own + f[3] + b2 + t2 - m * (xc * xc + zc * zc)
+        return m, xc, zc, iy, px
+
+
+class _Wind:
+    """Each run's wind at a time, vectorized: its constant wind + its gust_scale times the scenario's 1-cos
+    gusts + the scenario's band-limited Turbulence (shared) + the run's own Dryden field (sampled on its
+    grid and interpolated as Dryden.at does)."""
+
+    def __init__(self, setups: list[RunSetup], base: Environment, T: float, rate_hz: float):
+        self.note = ""
+        envs = [rs.environment for rs in setups]
+        self.wx = np.array([e.wind_x for e in envs])
+        self.wz = np.array([e.wind_z for e in envs])
+        self.gusts = [g for g in base.gusts if isinstance(g, Gust)]  # unscaled shapes
+        self.turb = [g for g in base.gusts if isinstance(g, Turbulence)]
+        self.kg = np.array([rs.params.get("gust_scale", 1.0) for rs in setups])
+        dry = [[g for g in e.gusts if isinstance(g, Dryden)] for e in envs]
+        self.dryden = None
+        if dry[0]:
+            if any(len(d) != 1 for d in dry):
+                raise InputError("the batch engine takes at most one Dryden field per scenario")
+            ds = [d[0] for d in dry]
+            d0 = ds[0]
+            n = int(math.ceil((min(T, d0.t_end) - d0.t_start) / d0.dt)) + 2
+            U = np.empty((n, len(ds)))
+            W = np.empty((n, len(ds)))
+            for j, d in enumerate(ds):
+                u, w = d.samples(n)
+                U[:, j], W[:, j] = u, w
+            self.dryden = (d0.t_start, d0.t_end, d0.dt, U, W)
+            k, k0 = d0.dt * rate_hz, d0.t_start * rate_hz
+            if abs(k - round(k)) > 1e-9 or round(k) < 1 or abs(k0 - round(k0)) > 1e-9:
+                self.note = (f"the Dryden samples ({1 / d0.dt:g} Hz from t = {d0.t_start:g} s) are not on the "
+                             f"{rate_hz:g} Hz step grid: their interpolation kinks fall inside RK4 steps (a larger "
+                             "integration error)")
+        self.still = (not self.wx.any() and not self.wz.any() and not self.gusts and not self.turb
+                      and self.dryden is None)
+
+    def at(self, t: float):
+        wx, wz = self.wx, self.wz
+        gx = gz = 0.0
+        for g in self.gusts:
+            a, b = g.at(t)
+            gx += a
+            gz += b
+        if gx or gz:
+            wx, wz = wx + self.kg * gx, wz + self.kg * gz
+        for g in self.turb:
+            a, b = g.at(t)
+            wx, wz = wx + a, wz + b
+        if self.dryden is not None:
+            t0, t1, dt, U, W = self.dryden
+            if t0 <= t <= t1:
+                x = (t - t0) / dt
+                i = int(x)
+                s = x - i
+                u0, w0 = U[i], W[i]
+                wx = wx + (u0 + s * (U[i + 1] - u0))
+                wz = wz + (w0 + s * (W[i + 1] - w0))
+        return wx, wz
+
+
+def fly_batch(model: FlightModel, scenario: Scenario, setups: list[RunSetup], nom: Nominal, *,
+              rate_hz: float = 250.0, traces: tuple[int, ...] = (), trace_rate_hz: float = 25.0,
+              progress=None) -> BatchResult:
+    """Fly runs together: fixed-step RK4 at ``rate_hz`` over the scenario's duration (module docstring).
+
+    ``traces``: indices (into ``setups``) whose time histories are kept at ``trace_rate_hz``;
+    ``progress``: called with the fraction done (0..1) now and then.
+    """
+    _check_scope(model, scenario)
+    n_all = len(setups)
+    flags = ["setup" if rs.error else "" for rs in setups]
+    flag_t = np.full(n_all, np.nan)
+    flag_t[[i for i, f in enumerate(flags) if f]] = 0.0
+    live_idx = [i for i, rs in enumerate(setups) if not rs.error]
+    notes = [f"run {i}: {setups[i].error}" for i in range(n_all) if setups[i].error]
+    out = {k: np.full(n_all, np.nan) for k in ("alpha_peak_deg", "alpha_min_deg", "alpha_final_deg", "V_initial_m_s",
+                                                "V_final_m_s", "V_min_m_s", "altitude_change_m",
+                                                "altitude_min_m", "q_peak_deg_s")}
+    res = BatchResult(out, flags, flag_t, notes)
+    if not live_idx:
+        return res
+    S = [setups[i] for i in live_idx]
+    n = len(S)
+    R = _Runs(model, S)
+    wind = _Wind(S, model.env, scenario.duration, rate_hz)
+    if wind.note:
+        notes.append(wind.note)
+    table = BatchTable(model.table)
+    varied_tail = bool(np.ptp(R.off[2] - R.off[1]) > 0)
+    paths = nom.paths
+    env = model.env
+    g = env.g
+    rho = env.density(0.0)
+    Sref, c = model.S, model.c
+    x_ref, z_ref = model.x_ref, model.z_ref
+    tmax, xp, zp, _ = model._prop
+    ce, se = model._cos_eps, model._sin_eps
+    k1w, Aw, wdw, k3w = model._wing_k
+    tail_ac_x = model._tail_ac[0] if model._tail_ac is not None else None
+    ds = model.drag_scale
+    lo_a, hi_a = float(table.lo[0]) - 1e-9, float(table.hi[0]) + 1e-9
+    lo_e, hi_e = float(table.lo[5]) - 1e-9, float(table.hi[5]) + 1e-9
+    lo_t, hi_t = float(table.lo[3]) - 1e-9, float(table.hi[3]) + 1e-9
+    lims = [(float(table.lo[k]) - 1e-9, float(table.hi[k]) + 1e-9) for k in (1, 2, 4)]
+
+    def shared_ok(iota, tb, da):
+        return all(lo <= v <= hi for v, (lo, hi) in zip((iota, tb, da), lims))
+
+    alive = np.ones(n, dtype=bool)
+    why = [""] * n
+    when = np.full(n, np.nan)
+    counter = [0]
+
+    frozen = [False]
+
+    def flag(mask, reason, t):
+        new = mask & alive
+        if new.any():
+            frozen[0] = True
+            for j in np.flatnonzero(new):
+                why[j] = reason
+                when[j] = t
+            alive[new] = False
+
+    def act_at(t):
+        p, r = paths.at_list(t)
+        return p, r
+
+    shape_cache: dict = {}
+
+    def shape(tb, tt0):
+        """Mass properties and lever arms of the runs at the shared boom and tail angles (cached per
+        pair: a step's two mid-stages share them, and its last stage is the next step's first)."""
+        key = (tb, tt0)
+        v = shape_cache.get(key)
+        if v is None:
+            if len(shape_cache) > 8:
+                shape_cache.clear()
+            tt = tt0 + R.off[2] if varied_tail else tt0 + float(R.off[2][0])
+            m, x_cg, z_cg, iy, px = R.mass(tb, tt)
+            l_t = px + tail_ac_x - x_cg if tail_ac_x is not None else 0.0 * x_cg
+            lc = l_t / c
+            v = shape_cache[key] = (m, x_cg, iy, -(x_ref - x_cg) / c, -(z_ref - z_cg) / c, lc, -(xp - x_cg),
+                                    -(zp - z_cg), 2.0 * lc, tt, -x_cg / c, 1.0 / m)
+        return v
+
+    iy_cache: dict = {}
+
+    def iy_rate(tb, tt0, rb, rt):
+        """dI_y/dt of FlightModel._iy_rate (the same central difference) over runs, cached."""
+        key = (tb, tt0, rb, rt)
+        v = iy_cache.get(key)
+        if v is None:
+            if len(iy_cache) > 8:
+                iy_cache.clear()
+            hh = 1e-4
+            tt = tt0 + (R.off[2] if varied_tail else float(R.off[2][0]))
+            v = iy_cache[key] = ((R.mass(tb + hh * rb, tt + hh * rt)[3] - R.mass(tb - hh * rb, tt - hh * rt)[3])
+                                 / (2 * hh))
+        return v
+
+    c2 = 0.5 * c
+    half_rho_S = 0.5 * rho * Sref
+    off_de, off_thr = R.off[3], R.off[5]
+    cdp = R.cdp
+    kq = k1w * Aw / wdw
+
+    def rhs(t, Y, p, r):
+        # FlightModel._rhs on arrays over runs: the same operations (module docstring); sin and cos of
+        # alpha as wa / V and ua / V
+        counter[0] += 1
+        u, w, q, theta, _, _ = Y
+        iota, tb, tt0, de0, da, thr0 = p
+        de = de0 + off_de
+        st, ct = np.sin(theta), np.cos(theta)
+        if wind.still:
+            ua, wa = u, w
+        else:
+            wx, wz = wind.at(t)
+            ua = u - (wx * ct - wz * st)
+            wa = w - (wx * st + wz * ct)
+        V2 = ua * ua + wa * wa
+        V = np.sqrt(V2)
+        alpha = np.arctan2(wa, ua)
+        m, x_cg, iy, dx, dz, lc, rpx, rpz, lc2, tt, xb0, inv_m = shape(tb, tt0)
+        # the model's scope: flag and freeze, never extrapolate quietly
+        out_t = (alpha < lo_a) | (alpha > hi_a) | (de < lo_e) | (de > hi_e) | ~(V >= 1e-3)
+        if varied_tail:
+            ti = tt - tb
+            out_t |= (ti < lo_t) | (ti > hi_t)
+        else:
+            ti = tt - tb
+        if out_t.any():
+            bad = ~(V >= 1e-3)
+            flag(bad, "diverged", t)
+            flag(out_t, "left_table", t)
+            V = np.where(bad, 1.0, V)
+            V2 = V * V
+        if not (shared_ok(iota, tb, da) and (varied_tail or lo_t <= ti <= hi_t)):
+            flag(alive, "left_table", t)  # a shared axis (the common schedule) is outside the table
+        red = table.reduce(iota, tb, da, None if varied_tail else ti)
+        v = table.interp(red, alpha, de, ti if varied_tail else None)
+        inv_V = 1.0 / V
+        sa, ca = wa * inv_V, ua * inv_V
+        CL = v[0]
+        CD = (v[1] + cdp) * ds
+        cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
+        Cm = v[2] + dz * cx - dx * cz
+        xbar_c = v[6] / c + xb0  # (xac - x_cg) / c
+        clq_t = lc2 * v[3]
+        cmq_t = -clq_t * lc
+        CL_q = clq_t + (0.5 + 2.0 * xbar_c) * v[5]
+        Cm_q = cmq_t + (kq * (2.0 * xbar_c * xbar_c + 0.5 * xbar_c) + k1w * k3w)
+        qhat = q * c2 * inv_V
+        CL = CL + CL_q * qhat
+        Cm = Cm + Cm_q * qhat
+        qS = half_rho_S * V2
+        L, D = qS * CL, qS * CD
+        T = (thr0 + off_thr) * tmax
+        tx, tz = T * ce, -T * se
+        fx = tx + L * sa - D * ca
+        fz = tz - L * ca - D * sa
+        my = qS * c * Cm + rpz * tx - rpx * tz
+        udot0 = fx * inv_m - w * q - g * st
+        wdot0 = fz * inv_m + u * q + g * ct
+        kad = qS * (clq_t * v[4]) * c2 * inv_V
+        adot = ((ua * wdot0 - wa * udot0) / V2) / (1.0 + kad * inv_m * inv_V)
+        dl = kad * adot * inv_m
+        my = my + qS * c * (cmq_t * v[4]) * adot * c2 * inv_V
+        rb, rt = r[1], r[2]
+        if rb == 0.0 and rt == 0.0:
+            qdot = my / iy
+        else:
+            qdot = (my - iy_rate(tb, tt0, rb, rt) * q) / iy
+        dY = np.empty_like(Y)
+        dY[0] = udot0 + dl * sa
+        dY[1] = wdot0 - dl * ca
+        dY[2] = qdot
+        dY[3] = q
+        dY[4] = u * ct + w * st
+        dY[5] = w * ct - u * st
+        if frozen[0]:
+            dY[:, ~alive] = 0.0  # frozen runs
+        return dY, alpha, V
+
+    dt = 1.0 / rate_hz
+    T = scenario.duration
+    nsteps = int(round(T * rate_hz))
+    if abs(nsteps * dt - T) > 1e-9 * max(1.0, T):
+        raise InputError(f"the duration {T:g} s is not a whole number of steps at {rate_hz:g} Hz")
+    Y = np.array([rs.y0 for rs in S]).T.copy()  # (6, n)
+    h0 = -Y[5].copy()
+    every = max(1, int(round(rate_hz / trace_rate_hz)))
+    tr_local = {k: live_idx.index(k) for k in traces if k in live_idx}
+    trace_buf = {k: [] for k in tr_local}
+    a_pk = np.full(n, -np.inf)
+    a_mn = np.full(n, np.inf)
+    v_mn = np.full(n, np.inf)
+    h_mn = h0.copy()
+    q_pk = np.zeros(n)
+    V0 = None
+    p0, r0 = act_at(0.0)
+    for k in range(nsteps):
+        t = k * dt
+        hd = 0.5 * dt
+        pm, rm = act_at(t + hd)
+        p1, r1 = act_at(t + dt) if k + 1 < nsteps else paths.at_list(t + dt)
+        # stage rates as the batch simulator's f(t, y): the path's slope at each stage time
+        k1, alpha, V = rhs(t, Y, p0, r0)
+        if V0 is None:
+            V0 = V.copy()
+        a_pk = np.maximum(a_pk, np.where(alive, alpha, -np.inf))
+        a_mn = np.minimum(a_mn, np.where(alive, alpha, np.inf))
+        v_mn = np.minimum(v_mn, np.where(alive, V, np.inf))
+        if k % every == 0 and tr_local:
+            for gi, li in tr_local.items():
+                trace_buf[gi].append((t, float(alpha[li]), float(V[li]), float(-Y[5, li]), float(Y[4, li]),
+                                      float(Y[3, li])))
+        k2 = rhs(t + hd, Y + hd * k1, pm, rm)[0]
+        k3 = rhs(t + hd, Y + hd * k2, pm, rm)[0]
+        k4 = rhs(t + dt, Y + dt * k3, p1, r1)[0]
+        Y = Y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        fin = np.isfinite(Y).all(axis=0)
+        if not fin.all():
+            flag(~fin, "diverged", t + dt)
+            Y[:, ~fin] = 0.0
+        h = -Y[5]
+        h_mn = np.minimum(h_mn, np.where(alive, h, np.inf))
+        q_pk = np.maximum(q_pk, np.where(alive, np.abs(Y[2]), 0.0))
+        grd = h <= 0.0
+        if grd.any():
+            flag(grd, "ground", t + dt)
+        p0, r0 = p1, r1
+        if progress is not None and (k % 250 == 0 or k + 1 == nsteps):
+            progress((k + 1) / nsteps)
+        if not alive.any():
+            break
+    _, alpha, V = rhs(T, Y, p0, r0)
+    a_pk = np.maximum(a_pk, np.where(alive, alpha, -np.inf))
+    a_mn = np.minimum(a_mn, np.where(alive, alpha, np.inf))
+    for gi, li in tr_local.items():
+        trace_buf[gi].append((T, float(alpha[li]), float(V[li]), float(-Y[5, li]), float(Y[4, li]), float(Y[3, li])))
+    ok = alive
+    li = np.array(live_idx)
+    vals = {"alpha_peak_deg": np.degrees(a_pk), "alpha_min_deg": np.degrees(a_mn), "alpha_final_deg": np.degrees(alpha),
+            "V_initial_m_s": V0, "V_final_m_s": V, "V_min_m_s": v_mn, "altitude_change_m": -Y[5] - h0,
+            "altitude_min_m": h_mn, "q_peak_deg_s": np.degrees(q_pk)}
+    for kname, arr in vals.items():
+        a = np.array(arr, dtype=float)
+        a[~np.isfinite(a)] = np.nan  # a run flagged at its first evaluation has no extremes either
+        if kname in ("alpha_final_deg", "V_final_m_s", "altitude_change_m"):
+            a = np.where(ok, a, np.nan)  # a flagged run has no final state inside the model
+        out[kname][li] = a
+    for j, gi in enumerate(live_idx):
+        if why[j]:
+            flags[gi] = why[j]
+            flag_t[gi] = when[j]
+            notes.append(f"run {gi}: {FLAGS[why[j]]} at t = {when[j]:.3f} s")
+    res.traces = {gi: {name: np.array([row[c] for row in buf]) for c, name in
+                       enumerate(("t", "alpha", "V", "altitude", "x", "theta"))} for gi, buf in trace_buf.items()}
+    res.steps = nsteps
+    res.evaluations = counter[0]
+    return res
