@@ -17,7 +17,9 @@ A_d = expm(A dt) and e ~ N(0, P - A_d P A_d^T), P the stationary covariance (con
 equation), so the samples have the Dryden autocovariance at every lag (no discretization error; the
 sampled spectrum is the Dryden one folded at the grid's Nyquist frequency). Between samples
 :meth:`Dryden.at` interpolates linearly, so the field is a fixed continuous function of time: the ODE
-right-hand side stays cheap and every integrator stage sees the same air.
+right-hand side stays cheap and every integrator stage sees the same air. The interpolant has a kink
+at every sample: a fixed-step integrator should step on the sample grid (the default 250 Hz is the
+simulator's output and the SITL's physics rate), and an adaptive one takes short steps through them.
 
 Intensities by name (``light``, ``moderate``, ``severe``) follow MIL-F-8785C's low-altitude model
 (h < 1000 ft above ground): W20 (wind speed at 20 ft) of 15, 30 and 45 kt, sigma_w = 0.1 W20,
@@ -40,6 +42,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -50,7 +53,7 @@ KT = 0.514444  # m/s
 #: W20 (wind speed at 20 ft) of MIL-F-8785C's named low-altitude intensities, knots.
 W20_KT = {"light": 15.0, "moderate": 30.0, "severe": 45.0}
 #: Seconds of turbulence generated per block.
-BLOCK_S = 60.0
+BLOCK_S = 10.0
 
 
 def low_altitude_parameters(intensity: str, altitude_m: float) -> tuple[float, float, float, float]:
@@ -83,6 +86,7 @@ def dryden_psd(f, sigma: float, scale: float, airspeed: float, component: str) -
     raise ValueError("component must be 'u' or 'w'")
 
 
+@lru_cache(maxsize=64)
 def _filter(component: str, tau: float, sigma: float, dt: float):
     """(A_d, noise factor G, C, stationary covariance P) of the exactly sampled shaping filter."""
     from scipy.linalg import expm, solve_continuous_lyapunov
@@ -118,7 +122,7 @@ class Dryden:
     scale_w: float
     airspeed: float
     seed: int = 0
-    dt: float = 0.005
+    dt: float = 0.004
     t_start: float = 0.0
     t_end: float = math.inf
 
@@ -207,38 +211,24 @@ class Dryden:
 
 
 def _recurse(Ad: np.ndarray, e: np.ndarray, x0: np.ndarray) -> np.ndarray:
-    """States x_0..x_{n-1} of x_{i+1} = Ad x_i + e_i (d = 1 or 2): the forced response by scipy's lfilter
-    (X = adj(zI - Ad) / det(zI - Ad) E), plus the free response Ad^i x0."""
+    """States x_0..x_{n-1} of x_{i+1} = Ad x_i + e_i (d = 1 or 2) by scipy's lfilter
+    (X = adj(zI - Ad) / det(zI - Ad) E); the initial state enters as one more input row before e_0
+    (x_{-1} = 0, e_{-1} = x0), so no free response is computed separately."""
     from scipy.signal import lfilter
 
-    n, d = e.shape
+    e = np.vstack([np.asarray(x0, dtype=float)[None, :], e])  # v_{-1} = x0, then e_0 .. e_{n-1}
+    d = e.shape[1]
     if d == 1:
-        a = float(Ad[0, 0])
-        # x_i = a x_{i-1} + e_{i-1}: y = lfilter([0, 1], [1, -a], e) plus the decaying initial state
-        y = lfilter([0.0, 1.0], [1.0, -a], e[:, 0])
-        return (y + x0[0] * a ** np.arange(n))[:, None]
-    # d = 2: the companion recursion of the characteristic polynomial, per state component.
-    # x_i = Ad^i x0 + sum_{k<i} Ad^{i-1-k} e_k; each component obeys the scalar ARMA filter
-    # (det(zI - Ad) in the denominator, adj(zI - Ad) rows in the numerators).
+        return lfilter([0.0, 1.0], [1.0, -float(Ad[0, 0])], e[:, 0])[1:, None]
     tr, det = float(np.trace(Ad)), float(np.linalg.det(Ad))
     den = [1.0, -tr, det]
-    out = np.empty((n, 2))
-    # adj(zI - Ad) = [[z - a11, a01], [a10, z - a00]]: numerators in z^-1 after the one-step delay
-    a00, a01, a10, a11 = Ad[0, 0], Ad[0, 1], Ad[1, 0], Ad[1, 1]
+    a00, a01, a10, a11 = (float(v) for v in Ad.ravel())
+    # adj(zI - Ad) = [[z - a11, a01], [a10, z - a00]], over z^2, in powers of z^-1
     nums = (((0.0, 1.0, -a11), (0.0, 0.0, a01)), ((0.0, 0.0, a10), (0.0, 1.0, -a00)))
+    out = np.empty((len(e) - 1, 2))
     for r in range(2):
-        out[:, r] = lfilter(nums[r][0], den, e[:, 0]) + lfilter(nums[r][1], den, e[:, 1])
-    free = np.empty((n, 2))
-    x = np.array(x0, dtype=float)
-    P = np.eye(2)
-    step = 256
-    pw = [np.linalg.matrix_power(Ad, k) for k in range(step)]
-    stack = np.stack(pw)  # (step, 2, 2)
-    for i0 in range(0, n, step):
-        m = min(step, n - i0)
-        free[i0:i0 + m] = stack[:m] @ (P @ x)
-        P = np.linalg.matrix_power(Ad, step) @ P
-    return out + free
+        out[:, r] = (lfilter(nums[r][0], den, e[:, 0]) + lfilter(nums[r][1], den, e[:, 1]))[1:]
+    return out
 
 
 #: Fields of a scenario's ``[environment.dryden]`` table.
@@ -260,7 +250,7 @@ def dryden_from_table(t, height_m: float) -> Dryden:
     if not t.has("airspeed_m_s"):
         raise InputError("missing required field: the Dryden filters depend on the airspeed (give the run's trim "
                          "airspeed; `perchlink trim` prints it)", file=t.file, field=t.path("airspeed_m_s"))
-    kw = dict(seed=int(t.num("seed", 0.0, nonneg=True)), dt=1.0 / t.num("sample_rate_hz", 200.0, positive=True),
+    kw = dict(seed=int(t.num("seed", 0.0, nonneg=True)), dt=1.0 / t.num("sample_rate_hz", 250.0, positive=True),
               t_start=t.num("t_start_s", 0.0), t_end=t.num("t_end_s", math.inf))
     if t.num("seed", 0.0) != kw["seed"]:
         raise InputError("must be an integer", file=t.file, field=t.path("seed"))
