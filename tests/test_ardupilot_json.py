@@ -463,3 +463,30 @@ def test_perchlinks_own_telemetry_beside_ardupilot(model):
     texts = [m.text for m in got if m.get_type() == "STATUSTEXT"]
     assert any("telemetry only" in t and "RC_CHANNELS_OVERRIDE" in t for t in texts), texts
     assert be.core.cmd[be.core.index["iota"]] == iota_before
+
+
+def test_ground_contact_under_ardupilot(model, tmp_path):
+    """The contact model of the standalone SITL is the JSON backend's too: a dive from 4 m ends as a
+    crash event with its impact speed (the state frozen on the ground, not flying through it), in the log."""
+    from perchlink.recording.reader import read_log
+
+    tp = trim(model, math.radians(2.0), {})
+    be = JsonBackend(model, port=0, servo_map=MAP, start=(tp, 4.0), start_free=True, log=tmp_path / "crash.mcap")
+    with be.background(wall_timeout=60):
+        peer = Peer(be.address[1])
+        pwm = trim_pwm(be)
+        for c in be.servo_map.channels:  # full nose-down ruddervator, throttle closed
+            if c.actuator == "delta_e":
+                pwm[c.channel - 1] = c.pwm(be.model.aircraft.actuators["delta_e"].max)
+            elif c.actuator == "throttle":
+                pwm[c.channel - 1] = c.pwm_min
+        for k in range(1600):
+            r = peer.frame(400, k, pwm)
+            if be.halted:
+                break
+        peer.close()
+    assert be.halted and "crash" in be.halted.lower(), be.halted
+    assert -r["position"][2] > -0.5  # on the ground (within the gear's reach), not below it
+    events = [p for _, _, p in read_log(tmp_path / "crash.mcap").iter_messages("/sim/event")]
+    crash = [e for e in events if e["kind"] == "crash"]
+    assert crash and crash[0]["impact_speed_m_s"] > 5.0, crash

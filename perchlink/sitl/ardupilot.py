@@ -70,6 +70,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..dynamics.contact import ContactMonitor
 from ..dynamics.environment import isa
 from ..errors import InputError
 from ..geometry.servo_map import (  # noqa: F401 (re-exported)
@@ -85,7 +86,7 @@ from ..geometry.servo_map import (  # noqa: F401 (re-exported)
     shipped_servo_map_path,
 )
 from ..simulation.scenario import Scenario
-from ..simulation.simulator import FlightCore, trim_state
+from ..simulation.simulator import FlightCore, scenario_contact, trim_state
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 9002
 MAGIC_16, MAGIC_32 = 18458, 29569
@@ -201,6 +202,7 @@ class JsonStats:
     send_s: float = 0.0  # of physics_s: the sendto calls (the kernel's loopback delivery; the wall time can
     #                      include ArduPlane running on this core once woken)
     frame_rate: int = 0
+    contact_events: int = 0  # touchdown, crash, perch capture... (the log has each)
     released_at: float | None = None
     halted: str | None = None
 
@@ -267,6 +269,10 @@ class JsonBackend:
             self.trim0, self.altitude0, self.scenario = initial_point(self.model, scenario)
         if self.scenario is not None:
             self.model.env = self.scenario.environment
+        # the ground (the scenario's, or the field at altitude 0) and the scenario's perch, as in the
+        # standalone SITL: contact loads in the one right-hand side, their events after every frame
+        self.model.contact = scenario_contact(self.model, self.scenario)
+        self.monitor = ContactMonitor(self.model.contact) if self.model.contact is not None else None
         self.servo_map = resolve_servo_map(self.model.aircraft, servo_map)
         self.start_free = bool(start_free)
         self.min_physics_hz = float(min_physics_hz)
@@ -326,6 +332,8 @@ class JsonBackend:
     def _reset_state(self) -> None:
         """The start trim at t = 0, held (unless start_free); the frame bookkeeping cleared."""
         tp = self.trim0
+        if getattr(self, "monitor", None) is not None:
+            self.monitor.reset()  # lets go of a perch, back in the air
         rate = (self._frame_rate * self._steps_per_frame) or 1200.0
         self.core = FlightCore(self.model, tp, altitude=self.altitude0, rate_hz=rate)
         self._y_trim = trim_state(tp, self.altitude0)
@@ -544,6 +552,22 @@ class JsonBackend:
             except (FloatingPointError, ValueError, ZeroDivisionError, OverflowError) as e:
                 self.halted = self.stats.halted = str(e)
                 self.event("error", f"physics stopped at t = {core.t:.3f} s: {e}; the state is frozen")
+                return
+            if self.monitor is not None:
+                self._contact_events()
+
+    def _contact_events(self) -> None:
+        """Touchdown, perch capture, crash, rest: a log event each (and a STATUSTEXT on perchlink's own
+        MAVLink, if on); a crash freezes the state, as the standalone SITL's does."""
+        for e in self.core.contact_events(self.monitor):
+            fields = {k: v for k, v in e.items() if k not in ("t", "kind", "text")}
+            self.event(e["kind"], e["text"], **fields)
+            self.stats.contact_events += 1
+            if self.mavlink is not None:
+                self.mavlink.statustext(e["text"][:150])
+            if e["kind"] == "crash":
+                self.halted = self.stats.halted = e["text"]
+                self.event("error", f"physics stopped at t = {self.core.t:.3f} s: {e['text']}; the state is frozen")
 
     def _reply(self) -> bytes:
         core, m = self.core, self.model
