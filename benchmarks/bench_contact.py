@@ -26,6 +26,17 @@ from perchlink.simulation.scenario import load_scenario, resolve_scenario
 from perchlink.simulation.simulator import FlightCore, simulate, trim_state, with_contact
 
 
+def interleaved(fns: dict, rounds: int = 21) -> dict:
+    """Best time of each callable, measured in turns (a load that comes and goes hits all alike)."""
+    out = {k: float("inf") for k in fns}
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            out[k] = min(out[k], time.perf_counter() - t0)
+    return out
+
+
 def best(fn, repeat: int = 7) -> float:
     out = []
     for _ in range(repeat):
@@ -38,7 +49,8 @@ def best(fn, repeat: int = 7) -> float:
 def without_hook():
     """FlightModel with ``_rhs`` recompiled from its source minus the contact lines (None if they moved)."""
     src = textwrap.dedent(inspect.getsource(FlightModel._rhs))
-    hook = ("        if self.contact is not None:  # ground and perch loads about the cg, before the alpha-dot solve\n"
+    hook = ("        if self.contact is not None and z >= self.contact.z_active:  # ground, perch: before the "
+            "alpha-dot solve\n"
             "            fx, fz, my = self.contact.loads(t, y, tb, tt, sv, fx, fz, my)\n")
     rest = ("            if self.contact is None:\n"
             "                raise FloatingPointError(\"airspeed fell to zero: the model is not valid at rest\")\n"
@@ -61,29 +73,31 @@ def main() -> None:
     y = trim_state(tp).tolist()
     act = [tp.config[n] for n in ACTUATORS]
     zr = [0.0] * 6
-    n = 5000
+    n = 2000
 
-    def per_call(m, yy):
-        return best(lambda: [m.rhs(0.0, yy, act, zr) for _ in range(n)]) / n
+    def calls(m, yy):
+        return lambda: [m.rhs(0.0, yy, act, zr) for _ in range(n)]
 
-    free = per_call(model, y)
-    Before = without_hook()
-    if Before is not None:
-        old = Before(model.aircraft, model.db, model.env)
-        base = per_call(old, y)
-        print(f"right-hand side, free flight: {free * 1e6:.2f} us per call; before the contact hook "
-              f"{base * 1e6:.2f} us: ratio {free / base:.3f}")
-    else:
-        print("right-hand side before the contact hook: not rebuilt (the hook's lines changed)")
     c = Contact(model.aircraft, ground=0.0)
     mc = with_contact(model, c)
-    high = per_call(mc, y)
-    print(f"ground set, aircraft at 100 m: {high * 1e6:.2f} us per call, ratio {high / free:.3f} to no contact")
-    h = 0.272  # on the gear (the stance of tests/test_contact.py)
+    h = 0.272  # on the gear (the stance of tests/test_contact.py), rolling at 2 m/s
     th = math.radians(4.1)
     yg = [2.0 * math.cos(th), 2.0 * math.sin(th), 0.0, th, 0.0, -h]
-    on = per_call(mc, yg)
-    print(f"on the gear, rolling at 2 m/s: {on * 1e6:.2f} us per call, ratio {on / free:.3f} to free flight")
+    fns = {"free": calls(model, y), "high": calls(mc, y), "gear": calls(mc, yg)}
+    Before = without_hook()
+    if Before is not None:
+        fns["before"] = calls(Before(model.aircraft, model.db, model.env), y)
+    w = {k: v / n for k, v in interleaved(fns).items()}
+    free = w["free"]
+    if Before is not None:
+        print(f"right-hand side, free flight: {free * 1e6:.2f} us per call; before the contact hook "
+              f"{w['before'] * 1e6:.2f} us: ratio {free / w['before']:.3f}")
+    else:
+        print("right-hand side before the contact hook: not rebuilt (the hook's lines changed)")
+    print(f"ground set, aircraft at 100 m: {w['high'] * 1e6:.2f} us per call, ratio {w['high'] / free:.3f} "
+          "to no contact")
+    print(f"on the gear, rolling at 2 m/s: {w['gear'] * 1e6:.2f} us per call, ratio {w['gear'] / free:.3f} "
+          "to free flight")
 
     steps = 2500
 
@@ -96,13 +110,13 @@ def main() -> None:
                     core.contact_events(mon)
         return run
 
-    w0 = best(fly(model, None), 5)
-    w1 = best(fly(mc, ContactMonitor(c)), 5)
+    ww = interleaved({"free": fly(model, None), "contact": fly(mc, ContactMonitor(c))}, 7)
+    w0, w1 = ww["free"], ww["contact"]
     print(f"FlightCore step at 100 m: {w0 / steps * 1e6:.1f} us; with the ground and the monitor "
           f"{w1 / steps * 1e6:.1f} us: ratio {w1 / w0:.3f}")
     sc = load_scenario(resolve_scenario("cruise"))
-    ws = best(lambda: simulate(model, sc, contact=False), 3)
-    wc = best(lambda: simulate(model, sc), 3)
+    ww = interleaved({"free": lambda: simulate(model, sc, contact=False), "ground": lambda: simulate(model, sc)}, 5)
+    ws, wc = ww["free"], ww["ground"]
     print(f"simulate cruise {sc.duration:g} s: free {ws:.3f} s, with its ground at 0 m {wc:.3f} s: ratio {wc / ws:.3f}")
     sc = load_scenario(resolve_scenario("landing"))
     r = simulate(model, sc)

@@ -197,6 +197,9 @@ class Contact:
         self.reach = self._reach()
         # the fast test of loads(): ground altitude + reach (an impossible height when there is no ground)
         self._h_near = -math.inf if ground is None else ground + self.reach
+        #: The right-hand side calls loads() only when earth z >= this: within reach of the ground, or always
+        #: while something is grasped.
+        self.z_active = -self._h_near
 
     def _reach(self) -> float:
         """Largest distance from the cg of any contact point or the claw over the morph range, + 5 cm."""
@@ -248,18 +251,21 @@ class Contact:
         xp, zp = self.perch.nearest(claw.x, claw.z)
         self.grasp = Grasp(t, claw.x, claw.z, xp, zp, theta, self.claw)
         self.revision += 1
+        self.z_active = -math.inf
         return self.grasp
 
     def release(self) -> None:
         if self.grasp is not None:
             self.grasp = None
             self.revision += 1
+            self.z_active = -self._h_near
 
     # ------------------------------------------------------------------ the loads (right-hand side)
     def loads(self, t: float, y, tb: float, tt: float, sv, fx: float, fz: float, my: float
               ) -> tuple[float, float, float]:
         """Body-axis force and pitching moment about the cg added to (fx, fz, my). ``sv``: the model's
-        shape terms (mass, x_cg, z_cg, ...). Called from ``FlightModel._rhs``."""
+        shape terms (mass, x_cg, z_cg, ...). Called from ``FlightModel._rhs`` when the earth z is at or
+        below :attr:`z_active`."""
         g = self.grasp
         near = -y[5] <= self._h_near
         if not near and (g is None or t < g.t0):

@@ -293,7 +293,7 @@ class FlightModel:
         fx = tx + L * sa - D * ca
         fz = tz - L * ca - D * sa
         my = qS * c * Cm + rpz * tx - rpx * tz
-        if self.contact is not None:  # ground and perch loads about the cg, before the alpha-dot solve
+        if self.contact is not None and z >= self.contact.z_active:  # ground, perch: before the alpha-dot solve
             fx, fz, my = self.contact.loads(t, y, tb, tt, sv, fx, fz, my)
         udot0 = fx / m - w * q - g * st  # Eq. (5), dm/dt = 0 (electric)
         wdot0 = fz / m + u * q + g * ct  # Eq. (6)
