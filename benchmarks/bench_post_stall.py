@@ -1,6 +1,6 @@
 """Cost of the full envelope on the right-hand side: ``FlightModel.rhs`` now against the same class at a
 base revision (default: the commit before the post-stall blend), both in this process, interleaved,
-best of many rounds (shared machine); plus the cost of a right-hand side past stall.
+best of many rounds of CPU time (shared machine); plus the cost of a right-hand side past stall.
 
 Inside the table the only new work is one comparison of alpha with the table's edges.
 Run: python benchmarks/bench_post_stall.py [--base REV]   (needs git and the project's history)
@@ -35,10 +35,11 @@ def base_module(rev: str):
 
 
 def per_call(f, y, acts, rates, n: int = 4000) -> float:
-    t0 = time.perf_counter()
+    """CPU seconds per call (process time: a loaded machine's preemption does not count)."""
+    t0 = time.process_time()
     for _ in range(n):
         f(0.0, y, acts, rates)
-    return (time.perf_counter() - t0) / n
+    return (time.process_time() - t0) / n
 
 
 def main() -> None:
