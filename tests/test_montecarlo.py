@@ -88,6 +88,31 @@ def test_run_model_is_the_model_of_the_dispersed_aircraft(fast_perch):
     assert disperse_aircraft(m.aircraft, {}) is m.aircraft
 
 
+def test_batch_trim_equals_trim(fast_perch):
+    from perchlink.dynamics.trim import trim
+    from perchlink.simulation.batch import _prepare, _run_model, nominal, trim_many
+
+    m, sc = fast_perch[:2]
+    rng = np.random.default_rng(1)
+    params = [{"mass_scale": float(rng.normal(1, 0.05)), "cg_dx_m": float(rng.normal(0, 0.01)),
+               "parasite_scale": float(rng.uniform(0.5, 2)), "alpha0_deg": float(rng.uniform(-3, 10)),
+               "tail_incidence_deg": float(rng.normal(0, 1))} for _ in range(40)]
+    params.append({"mass_scale": 4.0, "alpha0_deg": -2.0})  # beyond the thrust: trim_many leaves it to trim
+    nom = nominal(m, sc)
+    runs = [_prepare(m, sc, p, nom, 0) for p in params]
+    fast = trim_many(m, runs)
+    for rs, tb in zip(runs, fast):
+        ts = trim(_run_model(m, rs.aircraft, rs.environment), rs.scenario.alpha0, rs.scenario.config0,
+                  rs.scenario.gamma0)
+        if tb is None:
+            assert ts.status != "ok"
+            continue
+        assert ts.status == "ok"
+        assert tb.delta_e == pytest.approx(ts.delta_e, abs=1e-9) and tb.V == pytest.approx(ts.V, rel=1e-9)
+        assert tb.throttle == pytest.approx(ts.throttle, abs=1e-9) and tb.theta == ts.theta
+    assert fast[-1] is None and sum(t is None for t in fast) < 10
+
+
 def test_draws_do_not_depend_on_runs_or_chunks_and_flags_are_never_quiet(fast_perch):
     m, sc = fast_perch[:2]
     sc2 = replace(sc, duration=1.0)

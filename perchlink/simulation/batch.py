@@ -37,7 +37,7 @@ import numpy as np
 from ..dynamics.actuators import ActuatorPaths, PiecewiseLinear, rate_limited_path
 from ..dynamics.environment import Environment, Gust, Turbulence
 from ..dynamics.model import ACTUATORS, FlightModel
-from ..dynamics.trim import trim
+from ..dynamics.trim import TrimPoint, trim
 from ..dynamics.turbulence import Dryden
 from ..errors import InputError
 from ..geometry.aircraft import MassItem, _MassModel, mass_properties
@@ -171,8 +171,26 @@ class RunSetup:
 
 def setup_run(model: FlightModel, scenario: Scenario, params: dict, nom: Nominal, turbulence_seed: int = 0,
               trims: dict | None = None) -> RunSetup:
-    """A run's set-up (module docstring). ``trims``: a cache of initial trims shared by runs whose
-    aircraft and initial point agree."""
+    """A run's set-up (module docstring), trimmed alone. ``trims``: a cache of initial trims shared by runs
+    whose aircraft and initial point agree."""
+    rs = _prepare(model, scenario, params, nom, turbulence_seed)
+    key = _trim_key(rs)
+    tp = trims.get(key) if trims is not None else None
+    if tp is None:
+        tp = trim(_run_model(model, rs.aircraft, rs.environment), rs.scenario.alpha0, rs.scenario.config0,
+                  rs.scenario.gamma0)
+        if trims is not None:
+            trims[key] = tp
+    return _finish(rs, tp, nom)
+
+
+def _trim_key(rs: RunSetup) -> tuple:
+    sc, ac = rs.scenario, rs.aircraft
+    return (ac.masses, ac.parasite_drag_area, sc.alpha0, tuple(sorted(sc.config0.items())), sc.gamma0)
+
+
+def _prepare(model: FlightModel, scenario: Scenario, params: dict, nom: Nominal, turbulence_seed: int) -> RunSetup:
+    """A run's aircraft, environment and scenario (no trim yet)."""
     check_parameters(params)
     ac = disperse_aircraft(model.aircraft, params)
     env = disperse_environment(model.env, params, turbulence_seed)
@@ -184,14 +202,11 @@ def setup_run(model: FlightModel, scenario: Scenario, params: dict, nom: Nominal
     h0 = params.get("altitude0_m")
     sc = replace(scenario, alpha0=scenario.alpha0 if a0 is None else math.radians(a0),
                  altitude0=scenario.altitude0 if h0 is None else float(h0), config0=cfg0, environment=env)
-    rs = RunSetup(dict(params), ac, env, sc, turbulence_seed=int(turbulence_seed))
-    key = (ac.masses, ac.parasite_drag_area, sc.alpha0, tuple(sorted(cfg0.items())), sc.gamma0)
-    tp = trims.get(key) if trims is not None else None
-    if tp is None:
-        m = _run_model(model, ac, env)
-        tp = trim(m, sc.alpha0, cfg0, sc.gamma0)
-        if trims is not None:
-            trims[key] = tp
+    return RunSetup(dict(params), ac, env, sc, turbulence_seed=int(turbulence_seed))
+
+
+def _finish(rs: RunSetup, tp, nom: Nominal) -> RunSetup:
+    """The run's offsets from the nominal commands and its initial state, from its trim."""
     if not tp.trimmable:
         rs.error = f"initial point not trimmable: {tp.status}"
         return rs
@@ -199,18 +214,114 @@ def setup_run(model: FlightModel, scenario: Scenario, params: dict, nom: Nominal
     if off[0] or off[1] or off[4]:  # the shared axes of the batch look-up follow the nominal schedule
         rs.error = "the run's trim moved iota, theta_b or delta_a from the nominal (not supported in a batch)"
         return rs
+    ac = rs.aircraft
     for k, n in enumerate(ACTUATORS):
         a = ac.actuators[n]
         lo, hi = float(nom.schedules[n].v.min()) + off[k], float(nom.schedules[n].v.max()) + off[k]
         if lo < a.min - 1e-9 or hi > a.max + 1e-9:
             rs.error = f"commanded {n} leaves its limits ({math.degrees(lo):.2f}..{math.degrees(hi):.2f} deg)"
             return rs
-    y0 = trim_state(tp, sc.altitude0, env.wind(0.0))
-    du = params.get("du0_m_s", 0.0)
+    y0 = trim_state(tp, rs.scenario.altitude0, rs.environment.wind(0.0))
+    du = rs.params.get("du0_m_s", 0.0)
     if du:
         y0[0] += du
     rs.trim, rs.y0, rs.offsets = tp, y0, off
     return rs
+
+
+def trim_many(model: FlightModel, setups: list[RunSetup], table: "BatchTable | None" = None) -> list:
+    """Initial trims of many runs at once: :func:`perchlink.dynamics.trim.trim`'s sequence (Eq. 14 for the
+    ruddervator, Eq. 15 the airspeed, Eq. 16 the thrust, 4 passes) over arrays of runs.
+
+    At a fixed angle of attack and shape, the static Cm about the cg is piecewise linear in delta_e
+    (multilinear table, linear cg transfer), so Eq. 14's root is found exactly on the bracketing grid
+    segment (trim's brentq finds the same root to its 1e-10 tolerance). A run this cannot settle the
+    way trim would (no root or several inside the ruddervator's limits, no lift, a thrust outside
+    0..max, a point outside the table, limits other than the table's delta_e range) gets None: trim it
+    with ``trim`` itself, which gives the status."""
+    n = len(setups)
+    out: list = [None] * n
+    if n == 0:
+        return out
+    table = table or BatchTable(model.table)
+    ac0 = model.aircraft
+    de_lo, de_hi = ac0.actuators["delta_e"].min, ac0.actuators["delta_e"].max
+    grid = model.table.axes["delta_e"]
+    if len(grid) < 2 or abs(grid[0] - de_lo) > 1e-12 or abs(grid[-1] - de_hi) > 1e-12:
+        return out
+    base = dict(ac0.default_config())
+    cfgs = []
+    for rs in setups:
+        c = dict(base)
+        c.update(rs.scenario.config0)
+        cfgs.append(c)
+    shared = {k: cfgs[0].get(k, 0.0) for k in ("iota", "theta_b", "delta_a")}
+    if any(any(c.get(k, 0.0) != v for k, v in shared.items()) for c in cfgs):
+        return out
+    tail = np.array([c.get("theta_t", 0.0) - c.get("theta_b", 0.0) for c in cfgs])
+    lo, hi = table.lo, table.hi
+    alpha = np.array([rs.scenario.alpha0 for rs in setups])
+    gamma = np.array([rs.scenario.gamma0 for rs in setups])
+    ok = (alpha >= lo[0] - 1e-9) & (alpha <= hi[0] + 1e-9) & (tail >= lo[3] - 1e-9) & (tail <= hi[3] + 1e-9)
+    for k, v in ((1, shared["iota"]), (2, shared["theta_b"]), (4, shared["delta_a"])):
+        if not lo[k] - 1e-9 <= v <= hi[k] + 1e-9:
+            return out
+    mp = np.array([mass_properties(rs.aircraft, c) for rs, c in zip(setups, cfgs)])  # (n, 4)
+    m, x_cg, z_cg = mp[:, 0], mp[:, 1], mp[:, 2]
+    cdp = np.array([rs.aircraft.parasite_drag_area for rs in setups]) / model.S
+    env = model.env
+    W = m * env.g
+    rho = model.aero_density(0.0)
+    S, c = model.S, model.c
+    tmax, xp, zp, eps_t = model._prop
+    rpx, rpz = -(xp - x_cg), -(zp - z_cg)
+    arm = rpz * math.cos(eps_t) + rpx * math.sin(eps_t)
+    dx, dz = -(model.x_ref - x_cg) / c, -(model.z_ref - z_cg) / c
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    theta = alpha + gamma
+    varied = bool(np.ptp(tail) > 0)
+    red = table.reduce(shared["iota"], shared["theta_b"], shared["delta_a"], None if varied else float(tail[0]))
+
+    def coeffs(de):
+        v = table.interp(red, np.clip(alpha, lo[0], hi[0]), de, np.clip(tail, lo[3], hi[3]) if varied else None)
+        CL = v[0]
+        CD = (v[1] + cdp) * model.drag_scale
+        cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
+        return CL, CD, v[2] + dz * cx - dx * cz
+
+    F0 = np.array([coeffs(np.full(n, g))[2] for g in grid])  # (grid, n): static Cm about the cg per delta_e
+    T = np.zeros(n)
+    V = np.full(n, np.nan)
+    de = np.full(n, np.nan)
+    CL = CD = np.full(n, np.nan)
+    cols = np.arange(n)
+    for _ in range(4):
+        thrust_cm = np.where(np.isfinite(V), T * arm / (0.5 * rho * np.where(np.isfinite(V), V, 1.0) ** 2 * S * c),
+                             0.0)
+        F = F0 + thrust_cm
+        sgn = F[:-1] * F[1:] <= 0
+        ok &= sgn.sum(axis=0) == 1
+        j = np.argmax(sgn, axis=0)
+        fj, fk = F[j, cols], F[j + 1, cols]
+        ok &= fj != fk
+        de = grid[j] - fj * (grid[j + 1] - grid[j]) / np.where(fj != fk, fk - fj, 1.0)
+        CL, CD, _ = coeffs(de)
+        lift_term = CL * ca + CD * sa
+        need = W * np.cos(theta) - T * math.sin(eps_t)
+        ok &= (lift_term > 0) & (need > 0)
+        V = np.sqrt(2.0 * np.where(ok, need, 1.0) / (rho * S * np.where(ok, lift_term, 1.0)))
+        qs = 0.5 * rho * V * V * S
+        T = (qs * (CD * ca - CL * sa) + W * np.sin(theta)) / math.cos(eps_t)
+    ok &= (T >= 0) & (T <= tmax * (1 + 1e-9))
+    cm_res = coeffs(de)[2]
+    for i in np.flatnonzero(ok):
+        cfg = dict(cfgs[i])
+        cfg["delta_e"] = float(de[i])
+        cfg["throttle"] = min(max(float(T[i]) / tmax, 0.0), 1.0)
+        Ti, Vi = float(T[i]), float(V[i])
+        out[i] = TrimPoint(float(alpha[i]), float(de[i]), Vi, Ti, Ti / tmax, Ti / float(W[i]), Ti * Vi,
+                           float(theta[i]), float(gamma[i]), cfg, "ok", float(CL[i]), float(CD[i]), float(cm_res[i]))
+    return out
 
 
 def _run_model(model: FlightModel, aircraft, env: Environment) -> FlightModel:
@@ -244,11 +355,19 @@ def setup_runs(model: FlightModel, scenario: Scenario, params: list[dict], seeds
                nom: Nominal | None = None) -> tuple[Nominal, list[RunSetup]]:
     _check_scope(model, scenario)
     nom = nom or nominal(model, scenario)
-    trims: dict = {}
     seeds = seeds or [0] * len(params)
+    prepared = [_prepare(model, scenario, p, nom, s) for p, s in zip(params, seeds)]
+    tps = trim_many(model, prepared)
+    trims: dict = {}
     out = []
-    for p, s in zip(params, seeds):
-        rs = setup_run(model, scenario, p, nom, s, trims)
+    for rs, tp in zip(prepared, tps):
+        if tp is None:  # trim it alone: the scalar trim also says why not
+            key = _trim_key(rs)
+            tp = trims.get(key)
+            if tp is None:
+                tp = trims[key] = trim(_run_model(model, rs.aircraft, rs.environment), rs.scenario.alpha0,
+                                       rs.scenario.config0, rs.scenario.gamma0)
+        rs = _finish(rs, tp, nom)
         rs.nominal_schedules = nom.schedules
         out.append(rs)
     return nom, out
@@ -374,33 +493,40 @@ class _Runs:
 
     def __init__(self, model: FlightModel, setups: list[RunSetup]):
         mms = [_MassModel(rs.aircraft) for rs in setups]
-        self.fixed = np.array([mm.fixed for mm in mms]).T  # (4, n)
-        self.boom_s = np.array([mm.boom_s for mm in mms]).T
-        self.tail_s = np.array([mm.tail_s for mm in mms]).T
-        self.own = np.array([mm.own for mm in mms])
+        f = np.array([mm.fixed for mm in mms]).T  # (4, n): m, m x, m z, m r^2 of the fixed frames
+        sb = np.array([mm.boom_s for mm in mms]).T
+        st = np.array([mm.tail_s for mm in mms]).T
         self.total = np.array([mm.total for mm in mms])
         self.cdp = np.array([rs.aircraft.parasite_drag_area for rs in setups]) / model.S
         self.off = np.array([rs.offsets for rs in setups]).T  # (6, n)
         b = model.aircraft.boom
         self.hinge = (b.hinge_x, b.hinge_z, b.length)
+        # _MassModel.at is linear in the per-frame sums for given angles. With the tail's angle
+        # phi = phi0 - off (off: the run's theta_t offset), cos and sin of phi expand in phi0:
+        # the tail's rotated first moments are C a + S b and S a - C b with C, S of phi0 and the per-run
+        # a = s1 cos(off) + s2 sin(off), b = s1 sin(off) - s2 cos(off).
+        co, so = np.cos(self.off[2]), np.sin(self.off[2])
+        a_, b_ = st[1] * co + st[2] * so, st[1] * so - st[2] * co
+        own = np.array([mm.own for mm in mms])
+        self.K = np.stack([f[1], f[2], own + f[3], sb[0], sb[1], sb[2], sb[3], st[0], st[3], a_, b_])  # (11, n)
 
-    def mass(self, tb: float, tt):
-        """_MassModel.at over runs (same operations): m, x_cg, z_cg, I_y; tb shared, tt per run."""
+    def mass(self, tb: float, tt0: float):
+        """_MassModel.at over runs: m, x_cg, z_cg, I_y (and the pivot's x), the boom angle shared, the
+        tail angle tt0 + the run's offset (the same sums, collected as one product)."""
         hx, hz, L = self.hinge
         cb, sb = math.cos(tb), math.sin(tb)
         px, pz = hx + L * cb, hz + L * sb
-        s = self.boom_s
-        mx, mz = s[1] * cb - s[2] * sb, s[1] * sb + s[2] * cb
-        bx, bz, b2 = s[0] * hx + mx, s[0] * hz + mz, s[0] * (hx * hx + hz * hz) + 2.0 * (hx * mx + hz * mz) + s[3]
-        phi = tb - tt
-        c, sn = np.cos(phi), np.sin(phi)
-        s = self.tail_s
-        mx, mz = s[1] * c - s[2] * sn, s[1] * sn + s[2] * c
-        tx, tz, t2 = s[0] * px + mx, s[0] * pz + mz, s[0] * (px * px + pz * pz) + 2.0 * (px * mx + pz * mz) + s[3]
-        f = self.fixed
+        phi0 = tb - tt0
+        C, S = math.cos(phi0), math.sin(phi0)
+        coef = np.array([
+            [1.0, 0.0, 0.0, hx, cb, -sb, 0.0, px, 0.0, C, S],
+            [0.0, 1.0, 0.0, hz, sb, cb, 0.0, pz, 0.0, S, -C],
+            [0.0, 0.0, 1.0, hx * hx + hz * hz, 2.0 * (hx * cb + hz * sb), 2.0 * (hz * cb - hx * sb), 1.0,
+             px * px + pz * pz, 1.0, 2.0 * (px * C + pz * S), 2.0 * (px * S - pz * C)]])
+        mx, mz, mr2 = coef @ self.K
         m = self.total
-        xc, zc = (f[1] + bx + tx) / m, (f[2] + bz + tz) / m
-        iy = self.own + f[3] + b2 + t2 - m * (xc * xc + zc * zc)
+        xc, zc = mx / m, mz / m
+        iy = mr2 - m * (xc * xc + zc * zc)
         return m, xc, zc, iy, px
 
 
@@ -471,6 +597,11 @@ def fly_batch(model: FlightModel, scenario: Scenario, setups: list[RunSetup], no
     ``traces``: indices (into ``setups``) whose time histories are kept at ``trace_rate_hz``;
     ``progress``: called with the fraction done (0..1) now and then.
     """
+    with np.errstate(all="ignore"):  # a run going bad is flagged (diverged), not a numpy warning
+        return _fly(model, scenario, setups, nom, rate_hz, traces, trace_rate_hz, progress)
+
+
+def _fly(model, scenario, setups, nom, rate_hz, traces, trace_rate_hz, progress) -> BatchResult:
     _check_scope(model, scenario)
     n_all = len(setups)
     flags = ["setup" if rs.error else "" for rs in setups]
@@ -506,6 +637,9 @@ def fly_batch(model: FlightModel, scenario: Scenario, setups: list[RunSetup], no
     lo_a, hi_a = float(table.lo[0]) - 1e-9, float(table.hi[0]) + 1e-9
     lo_e, hi_e = float(table.lo[5]) - 1e-9, float(table.hi[5]) + 1e-9
     lo_t, hi_t = float(table.lo[3]) - 1e-9, float(table.hi[3]) + 1e-9
+    mid_a, half_a = 0.5 * (lo_a + hi_a), 0.5 * (hi_a - lo_a)
+    mid_e, half_e = 0.5 * (lo_e + hi_e), 0.5 * (hi_e - lo_e)
+    mid_t, half_t = 0.5 * (lo_t + hi_t), 0.5 * (hi_t - lo_t)
     lims = [(float(table.lo[k]) - 1e-9, float(table.hi[k]) + 1e-9) for k in (1, 2, 4)]
 
     def shared_ok(iota, tb, da):
@@ -542,7 +676,7 @@ def fly_batch(model: FlightModel, scenario: Scenario, setups: list[RunSetup], no
             if len(shape_cache) > 8:
                 shape_cache.clear()
             tt = tt0 + R.off[2] if varied_tail else tt0 + float(R.off[2][0])
-            m, x_cg, z_cg, iy, px = R.mass(tb, tt)
+            m, x_cg, z_cg, iy, px = R.mass(tb, tt0)
             l_t = px + tail_ac_x - x_cg if tail_ac_x is not None else 0.0 * x_cg
             lc = l_t / c
             v = shape_cache[key] = (m, x_cg, iy, -(x_ref - x_cg) / c, -(z_ref - z_cg) / c, lc, -(xp - x_cg),
@@ -559,8 +693,7 @@ def fly_batch(model: FlightModel, scenario: Scenario, setups: list[RunSetup], no
             if len(iy_cache) > 8:
                 iy_cache.clear()
             hh = 1e-4
-            tt = tt0 + (R.off[2] if varied_tail else float(R.off[2][0]))
-            v = iy_cache[key] = ((R.mass(tb + hh * rb, tt + hh * rt)[3] - R.mass(tb - hh * rb, tt - hh * rt)[3])
+            v = iy_cache[key] = ((R.mass(tb + hh * rb, tt0 + hh * rt)[3] - R.mass(tb - hh * rb, tt0 - hh * rt)[3])
                                  / (2 * hh))
         return v
 
@@ -570,7 +703,7 @@ def fly_batch(model: FlightModel, scenario: Scenario, setups: list[RunSetup], no
     cdp = R.cdp
     kq = k1w * Aw / wdw
 
-    def rhs(t, Y, p, r):
+    def rhs(t, Y, p, r, check=False):
         # FlightModel._rhs on arrays over runs: the same operations (module docstring); sin and cos of
         # alpha as wa / V and ua / V
         counter[0] += 1
@@ -588,21 +721,20 @@ def fly_batch(model: FlightModel, scenario: Scenario, setups: list[RunSetup], no
         V = np.sqrt(V2)
         alpha = np.arctan2(wa, ua)
         m, x_cg, iy, dx, dz, lc, rpx, rpz, lc2, tt, xb0, inv_m = shape(tb, tt0)
-        # the model's scope: flag and freeze, never extrapolate quietly
-        out_t = (alpha < lo_a) | (alpha > hi_a) | (de < lo_e) | (de > hi_e) | ~(V >= 1e-3)
-        if varied_tail:
-            ti = tt - tb
-            out_t |= (ti < lo_t) | (ti > hi_t)
-        else:
-            ti = tt - tb
-        if out_t.any():
+        ti = tt - tb
+        if check:  # the model's scope, at every step's state: flag and freeze, never extrapolate quietly
             bad = ~(V >= 1e-3)
-            flag(bad, "diverged", t)
-            flag(out_t, "left_table", t)
-            V = np.where(bad, 1.0, V)
+            out_t = (np.abs(alpha - mid_a) > half_a) | (np.abs(de - mid_e) > half_e) | bad
+            if varied_tail:
+                out_t |= np.abs(ti - mid_t) > half_t
+            if out_t.any():
+                flag(bad, "diverged", t)
+                flag(out_t, "left_table", t)
+            if not (shared_ok(iota, tb, da) and (varied_tail or lo_t <= ti <= hi_t)):
+                flag(alive, "left_table", t)  # a shared axis (the common schedule) is outside the table
+        if frozen[0]:
+            V = np.where(alive, V, 1.0)  # frozen runs: any finite numbers (their derivatives are zeroed)
             V2 = V * V
-        if not (shared_ok(iota, tb, da) and (varied_tail or lo_t <= ti <= hi_t)):
-            flag(alive, "left_table", t)  # a shared axis (the common schedule) is outside the table
         red = table.reduce(iota, tb, da, None if varied_tail else ti)
         v = table.interp(red, alpha, de, ti if varied_tail else None)
         inv_V = 1.0 / V
@@ -671,7 +803,7 @@ def fly_batch(model: FlightModel, scenario: Scenario, setups: list[RunSetup], no
         pm, rm = act_at(t + hd)
         p1, r1 = act_at(t + dt) if k + 1 < nsteps else paths.at_list(t + dt)
         # stage rates as the batch simulator's f(t, y): the path's slope at each stage time
-        k1, alpha, V = rhs(t, Y, p0, r0)
+        k1, alpha, V = rhs(t, Y, p0, r0, True)
         if V0 is None:
             V0 = V.copy()
         a_pk = np.maximum(a_pk, np.where(alive, alpha, -np.inf))
@@ -700,7 +832,7 @@ def fly_batch(model: FlightModel, scenario: Scenario, setups: list[RunSetup], no
             progress((k + 1) / nsteps)
         if not alive.any():
             break
-    _, alpha, V = rhs(T, Y, p0, r0)
+    _, alpha, V = rhs(T, Y, p0, r0, True)
     a_pk = np.maximum(a_pk, np.where(alive, alpha, -np.inf))
     a_mn = np.minimum(a_mn, np.where(alive, alpha, np.inf))
     for gi, li in tr_local.items():

@@ -1,0 +1,77 @@
+"""Monte Carlo speed: 1,000 perch flights of 10 s at 250 Hz, batch engine against the single-flight simulator.
+
+The flight: the perch maneuver (wing incidence -5 deg, boom -60 deg, tail -68 deg on the boom, alpha
+0 -> 5 deg) compressed into t = 1..9 s of a 10 s run; dispersed mass, cg, I_y, parasite drag, wind
+and initial speed. Goal (issue 15): the 1,000 flights in at most 5 s on a 2-core machine (measured
+floor for a batched numpy RK4 there: ~4,800 aircraft-seconds per wall second).
+
+Printed, in the same process: the set-up (draws and one trim per run), the batch integration, the
+whole Monte Carlo, and the baseline: the single-flight simulator (``simulate``, RK45 dense output at
+250 Hz, the landed path) on a sample of the same runs, scaled to 1,000; the ratio of the two. Best of
+``--repeat`` runs (a shared machine).
+Run: python benchmarks/bench_montecarlo.py [--runs 1000] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import os
+import time
+from dataclasses import replace
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from perchlink.analysis.montecarlo import draw_runs, parse_dispersion  # noqa: E402
+from perchlink.dynamics import load_model  # noqa: E402
+from perchlink.simulation.batch import fly_batch, setup_runs, single_flight  # noqa: E402
+from perchlink.simulation.scenario import load_scenario, resolve_scenario  # noqa: E402
+from perchlink.simulation.simulator import simulate  # noqa: E402
+
+VARY = ("mass_scale=normal(1,0.03)", "cg_dx_m=normal(0,0.004)", "iy_scale=normal(1,0.05)",
+        "parasite_scale=uniform(0.8,1.2)", "wind_x_m_s=normal(0,1.5)", "du0_m_s=normal(0,0.5)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=1000)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--baseline-runs", type=int, default=8)
+    a = ap.parse_args()
+    model = load_model(progress=True)
+    sc = load_scenario(resolve_scenario("perch"))
+    sc.duration = 10.0
+    sc.maneuver = replace(sc.maneuver, t_start=1.0, t_end=9.0)
+    m = copy.copy(model)
+    m.env = sc.environment
+    disp = [parse_dispersion(v) for v in VARY]
+    params, seeds = draw_runs(disp, 0, range(a.runs))
+    best_setup = best_fly = best_total = float("inf")
+    for _ in range(a.repeat):
+        t0 = time.perf_counter()
+        nom, setups = setup_runs(m, sc, params, seeds)
+        t1 = time.perf_counter()
+        res = fly_batch(m, sc, setups, nom)
+        t2 = time.perf_counter()
+        best_setup, best_fly, best_total = min(best_setup, t1 - t0), min(best_fly, t2 - t1), min(best_total, t2 - t0)
+    failed = sum(1 for f in res.flags if f)
+    k = max(1, min(a.baseline_runs, a.runs))
+    t0 = time.perf_counter()
+    for rs in setups[:k]:
+        mi, sci, sched, y0 = single_flight(m, rs)
+        simulate(mi, sci, schedules=sched, y0=y0)
+    per_flight = (time.perf_counter() - t0) / k
+    single = per_flight * a.runs
+    ac_s = a.runs * sc.duration
+    print(f"{a.runs} perch flights of {sc.duration:g} s at 250 Hz ({res.steps} RK4 steps, {res.evaluations} "
+          f"batched right-hand sides; {failed} flagged)")
+    print(f"  batch integration {best_fly:.2f} s = {ac_s / best_fly:.0f} aircraft-s per wall s "
+          f"(goal 5 s; measured numpy floor ~4800 aircraft-s/s)")
+    print(f"  set-up (draws, one trim per run) {best_setup:.2f} s; whole Monte Carlo {best_total:.2f} s = "
+          f"{ac_s / best_total:.0f} aircraft-s per wall s")
+    print(f"  single-flight simulator (simulate, RK45): {per_flight * 1e3:.1f} ms per flight, {single:.1f} s for "
+          f"{a.runs}; ratio batch/single: integration {single / best_fly:.1f}x, whole {single / best_total:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
