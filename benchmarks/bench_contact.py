@@ -13,6 +13,7 @@ Run: python benchmarks/bench_contact.py
 
 from __future__ import annotations
 
+import copy
 import inspect
 import math
 import textwrap
@@ -29,8 +30,10 @@ from perchlink.simulation.simulator import FlightCore, simulate, trim_state, wit
 def interleaved(fns: dict, rounds: int = 21) -> dict:
     """Best time of each callable, measured in turns (a load that comes and goes hits all alike)."""
     out = {k: float("inf") for k in fns}
-    for _ in range(rounds):
-        for k, fn in fns.items():
+    keys = list(fns)
+    for r in range(rounds):
+        for k in keys[r % len(keys):] + keys[:r % len(keys)]:  # each goes first in turn
+            fn = fns[k]
             t0 = time.perf_counter()
             fn()
             out[k] = min(out[k], time.perf_counter() - t0)
@@ -73,7 +76,7 @@ def main() -> None:
     y = trim_state(tp).tolist()
     act = [tp.config[n] for n in ACTUATORS]
     zr = [0.0] * 6
-    n = 2000
+    n = 300  # short blocks, many rounds: the best block of each is one the shared machine left alone
 
     def calls(m, yy):
         return lambda: [m.rhs(0.0, yy, act, zr) for _ in range(n)]
@@ -86,8 +89,10 @@ def main() -> None:
     fns = {"free": calls(model, y), "high": calls(mc, y), "gear": calls(mc, yg)}
     Before = without_hook()
     if Before is not None:
-        fns["before"] = calls(Before(model.aircraft, model.db, model.env), y)
-    w = {k: v / n for k, v in interleaved(fns).items()}
+        old = copy.copy(model)  # the same instance state (tables, caches), the code before the hook
+        old.__class__ = Before
+        fns["before"] = calls(old, y)
+    w = {k: v / n for k, v in interleaved(fns, 200).items()}
     free = w["free"]
     if Before is not None:
         print(f"right-hand side, free flight: {free * 1e6:.2f} us per call; before the contact hook "
