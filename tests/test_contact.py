@@ -207,3 +207,24 @@ def test_sitl_touchdown_statustext_and_landed_state(model, tmp_path):
     assert srv.stats.halted is None
     evs = [e for e in McapLog(log).events if e["kind"] == "touchdown"]
     assert len(evs) == 1 and 0.3 < evs[0]["sink_rate_m_s"] < 1.0 and evs[0]["speed_m_s"] > 10
+
+
+def test_bad_contact_input_names_the_field(tmp_path):
+    from perchlink.errors import InputError
+    from perchlink.geometry.aircraft import default_aircraft_path, load_aircraft
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\nduration_s = 5.0\n[perch]\nx_m = 10.0\naltitude_m = 5.0\nkind = "rope"\n')
+    with pytest.raises(InputError, match="kind"):
+        load_scenario(bad)
+    bad.write_text('name = "bad"\nduration_s = 5.0\n[ground]\naltitude_m = 2.0\n[perch]\nx_m = 1.0\n'
+                   'altitude_m = 1.0\n')
+    with pytest.raises(InputError, match="above the ground"):
+        load_scenario(bad)
+    bad.write_text('name = "bad"\nduration_s = 5.0\n[ground]\nenabled = "no"\n')
+    with pytest.raises(InputError, match="true or false"):
+        load_scenario(bad)
+    ac = load_aircraft(default_aircraft_path())
+    text = ac.text.replace('stiffness_n_m = 1200.0\n', '', 1)  # the left leg loses its stiffness
+    with pytest.raises(InputError, match=r"contact\[0\]\.stiffness_n_m"):
+        Contact(dataclasses.replace(ac, text=text))
