@@ -153,14 +153,21 @@ def test_contact_events_in_the_mcap_log(model, tmp_path):
     assert e["impact_speed_m_s"] == pytest.approx(s["contact_events"][0]["impact_speed_m_s"])
 
 
-def test_monitor_liftoff_and_a_missed_perch():
-    """The monitor alone, on made-up states: a hard touchdown is a crash, a fast pass by the perch a miss."""
+def test_monitor_liftoff_hard_touchdown_and_a_missed_perch():
+    """The monitor alone, on made-up states: a soft touchdown then 0.1 s clear is a lift-off, a hard
+    touchdown a crash, a fast pass by the perch a miss."""
     from perchlink.dynamics import load_model  # noqa: F401 - the aircraft file only, no database
     from perchlink.geometry.aircraft import default_aircraft_path, load_aircraft
 
     ac = load_aircraft(default_aircraft_path())
-    mon = ContactMonitor(Contact(ac))
     act = [0.0] * len(ACTUATORS)
+    mon = ContactMonitor(Contact(ac))
+    mon.observe(0.0, [10.0, 0.5, 0, 0.07, 0, -0.35], act)
+    assert [e["kind"] for e in mon.observe(0.01, [10.0, 0.5, 0, 0.07, 0.1, -0.25], act)] == ["touchdown"]
+    assert mon.landed_state == 1
+    kinds = [e["kind"] for k in range(2, 20) for e in mon.observe(0.01 * k, [10.0, -1.0, 0, 0.07, 0.1 * k, -0.6], act)]
+    assert kinds == ["liftoff"] and mon.landed_state == 2
+    mon = ContactMonitor(Contact(ac))
     assert mon.observe(0.0, [0, 0, 0, 0.07, 0, -1.0], act) == [] and mon.landed_state == 2
     ev = mon.observe(0.1, [0, 4.0, 0, 0.07, 0, -0.25], act)  # 4 m/s straight down onto the legs
     assert ev[0]["kind"] == "crash" and ev[0]["point_sink_m_s"] == pytest.approx(4.0, rel=0.05)
