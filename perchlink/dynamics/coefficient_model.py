@@ -38,6 +38,9 @@ class CoefficientFlightModel:
 
     #: The entries of ``act_rate`` the right-hand side reads: none (nothing moves mass).
     act_rate_used = ()
+    #: Ground and perch contact (perchlink.dynamics.contact), as FlightModel.contact; None: free flight.
+    #: Its moments act on this model's I_y (ArduPilot's planes: 1, its convention for the aerodynamics).
+    contact = None
 
     def __init__(self, aircraft: Aircraft, env: Environment | None = None, *, drag_scale: float = 1.0):
         if not aircraft.is_coefficient or aircraft.coefficients is None:
@@ -150,7 +153,9 @@ class CoefficientFlightModel:
             wa = w - (wx * st + wz * ct)
         V = math.hypot(ua, wa)
         if V < 1e-3:
-            raise FloatingPointError("airspeed fell to zero: the model is not valid at rest")
+            if self.contact is None:
+                raise FloatingPointError("airspeed fell to zero: the model is not valid at rest")
+            V = 1e-3  # at rest on the gear or the perch (FlightModel._rhs)
         alpha = math.atan2(wa, ua)
         rho = self._rho if self._rho is not None else env.density(z)
         if self._eas:
@@ -175,6 +180,8 @@ class CoefficientFlightModel:
         fz = tz - L * ca_ - D * sa
         rpx, rpz = -(xp - x_cg), -(zp - z_cg)
         my = qS * c * Cm + rpz * tx - rpx * tz
+        if self.contact is not None and z >= self.contact.z_active:  # ground, perch: as FlightModel._rhs
+            fx, fz, my = self.contact.loads(t, y, 0.0, 0.0, self._mp, fx, fz, my)
         udot0 = fx / m - w * q - g * st  # Eq. (5)
         wdot0 = fz / m + u * q + g * ct  # Eq. (6)
         # Alpha-dot lift and moment, linear in alpha-dot: solved exactly (as FlightModel).
