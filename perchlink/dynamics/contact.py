@@ -180,7 +180,11 @@ class Contact:
 
     def __init__(self, aircraft: Aircraft, *, ground: float | None = 0.0, perch: Perch | None = None,
                  points: tuple[ContactPoint, ...] | None = None, claw: Claw | None = None):
-        file_points, file_claw = _read_points(aircraft)
+        cache = aircraft.__dict__.get("_contact_cache")
+        if cache is None:  # a cache, not state (as geometry.aircraft's mass model): the aircraft stays plain data
+            cache = {"file": _read_points(aircraft)}
+            object.__setattr__(aircraft, "_contact_cache", cache)
+        file_points, file_claw = cache["file"]
         self.aircraft = aircraft
         self.points = tuple(file_points if points is None else points)
         self.claw = file_claw if claw is None else claw
@@ -194,7 +198,10 @@ class Contact:
         self.revision = 0  # changes whenever the grasp does (cached evaluations are then stale)
         self._geo_key: tuple[float, float] | None = None
         self._geo: list = []
-        self.reach = self._reach()
+        key = (self.points, self.claw)
+        if key not in cache:
+            cache[key] = self._reach()
+        self.reach = cache[key]
         # the fast test of loads(): ground altitude + reach (an impossible height when there is no ground)
         self._h_near = -math.inf if ground is None else ground + self.reach
         #: The right-hand side calls loads() only when earth z >= this: within reach of the ground, or always
