@@ -441,7 +441,15 @@ class BatchTable:
             t = ts[k]
             a = d.take(0, axis=k)
             d = a if t is None else a + t * (d.take(1, axis=k) - a)  # the lerp of both look-ups
-        self._red = np.ascontiguousarray(d).reshape(-1, d.shape[-1])
+        if tail is not None:  # (alpha, delta_e, ch): per cell the bilinear form's coefficients A, B, C, D
+            na, ne = d.shape[0], d.shape[1]
+            pad = np.concatenate([d, d[-1:]], axis=0) if na > 1 else np.concatenate([d, d], axis=0)
+            pad = np.concatenate([pad, pad[:, -1:]], axis=1)
+            r00, r01, r10, r11 = pad[:-1, :-1], pad[:-1, 1:], pad[1:, :-1], pad[1:, 1:]
+            abcd = np.concatenate([r00, r01 - r00, r10 - r00, r11 - r10 - r01 + r00], axis=-1)
+            self._red = np.ascontiguousarray(abcd.reshape(na * ne, -1))
+        else:
+            self._red = np.ascontiguousarray(d).reshape(-1, d.shape[-1])
         self._key = key
         return self._red
 
@@ -451,10 +459,15 @@ class BatchTable:
         ie, te = self.cell(5, delta_e)
         ne = self.n[5]
         se = 1 if ne > 1 else 0
-        if tail is None:
-            sa = ne if self.n[0] > 1 else 0
-            b = ia * ne + ie
-            corners = ((0, (1.0 - ta) * (1.0 - te)), (se, (1.0 - ta) * te), (sa, ta * (1.0 - te)), (sa + se, ta * te))
+        if tail is None:  # r00 + te (r01 - r00) + ta ((r10 - r00) + te (r11 - r10 - r01 + r00))
+            g = red.take(ia * ne + ie, axis=0)
+            n = len(g)
+            w = np.empty((n, 4))
+            w[:, 0] = 1.0
+            w[:, 1] = te
+            w[:, 2] = ta
+            np.multiply(ta, te, out=w[:, 3])
+            return np.einsum("nk,nkc->cn", w, g.reshape(n, 4, -1))
         else:
             it, tt = self.cell(3, tail)
             nt = self.n[3]
@@ -698,10 +711,31 @@ def _fly(model, scenario, setups, nom, rate_hz, traces, trace_rate_hz, progress)
         return v
 
     c2 = 0.5 * c
+    inv_c = 1.0 / c
+    thrust_cache: dict = {}
+
+    def thrust(thr0, tb, tt0):
+        """(tx, tz, pitching moment) of the runs' thrust (None where zero), cached per throttle and shape."""
+        key = (thr0, tb, tt0)
+        v = thrust_cache.get(key)
+        if v is None:
+            if len(thrust_cache) > 8:
+                thrust_cache.clear()
+            T = (thr0 + off_thr) * tmax
+            if not T.any():
+                v = (None, None, None)
+            else:
+                _, _, _, _, _, _, rpx, rpz, _, _, _, _ = shape(tb, tt0)
+                tx, tz = T * ce, -T * se
+                v = (tx, tz if se != 0.0 else None, rpz * tx - rpx * tz)
+            thrust_cache[key] = v
+        return v
+
     half_rho_S = 0.5 * rho * Sref
     off_de, off_thr = R.off[3], R.off[5]
     cdp = R.cdp
     kq = k1w * Aw / wdw
+    k1k3 = k1w * k3w
 
     def rhs(t, Y, p, r, check=False):
         # FlightModel._rhs on arrays over runs: the same operations (module docstring); sin and cos of
@@ -740,30 +774,34 @@ def _fly(model, scenario, setups, nom, rate_hz, traces, trace_rate_hz, progress)
         inv_V = 1.0 / V
         sa, ca = wa * inv_V, ua * inv_V
         CL = v[0]
-        CD = (v[1] + cdp) * ds
+        CD = v[1] + cdp
+        if ds != 1.0:
+            CD = CD * ds
         cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
-        Cm = v[2] + dz * cx - dx * cz
-        xbar_c = v[6] / c + xb0  # (xac - x_cg) / c
+        xbar_c = v[6] * inv_c + xb0  # (xac - x_cg) / c
         clq_t = lc2 * v[3]
-        cmq_t = -clq_t * lc
-        CL_q = clq_t + (0.5 + 2.0 * xbar_c) * v[5]
-        Cm_q = cmq_t + (kq * (2.0 * xbar_c * xbar_c + 0.5 * xbar_c) + k1w * k3w)
-        qhat = q * c2 * inv_V
-        CL = CL + CL_q * qhat
-        Cm = Cm + Cm_q * qhat
+        # Cm = Cm_static + Cm_q q_hat with Cm_q = cmq_t + wing term, cmq_t = -clq_t l_t/c
+        qhat = q * (c2 * inv_V)
+        dCL = (clq_t + (0.5 + 2.0 * xbar_c) * v[5]) * qhat  # CL_q q_hat
+        Cm = v[2] + dz * cx - dx * cz + ((kq * ((2.0 * xbar_c + 0.5) * xbar_c) + k1k3) - clq_t * lc) * qhat
         qS = half_rho_S * V2
-        L, D = qS * CL, qS * CD
-        T = (thr0 + off_thr) * tmax
-        tx, tz = T * ce, -T * se
-        fx = tx + L * sa - D * ca
-        fz = tz - L * ca - D * sa
-        my = qS * c * Cm + rpz * tx - rpx * tz
+        tx, tz, my_t = thrust(thr0, tb, tt0)
+        # L sin(a) - D cos(a) = qS (cx + dCL sin(a)); -L cos(a) - D sin(a) = qS (cz - dCL cos(a))
+        fx = qS * (cx + dCL * sa)
+        fz = qS * (cz - dCL * ca)
+        if tx is not None:
+            fx += tx
+            if tz is not None:
+                fz += tz
         udot0 = fx * inv_m - w * q - g * st
         wdot0 = fz * inv_m + u * q + g * ct
-        kad = qS * (clq_t * v[4]) * c2 * inv_V
+        kd = qS * (c2 * inv_V) * v[4]  # times clq_t: CL_ad's, times cmq_t: Cm_ad's
+        kad = kd * clq_t
         adot = ((ua * wdot0 - wa * udot0) / V2) / (1.0 + kad * inv_m * inv_V)
         dl = kad * adot * inv_m
-        my = my + qS * c * (cmq_t * v[4]) * adot * c2 * inv_V
+        my = qS * c * Cm - (kd * clq_t * lc * c) * adot  # + qS c Cm_ad alpha_dot c / (2V)
+        if my_t is not None:
+            my = my + my_t
         rb, rt = r[1], r[2]
         if rb == 0.0 and rt == 0.0:
             qdot = my / iy
