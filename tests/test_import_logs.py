@@ -408,7 +408,9 @@ def test_truncated_and_corrupt_ulog(tmp_path, capsys):
     assert 20 < res["stopped_at"]["time"] < 30
     u = ULog(str(cut))
     got = read_log(out)
-    assert got.message_count - got.topics.get(EVENT_TOPIC, 0) == sum(len(d.data["timestamp"]) for d in u.data_list)
+    fox = sum(n for k, n in got.topics.items() if k.startswith("/foxglove/"))  # tests/test_foxglove.py
+    assert (got.message_count - got.topics.get(EVENT_TOPIC, 0) - fox
+            == sum(len(d.data["timestamp"]) for d in u.data_list))
     # ULog has no checksums: damage is seen only where it breaks the framing, so hit a message header
     heads, p = [], 16
     while p + 3 <= len(data):
@@ -671,7 +673,8 @@ def test_ulog_import_reads_the_same_in_the_official_mcap_reader(imported):
         counts = {topic_of[c]: n for c, n in summ.statistics.channel_message_counts.items()}
         for tp, d in ref.items():
             assert counts[tp] == len(d.data["timestamp"]), tp
-        assert summ.statistics.message_count == sum(counts.values()) == res["messages"] + counts[EVENT_TOPIC]
+        fox = sum(n for k, n in counts.items() if k.startswith("/foxglove/"))  # tests/test_foxglove.py
+        assert summ.statistics.message_count == sum(counts.values()) == res["messages"] + counts[EVENT_TOPIC] + fox
         assert summ.statistics.chunk_count == len(summ.chunk_indexes) >= 1
         got: dict = collections.defaultdict(lambda: {"t": [], "rows": []})
         for _schema, ch, msg in r.iter_messages(log_time_order=False):

@@ -62,7 +62,8 @@ def rec_path(tmp_path):
 def test_round_trip_state_command_event_metadata(rec_path):
     meta = {"perchlink": {"seed": 42, "aircraft_sha256": "ab" * 32}, "scenario": {"name": "perch"}}
     att = {"aircraft.toml": "name = 'ares_c'\n", "scenario.toml": b"[run]\nt_end = 4\n"}
-    with Recorder.mcap(rec_path, metadata=meta, attachments=att) as rec:
+    # perchlink's own topics only (the Foxglove topics: tests/test_foxglove.py)
+    with Recorder.mcap(rec_path, metadata=meta, attachments=att, foxglove=False) as rec:
         for i in range(600):
             t = i / 250
             s = _state(i, t)
@@ -226,7 +227,8 @@ def test_reader_agrees_with_mcap_library(rec_path):
     assert ours == theirs
     with open(rec_path, "rb") as f:
         stats = make_reader(f).get_summary().statistics
-    assert log.message_count == stats.message_count == 3000 + 600 + 600
+    fox = sum(n for k, n in log.topics.items() if k.startswith("/foxglove/"))  # tests/test_foxglove.py
+    assert log.message_count == stats.message_count == 3000 + 600 + 600 + fox
     assert stats.chunk_count >= 12  # flushed at least once per second of log time (12 s)
 
 
