@@ -22,7 +22,7 @@ from ..errors import PerchlinkError  # noqa: E402 (after the thread settings)
 #: Subcommand modules, in the order ``perchlink --help`` lists them. A module that is missing
 #: (a feature not installed) is skipped rather than breaking every other subcommand.
 SUBCOMMANDS = ("demo", "aero", "trim", "modes", "simulate", "report", "sitl", "log", "view", "compare", "identify",
-               "replay", "montecarlo")
+               "replay", "montecarlo", "optimize")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -44,6 +44,9 @@ class PerchProblem:
     target: np.ndarray
     q_tracker: np.ndarray
     r_tracker: float
+    qf_tracker: np.ndarray | None = None  # S(T) of the Riccati equation (default: q_tracker)
+    back_off_speed: float = 0.0  # m/s: the tracked nominal's final speed limits are tightened by this
+    back_off_pitch: float = 0.0  # rad: and its final pitch range on both sides
     mc_runs: int = 100
     mc_seed: int = 1
     mc_speed_sigma: float = 0.2
@@ -60,6 +63,19 @@ class PerchProblem:
                        self.zd_final_max, np.inf])
         return lo, hi
 
+    def backed_off(self) -> "PerchProblem":
+        """The same problem with the final speed and pitch limits tightened by the tracker's back-off
+        margins: the nominal a tracker flies, so that dispersed runs around it can stay inside the box
+        (the optimum of the problem as posed sits on the box's edges)."""
+        from dataclasses import replace
+
+        lo, hi = self.theta_final[0] + self.back_off_pitch, self.theta_final[1] - self.back_off_pitch
+        if not (lo <= hi and self.back_off_speed < min(self.xd_final_max, self.zd_final_max)):
+            raise InputError("the tracker's back-off margins leave no room in the perch box", file=self.source,
+                             field="tracker")
+        return replace(self, theta_final=(lo, hi), xd_final_max=self.xd_final_max - self.back_off_speed,
+                       zd_final_max=self.zd_final_max - self.back_off_speed)
+
     def in_perch_box(self, xf: np.ndarray, tol: float | None = None) -> np.ndarray:
         """Whether final state(s) ``xf`` ((7,) or (7, n)) are inside the perch box: position within
         ``tol`` (default :attr:`position_tolerance`) of the perch, speeds and pitch within the limits."""
@@ -67,7 +83,7 @@ class PerchProblem:
         xf = np.asarray(xf, dtype=float)
         return ((np.abs(xf[0] - self.x_final) <= tol) & (np.abs(xf[1] - self.z_final) <= tol)
                 & (xf[2] >= self.theta_final[0] - 1e-9) & (xf[2] <= self.theta_final[1] + 1e-9)
-                & (np.abs(xf[4]) <= self.xd_final_max) & (np.abs(xf[5]) <= self.zd_final_max))
+                & (np.abs(xf[4]) <= self.xd_final_max + 1e-6) & (np.abs(xf[5]) <= self.zd_final_max + 1e-6))
 
 
 def _state(t: _Fields, defaults: dict | None = None) -> np.ndarray:
@@ -127,6 +143,9 @@ def load_problem(path: str | Path) -> PerchProblem:
     q = _vector(tr, "q", 7, [10.0, 10.0, 10.0, 1.0, 1.0, 1.0, 1.0])
     if np.any(q < 0):
         raise InputError("weights must be >= 0", file=path, field="tracker.q")
+    qf = _vector(tr, "qf", 7, list(q))
+    if np.any(qf < 0):
+        raise InputError("weights must be >= 0", file=path, field="tracker.qf")
     mc = top.table("monte_carlo", required=False)
     runs = mc.num("runs", 100, positive=True)
     if runs != int(runs):
@@ -136,7 +155,9 @@ def load_problem(path: str | Path) -> PerchProblem:
         t_min=t_min, t_max=t_max, t_guess=t_guess, x_final=f.num("x_m"), z_final=f.num("z_m"), theta_final=th,
         xd_final_max=f.num("xd_max_m_s", positive=True), zd_final_max=f.num("zd_max_m_s", positive=True),
         path_lo=lo, path_hi=hi, input_weight=c.num("input_weight", nonneg=True), final_weights=wf, target=tgt,
-        q_tracker=q, r_tracker=tr.num("r", 0.1, positive=True), mc_runs=int(runs),
+        q_tracker=q, r_tracker=tr.num("r", 0.1, positive=True), qf_tracker=qf,
+        back_off_speed=tr.num("back_off_speed_m_s", 0.0, nonneg=True),
+        back_off_pitch=math.radians(tr.num("back_off_pitch_deg", 0.0, nonneg=True)), mc_runs=int(runs),
         mc_seed=int(mc.num("seed", 1)), mc_speed_sigma=mc.num("speed_sigma_m_s", 0.2, nonneg=True),
         mc_height_sigma=mc.num("height_sigma_m", 0.04, nonneg=True),
         position_tolerance=mc.num("position_tolerance_m", 0.05, positive=True), source=str(path))

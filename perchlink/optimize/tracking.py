@@ -5,9 +5,10 @@ Everything here integrates the numpy right-hand side (:func:`perchlink.dynamics.
 independently of the collocation that produced the schedule.
 
 TVLQR: with A(t), B(t) the Jacobians along the nominal (central differences of the numpy right-hand
-side), S(t) solves -dS/dt = Q + S A + A' S - S B R^-1 B' S backwards from S(T) = Q; the feedback is
-u = u_nom(t) - R^-1 B' S(t) (x - x_nom(t)), saturated at the servo's rate limit and stopped at the
-elevator's limits (the same saturation in the single-run and the batch simulations).
+side), S(t) solves -dS/dt = Q + S A + A' S - S B R^-1 B' S backwards from S(T) = Qf (the problem's
+``[tracker] qf``, default Q); the feedback is u = u_nom(t) - R^-1 B' S(t) (x - x_nom(t)), saturated at
+the servo's rate limit and stopped at the elevator's limits (the same saturation in the single-run and
+the batch simulations).
 """
 
 from __future__ import annotations
@@ -30,19 +31,20 @@ class Arrival:
     position_error: float  # m, distance from the perch point
     speed_error: float  # m/s, |(xd, zd)| minus the nominal final velocity
     in_box: bool  # inside the problem's perch box (positions within its tolerance, speeds and pitch in limits)
-    within_5cm_2ms: bool  # the acceptance test: within 5 cm of the perch and 2 m/s of the nominal velocity
+    reached: bool  # the acceptance test: within 5 cm of the perch, both speed components within the limits
 
     def as_record(self) -> dict:
         return {"final_state": self.x_final.tolist(), "position_error_m": self.position_error,
                 "speed_error_m_s": self.speed_error, "in_perch_box": bool(self.in_box),
-                "within_5cm_2m_s": bool(self.within_5cm_2ms)}
+                "reached_perch": bool(self.reached)}
 
 
 def arrival(problem: PerchProblem, nominal: CollocationResult, xf: np.ndarray) -> Arrival:
     xf = np.asarray(xf, dtype=float)
     pos = float(np.hypot(xf[0] - problem.x_final, xf[1] - problem.z_final))
     dv = float(np.hypot(*(xf[4:6] - nominal.final_state[4:6])))
-    return Arrival(xf, pos, dv, bool(problem.in_perch_box(xf)), pos <= 0.05 and dv <= 2.0)
+    fast = abs(xf[4]) > problem.xd_final_max + 1e-5 or abs(xf[5]) > problem.zd_final_max + 1e-5
+    return Arrival(xf, pos, dv, bool(problem.in_perch_box(xf)), pos <= 0.05 and not fast)
 
 
 def _saturate(model: GliderModel, x, u):
@@ -86,7 +88,8 @@ class TVLQR:
             return dS.ravel()
 
         T = nominal.T
-        sol = solve_ivp(riccati, (T, 0.0), Q.ravel(), method="RK45", rtol=1e-8, atol=1e-10, dense_output=True)
+        Qf = np.diag(problem.qf_tracker if problem.qf_tracker is not None else problem.q_tracker)
+        sol = solve_ivp(riccati, (T, 0.0), Qf.ravel(), method="RK45", rtol=1e-8, atol=1e-10, dense_output=True)
         self.t = np.linspace(0.0, T, samples)
         self.K = np.empty((samples, 7))
         for i, t in enumerate(self.t):
