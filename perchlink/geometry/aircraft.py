@@ -424,6 +424,10 @@ def load_aircraft(path: str | Path) -> Aircraft:
     path = Path(path)
     top, raw = read_toml(path, "aircraft")
     data = top.d
+    if top.table("aerodynamics", required=False).d.get("model") == "flat_plate_glider":
+        raise InputError("a flat-plate perching glider (perchlink.dynamics.glider_model): `perchlink optimize perch` "
+                         "flies it; trim, modes, simulate and the SITL need a lifting-surface or coefficient "
+                         "aircraft", file=path, field="aerodynamics.model")
     if top.table("aerodynamics", required=False).text("model", "surfaces", AERO_MODELS) == "coefficients":
         return _load_coefficient_aircraft(top, raw, path)
 
