@@ -18,11 +18,12 @@ the tail incidence when runs differ in it) interpolated over the runs.
 
 Scope, refused or flagged, never quietly extended: the batch right-hand side covers free flight inside
 the aerodynamic table. A run whose angle of attack or control deflection leaves the table (where
-the single-flight model clamps, or blends into its post-stall model), that reaches the ground
-(altitude <= 0: the single-flight model's contact loads are not here), or whose airspeed falls to zero
+the single-flight model clamps, or blends into its post-stall model), that comes within reach of the
+scenario's ground (its cg lower than the ground + the aircraft's contact reach: where the single-flight
+model's contact loads may start; they are not here), or whose airspeed falls to zero
 or state stops being finite, is flagged with the reason and the time, and frozen from then on (its
 outcome is a failure, not a number). Coefficient aircraft (no table), altitude-dependent density
-and the scenario's ground or perch contact are refused.
+and scenarios with a perch are refused.
 """
 
 from __future__ import annotations
@@ -64,7 +65,8 @@ PARAMETERS = {
 FLAGS = {
     "setup": "the run could not be set up (untrimmable, or commands outside the actuator limits)",
     "left_table": "left the aerodynamic table (angle of attack or a control outside it): outside the batch model",
-    "ground": "reached the ground (altitude <= 0): contact is not modelled in the batch engine",
+    "ground": "came within reach of the ground (a contact point may touch it): contact is not modelled in the "
+              "batch engine",
     "diverged": "airspeed fell to zero or the state stopped being finite",
 }
 #: Table channels the right-hand side reads, combined: (CL, CD, Cm about the reference, a_t, deps, CLa, xac).
@@ -381,10 +383,30 @@ def _check_scope(model, scenario: Scenario) -> None:
         raise InputError("the batch engine assumes a constant density (Environment.constant_density)")
     if getattr(model, "contact", None) is not None:
         raise InputError("the batch engine covers free flight: ground and perch contact are not modelled")
-    for k in ("ground", "perch", "contact"):
-        if scenario.extras.get(k) or getattr(scenario, k, None):
-            raise InputError(f"the scenario sets {k}: the batch engine covers free flight only (contact is not "
-                             "modelled); fly it with `perchlink simulate`")
+    if getattr(scenario, "perch", None) is not None or scenario.extras.get("perch"):
+        raise InputError("the scenario has a perch: the batch engine covers free flight only (contact is not "
+                         "modelled); fly it with `perchlink simulate`")
+
+
+def _ground_threshold(model, scenario: Scenario, setups: list[RunSetup]):
+    """Per-run cg altitude at or below which a contact point may touch the scenario's ground (None: no
+    ground): the ground + the nominal aircraft's contact reach (``Contact.reach``: its farthest contact
+    point from the cg over the morph range, + 5 cm) + the run's cg shift from the nominal one."""
+    ground = getattr(scenario, "ground", 0.0)
+    if ground is None:
+        return None
+    reach = 0.0
+    try:
+        from ..dynamics.contact import Contact
+
+        reach = Contact(model.aircraft, ground=ground).reach
+    except ImportError:  # no contact model: the cg itself
+        pass
+    cfg = model.aircraft.default_config()
+    _, x0, z0, _ = mass_properties(model.aircraft, cfg)
+    shift = np.array([abs(mass_properties(rs.aircraft, cfg)[1] - x0) + abs(mass_properties(rs.aircraft, cfg)[2] - z0)
+                      for rs in setups])
+    return ground + reach + shift
 
 
 # ------------------------------------------------------------------ the vectorized table
@@ -818,6 +840,7 @@ def _fly(model, scenario, setups, nom, rate_hz, traces, trace_rate_hz, progress)
             dY[:, ~alive] = 0.0  # frozen runs
         return dY, alpha, V
 
+    ground_h = _ground_threshold(model, scenario, S)
     dt = 1.0 / rate_hz
     T = scenario.duration
     nsteps = int(round(T * rate_hz))
@@ -862,9 +885,10 @@ def _fly(model, scenario, setups, nom, rate_hz, traces, trace_rate_hz, progress)
         h = -Y[5]
         h_mn = np.minimum(h_mn, np.where(alive, h, np.inf))
         q_pk = np.maximum(q_pk, np.where(alive, np.abs(Y[2]), 0.0))
-        grd = h <= 0.0
-        if grd.any():
-            flag(grd, "ground", t + dt)
+        if ground_h is not None:
+            grd = h <= ground_h
+            if grd.any():
+                flag(grd, "ground", t + dt)
         p0, r0 = p1, r1
         if progress is not None and (k % 250 == 0 or k + 1 == nsteps):
             progress((k + 1) / nsteps)
