@@ -83,7 +83,7 @@ def test_drop_from_rest_settles_at_the_spring_deflection_and_never_gains_energy(
         assert abs(p.depth - di) < 5e-4, (p.name, p.depth, di)  # m g / k shared by the lever rule
     assert -res.y[:, 5].max() > h - 0.05  # never fell through
     E = _energy(model, res, contact)
-    assert np.diff(E).max() < 2e-3, np.diff(E).max()  # nothing gained (integration error aside)
+    assert np.diff(E).max() < 1e-6, np.diff(E).max()  # nothing gained (integration error aside)
     assert E[0] - E[-1] > 0.9 * m * G * 0.15  # the drop's energy went into the dampers
 
 
@@ -95,11 +95,11 @@ def test_rolling_aircraft_stops_in_the_coulomb_distance(model):
     v0 = 2.0
     res, _ = _rest_run(model, [v0 * math.cos(th), v0 * math.sin(th), 0, th, 0, -h], 3.0, contact)
     dist = res.y[-1, 4] - res.y[0, 4]
-    assert abs(dist / (v0 * v0 / (2 * mu * G)) - 1) < 0.04, dist  # v0^2 / (2 mu g); lift at 2 m/s ~1 %
+    assert abs(dist / (v0 * v0 / (2 * mu * G)) - 1) < 0.02, dist  # v0^2 / (2 mu g); lift at 2 m/s ~0.5 %
     assert math.hypot(*res.y[-1, :2]) < 0.01
     assert "rest" in [e["kind"] for e in res.contact_events]
     E = _energy(model, res, contact)
-    assert np.diff(E).max() < 2e-3
+    assert np.diff(E).max() < 1e-6
 
 
 def test_dive_ends_in_a_crash_at_the_free_flight_speed(model):
@@ -112,7 +112,7 @@ def test_dive_ends_in_a_crash_at_the_free_flight_speed(model):
     assert -res.y[:, 5].min() > 0.0  # the run ends at the impact, not below the ground
     free = simulate(model, sc, contact=False)  # the same flight knowing nothing of the ground
     V_free = np.interp(c["t"], free.t, np.hypot(free.y[:, 0], free.y[:, 1]))
-    assert c["impact_speed_m_s"] > 20 and abs(c["impact_speed_m_s"] / V_free - 1) < 2e-3
+    assert c["impact_speed_m_s"] > 20 and abs(c["impact_speed_m_s"] / V_free - 1) < 1e-4
     summ = res.contact_summary()
     assert summ["landed"] == "crashed" and summ["contact_events"][0]["kind"] == "crash"
 
