@@ -138,14 +138,15 @@ class TVLQR:
 def monte_carlo(problem: PerchProblem, nominal: CollocationResult, tracker: TVLQR | None = None, *,
                 runs: int | None = None, seed: int | None = None, steps: int = 800) -> dict:
     """Launch dispersions (speed and height, Gaussian, the problem's sigmas) flown by the TVLQR tracker:
-    how many runs end inside the perch box. Reproducible from the seed."""
+    how many runs end inside the perch box. Run i's draws depend on the seed and i only."""
     tracker = tracker or TVLQR(problem, nominal)
     runs = problem.mc_runs if runs is None else int(runs)
     seed = problem.mc_seed if seed is None else int(seed)
     rng = np.random.default_rng(seed)
     x0s = np.repeat(problem.x0[:, None], runs, axis=1)
-    dz = problem.mc_height_sigma * rng.standard_normal(runs)
-    dv = problem.mc_speed_sigma * rng.standard_normal(runs)
+    draws = rng.standard_normal((runs, 2))  # row i: run i's (height, speed), whatever the number of runs
+    dz = problem.mc_height_sigma * draws[:, 0]
+    dv = problem.mc_speed_sigma * draws[:, 1]
     x0s[1] += dz
     x0s[4] += dv
     xf = tracker.fly_batch(x0s, steps)
