@@ -27,13 +27,14 @@ def npm_schemas(tmp_path_factory) -> dict[str, dict]:
         pytest.skip("npm/node not installed: cannot fetch @foxglove/schemas to check the Foxglove messages")
     prefix = tmp_path_factory.mktemp("foxglove-schemas")
     try:
-        subprocess.run([npm, "install", "--silent", "--no-audit", "--no-fund", "--prefix", str(prefix),
+        subprocess.run([npm, "install", "--loglevel=error", "--no-audit", "--no-fund", "--prefer-offline",
+                        "--fetch-retries=1", "--fetch-timeout=30000", "--prefix", str(prefix),
                         f"@foxglove/schemas@{FOXGLOVE_SCHEMAS_VERSION}"], check=True, capture_output=True,
                        timeout=180)
     except (subprocess.CalledProcessError, subprocess.TimeoutExpired) as e:
-        err = getattr(e, "stderr", b"") or b""
+        err = (getattr(e, "stderr", b"") or b"").decode(errors="replace").strip().splitlines()
         pytest.skip(f"npm install @foxglove/schemas@{FOXGLOVE_SCHEMAS_VERSION} failed (offline?): "
-                    f"{err.decode(errors='replace').strip()[-300:]}")
+                    + (" / ".join(ln.strip() for ln in err[:2]) or type(e).__name__))
     mod = prefix / "node_modules" / "@foxglove" / "schemas" / "jsonschema.js"
     js = "const s=require(process.argv[1]);const o={};for(const k in s){if(s[k]&&s[k].title)o[s[k].title]=s[k];}" \
          "process.stdout.write(JSON.stringify(o));"
