@@ -294,7 +294,7 @@ class JsonBackend:
             meta["sitl"] = {"backend": "ardupilot-json", "start_free": str(self.start_free),
                             "trim": json.dumps(self.trim0.as_record()), "servo_map": self.servo_map.describe(),
                             "held": HELD_AXES, "scenario": self.scenario.name if self.scenario is not None else ""}
-            recorder = Recorder.mcap(log, metadata=meta, attachments=att)
+            recorder = Recorder.mcap(log, metadata=meta, attachments=att, aircraft=self.model.aircraft)
             self._own_recorder = True
         self.recorder = recorder
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

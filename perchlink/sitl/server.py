@@ -178,7 +178,7 @@ class SitlServer:
                          "noise": self.sensors.levels.as_dict(), "trim": self.trim0.as_record(),
                          "scenario": self.scenario.name if self.scenario is not None else "",
                          "play": self.schedules is not None, "rerun": rerun is not None and rerun is not False}},
-                attachments=att)
+                attachments=att, aircraft=ac)
             self._own_recorder = True
         self.rerun_sink = None
         if rerun is not None and rerun is not False:
