@@ -26,8 +26,9 @@ import numpy as np
 from ..errors import InputError
 from ..simulation.batch import FLAGS, PARAMETERS, parameter_seed
 
-#: Chunk size (runs per chunk): wide enough for the arrays to amortize numpy's per-call cost.
-CHUNK = 250
+#: Runs per chunk: wide arrays amortize numpy's per-call cost (1,000 perch flights: 3.9 s in one chunk, 7.4 s in
+#: chunks of 250, measured); a cluster with many workers wants smaller ones (--chunk).
+CHUNK = 1000
 #: Outcome columns of the per-run table, in order.
 OUTCOMES = ("alpha_peak_deg", "alpha_min_deg", "alpha_final_deg", "V_initial_m_s", "V_final_m_s", "V_min_m_s",
             "altitude_change_m", "altitude_min_m", "q_peak_deg_s")

@@ -43,7 +43,9 @@ def register(sub) -> None:
                    help="override the scenario's duration")
     p.add_argument("--rate", type=number(positive=True, what="a rate in Hz"), default=250.0, metavar="HZ",
                    help="RK4 step rate (default 250)")
-    p.add_argument("--chunk", type=_count, default=None, metavar="RUNS", help="runs per chunk (default 250)")
+    p.add_argument("--chunk", type=_count, default=None, metavar="RUNS",
+                   help="runs per chunk (default 1000: wide arrays run faster; smaller chunks spread over more "
+                        "Dask workers)")
     p.add_argument("--max-alpha", type=number(what="an angle in degrees"), default=None, metavar="DEG",
                    help="count a run whose peak angle of attack exceeds this as a failure")
     p.add_argument("--min-altitude", type=number(what="an altitude in m"), default=None, metavar="M",
@@ -112,8 +114,10 @@ def run(args) -> int:
             print(f"  {k:20s} (no successful run)")
             continue
         print(f"  {k:20s} {v['p5']:9.3f} {v['p50']:9.3f} {v['p95']:9.3f} {v['min']:9.3f} {v['max']:9.3f}")
-    for n in notes:
+    for n in notes + res.notes[:5]:
         print(f"  note: {n}")
+    if len(res.notes) > 5:
+        print(f"  ... {len(res.notes) - 5} more notes in summary.json")
     print("  files: " + ", ".join(files))
     return 0
 
