@@ -259,6 +259,19 @@ def test_no_foxglove_flag_and_layout(tmp_path):
             assert cfg["topicToRender"] == F.LOG_TOPIC
 
 
+def test_off_means_no_foxglove_topics_even_copied(tmp_path):
+    """A model replay copies a log's topics through rec.message: with the topics off, /foxglove/* stay out."""
+    from perchlink.recording import Recorder, read_log
+
+    for on in (True, False):
+        out = tmp_path / f"copy_{on}.mcap"
+        with Recorder.mcap(out, foxglove=on) as rec:
+            rec.message(F.TRANSFORMS_TOPIC, 0.0, {"transforms": []}, F.SCHEMA_TRANSFORMS)
+            rec.state(0.0, {"t": 0.0, "x": 1.0, "z": -5.0, "theta": 0.0})
+        fox = {t: n for t, n in read_log(out).topics.items() if t.startswith("/foxglove/")}
+        assert fox == ({F.TRANSFORMS_TOPIC: 2, F.POSE_TOPIC: 1} if on else {})
+
+
 def test_layer_math():
     # the Euler quaternion against a rotation matrix built by hand (yaw, then pitch, then roll)
     r, p, y = 0.3, -0.4, 2.0

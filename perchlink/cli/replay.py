@@ -8,7 +8,7 @@ import math
 import sys
 
 from ..errors import InputError
-from ._common import add_json_arg, number, print_json, print_table
+from ._common import add_foxglove_arg, add_json_arg, foxglove_arg, number, print_json, print_table
 
 _HELP_KEYS = "p = pause/resume, s T = seek to log second T, + / - = faster / slower, x K = speed K, q = quit"
 
@@ -60,11 +60,13 @@ def register(sub) -> None:
     p.add_argument("--threshold", action="append", default=[], metavar="NAME=VALUE",
                    help="model replay: divergence threshold (alpha/q/theta in deg or deg/s, V in m/s, "
                         "altitude in m), repeatable")
+    add_foxglove_arg(p)
     add_json_arg(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    foxglove_arg(args)
     if args.through_model:
         return _run_model(args)
     return _run_telemetry(args)

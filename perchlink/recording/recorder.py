@@ -54,6 +54,9 @@ class Recorder:
     def __init__(self, sinks: Sink | Iterable[Sink], *, foxglove=None):
         #: the :class:`~perchlink.recording.foxglove.FoxgloveLayer` deriving the Foxglove topics (or None)
         self.foxglove = foxglove
+        #: drop messages on /foxglove/* topics passed to :meth:`message` (a copy of another log's, e.g.
+        #: a model replay's) -- set by ``Recorder.mcap(..., foxglove=False)``
+        self.drop_foxglove = False
         if isinstance(sinks, Sink) and not isinstance(sinks, (list, tuple)):
             sinks = [sinks]
         self.sinks: list[Sink] = list(sinks)
@@ -84,7 +87,9 @@ class Recorder:
         if layer is not None:
             metadata = {**(metadata or {}), "perchlink.foxglove": layer.metadata()}
         sink = McapSink(path, metadata=metadata, attachments=attachments, flush_interval_s=flush_interval_s)
-        return cls([sink, *extra_sinks], foxglove=layer)
+        rec = cls([sink, *extra_sinks], foxglove=layer)
+        rec.drop_foxglove = layer is None
+        return rec
 
     # ------------------------------------------------------------ typed topics
 
@@ -96,6 +101,8 @@ class Recorder:
     def message(self, topic: str, t: float, payload: dict, schema_name: str | None = None) -> None:
         """A JSON message on any topic. The schema is inferred from the first payload unless
         ``schema_name`` names a registered one (:func:`perchlink.recording.schemas.register`)."""
+        if self.drop_foxglove and topic.startswith("/foxglove/"):
+            return
         p = dict(payload)
         with self._lock:
             p["_seq"] = self._next(topic)
