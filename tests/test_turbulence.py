@@ -25,7 +25,7 @@ import pytest
 from scipy.signal import welch
 
 from perchlink.dynamics.environment import Environment
-from perchlink.dynamics.turbulence import BLOCK_S, Dryden, dryden_psd, low_altitude_parameters
+from perchlink.dynamics.turbulence import BLOCK, Dryden, dryden_psd, low_altitude_parameters
 from perchlink.errors import InputError
 
 HANN_RHO2 = 1.0 + 2.0 * (4.0 / 9.0 + 1.0 / 36.0)
@@ -88,13 +88,13 @@ def test_field_is_seeded_continuous_and_extends_across_blocks():
     a = Dryden(1.0, 1.0, 50.0, 20.0, 15.0, seed=4)
     b = Dryden(1.0, 1.0, 50.0, 20.0, 15.0, seed=4)
     c = Dryden(1.0, 1.0, 50.0, 20.0, 15.0, seed=5)
-    t = np.linspace(0.0, 2.5 * BLOCK_S, 3001)
+    t = np.linspace(0.0, 2.5 * BLOCK * 0.004, 3001)
     # asked in a different order (b starts late: its blocks are generated on demand, in order)
     late = [b.at(s) for s in t[::-1]]
     assert [a.at(s) for s in t] == late[::-1]
     assert a.at(10.0) != c.at(10.0)
     # linear between samples, continuous across a block boundary
-    tb = BLOCK_S
+    tb = BLOCK * 0.004  # a block boundary at the default 250 Hz
     e = 1e-9
     assert a.at(tb - e) == pytest.approx(a.at(tb + e), abs=1e-6)
     u, w = a.samples(3)

@@ -33,7 +33,7 @@ level, which perch and cruise runs are. The filters are frozen at one airspeed `
 standard's use: a flight at roughly constant speed); a run that slows a lot sees the spectrum of its
 nominal speed.
 
-The field is generated in blocks of :data:`BLOCK_S` seconds as the run asks for them (block k from the
+The field is generated in blocks of :data:`BLOCK` samples as the run asks for them (block k from the
 seed and k only, the filter state carried across), so a SITL run that lasts longer than planned keeps
 getting the same, reproducible air.
 """
@@ -52,8 +52,8 @@ FT = 0.3048  # m
 KT = 0.514444  # m/s
 #: W20 (wind speed at 20 ft) of MIL-F-8785C's named low-altitude intensities, knots.
 W20_KT = {"light": 15.0, "moderate": 30.0, "severe": 45.0}
-#: Seconds of turbulence generated per block.
-BLOCK_S = 10.0
+#: Samples of turbulence generated per block (10 s at the default 250 Hz).
+BLOCK = 2500
 
 
 def low_altitude_parameters(intensity: str, altitude_m: float) -> tuple[float, float, float, float]:
@@ -139,7 +139,7 @@ class Dryden:
             raise InputError(f"Dryden seed must be a non-negative integer (got {self.seed})")
         object.__setattr__(self, "_parts", [])  # generated blocks: (u samples, w samples)
         object.__setattr__(self, "_state", None)
-        object.__setattr__(self, "_per_block", max(1, int(round(BLOCK_S / self.dt))))
+        object.__setattr__(self, "_per_block", BLOCK)
 
     @classmethod
     def from_intensity(cls, intensity: str, altitude_m: float, airspeed: float, **kw) -> "Dryden":
