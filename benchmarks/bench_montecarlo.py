@@ -37,6 +37,8 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=1000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--baseline-runs", type=int, default=8)
+    ap.add_argument("--tail", action="store_true",
+                    help="also disperse the tail incidence (the per-run tail axis of the table look-up)")
     a = ap.parse_args()
     model = load_model(progress=True)
     sc = load_scenario(resolve_scenario("perch"))
@@ -44,7 +46,7 @@ def main() -> None:
     sc.maneuver = replace(sc.maneuver, t_start=1.0, t_end=9.0)
     m = copy.copy(model)
     m.env = sc.environment
-    disp = [parse_dispersion(v) for v in VARY]
+    disp = [parse_dispersion(v) for v in VARY + (("tail_incidence_deg=normal(0,0.5)",) if a.tail else ())]
     params, seeds = draw_runs(disp, 0, range(a.runs))
     best_setup = best_fly = best_total = float("inf")
     for _ in range(a.repeat):
@@ -64,7 +66,7 @@ def main() -> None:
     single = per_flight * a.runs
     ac_s = a.runs * sc.duration
     print(f"{a.runs} perch flights of {sc.duration:g} s at 250 Hz ({res.steps} RK4 steps, {res.evaluations} "
-          f"batched right-hand sides; {failed} flagged)")
+          f"batched right-hand sides; {failed} flagged){'; tail incidence dispersed' if a.tail else ''}")
     print(f"  batch integration {best_fly:.2f} s = {ac_s / best_fly:.0f} aircraft-s per wall s "
           f"(goal 5 s; measured numpy floor ~4800 aircraft-s/s)")
     print(f"  set-up (draws, one trim per run) {best_setup:.2f} s; whole Monte Carlo {best_total:.2f} s = "

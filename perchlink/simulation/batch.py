@@ -470,8 +470,13 @@ class BatchTable:
             r00, r01, r10, r11 = pad[:-1, :-1], pad[:-1, 1:], pad[1:, :-1], pad[1:, 1:]
             abcd = np.concatenate([r00, r01 - r00, r10 - r00, r11 - r10 - r01 + r00], axis=-1)
             self._red = np.ascontiguousarray(abcd.reshape(na * ne, -1))
-        else:
-            self._red = np.ascontiguousarray(d).reshape(-1, d.shape[-1])
+        else:  # (alpha, tail, delta_e, ch): per cell its 8 corners side by side, (cells, 8 * ch)
+            pad = d
+            for ax in range(3):
+                pad = np.concatenate([pad, pad.take([-1], axis=ax)], axis=ax)
+            na, nt, ne = d.shape[:3]
+            corners = [pad[a:a + na, t:t + nt, e:e + ne] for a in (0, 1) for t in (0, 1) for e in (0, 1)]
+            self._red = np.ascontiguousarray(np.concatenate(corners, axis=-1).reshape(na * nt * ne, -1))
         self._key = key
         return self._red
 
@@ -480,7 +485,6 @@ class BatchTable:
         ia, ta = self.cell(0, alpha)
         ie, te = self.cell(5, delta_e)
         ne = self.n[5]
-        se = 1 if ne > 1 else 0
         if tail is None:  # r00 + te (r01 - r00) + ta ((r10 - r00) + te (r11 - r10 - r01 + r00))
             g = red.take(ia * ne + ie, axis=0)
             n = len(g)
@@ -490,22 +494,20 @@ class BatchTable:
             w[:, 2] = ta
             np.multiply(ta, te, out=w[:, 3])
             return np.einsum("nk,nkc->cn", w, g.reshape(n, 4, -1))
-        else:
-            it, tt = self.cell(3, tail)
-            nt = self.n[3]
-            b = (ia * nt + it) * ne + ie
-            sa, st = (nt * ne if self.n[0] > 1 else 0), (ne if nt > 1 else 0)
-            corners = [(da + dt_ + de, wa * wt * we) for da, wa in ((0, 1.0 - ta), (sa, ta))
-                       for dt_, wt in ((0, 1.0 - tt), (st, tt)) for de, we in ((0, 1.0 - te), (se, te))]
-        out = None
-        for off, wgt in corners:
-            r = red.take(b + off, axis=0)
-            r *= wgt[:, None]
-            if out is None:
-                out = r
-            else:
-                out += r
-        return out.T
+        it, tt = self.cell(3, tail)
+        nt = self.n[3]
+        g = red.take((ia * nt + it) * ne + ie, axis=0)
+        n = len(g)
+        ua, ut, ue = 1.0 - ta, 1.0 - tt, 1.0 - te
+        w = np.empty((n, 8))
+        k = 0
+        for wa in (ua, ta):
+            for wt in (ut, tt):
+                wat = wa * wt
+                np.multiply(wat, ue, out=w[:, k])
+                np.multiply(wat, te, out=w[:, k + 1])
+                k += 2
+        return np.einsum("nk,nkc->cn", w, g.reshape(n, 8, -1))
 
 
 # ------------------------------------------------------------------ the engine
