@@ -337,11 +337,17 @@ def test_view_one_hue_per_run_and_fixed_pole_bounds(logs):
     assert "Re [1/s]" in flat_ticks and "Im [rad/s]" in flat_ticks and "-8" in flat_ticks and "8j" in flat_ticks
     from rerun.blueprint.components import PanelState
 
-    panels = {p: v for p, v in bp.items() if p in ("/time_panel", "/blueprint_panel", "/selection_panel")}
-    states = {p: (v.get("PanelBlueprint:state") or v.get("TimePanelBlueprint:state"))[0][0] for p, v in panels.items()}
-    assert states == dict.fromkeys(panels, PanelState.Collapsed.value) and len(states) == 3, states
+    rd = RrdReader(str(out))
+    states = {}
+    for ch in rd.stream(store=rd.blueprints()[0]):
+        b = ch.to_record_batch()
+        for name in ("PanelBlueprint:state", "TimePanelBlueprint:state"):
+            if name in b.schema.names:
+                states[ch.entity_path] = b.column(name).to_pylist()[-1][0]
+    assert states == dict.fromkeys(("/time_panel", "/blueprint_panel", "/selection_panel"),
+                                   PanelState.Collapsed.value), states
     names = bp_strings(bp, "ViewBlueprint:display_name")
-    assert "wn [rad/s]" in names and "zeta [-]" in names  # separate axes, not tabs
+    assert any(n.startswith("wn [rad/s]") for n in names) and any(n.startswith("zeta [-]") for n in names)
 
 
 def test_view_readout_and_side_view(logs, perch_rrd):

@@ -3,10 +3,11 @@
 ::
 
     +-----------------------+----------------------------+------------------------+
-    | aircraft, side view   | alpha    V        q        | poles (fixed bounds)   |
-    | (per run) | readout   | theta    altitude thrust   | phugoid poles (zoom)   |
-    +-----------------------+ morph    controls throttle | wn      | zeta         |
-    | altitude vs distance  |                            | events                 |
+    | run 1: aircraft, side | alpha           V          | poles (fixed bounds)   |
+    | view; its readout     | q               theta      | phugoid poles (zoom)   |
+    +-----------------------+ altitude        thrust     | wn                     |
+    | run 2: aircraft, side | morph           controls   | zeta                   |
+    | view; its readout     | throttle        alt. vs x  | events                 |
     +-----------------------+----------------------------+------------------------+
 
 Side panels start collapsed (the time panel shows only its playback bar) and playback paused, so
@@ -32,7 +33,7 @@ PLOTS = (("alpha", "alpha [deg]"), ("V", "V [m/s]"), ("q", "q [deg/s]"), ("theta
 #: the tail, so the wing, the boom (even swung down 60 deg) and the tail are all in frame.
 MODES = ("short_period", "phugoid")
 CLOSEUP_TARGET = (-0.25, 0.0, 0.15)
-CLOSEUP_EYE = (0.6, -1.9, -0.35)
+CLOSEUP_EYE = (0.8, -2.4, -0.45)
 
 
 def _bounds(b) -> rrb.VisualBounds2D:
@@ -57,21 +58,21 @@ def default_blueprint(runs: Sequence[str], *, scale: float = 10.0) -> rrb.Bluepr
     def each(*subs: str) -> list[str]:
         return [f"/{r}/{s}" for r in runs for s in subs]
 
-    legend = rrb.PlotLegend(corner="LeftBottom")
+    legend = rrb.PlotLegend(corner="LeftBottom")  # one entry per run (measured and trim share the name)
+    hidden = rrb.PlotLegend(visible=False)  # plots of several quantities per run: the title names the shades
     plots = [rrb.TimeSeriesView(name=title, origin="/", contents=each(f"plot/{key}/**"), plot_legend=legend)
              for key, title in PLOTS]
     plots += [
-        rrb.TimeSeriesView(name="morph [deg]", origin="/", plot_legend=legend,
+        rrb.TimeSeriesView(name="morph [deg]: iota, theta_b dark, theta_t light", origin="/", plot_legend=hidden,
                            contents=each(*(f"plot/actuators/{a}/**" for a in ("iota", "theta_b", "theta_t")))),
-        rrb.TimeSeriesView(name="controls [deg]", origin="/", plot_legend=legend,
+        rrb.TimeSeriesView(name="controls [deg]: delta_e, delta_a light", origin="/", plot_legend=hidden,
                            contents=each(*(f"plot/actuators/{a}/**" for a in ("delta_e", "delta_a")),
                                          "command/delta_e", "command/delta_a")),
         rrb.TimeSeriesView(name="throttle [0..1]", origin="/", plot_legend=legend,
                            contents=each("plot/actuators/throttle/**", "command/throttle")),
     ]
-    aircraft = [rrb.Horizontal(closeup_view(r),
-                               rrb.TextDocumentView(name=r, origin=f"/{r}/readout", contents="$origin"),
-                               column_shares=[2, 1], name=f"{r}: aircraft")
+    aircraft = [rrb.Vertical(closeup_view(r), rrb.TextDocumentView(name=r, origin=f"/{r}/readout", contents="$origin"),
+                             row_shares=[2, 1], name=f"{r}: aircraft")
                 for r in runs]
     closeups = rrb.Vertical(*aircraft) if len(aircraft) <= 2 else rrb.Tabs(*aircraft, name="aircraft")
     side = rrb.Spatial2DView(name=f"altitude vs distance (x{SIDE_EXAGGERATION:g} up)", origin="/",
@@ -82,10 +83,10 @@ def default_blueprint(runs: Sequence[str], *, scale: float = 10.0) -> rrb.Bluepr
     phugoid = rrb.Spatial2DView(name="phugoid poles", origin="/",
                                 contents=each("poles/**") + ["/poles/axes", "/poles/zoom/**"],
                                 visual_bounds=_bounds(PHUGOID_BOUNDS))
-    wn = rrb.TimeSeriesView(name="wn [rad/s]", origin="/", plot_legend=legend,
+    wn = rrb.TimeSeriesView(name="wn [rad/s]: short period, phugoid dark", origin="/", plot_legend=hidden,
                             contents=each(*(f"plot/modes/{m}/wn{x}" for m in MODES
                                             for x in ("", "_identified", "_sigma"))))
-    zeta = rrb.TimeSeriesView(name="zeta [-]", origin="/", plot_legend=legend,
+    zeta = rrb.TimeSeriesView(name="zeta [-]: short period, phugoid dark", origin="/", plot_legend=hidden,
                               contents=each(*(f"plot/modes/{m}/zeta{x}" for m in MODES
                                               for x in ("", "_identified", "_sigma"))))
     events = rrb.TextLogView(
@@ -95,11 +96,11 @@ def default_blueprint(runs: Sequence[str], *, scale: float = 10.0) -> rrb.Bluepr
                               TimelineColumn("log_tick", visible=False)],
             text_log_columns=[TextLogColumn("EntityPath", visible=False), TextLogColumn("LogLevel", visible=False),
                               TextLogColumn("Body", visible=True)]))
-    layout = rrb.Horizontal(
-        rrb.Vertical(closeups, side, row_shares=[3, 1]),
-        rrb.Grid(*plots, grid_columns=3),
-        rrb.Vertical(poles, phugoid, rrb.Horizontal(wn, zeta), events, row_shares=[3, 2, 2, 2]),
-        column_shares=[3.5, 6, 3],
+    layout = rrb.Horizontal(  # two plot columns, ~390 px each: the time axis is labelled every 10 s
+        closeups,
+        rrb.Grid(*plots, side, grid_columns=2),
+        rrb.Vertical(poles, phugoid, wn, zeta, events, row_shares=[3, 2, 2, 2, 2]),
+        column_shares=[4.2, 7.8, 4],
     )
     return rrb.Blueprint(layout, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
                          rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="paused"))

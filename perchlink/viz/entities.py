@@ -65,7 +65,7 @@ MODE_LABELS = {"short_period": "short period", "phugoid": "phugoid", "real": "re
 POLE_RADIUS_PREDICTED = -4.0
 POLE_RADIUS_IDENTIFIED = -7.0
 #: Fixed bounds of the two complex-plane views (real, imaginary; 1/s and rad/s) and their grid steps.
-POLES_BOUNDS = ((-16.0, 2.0), (-2.0, 16.0))
+POLES_BOUNDS = ((-16.0, 2.0), (-2.0, 18.0))
 POLES_GRID = 2.0
 PHUGOID_BOUNDS = ((-1.8, 0.6), (-0.1, 1.2))
 PHUGOID_GRID = 0.1
@@ -188,10 +188,10 @@ class RunLogger:
             rec.log(self.p(f"plot/{key}/measured"), rr.SeriesLines(colors=[col], names=[lab], widths=[1.5]),
                     static=True)
         for key in ("alpha", "V", "theta", "thrust"):
-            rec.log(self.p(f"plot/{key}/trim"), rr.SeriesLines(colors=[pale], names=[f"{lab} trim"], widths=[4.0]),
-                    static=True)
+            # the same name as the measured line: one legend entry per run (the wide pale line is the trim)
+            rec.log(self.p(f"plot/{key}/trim"), rr.SeriesLines(colors=[pale], names=[lab], widths=[4.0]), static=True)
         rec.log(self.p("plot/actuators/throttle/trim"),
-                rr.SeriesLines(colors=[run_shade(self.index, 3, 200)], names=[f"{lab} trim"], widths=[4.0]),
+                rr.SeriesLines(colors=[run_shade(self.index, 3, 200)], names=[f"{lab} throttle"], widths=[4.0]),
                 static=True)
         for n in ACTUATORS:
             c = run_shade(self.index, ACTUATOR_SHADES[n])
