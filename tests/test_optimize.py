@@ -124,9 +124,11 @@ def test_cli_json_and_csv_schedule(tmp_path, capsys):
 
 
 def test_cli_text_and_errors(tmp_path, capsys):
-    assert main(["optimize", "perch", "glider_perch", "--runs", "0", "--knots", "21"]) == 0
+    assert main(["optimize", "perch", "glider_perch", "--runs", "5", "--knots", "21", "--plot", str(tmp_path)]) == 0
     text = capsys.readouterr().out
-    assert "manoeuvre time T =" in text and "reached by: open loop" in text
+    assert "manoeuvre time T =" in text and "reached by: open loop" in text and "5 runs" in text
+    for name in ("trajectory.png", "states.png", "monte_carlo.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["optimize", "perch", "--fixed-config"]) == 2
     assert "no morph degrees of freedom" in capsys.readouterr().err
     assert main(["optimize", "perch", "--out", str(tmp_path / "s.toml")]) == 2

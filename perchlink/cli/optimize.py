@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import math
 
-from ._common import _plain, add_json_arg, check_output, print_json
+from ._common import _plain, add_json_arg, check_output, check_output_dir, print_json
 
 
 def _count(lo: int):
@@ -43,6 +42,8 @@ def register(sub) -> None:
                    help="freeze the morph degrees of freedom (ARES-C problems; the glider has none)")
     q.add_argument("--out", "-o", default=None, metavar="FILE",
                    help="write the optimal schedule (glider: .csv or .json; knots: t, state, input)")
+    q.add_argument("--plot", default=None, metavar="DIR",
+                   help="write figures: trajectory.png, states.png, monte_carlo.png")
     add_json_arg(q)
     q.set_defaults(func=run)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -62,11 +63,19 @@ def run(args) -> int:
     if out is not None and out.suffix.lower() not in (".csv", ".json"):
         raise InputError("the glider's schedule is not a perchlink scenario (scenarios drive the ARES-C's "
                          f"actuators from a trim): write it as .csv or .json, not '{out.name}'", field="--out")
+    plot_dir = check_output_dir(args.plot, "figure folder") if args.plot else None
     require_casadi()
-    rec, res = optimize_perch(problem, args.knots, runs=args.runs, seed=args.seed)
+    rec, res, detail = optimize_perch(problem, args.knots, runs=args.runs, seed=args.seed)
     if out is not None:
         write_schedule(out, res, _plain(rec))
         rec["schedule_file"] = str(out)
+    if plot_dir is not None:
+        from ..optimize.perch import dense_series
+        from ..reporting.perch import perch_figures
+
+        figs = perch_figures(plot_dir, dense_series(problem, res), problem, detail["monte_carlo"],
+                             dense_series(problem, detail["nominal"]))
+        rec["figures"] = [str(f) for f in figs]
     if args.json:
         print_json(rec)
     else:
@@ -109,4 +118,5 @@ def _print_report(rec: dict) -> None:
         print(f"  note: {n}")
     if "schedule_file" in rec:
         print(f"  schedule written to {rec['schedule_file']}")
-    _ = math  # degrees are formatted from the record
+    for f in rec.get("figures", []):
+        print(f"  figure: {f}")

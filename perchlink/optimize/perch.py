@@ -32,10 +32,11 @@ def result_record(res: CollocationResult) -> dict:
 
 
 def optimize_perch(problem: PerchProblem, knots: int = 41, *, runs: int | None = None, seed: int | None = None
-                   ) -> tuple[dict, CollocationResult]:
+                   ) -> tuple[dict, CollocationResult, dict]:
     """Solve the problem on ``knots`` knots, re-simulate the optimum open loop (RK45, rtol 1e-9), build the
     TVLQR tracker along the backed-off nominal and fly the launch-dispersion Monte Carlo (``runs``, default
-    the problem's; 0 skips it). Returns the report record and the optimum."""
+    the problem's; 0 skips it). Returns the report record, the optimum and the details (``nominal``: the
+    tracked optimum, ``tracker``, ``monte_carlo``: the full Monte Carlo result or None)."""
     if knots < 3:
         raise InputError(f"--knots must be at least 3, got {knots}")
     res = solve_perch(problem, knots - 1)
@@ -62,10 +63,24 @@ def optimize_perch(problem: PerchProblem, knots: int = 41, *, runs: int | None =
         rec["notes"].append("neither the open-loop schedule nor the tracker reaches the perch within 5 cm and the "
                             "speed limits")
     runs = problem.mc_runs if runs is None else int(runs)
+    mc = None
     if runs > 0:
         mc = monte_carlo(problem, nom, tracker, runs=runs, seed=seed)
         rec["monte_carlo"] = {k: v for k, v in mc.items() if not isinstance(v, list)}
-    return rec, res
+    return rec, res, {"nominal": nom, "tracker": tracker, "monte_carlo": mc}
+
+
+def dense_series(problem: PerchProblem, res: CollocationResult, samples: int = 401) -> dict:
+    """The optimum on a fine time grid (the collocation's cubic state, linear input): state, input, the
+    plates' angles of attack and the speed, for figures."""
+    from ..dynamics.glider_model import GliderModel
+
+    t = np.linspace(0.0, res.T, samples)
+    x = res.x_at(t)
+    u = res.u_at(t)
+    ld = GliderModel(problem.glider).loads(x, u)
+    return {"t": t, "x": x, "u": u, "alpha_w": ld["alpha_w"], "alpha_e": ld["alpha_e"],
+            "speed": np.hypot(x[4], x[5])}
 
 
 def write_schedule(path: str | Path, res: CollocationResult, rec: dict) -> Path:
