@@ -162,8 +162,9 @@ def test_cli_writes_table_summary_and_plots(tmp_path, capsys):
     assert s["failed"] == int(np.sum(peak > 2.5)) > 0  # --max-alpha counts as a failure
     assert s["failures"]["alpha_limit"]["count"] == s["failed"]
     assert math.isclose(s["outcomes"]["alpha_peak_deg"]["max"], float(np.max(peak[peak <= 2.5])))
-    for f in ("histograms.png", "dispersion.png", "summary.json"):
+    for f in ("histograms.png", "dispersion.png", "trajectories.rrd", "summary.json"):
         assert (out / f).stat().st_size > 1000 or f == "summary.json"
+    assert json.loads((out / "summary.json").read_text())["runs"] == 12
     assert "montecarlo" not in cap.err  # no progress bar off a terminal
     rc = main(["montecarlo", "doublet", "--runs", "2", "--vary", "mass=normal(1,2)", "--out", str(out)])
     assert rc == 2 and "not a run parameter" in capsys.readouterr().err

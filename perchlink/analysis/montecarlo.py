@@ -343,3 +343,29 @@ def plot(res: MonteCarloResult, out_dir) -> list[str]:
     plt.close(fig)
     files.append(str(p))
     return files
+
+
+def write_rerun(res: MonteCarloResult, path) -> str:
+    """A rerun recording of the traced runs overlaid: the side view (altitude over distance) as static
+    strips, and alpha, V and altitude as time series (``sim_time``), one entity per run."""
+    import uuid
+    from pathlib import Path
+
+    import rerun as rr
+
+    from ..viz.entities import run_color, time_column
+    from ..viz.view import APPLICATION_ID
+
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"montecarlo-{uuid.uuid4()}")
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    rec.save(str(path))
+    rec.send_recording_name(f"montecarlo: {len(res.traces)} of {res.runs} runs (seed {res.seed})")
+    for k, (i, tr) in enumerate(sorted(res.traces.items())):
+        color = run_color(k) if res.success[i] else (220, 40, 40, 255)
+        rec.log(f"/montecarlo/side/run{i}", rr.LineStrips2D([np.c_[tr["x"], -tr["altitude"]]], colors=[color],
+                                                            radii=[-1.0]), static=True)
+        idx = [time_column(tr["t"])]
+        for name, v in (("alpha_deg", np.degrees(tr["alpha"])), ("V_m_s", tr["V"]), ("altitude_m", tr["altitude"])):
+            rec.send_columns(f"/montecarlo/{name}/run{i}", indexes=idx, columns=rr.Scalars.columns(scalars=v))
+    rec.flush()
+    return str(path)

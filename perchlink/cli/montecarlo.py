@@ -28,7 +28,8 @@ def register(sub) -> None:
                     "from --seed), stepped together by the vectorized batch engine (fixed-step RK4, free flight "
                     "inside the aero table: runs that leave it, reach the ground or diverge are flagged as "
                     "failures, not extrapolated). Writes a per-run table (Parquet), a summary (JSON), "
-                    "histograms and a dispersion plot (PNG) to --out.",
+                    "histograms and a dispersion plot (PNG), and a rerun recording overlaying the first --traces "
+                    "trajectories to --out.",
         epilog=f"Run parameters (--vary NAME=DIST): {names}. DIST: normal(MEAN,SD), uniform(LO,HI), "
                "triangular(LO,MODE,HI), truncnormal(MEAN,SD,LO,HI) or a number.")
     p.add_argument("scenario", help="scenario name (cruise, perch, pitch_up, doublet) or TOML file")
@@ -54,6 +55,7 @@ def register(sub) -> None:
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="run the chunks on this Dask distributed scheduler (the perchlink[dask] extra)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--no-rerun", action="store_true", help="skip the rerun recording of the traced trajectories")
     add_json_arg(p)
     p.set_defaults(func=run)
 
@@ -61,12 +63,12 @@ def register(sub) -> None:
 def run(args) -> int:
     from pathlib import Path
 
-    from ..analysis.montecarlo import CHUNK, parse_dispersion, plot, run_montecarlo, summary, write_table
+    from ..analysis import montecarlo as mc
     from ..dynamics import load_model
     from ..errors import InputError
     from ..simulation.scenario import load_scenario, resolve_scenario
 
-    disp = [parse_dispersion(t) for t in args.vary]
+    disp = [mc.parse_dispersion(t) for t in args.vary]
     if args.scheduler is not None and not args.scheduler.startswith(("tcp://", "tls://", "inproc://")):
         raise InputError(f"--scheduler '{args.scheduler}': give an address such as tcp://127.0.0.1:8786")
     sc = load_scenario(resolve_scenario(args.scenario))
@@ -81,19 +83,24 @@ def run(args) -> int:
 
         bar = tqdm(total=args.runs, unit="run", file=sys.stderr, desc=f"montecarlo {sc.name}")
     try:
-        res = run_montecarlo(model, sc, disp, args.runs, seed=args.seed, rate_hz=args.rate,
-                             chunk=args.chunk or CHUNK, scheduler=args.scheduler, n_traces=max(0, args.traces),
+        res = mc.run_montecarlo(model, sc, disp, args.runs, seed=args.seed, rate_hz=args.rate,
+                             chunk=args.chunk or mc.CHUNK, scheduler=args.scheduler, n_traces=max(0, args.traces),
                              max_alpha_deg=args.max_alpha, min_altitude_m=args.min_altitude,
                              progress=bar.update if bar else None)
     finally:
         if bar:
             bar.close()
-    s = summary(res)
-    table, note = write_table(res, out / "outcomes")
+    s = mc.summary(res)
+    table, note = mc.write_table(res, out / "outcomes")
     files = [table]
     notes = [note] if note else []
     if not args.no_plots:
-        files += plot(res, out)
+        files += mc.plot(res, out)
+    if res.traces and not args.no_rerun:
+        try:
+            files.append(mc.write_rerun(res, out / "trajectories.rrd"))
+        except ImportError:
+            notes.append("rerun-sdk is not installed: no trajectories.rrd")
     s.update({"scenario": sc.name, "duration_s": sc.duration, "rate_hz": args.rate, "files": files,
               "notes": notes + res.notes[:50] + ([f"... {len(res.notes) - 50} more"] if len(res.notes) > 50 else []),
               "model": "batch RK4, free flight inside the aero table (perchlink.simulation.batch)"})
