@@ -143,3 +143,43 @@ def test_missing_casadi_is_a_clear_error(monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "casadi", None)
     assert main(["optimize", "perch", "--runs", "0"]) == 2
     assert "pip install 'perchlink[optimize]'" in capsys.readouterr().err
+
+
+def _problem_variant(tmp_path, *subs):
+    from perchlink.optimize.problem import resolve_problem as rp
+
+    text = rp("glider_perch").read_text()
+    for a, b in subs:
+        assert a in text, a
+        text = text.replace(a, b)
+    path = tmp_path / "variant.toml"
+    path.write_text(text)
+    return path
+
+
+def test_problem_file_errors_name_the_field(tmp_path):
+    from perchlink.errors import InputError
+
+    cases = [(("min_s = 0.5", "min_s = 3.0"), "time"),
+             (("final_weights = [10.0, 10.0, 1.0, 10.0, 1.0, 1.0, 1.0]", "final_weights = [1.0, 2.0]"),
+              "cost.final_weights"),
+             (("theta_min_deg = 30.0", "theta_min_deg = 80.0"), "final"),
+             (("x_m = -3.5", "x_m = -9.0"), "initial"),
+             (('aircraft = "perching_glider"', 'aircraft = "ares_c"'), "aerodynamics.model"),
+             (("back_off_speed_m_s = 0.2", "back_off_speed_m_s = 2.5"), "tracker")]
+    for sub, field in cases:
+        path = _problem_variant(tmp_path, sub)
+        with pytest.raises(InputError, match=field.replace(".", r"\.")):
+            p = load_problem(path)
+            p.backed_off()
+
+
+def test_an_infeasible_perch_says_so(tmp_path, capsys):
+    path = _problem_variant(tmp_path, ("xd_max_m_s = 2.0 ", "xd_max_m_s = 0.05"),
+                            ("zd_max_m_s = 2.0 ", "zd_max_m_s = 0.05"), ("max_s = 2.0", "max_s = 0.6"),
+                            ("guess_s = 1.0", "guess_s = 0.55"),
+                            ("back_off_speed_m_s = 0.2", "back_off_speed_m_s = 0.0"))
+    assert main(["optimize", "perch", str(path), "--runs", "0", "--knots", "16", "--json"]) == 1
+    rec = json.loads(capsys.readouterr().out)
+    assert not rec["success"] and rec["status"] != "Solve_Succeeded"
+    assert any("did not converge" in n for n in rec["notes"]) and rec["reached_by"] == "neither"

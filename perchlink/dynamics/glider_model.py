@@ -165,7 +165,7 @@ def load_glider(path: str | Path) -> GliderParams:
 
     path = Path(path)
     top, _raw = read_toml(path, "aircraft")
-    model = top.table("aerodynamics").text("model")
+    model = top.table("aerodynamics", required=False).text("model", "surfaces")
     if model != AERO_MODEL:
         raise InputError(f"not a flat-plate glider (aerodynamics.model = '{model}'; the perch optimizer's glider "
                          f"problem needs '{AERO_MODEL}')", file=path, field="aerodynamics.model")

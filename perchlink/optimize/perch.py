@@ -50,6 +50,8 @@ def optimize_perch(problem: PerchProblem, knots: int = 41, *, runs: int | None =
 
     nominal_problem = problem.backed_off()
     nom = solve_perch(nominal_problem, knots - 1) if nominal_problem is not problem else res
+    if not nom.success:
+        rec["notes"].append(f"the tracked nominal (final limits backed off) did not converge ({nom.status})")
     tracker = TVLQR(problem, nom)
     (_, _), cl = tracker.fly(problem, problem.x0)
     rec["tracker"] = {"kind": "time-varying LQR", "q": problem.q_tracker.tolist(), "r": problem.r_tracker,
