@@ -81,7 +81,7 @@ def run(args) -> int:
     if not args.json and sys.stderr.isatty():
         from tqdm import tqdm
 
-        bar = tqdm(total=args.runs, unit="run", file=sys.stderr, desc=f"montecarlo {sc.name}")
+        bar = tqdm(total=args.runs, unit="run", file=sys.stderr, desc=f"montecarlo {sc.name}", disable=False)
     try:
         res = mc.run_montecarlo(model, sc, disp, args.runs, seed=args.seed, rate_hz=args.rate,
                              chunk=args.chunk or mc.CHUNK, scheduler=args.scheduler, n_traces=max(0, args.traces),
