@@ -121,6 +121,11 @@ def test_cli_json_and_csv_schedule(tmp_path, capsys):
         rows = list(csv.DictReader(fh))
     assert len(rows) == 26 and float(rows[-1]["t_s"]) == pytest.approx(rec["T_s"])
     assert float(rows[0]["xd"]) == 7.0 and abs(float(rows[-1]["x"])) < 1e-8
+    js = tmp_path / "glider.json"
+    assert main(["optimize", "perch", "--knots", "11", "--runs", "0", "--out", str(js)]) == 0
+    capsys.readouterr()
+    data = json.loads(js.read_text())
+    assert data["columns"][0] == "t_s" and len(data["knots_data"]) == 11 and data["status"] == "Solve_Succeeded"
 
 
 def test_cli_text_and_errors(tmp_path, capsys):

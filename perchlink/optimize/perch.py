@@ -48,8 +48,8 @@ def optimize_perch(problem: PerchProblem, knots: int = 41, *, runs: int | None =
     rec["open_loop"] = {"integrator": "scipy RK45, rtol 1e-9, atol 1e-12", **ol.as_record()}
     rec["open_loop"]["final_state"] = state_record(ol.x_final)
 
-    nominal_problem = problem.backed_off()
-    nom = solve_perch(nominal_problem, knots - 1) if nominal_problem is not problem else res
+    backed = problem.back_off_speed > 0.0 or problem.back_off_pitch > 0.0
+    nom = solve_perch(problem.backed_off(), knots - 1) if backed else res
     if not nom.success:
         rec["notes"].append(f"the tracked nominal (final limits backed off) did not converge ({nom.status})")
     tracker = TVLQR(problem, nom)
