@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import re
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -128,9 +129,20 @@ class Task:
     traces: tuple[int, ...] = ()  # run indices whose trajectories are kept
 
 
+#: Chunks in one process run one at a time: the flight model and its aero table keep caches that are not
+#: thread-safe (a Dask worker with several threads gets its parallelism from processes instead:
+#: ``dask worker --nworkers N --nthreads 1``).
+_CHUNK_LOCK = threading.Lock()
+
+
 def run_chunk(task: Task, runs: list[int]) -> dict:
     """Fly runs ``runs`` (indices) of the Monte Carlo: the per-run table's columns for them, flags,
     notes and the trajectories of the traced runs among them."""
+    with _CHUNK_LOCK:
+        return _run_chunk(task, runs)
+
+
+def _run_chunk(task: Task, runs: list[int]) -> dict:
     from ..simulation.batch import fly_batch, setup_runs
 
     params, tseeds = draw_runs(task.dispersions, task.seed, runs)

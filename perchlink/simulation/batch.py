@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import copy
 import math
+import threading
 import zlib
 from dataclasses import dataclass, field, replace
 
@@ -415,9 +416,8 @@ class BatchTable:
     """The aero table's combined channels (``_COMBINED``) for array look-ups over runs."""
 
     def __init__(self, table):
-        names = list(table.names)
-        v = table.values
-        self.data = np.stack([sum(v[..., names.index(n)] for n in group) for group in _COMBINED], axis=-1)
+        self._shared = _shared_arrays(table)  # read-only arrays, shared by the look-ups of one table
+        self.data = self._shared["data"]
         self.lo = np.array([a[0] for a in table.axes.values()])
         self.hi = np.array([a[-1] for a in table.axes.values()])
         self.n = [len(a) for a in table.axes.values()]
@@ -441,8 +441,10 @@ class BatchTable:
         return i, x - i
 
     def reduce(self, iota: float, theta_b: float, delta_a: float, tail: float | None):
-        """The table with the shared axes interpolated out: (alpha, [tail,] delta_e, channel), as rows
-        (alpha * [tail *] delta_e, channel) for gathers over runs (cached for the last shared values)."""
+        """The table with the shared axes interpolated out, then per cell of the per-run axes what the gather
+        over runs needs side by side: alpha and delta_e per run (``tail`` given): the bilinear form's
+        A, B, C, D (r00, r01 - r00, r10 - r00, r11 - r10 - r01 + r00); the tail incidence per run too
+        (``tail`` None): the cell's 8 corners. Rows (cells, coefficients), cached for the last shared values."""
         key = (iota, theta_b, delta_a, tail)
         if key == self._key:
             return self._red
@@ -463,20 +465,20 @@ class BatchTable:
             t = ts[k]
             a = d.take(0, axis=k)
             d = a if t is None else a + t * (d.take(1, axis=k) - a)  # the lerp of both look-ups
-        if tail is not None:  # (alpha, delta_e, ch): per cell the bilinear form's coefficients A, B, C, D
-            na, ne = d.shape[0], d.shape[1]
-            pad = np.concatenate([d, d[-1:]], axis=0) if na > 1 else np.concatenate([d, d], axis=0)
-            pad = np.concatenate([pad, pad[:, -1:]], axis=1)
-            r00, r01, r10, r11 = pad[:-1, :-1], pad[:-1, 1:], pad[1:, :-1], pad[1:, 1:]
-            abcd = np.concatenate([r00, r01 - r00, r10 - r00, r11 - r10 - r01 + r00], axis=-1)
-            self._red = np.ascontiguousarray(abcd.reshape(na * ne, -1))
-        else:  # (alpha, tail, delta_e, ch): per cell its 8 corners side by side, (cells, 8 * ch)
-            pad = d
-            for ax in range(3):
-                pad = np.concatenate([pad, pad.take([-1], axis=ax)], axis=ax)
-            na, nt, ne = d.shape[:3]
-            corners = [pad[a:a + na, t:t + nt, e:e + ne] for a in (0, 1) for t in (0, 1) for e in (0, 1)]
-            self._red = np.ascontiguousarray(np.concatenate(corners, axis=-1).reshape(na * nt * ne, -1))
+        axes = tuple(range(d.ndim - 1))  # (alpha, [tail,] delta_e)
+        pad = d
+        for ax in axes:  # one more point at the top of each axis (the last cell's far corner)
+            pad = np.concatenate([pad, pad.take([-1], axis=ax)], axis=ax)
+
+        def corner(bits):
+            return pad[tuple(slice(b, b + d.shape[ax]) for ax, b in zip(axes, bits))]
+
+        if tail is not None:
+            r00, r01, r10, r11 = corner((0, 0)), corner((0, 1)), corner((1, 0)), corner((1, 1))
+            c = np.concatenate([r00, r01 - r00, r10 - r00, r11 - r10 - r01 + r00], axis=-1)
+        else:
+            c = np.concatenate([corner((a, t, e)) for a in (0, 1) for t in (0, 1) for e in (0, 1)], axis=-1)
+        self._red = np.ascontiguousarray(c).reshape(-1, c.shape[-1])
         self._key = key
         return self._red
 
@@ -508,6 +510,24 @@ class BatchTable:
                 np.multiply(wat, te, out=w[:, k + 1])
                 k += 2
         return np.einsum("nk,nkc->cn", w, g.reshape(n, 8, -1))
+
+
+_LOCK = threading.Lock()
+_SHARED: list = []  # [(aero table, arrays)]: the last table's combined channels and per-cell forms
+
+
+def _shared_arrays(table) -> dict:
+    """The combined channels (and, once asked, the per-cell forms) of an aero table, kept for the last
+    table (the chunks of a Monte Carlo use the same); never changed once built, so threads (Dask
+    workers) may share them. The per-call state (the last reduction) lives in each BatchTable."""
+    with _LOCK:
+        if _SHARED and _SHARED[0][0] is table:
+            return _SHARED[0][1]
+        names = list(table.names)
+        v = table.values
+        arrays = {"data": np.stack([sum(v[..., names.index(n)] for n in group) for group in _COMBINED], axis=-1)}
+        _SHARED[:] = [(table, arrays)]
+        return arrays
 
 
 # ------------------------------------------------------------------ the engine
