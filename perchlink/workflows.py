@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 import time
 
-from .dynamics.envelope import run_envelope
+from .dynamics.envelope import V_AERO_MIN, run_envelope
 from .dynamics.model import ACTUATORS
 from .simulation.run import record_result, run_metadata
 from .simulation.simulator import simulate
@@ -16,8 +16,10 @@ def summarize(result) -> dict:
     a = result.column("alpha")
     V = result.column("V")
     z = result.column("z")
+    flying = V >= V_AERO_MIN  # at rest (ground, perch) alpha is atan2 of a creep: not a peak
     return {"scenario": result.scenario.name if result.scenario else "", "duration_s": float(result.t[-1]),
-            "samples": len(result.t), "alpha_peak_deg": math.degrees(float(a.max())),
+            "samples": len(result.t),
+            "alpha_peak_deg": math.degrees(float(a[flying].max())) if flying.any() else math.nan,
             "alpha_final_deg": math.degrees(float(a[-1])), "V_initial_m_s": float(V[0]), "V_final_m_s": float(V[-1]),
             "altitude_change_m": float(-(z[-1] - z[0])), "x_final_m": float(result.y[-1, 4]),
             "delta_e_final_deg": math.degrees(float(result.column("delta_e")[-1])),
@@ -34,7 +36,8 @@ def simulate_to_log(model, scenario, out, *, noise: bool = False, seed: int = 0,
     t0 = time.perf_counter()
     result = simulate(model, scenario)
     sim_wall = time.perf_counter() - t0
-    aero, aero_events = run_envelope(model, result.t, result.column("alpha"), result.act, ACTUATORS)
+    aero, aero_events = run_envelope(model, result.t, result.column("alpha"), result.act, ACTUATORS,
+                                     V=result.column("V"))
     result.events = sorted(result.events + aero_events, key=lambda e: e[0])  # /sim/event: table excursions
     meta, att = run_metadata(model, scenario, seed=seed if noise else None, kind="simulate",
                              extra={"noise": noise})

@@ -42,14 +42,18 @@ def describe(name: str, r: dict) -> str:
 
 #: Leave/return events logged per axis and run; further crossings are counted in the summary only.
 MAX_EVENTS = 20
+#: Below this airspeed (m/s) the angle of attack means nothing (an aircraft at rest on the ground or on its
+#: perch: atan2 of a creeping velocity) and the aerodynamic loads are negligible: such samples are not judged.
+V_AERO_MIN = 1.0
 
 
-def run_envelope(model, t, alpha, act, actuators) -> tuple[dict, list[tuple[float, str, str]]]:
+def run_envelope(model, t, alpha, act, actuators, V=None) -> tuple[dict, list[tuple[float, str, str]]]:
     """A run's excursions outside the table from its samples (time ``t``, ``alpha``, actuator rows ``act``
     in the order ``actuators``): (summary, events). Summary: ``aero_status`` (the worst status met) and
     ``out_of_table`` (per axis: the farthest excursion, its value and time, the time spent outside, the
     treatment); events ``(t, "aero", text)`` where an axis leaves the table and where it comes back (at most
-    :data:`MAX_EVENTS` per axis: a run dithering about an edge says so once, the summary has the rest)."""
+    :data:`MAX_EVENTS` per axis: a run dithering about an edge says so once, the summary has the rest).
+    ``V``: the airspeed of each sample; samples below :data:`V_AERO_MIN` are skipped (at rest)."""
     out: dict[str, dict] = {}
     events: list[tuple[float, str, str]] = []
     inside_prev: dict[str, bool] = {}
@@ -57,6 +61,8 @@ def run_envelope(model, t, alpha, act, actuators) -> tuple[dict, list[tuple[floa
     order = list(STATUSES)
     n = len(t)
     for k in range(n):
+        if V is not None and not V[k] >= V_AERO_MIN:
+            continue
         cfg = dict(zip(actuators, (float(x) for x in act[k])))
         env = point_envelope(model, float(alpha[k]), cfg)
         st = envelope_status(env)
@@ -101,4 +107,4 @@ def summary_lines(summary: dict) -> list[str]:
     return lines
 
 
-__all__ = ["STATUSES", "point_envelope", "envelope_status", "describe", "run_envelope", "summary_lines"]
+__all__ = ["STATUSES", "V_AERO_MIN", "point_envelope", "envelope_status", "describe", "run_envelope", "summary_lines"]
