@@ -71,9 +71,15 @@ def default_blueprint(runs: Sequence[str], *, scale: float = 10.0) -> rrb.Bluepr
         rrb.TimeSeriesView(name="throttle [0..1]", origin="/", plot_legend=legend,
                            contents=each("plot/actuators/throttle/**", "command/throttle")),
     ]
-    aircraft = [rrb.Vertical(closeup_view(r), rrb.TextDocumentView(name=r, origin=f"/{r}/readout", contents="$origin"),
-                             row_shares=[2, 1], name=f"{r}: aircraft")
-                for r in runs]
+    def readout(r: str) -> rrb.TextDocumentView:
+        return rrb.TextDocumentView(name=r, origin=f"/{r}/readout", contents="$origin")
+
+    if len(runs) == 1:  # a tall column: the numbers under the aircraft
+        aircraft = [rrb.Vertical(closeup_view(runs[0]), readout(runs[0]), row_shares=[2, 1],
+                                 name=f"{runs[0]}: aircraft")]
+    else:  # one row per run: the numbers beside it (all seven lines stay visible)
+        aircraft = [rrb.Horizontal(closeup_view(r), readout(r), column_shares=[3, 2], name=f"{r}: aircraft")
+                    for r in runs]
     closeups = rrb.Vertical(*aircraft) if len(aircraft) <= 2 else rrb.Tabs(*aircraft, name="aircraft")
     side = rrb.Spatial2DView(name=f"altitude vs distance (x{SIDE_EXAGGERATION:g} up)", origin="/",
                              contents=each("side/**"))
