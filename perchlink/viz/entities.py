@@ -22,11 +22,19 @@ name ``RUN`` (so several runs share one recording and one view):
 ``/RUN/command/NAME``                       ``/sim/command`` messages (points)
 ``/RUN/events``                             ``/sim/event`` messages (text log)
 ``/RUN/notes``                              what the converter itself has to say (text log)
-``/RUN/poles/predicted`` ``.../identified`` poles in the complex plane (2-D points, labelled)
+``/RUN/poles/predicted``                    predicted poles, (real, -imag): imaginary up on screen
+``/RUN/poles/trail/MODE``                   the predicted poles' migration so far (line strips)
+``/RUN/poles/identified/MODE``              identified poles, one entity per mode (compare tool)
+``/RUN/plot/modes/MODE/wn_identified`` ...  identified wn, zeta (``..._identified``, ``..._sigma``)
+``/RUN/readout``                            iota, theta_b, theta_t, alpha, theta, V, altitude (text)
+``/RUN/side/...``                           altitude vs distance (path, marker, grid; altitude
+                                            x ``SIDE_EXAGGERATION``, stored as -z)
+``/poles/axes``, ``/poles/{wide,zoom}``     the complex plane: axes, grids, tick labels, units
 ``/RUN/topics/TOPIC/FIELD``                 numeric fields of every other JSON topic
 ==========================================  =====================================================
 
-Angles are plotted in degrees, everything else in SI. The scalar entities of ``/sim/state`` carry
+Colours: one hue per run (``RUN_COLORS``) in every view, quantities of a run in shades of it
+(:func:`run_shade`). Angles are plotted in degrees, everything else in SI. The scalar entities of ``/sim/state`` carry
 exactly one row per message; meshes are re-sent only when the configuration moved (at most
 ``MESH_HZ`` per second of log time), predictions at a few hertz.
 """

@@ -286,7 +286,8 @@ def flight_blueprint(runs: Sequence[str]):
                         rrb.TextLogView(name="events", origin="/", contents=each("events", "notes")),
                         row_shares=[2, 3])
     layout = rrb.Horizontal(rrb.Grid(*views, grid_columns=3), side, column_shares=[4, 1])
-    return rrb.Blueprint(layout, rrb.TimePanel(state="expanded", timeline=TIMELINE), collapse_panels=False)
+    return rrb.Blueprint(layout, rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="paused"))
 
 
 def log_run(rec: rr.RecordingStream, log, run: str, *, aircraft=None, index: int = 0, predictor=None,
