@@ -195,6 +195,8 @@ def test_rerun_overlays(model, nominal, logs, tmp_path):
     n_ident = sum(1 for m in nominal.modes if m["verdict"] != "not identified")
     ident = {e: n for e, n in rows.items() if e.startswith("/full/poles/identified/")}  # one entity per mode
     assert sum(ident.values()) == n_ident >= 2 and len(ident) == 2, ident
+    for mode in ("short_period", "phugoid"):  # the identified values and their 1-sigma beside the model's
+        assert any(e.startswith(f"/full/plot/modes/{mode}/wn_sigma") for e in rows), sorted(rows)
     n = len(nominal.estimate.t)
     for k in ("alpha", "q", "theta", "V"):  # every estimate sample, plus the static series style
         assert rows.get(f"/full/plot/{k}/estimated", 0) == n + 1, k

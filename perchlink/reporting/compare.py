@@ -195,7 +195,7 @@ def log_comparison(rec, c, *, run: str = "run") -> list[str]:
     next to the logged ones, and the identified poles (:func:`perchlink.viz.entities.log_identified_poles`)."""
     import rerun as rr
 
-    from ..viz.entities import _scalars, entity_name, log_identified_poles
+    from ..viz.entities import _scalars, entity_name, log_identified_poles, run_shade
 
     run = entity_name(run)
     paths = []
@@ -203,7 +203,7 @@ def log_comparison(rec, c, *, run: str = "run") -> list[str]:
     if est is not None:
         for key, f in (("alpha", 180 / math.pi), ("q", 180 / math.pi), ("theta", 180 / math.pi), ("V", 1.0)):
             path = f"/{run}/" + ESTIMATED.format(key=key)
-            rec.log(path, rr.SeriesLines(colors=[(230, 120, 20)], names=[f"{key} estimated ({est.method})"],
+            rec.log(path, rr.SeriesLines(colors=[run_shade(0, 1)], names=[f"{key} estimated ({est.method})"],
                                          widths=[1.0]), static=True)
             v = getattr(est, key) * f
             ok = np.isfinite(v)
@@ -214,8 +214,8 @@ def log_comparison(rec, c, *, run: str = "run") -> list[str]:
     for r, m in idents:
         if m["verdict"] == "not identified":
             continue
-        log_identified_poles(rec, float(r.t1), [(r.mode, list(r.eigenvalues))], run=run)
-        paths.append(f"/{run}/poles/identified")
+        # the Identified result itself: its segment and 1-sigma go to the wn/zeta plots too
+        paths.extend(log_identified_poles(rec, float(r.t1), [r], run=run))
     return sorted(set(paths))
 
 
