@@ -184,12 +184,6 @@ def load_glider(path: str | Path) -> GliderParams:
 
 def glider_path(name: str | Path = "perching_glider") -> Path:
     """A path, or the name of a shipped aircraft file."""
-    from .. import SIM_DIR
+    from .. import shipped_file
 
-    p = Path(name)
-    if p.is_file():
-        return p
-    cand = SIM_DIR / "aircraft" / f"{name}.toml"
-    if cand.is_file():
-        return cand
-    raise InputError(f"no glider file '{name}' (a path, or a shipped aircraft name such as perching_glider)")
+    return shipped_file(name, "aircraft", "glider file")

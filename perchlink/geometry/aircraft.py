@@ -622,18 +622,23 @@ def default_aircraft_path() -> Path:
 
 def resolve_aircraft(arg: str | Path | None) -> Path:
     """A path or the name of a shipped aircraft (``ares_c``) to the aircraft file's path."""
+    from .. import shipped_file
+
+    return default_aircraft_path() if arg is None else shipped_file(arg, "aircraft", "aircraft file")
+
+
+_SHIPPED_BY_SHA: dict[str, Path] = {}
+
+
+def shipped_aircraft_by_sha() -> dict[str, Path]:
+    """sha256 of each shipped aircraft file (``sim/aircraft/*.toml``) -> its path: how a log's attached
+    aircraft file is recognised as a shipped one (read once per process)."""
     from .. import SIM_DIR
 
-    if arg is None:
-        return default_aircraft_path()
-    p = Path(arg)
-    if p.is_file():
-        return p
-    cand = SIM_DIR / "aircraft" / f"{arg}.toml"
-    if cand.is_file():
-        return cand
-    raise InputError(f"no aircraft file '{arg}' (a path, or one of: "
-                     + ", ".join(sorted(q.stem for q in (SIM_DIR / 'aircraft').glob('*.toml'))) + ")")
+    if not _SHIPPED_BY_SHA:
+        for p in sorted((SIM_DIR / "aircraft").glob("*.toml")):
+            _SHIPPED_BY_SHA[hashlib.sha256(p.read_bytes()).hexdigest()] = p
+    return _SHIPPED_BY_SHA
 
 
 def config_from_args(aircraft: Aircraft, sets: list[str] | None, base: dict[str, float] | None = None

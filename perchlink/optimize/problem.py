@@ -165,15 +165,6 @@ def load_problem(path: str | Path) -> PerchProblem:
 
 def resolve_problem(arg: str | Path | None) -> Path:
     """A path or the name of a shipped problem (``sim/optimize/<name>.toml``; default glider_perch)."""
-    from .. import SIM_DIR
+    from .. import shipped_file
 
-    if arg is None:
-        arg = "glider_perch"
-    p = Path(arg)
-    if p.is_file():
-        return p
-    cand = SIM_DIR / "optimize" / f"{arg}.toml"
-    if cand.is_file():
-        return cand
-    names = sorted(q.stem for q in (SIM_DIR / "optimize").glob("*.toml"))
-    raise InputError(f"no perch problem '{arg}' (a path, or one of: {', '.join(names)})")
+    return shipped_file("glider_perch" if arg is None else arg, "optimize", "perch problem")

@@ -524,28 +524,21 @@ def make_layer(foxglove: Any, aircraft=None, attachments: dict | None = None) ->
     return FoxgloveLayer(aircraft)
 
 
-_SHIPPED: dict[str, Any] = {}
-
-
 def shipped_aircraft_in(attachments: dict) -> Any:
     """The shipped aircraft (``sim/aircraft/*.toml``) whose file is byte for byte one of the ``.toml``
     attachments, loaded; None if there is none. (The viewer's ``aircraft_from_log`` also loads
     attachments that differ from the shipped files.)"""
     import hashlib
 
-    from .. import SIM_DIR
+    from ..geometry.aircraft import load_aircraft, shipped_aircraft_by_sha
 
-    if not _SHIPPED:
-        for p in sorted((SIM_DIR / "aircraft").glob("*.toml")):
-            _SHIPPED[hashlib.sha256(p.read_bytes()).hexdigest()] = p
+    shipped = shipped_aircraft_by_sha()
     for name, data in attachments.items():
         if not str(name).endswith(".toml"):
             continue
         blob = data.encode() if isinstance(data, str) else bytes(data)
-        path = _SHIPPED.get(hashlib.sha256(blob).hexdigest())
+        path = shipped.get(hashlib.sha256(blob).hexdigest())
         if path is not None:
-            from ..geometry.aircraft import load_aircraft
-
             return load_aircraft(path)
     return None
 

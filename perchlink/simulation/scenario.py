@@ -167,16 +167,9 @@ def load_scenario(path: str | Path) -> Scenario:
 
 def resolve_scenario(arg: str | Path) -> Path:
     """A scenario path, or the name of a shipped one (cruise, perch, pitch_up, doublet)."""
-    from .. import SIM_DIR
+    from .. import shipped_file
 
-    p = Path(arg)
-    if p.is_file():
-        return p
-    cand = SIM_DIR / "scenarios" / f"{arg}.toml"
-    if cand.is_file():
-        return cand
-    names = sorted(q.stem for q in (SIM_DIR / "scenarios").glob("*.toml"))
-    raise InputError(f"no scenario '{arg}' (a path, or one of: {', '.join(names)})")
+    return shipped_file(arg, "scenarios", "scenario")
 
 
 # ------------------------------------------------------------------ schedules

@@ -73,28 +73,19 @@ def default_save_path(paths: Sequence[str | os.PathLike]) -> Path:
     return ps[0].with_name(stem + ".rrd")
 
 
-def _shipped_aircraft_by_sha() -> dict[str, Path]:
-    from .. import SIM_DIR
-
-    out = {}
-    for p in sorted((SIM_DIR / "aircraft").glob("*.toml")):
-        out[hashlib.sha256(p.read_bytes()).hexdigest()] = p
-    return out
-
-
 def aircraft_from_log(log, notes: list[str], workdir: str | os.PathLike | None = None):
     """The aircraft a log was flown with: the shipped file with the same hash, else its attachment
     (written to ``workdir``, which must outlive the aircraft's use; airfoils from the shipped airfoil
     folder), else the shipped default (with a note)."""
     from .. import SIM_DIR
     from ..errors import InputError
-    from ..geometry.aircraft import default_aircraft_path, load_aircraft
+    from ..geometry.aircraft import default_aircraft_path, load_aircraft, shipped_aircraft_by_sha
 
     text = log.attachments.get("aircraft.toml")
     sha = (log.metadata.get("perchlink") or {}).get("aircraft_sha256", "")
     if text is not None:
         sha = hashlib.sha256(text).hexdigest()
-    shipped = _shipped_aircraft_by_sha()
+    shipped = shipped_aircraft_by_sha()
     if sha and sha in shipped:
         return load_aircraft(shipped[sha])
     if text is not None:
