@@ -430,6 +430,49 @@ def test_truncated_and_corrupt_ulog(tmp_path, capsys):
     assert res["messages"] == sum(len(d.data["timestamp"]) for d in ULog(str(bad)).data_list)
 
 
+
+def test_ulog_numpy_data_reader_equals_pyulog_whole_cut_and_damaged():
+    """read_ulog (pyulog for the definitions, one numpy gather per subscription for the data) is
+    pyulog's ULog(path) attribute for attribute (pyulog's own __eq__: every topic, field name, dtype and
+    value, parameter changes and dropouts with their stamps, logged messages, info, corruption flag,
+    last timestamp), on the whole log, cut anywhere, and with bytes flipped or overwritten at random
+    places (headers, payloads, definitions); where the import takes the framing from it (an undamaged
+    walk), that equals walk_framing's."""
+    import contextlib
+    import io
+
+    from pyulog import ULog
+
+    from perchlink.recording.ulog import _read, walk_framing
+
+    data = _log(PX4_ULG).read_bytes()
+    rng = np.random.default_rng(11)
+    cases = {"whole": data, "half": data[: len(data) // 2], "cut+1": data[: len(data) // 2 + 1],
+             "header only": data[:16]}
+    for s in range(14):
+        b = bytearray(data)
+        at, ln = int(rng.integers(16, len(data) - 100)), int(rng.integers(1, 60))
+        b[at:at + ln] = rng.integers(0, 256, ln, dtype=np.uint8).tobytes() if s % 2 else bytes(x ^ 0xFF for x in
+                                                                                                b[at:at + ln])
+        cases[f"damaged at {at} ({ln} bytes)"] = bytes(b)
+    fast = 0
+    for name, d in cases.items():
+        with contextlib.redirect_stdout(io.StringIO()):  # pyulog prints its warnings
+            ref = ULog(io.BytesIO(d))
+        got, frame = _read(d)
+        assert got == ref, name
+        assert sum(len(x.data["timestamp"]) for x in got.data_list) == sum(len(x.data["timestamp"])
+                                                                          for x in ref.data_list)
+        if frame is not None:
+            fast += 1
+            wf = walk_framing(d)
+            assert (frame["end"], frame["reason"], frame["damaged"]) == (wf["end"], wf["reason"], wf["damaged"]), name
+    assert fast >= 3  # the undamaged ones at least
+    whole = _read(data)[0]
+    assert len(whole.data_list) == 70 and not whole.file_corruption
+    a = {(x.name, x.multi_id): x for x in whole.data_list}[("vehicle_attitude", 0)]
+    assert a.data["q[0]"].dtype == np.float32 and a.data["timestamp"].dtype == np.uint64
+
 # ---------------------------------------------------------------- export and info of imported logs
 
 

@@ -29,6 +29,7 @@ readable data ends (``stopped_at``: byte offset, the last good log time).
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import struct
@@ -156,6 +157,213 @@ def walk_framing(data: bytes) -> dict:
     return {"end": p, "messages": count, "reason": reason, "damaged": damaged}
 
 
+class _Reader(io.BytesIO):
+    """The file for pyulog's header pass: remembers where pyulog stopped reading (it closes the file)."""
+
+    end = 16
+
+    def close(self) -> None:
+        if not self.closed:
+            self.end = self.tell()
+        super().close()
+
+
+def read_ulog(data: bytes) -> Any:
+    """The ULog in ``data`` as a :class:`pyulog.ULog` with the same content as ``ULog(path)``.
+
+    pyulog reads the header and the definitions (formats, info, initial parameters, flag bits) and
+    parses the few non-data messages of the data section (subscriptions, logged text, parameter
+    changes, dropouts, info) with its own message classes; the data messages themselves -- nearly all
+    of a log -- are not parsed one by one in Python: the data section's framing is walked once
+    (following pyulog's rules for damaged files: a message that cannot be a header advances one byte
+    and resynchronises on the next sync marker, an unknown but plausible one is searched for a sync
+    marker), their offsets collected per ``msg_id``, and each subscription's payloads gathered with one
+    fancy index into pyulog's structured dtype. The result is pyulog's: the same ``data_list`` (field
+    names, dtypes, values; a subscription replaced by a later one with the same ``msg_id`` loses its
+    earlier data, as in pyulog), ``changed_parameters`` and dropouts stamped with the largest data
+    timestamp read so far, ``file_corruption`` and ``last_timestamp``. A log with appended data
+    (incompat flag bit 0: crash dumps) is read by pyulog itself.
+    """
+    return _read(data)[0]
+
+
+def _read(data: bytes) -> tuple[Any, dict | None]:
+    """:func:`read_ulog`, and the :func:`walk_framing` result when the walk shows the file undamaged
+    (every message a known type, the framing unbroken up to where it ends; else None)."""
+    from pyulog import ULog
+
+    f = _Reader(data)
+    u = ULog(f, parse_header_only=True)
+    if u.has_data_appended and u._appended_offsets:
+        return ULog(io.BytesIO(data)), None
+    clean = not u.file_corruption
+    p, count = 16, 0
+    ok = [t in _VALID_TYPES for t in range(256)]
+    while clean and p < f.end:  # the definitions pyulog read: known types, unbroken framing
+        if p + 3 > len(data) or not ok[data[p + 2]]:
+            clean = False
+        p += 3 + (data[p] | data[p + 1] << 8)
+        count += 1
+    clean = clean and p == f.end
+    try:
+        frame = _read_data_section(u, data, f.end)
+    except AttributeError:  # another pyulog version's internals: let it read everything itself
+        return ULog(io.BytesIO(data)), None
+    if not clean or frame is None:
+        return u, None
+    frame["messages"] += count
+    return u, frame
+
+
+def _read_data_section(u: Any, data: bytes, start: int) -> dict | None:
+    """Fill ``u`` (a header-only :class:`pyulog.ULog`) with the data section from byte ``start``.
+    Returns where the framing ends and why (as :func:`walk_framing`) if nothing in the section was
+    damaged or unknown, else None."""
+    from pyulog import ULog
+
+    n = len(data)
+    sync = ULog.SYNC_BYTES
+    doffs: list[int] = []  # offsets of the data messages
+    adds: list[tuple[int, Any]] = []  # (data messages before it, subscription)
+    stamped: list[tuple[int, str, Any]] = []  # parameter changes and dropouts: (data messages before, kind, obj)
+    corrupt = False
+    odd = False  # a message of an unknown or unhandled type, or a stop pyulog makes inside the file
+    p = start
+    n_sync = n_other = 0
+    hdr = ULog._MessageHeader()
+    while p + 3 <= n:
+        size = data[p] | data[p + 1] << 8
+        t = data[p + 2]
+        q = p + 3 + size
+        if q > n:
+            break  # less data than the header says: the file is cut
+        if t == 68:  # 'D', the common case
+            if size < 2:
+                odd = True
+                break  # pyulog stops here (its struct.error)
+            doffs.append(p)
+            p = q
+            continue
+        payload = data[p + 3:q]
+        hdr.msg_size, hdr.msg_type = size, t
+        try:
+            if t == 73:  # 'I'
+                m = ULog._MessageInfo(payload, hdr)
+                u._msg_info_dict[m.key] = m.value
+                u._msg_info_dict_types[m.key] = m.type
+            elif t == 77:  # 'M'
+                u._add_message_info_multiple(ULog._MessageInfo(payload, hdr, is_info_multiple=True))
+            elif t == 80:  # 'P'
+                m = ULog._MessageInfo(payload, hdr)
+                stamped.append((len(doffs), "P", (m.key, m.value)))
+            elif t == 81:  # 'Q'
+                u._add_parameter_default(ULog._MessageParameterDefault(payload, hdr))
+            elif t == 65:  # 'A'
+                adds.append((len(doffs), ULog._MessageAddLogged(payload, hdr, u._message_formats)))
+            elif t == 76:  # 'L'
+                u._logged_messages.append(ULog.MessageLogging(payload, hdr))
+            elif t == 67:  # 'C'
+                m = ULog.MessageLoggingTagged(payload, hdr)
+                u._logged_messages_tagged.setdefault(m.tag, []).append(m)
+            elif t == 79:  # 'O'
+                stamped.append((len(doffs), "O", payload))
+                struct.unpack("<H", payload)
+            elif t == 83:  # 'S'
+                n_sync += 1
+            elif t == 0 or size == 0 or size > 10000:  # not a message header: one byte on, then the next sync
+                corrupt = odd = True
+                p += 1
+                if u._has_sync:
+                    k = data.find(sync, p)
+                    if k >= 0:
+                        p = k + len(sync)
+                    else:
+                        u._has_sync = False
+                continue
+            else:
+                odd = True
+                k = data.find(sync, p + 3, q) if u._has_sync else -1  # an unknown type: a sync marker in it?
+                if k >= 0:
+                    corrupt = True
+                    p = k + len(sync)
+                    continue
+        except UnicodeDecodeError:
+            raise
+        except (IndexError, KeyError, ValueError, OverflowError):
+            corrupt = True
+        except struct.error:
+            odd = True
+            break  # pyulog stops reading at a message too short for its fields
+        p = q
+        n_other += 1
+    if p + 3 > n:
+        reason = None if p >= n else f"file ends inside a message header at byte {p}"
+    else:
+        size = data[p] | data[p + 1] << 8
+        reason = f"file ends inside a message at byte {p} ({n - p} of {size + 3} bytes)"
+
+    # the data messages: per msg_id, each subscription's payloads in one gather
+    buf = np.frombuffer(data, np.uint8)
+    offs = np.asarray(doffs, np.int64)
+    nd = len(offs)
+    stamps = np.zeros(nd, np.uint64)  # each data message's timestamp (0: not read), for last_timestamp
+    subs: dict[int, list[tuple[int, Any]]] = {}
+    for k, a in adds:
+        subs.setdefault(a.msg_id, []).append((k, a))
+    final: dict[int, Any] = {}  # msg_id -> its last subscription, in pyulog's dict order
+    for _k, a in adds:
+        final[a.msg_id] = a
+    if nd:
+        sizes = (buf[offs] | buf[offs + 1].astype(np.int64) << 8) - 2
+        mids = buf[offs + 3] | buf[offs + 4].astype(np.int64) << 8
+        order = np.argsort(mids, kind="stable")
+        ms = mids[order]
+        edges = np.flatnonzero(np.diff(ms)) + 1
+        for sel in np.split(order, edges):
+            mid = int(mids[sel[0]])
+            lst = subs.get(mid)
+            if not lst:
+                u._missing_message_ids.add(mid)
+                corrupt = True
+                continue
+            seg = np.searchsorted(np.array([k for k, _a in lst]), sel, "right") - 1
+            if seg[0] < 0:  # data before its subscription
+                u._missing_message_ids.add(mid)
+                corrupt = True
+            for j, (_k, a) in enumerate(lst):
+                rows = sel[seg == j]
+                if not len(rows):
+                    continue
+                isz = a.dtype.itemsize
+                ok = (sizes[rows] >= isz) & (sizes[rows] <= a.max_data_size)
+                if not ok.all():
+                    corrupt = True
+                    rows = rows[ok]
+                start5 = offs[rows] + 5
+                tix = start5[:, None] + (a.timestamp_offset + np.arange(8))
+                stamps[rows] = buf[tix].view("<u8")[:, 0]
+                if a is final[mid]:
+                    a.buffer = buf[start5[:, None] + np.arange(isz)].reshape(-1)
+    last = np.maximum.accumulate(np.concatenate([[np.uint64(u._start_timestamp)], stamps]))
+    for k, kind, obj in stamped:
+        ts = int(last[k])
+        if kind == "P":
+            u._changed_parameters.append((ts, obj[0], obj[1]))
+        else:
+            u._dropouts.append(ULog.MessageDropout(obj, None, ts))
+    u._last_timestamp = int(last[-1])
+    u._sync_seq_cnt += n_sync
+    if corrupt:
+        u._file_corrupt = True
+    for a in reversed(list(final.values())):  # pyulog pops its subscriptions from the end
+        if len(a.buffer) > 0:
+            u._data_list.append(ULog.Data(a))
+    u._data_list.sort(key=lambda ds: (ds.name, ds.multi_id))
+    if odd or corrupt:
+        return None
+    return {"end": p, "messages": nd + n_other, "reason": reason, "damaged": []}
+
+
 def _mav_type_name(v: Any) -> str | None:
     try:
         from pymavlink import mavutil
@@ -168,8 +376,6 @@ def _mav_type_name(v: Any) -> str | None:
 
 def import_ulog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) -> dict:
     """Convert a PX4 ULog to MCAP; returns the statistics (also in the ``perchlink.import`` metadata)."""
-    from pyulog import ULog
-
     src, dst = Path(src), Path(dst)
     if not src.is_file():
         raise InputError("log not found", file=src)
@@ -179,10 +385,11 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) 
     if not data.startswith(ULOG_MAGIC):
         raise InputError(f"not a ULog (starts with {data[:8]!r}, expected {ULOG_MAGIC!r})", file=src)
     try:
-        u = ULog(str(src))
+        u, frame = _read(data)
     except Exception as e:  # noqa: BLE001 - pyulog raises anything on a bad file
         raise InputError(f"pyulog cannot read it: {type(e).__name__}: {e}", file=src) from None
-    frame = walk_framing(data)
+    if frame is None:  # damaged: where the readable data ends and the stretches skipped
+        frame = walk_framing(data)
     start_us = int(u.start_timestamp)
 
     # every (timestamp, topic, row), merged into log-time order
