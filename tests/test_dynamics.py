@@ -109,9 +109,11 @@ def test_eq17_matches_numerical_jacobian(model, alpha_deg):
 def test_phugoid_and_short_period_approximations(model, trims):
     """Eq. (17)'s modes against the classical approximations.
 
-    Short period: Nelson 4.3, within 5 %. Phugoid: within 20 % of Lanchester's pi sqrt(2) V / g, and
-    within 5 % of the approximation that also holds alpha quasi-static by the pitch balance (which
-    explains why it is longer than Lanchester's on a light aircraft: Z_alpha M_q / M_alpha vs V).
+    Short period: Nelson 4.3, within 5 %. Phugoid: within 5 % of the approximation that also holds
+    alpha quasi-static by the pitch balance, and longer than Lanchester's pi sqrt(2) V / g (the pitch
+    coupling Z_alpha M_q / M_alpha only stretches it). Lanchester's value itself is not a requirement:
+    on a light aircraft with a small static margin the phugoid runs well beyond it (REFERENCES.md,
+    "Lesson: Lanchester is an approximation"; issue 14).
     """
     for a in (0, 2, 4, 6, 8):
         tp = trims[a]
@@ -121,7 +123,6 @@ def test_phugoid_and_short_period_approximations(model, trims):
         assert ph and sp, modes
         _, _, s = plant_matrix(model, tp)
         assert abs(phugoid_approx(s)[0]) == pytest.approx(ph[0].wn, rel=0.05)
-        assert ph[0].period == pytest.approx(lanchester_period(tp.V), rel=0.20)
         assert ph[0].period > lanchester_period(tp.V)  # the coupling only ever stretches it
         r = short_period_approx(s)
         assert abs(r[0]) == pytest.approx(sp[0].wn, rel=0.05)
