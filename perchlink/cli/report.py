@@ -6,7 +6,8 @@ from ._common import add_aircraft_arg, add_json_arg, print_json
 
 
 def register(sub) -> None:
-    p = sub.add_parser("report", help="write the paper's study (Figs. 9-16) as PNG figures and a Markdown page")
+    p = sub.add_parser("report", help="write the paper's study (Figs. 9-16) as PNG figures and a Markdown "
+                       "page, with the paper's claims (pass/fail)")
     add_aircraft_arg(p)
     p.add_argument("--out", "-o", default="perchlink-report", metavar="DIR", help="output folder")
     add_json_arg(p)
@@ -22,6 +23,8 @@ def run(args) -> int:
         print_json(res)
     else:
         print(f"report: {res['page']}")
+        n_ok = sum(c["passed"] for c in res["claims"])
+        print(f"  the paper's claims: {res['claims_page']} ({n_ok} of {len(res['claims'])} hold)")
         for k, v in res["figures"].items():
             print(f"  {k}: {v}")
     return 0

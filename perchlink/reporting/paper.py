@@ -2,7 +2,8 @@
 
 Trim curves (Fig. 9), eigenvalue migration with trim alpha (Fig. 10) and along the maneuvers
 (Fig. 13), trim change along the maneuvers (Fig. 12), and the perch vs pitch-up trajectories,
-velocities and angle of attack (Figs. 14-16).
+velocities and angle of attack (Figs. 14-16); and the page "the paper's claims" (``claims.md``,
+:mod:`.claims`): each stated result, its figure, perchlink's number and pass/fail.
 """
 
 from __future__ import annotations
@@ -153,5 +154,12 @@ def write_report(model, out_dir: str | Path) -> dict:
     for n, v in numbers.items():
         lines.append(f"| {n} | {v['alpha_peak_deg']:.2f} | {v['alpha_final_deg']:.2f} | {v['V_initial_m_s']:.2f} | "
                      f"{v['V_final_m_s']:.2f} | {v['delta_e_initial_deg']:.2f} | {v['delta_e_final_deg']:.2f} |")
+    from .claims import claims_markdown, evaluate_claims, write_claims_page
+
+    claims = evaluate_claims(model)
+    claims_page = write_claims_page(model, out, claims)
+    lines += ["", f"## The paper's claims ({sum(c.passed for c in claims)} of {len(claims)} hold; "
+              f"also [{claims_page.name}]({claims_page.name}))", ""] + claims_markdown(claims)[4:]
     (out / "report.md").write_text("\n".join(lines) + "\n")
-    return {"figures": {k: str(v) for k, v in figs.items()}, "page": str(out / "report.md"), "maneuvers": numbers}
+    return {"figures": {k: str(v) for k, v in figs.items()}, "page": str(out / "report.md"), "maneuvers": numbers,
+            "claims_page": str(claims_page), "claims": [c.as_record() for c in claims]}
