@@ -25,7 +25,20 @@ SUBCOMMANDS = ("demo", "aero", "trim", "modes", "simulate", "report", "sitl", "l
                "replay", "montecarlo", "optimize")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _wanted(argv: list[str] | None) -> tuple[str, ...]:
+    """The subcommand modules to register for ``argv``: only the one named when the first argument is a
+    subcommand (a command's start-up then imports only what that command's parser needs, not the
+    defaults of every other command's: the analysis stack behind ``compare`` alone costs ~0.3 s);
+    all of them otherwise (``--help``, ``--version``, a typo: argparse lists the choices)."""
+    args = sys.argv[1:] if argv is None else argv
+    if args and args[0] in SUBCOMMANDS:
+        return (args[0],)
+    return SUBCOMMANDS
+
+
+def build_parser(argv: list[str] | None = None, *, only: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
+    """The ``perchlink`` parser; ``only``: register just these subcommands (default: those
+    :func:`_wanted` picks for ``argv``; ``build_parser()`` with no arguments at all: every one)."""
     from .. import __version__
 
     p = argparse.ArgumentParser(
@@ -34,7 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"perchlink {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMANDS:
+    if only is None:
+        only = SUBCOMMANDS if argv is None else _wanted(argv)
+    for name in only:
         try:
             mod = importlib.import_module(f".{name}", __name__)
         except ModuleNotFoundError as e:
@@ -55,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    parser = build_parser(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -317,6 +317,104 @@ class FlightModel:
         fz -= dl * ca
         return dy, Loads(V, alpha, CL + CL_ad * adot * c / (2 * V), CD, Cm, fx, fz, my, T, qbar)
 
+    def loads_many(self, t, Y, A, R, shapes: dict | None = None) -> list[Loads]:
+        """The :class:`Loads` of :meth:`derivatives` at many samples at once: times ``t`` (n,), states ``Y``
+        (n, 6), actuators ``A`` and their rates ``R`` (n, 6, :data:`ACTUATORS` order): what a batch run's
+        ``/sim/state`` records need at every output sample.
+
+        The same arithmetic as :meth:`_rhs` on arrays, with the table's vectorized look-up
+        (``lookup_many``: the same multilinear value, another summation order) and the mass terms of each
+        distinct (theta_b, theta_t) from :meth:`_shape_terms`: equal to the scalar loads to ~1e-15
+        relative. Samples the array form does not cover go through :meth:`_rhs` itself: beyond the
+        table's alpha range (the post-stall blend), in reach of the ground or the perch (contact), or
+        at rest (V < 1e-3). ``shapes``: a dict that collects the :meth:`_shape_terms` of each
+        (theta_b, theta_t) met (the mass tuple is item 5)."""
+        t = np.asarray(t, dtype=float)
+        Y = np.asarray(Y, dtype=float)
+        A = np.asarray(A, dtype=float)
+        R = np.asarray(R, dtype=float)
+        n = len(t)
+        if n == 0:
+            return []
+        env = self.env
+        u, w, q, theta, z = Y[:, 0], Y[:, 1], Y[:, 2], Y[:, 3], Y[:, 5]
+        iota, tb, tt, de, da, throttle = (A[:, k] for k in range(6))
+        st, ct = np.sin(theta), np.cos(theta)
+        if env.wind_x == 0.0 and env.wind_z == 0.0 and not env.gusts:
+            ua, wa = u, w
+        else:
+            wxz = np.array([env.wind(tk) for tk in t.tolist()])
+            ua = u - (wxz[:, 0] * ct - wxz[:, 1] * st)
+            wa = w - (wxz[:, 0] * st + wxz[:, 1] * ct)
+        V = np.hypot(ua, wa)
+        alpha = np.arctan2(wa, ua)
+        rho = (np.full(n, env.density(0.0)) if env.constant_density
+               else np.array([env.density(zk) for zk in z.tolist()]))
+        scalar = (V < 1e-3) | ~((self._a_lo <= alpha) & (alpha <= self._a_hi))
+        if self.contact is not None:
+            scalar |= z >= self.contact.z_active
+        vec = np.flatnonzero(~scalar)
+        out: list[Loads | None] = [None] * n
+        if len(vec):
+            k = vec
+            # mass terms per distinct shape (the scalar path's cache, in order of first appearance)
+            shapes = {} if shapes is None else shapes
+            sv = [shapes.get(key) or shapes.setdefault(key, self._shape_terms(*key))
+                  for key in zip(tb[k].tolist(), tt[k].tolist())]
+            cols = np.array([(x[0], x[1], x[6], x[7], x[8], x[9], x[10]) for x in sv])
+            m, x_cg, dx, dz, lc, rpx, rpz = cols.T
+            a, Vk = alpha[k], V[k]
+            v = []
+            for j in range(0, len(k), 2048):  # lookup_many gathers 64 corners per point: in chunks
+                kk = k[j:j + 2048]
+                v.append(self.table.lookup_many(np.stack([alpha[kk], iota[kk], tb[kk], tt[kk] - tb[kk], da[kk],
+                                                          de[kk]], axis=1)))
+            v = np.concatenate(v).T
+            c = self.c
+            ik = self._k
+            CL = v[ik[0]] + v[ik[1]]
+            CD = (v[ik[2]] + v[ik[3]] + self._cd_parasite) * self.drag_scale
+            cm_ref = v[ik[4]] + v[ik[5]]
+            sa, ca = np.sin(a), np.cos(a)
+            cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
+            Cm = cm_ref + dz * cx - dx * cz
+            i_at, i_deps, i_cla, i_xac = self._kd
+            deps = v[i_deps]
+            xbar_c = (v[i_xac] - x_cg) / c
+            k1, Aw, wd, k3 = self._wing_k
+            clq_t = 2.0 * v[i_at] * lc
+            cmq_t = -clq_t * lc
+            CL_q = clq_t + (0.5 + 2.0 * xbar_c) * v[i_cla]
+            Cm_q = cmq_t + k1 * (Aw * (2.0 * xbar_c * xbar_c + 0.5 * xbar_c) / wd + k3)
+            CL_ad, Cm_ad = clq_t * deps, cmq_t * deps
+            qhat = q[k] * c / (2 * Vk)
+            CL = CL + CL_q * qhat
+            Cm = Cm + Cm_q * qhat
+            qbar = 0.5 * rho[k] * Vk * Vk
+            qS = qbar * self.S
+            L, D = qS * CL, qS * CD
+            T = throttle[k] * self._prop[0]
+            tx, tz = T * self._cos_eps, -T * self._sin_eps
+            fx = tx + L * sa - D * ca
+            fz = tz - L * ca - D * sa
+            my = qS * c * Cm + rpz * tx - rpx * tz
+            g = env.g
+            udot0 = fx / m - w[k] * q[k] - g * st[k]
+            wdot0 = fz / m + u[k] * q[k] + g * ct[k]
+            kad = qS * CL_ad * c / (2 * Vk)
+            adot = ((ua[k] * wdot0 - wa[k] * udot0) / (Vk * Vk)) / (1.0 + kad / (m * Vk))
+            dl = kad * adot
+            my = my + qS * c * Cm_ad * adot * c / (2 * Vk)
+            fx = fx + dl * sa
+            fz = fz - dl * ca
+            CLo = CL + CL_ad * adot * c / (2 * Vk)
+            for j, row in zip(k.tolist(), zip(Vk.tolist(), a.tolist(), CLo.tolist(), CD.tolist(), Cm.tolist(),
+                                              fx.tolist(), fz.tolist(), my.tolist(), T.tolist(), qbar.tolist())):
+                out[j] = Loads(*row)
+        for j in np.flatnonzero(scalar).tolist():
+            out[j] = self._rhs(float(t[j]), Y[j].tolist(), A[j].tolist(), R[j].tolist(), True)[1]
+        return out
+
     def _iy_rate(self, tb: float, tt: float, rb: float, rt: float) -> float:
         """:meth:`iy_rate` on floats (same central difference)."""
         h = 1e-4

@@ -10,8 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
-from scipy.optimize import brentq
-
+from .brent import brentq  # scipy.optimize.brentq, without importing scipy.optimize
 from .envelope import describe, envelope_status, point_envelope
 from .model import FlightModel
 

@@ -18,14 +18,24 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy.integrate import RK45 as _RK45
 
-# Coefficients taken from scipy's own RK45, so the two cannot drift apart.
-_C = [float(c) for c in _RK45.C]
-_A = [[float(a) for a in row[:i]] for i, row in enumerate(_RK45.A)]
-_B = [float(b) for b in _RK45.B]
-_E = [float(e) for e in _RK45.E]
-_P = np.asarray(_RK45.P, dtype=float)  # (7, 4): dense output
+# Scipy's own RK45 coefficients (``scipy.integrate.RK45.C, A, B, E, P``) as exact float literals (repr
+# round-trips): importing scipy.integrate costs a command ~0.5 s of CPU (it loads scipy.optimize), and
+# tests/test_integrator.py checks these against scipy's, bit for bit, so the two cannot drift apart.
+_C = [0.0, 0.2, 0.3, 0.8, 0.8888888888888888, 1.0]
+_A = [[], [0.2], [0.075, 0.225], [0.9777777777777777, -3.7333333333333334, 3.5555555555555554],
+      [2.9525986892242035, -11.595793324188385, 9.822892851699436, -0.2908093278463649],
+      [2.8462752525252526, -10.757575757575758, 8.906422717743473, 0.2784090909090909, -0.2735313036020583]]
+_B = [0.09114583333333333, 0.0, 0.44923629829290207, 0.6510416666666666, -0.322376179245283, 0.13095238095238096]
+_E = [-0.0012326388888888888, 0.0, 0.0042527702905061394, -0.03697916666666667, 0.05086379716981132,
+      -0.0419047619047619, 0.025]
+_P = np.array([  # (7, 4): dense output
+    [1.0, -2.8535800653862835, 3.0717434641059005, -1.1270175653862835], [0.0, 0.0, 0.0, 0.0],
+    [0.0, 4.023133379230305, -6.249321565289, 2.675424484351598],
+    [0.0, -3.7324019615885042, 10.068970589843675, -5.685526961588504],
+    [0.0, 2.5548038301849423, -6.399112377351017, 3.5219323679207912],
+    [0.0, -1.3744241142186024, 3.272657752246729, -1.7672812570757455],
+    [0.0, 1.3824689317781436, -3.764937863556287, 2.382468931778144]])
 SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0
 _EXP = -1.0 / 5.0  # -1 / (error estimator order + 1)
 

@@ -14,7 +14,6 @@ import copy
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from ..dynamics.actuators import ActuatorPaths, PiecewiseLinear, advance, rate_limited_path
 from ..dynamics.contact import Contact, ContactMonitor
@@ -35,14 +34,17 @@ def trim_state(tp: TrimPoint, altitude: float = 100.0, wind: tuple[float, float]
                      0.0, tp.theta, 0.0, -altitude])
 
 
+_CMD_KEYS = tuple(n + "_cmd" for n in ACTUATORS)
+
+
 def state_record(t: float, y, act, cmd, loads: Loads, mass: tuple[float, float, float, float]) -> dict:
     """The ``/sim/state`` payload: truth state, actuators (commanded and actual), loads, mass."""
-    u, w, q, theta, x, z = (float(v) for v in y)
+    u, w, q, theta, x, z = map(float, y)
     rec = {"t": float(t), "u": u, "w": w, "q": q, "theta": theta, "x": x, "z": z, "altitude": -z,
            "V": loads.V, "alpha": loads.alpha, "gamma": theta - loads.alpha}
-    for n, a, c in zip(ACTUATORS, act, cmd):
+    for n, nc, a, c in zip(ACTUATORS, _CMD_KEYS, act, cmd):
         rec[n] = float(a)
-        rec[n + "_cmd"] = float(c)
+        rec[nc] = float(c)
     rec.update({"CL": loads.CL, "CD": loads.CD, "Cm": loads.Cm, "fx": loads.fx, "fz": loads.fz,
                 "my": loads.my, "thrust": loads.thrust, "mass": mass[0], "x_cg": mass[1], "z_cg": mass[2],
                 "iy": mass[3]})
@@ -81,11 +83,15 @@ class SimResult:
     @property
     def records(self) -> list[dict]:
         if self._records is None:
+            # All samples at once: the actuators as paths.at() gives them (the same floats) and the loads of
+            # FlightModel.loads_many (the scalar loads to ~1e-15), the mass of the model's shape cache.
             m, out = self._model, []
-            for k, tk in enumerate(self.t):
-                p, r = self._paths.at(tk)
-                _, loads = m.derivatives(tk, self.y[k], p, r)
-                out.append(state_record(tk, self.y[k], p, self.cmd[k], loads, m.mass(dict(zip(ACTUATORS, p)))))
+            P, Rt = _paths_at_many(self._paths, self.t)
+            shapes: dict = {}
+            loads = m.loads_many(self.t, self.y, P, Rt, shapes)
+            for tk, yk, pk, ck, lk in zip(self.t.tolist(), self.y.tolist(), P.tolist(), self.cmd.tolist(), loads):
+                sv = shapes.get((pk[1], pk[2])) or shapes.setdefault((pk[1], pk[2]), m._shape_terms(pk[1], pk[2]))
+                out.append(state_record(tk, yk, pk, ck, lk, sv[5]))
             self._records = out
         return self._records
 
@@ -95,6 +101,21 @@ class SimResult:
         if name in ACTUATORS:
             return self.act[:, ACTUATORS.index(name)]
         return np.array([r[name] for r in self.records])
+
+
+def _paths_at_many(paths: ActuatorPaths, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`ActuatorPaths.at` at every time of ``t`` (same knot choice, same arithmetic): (n, 6) each."""
+    t = np.asarray(t, dtype=float)
+    last = len(paths.t) - 1
+    i = np.searchsorted(paths.t, t, side="right") - 1
+    inside = (i >= 0) & (i < last)
+    j = np.clip(i, 0, max(last - 1, 0))
+    if last == 0:
+        return np.repeat(paths.p[:1], len(t), axis=0), np.zeros((len(t), paths.p.shape[1]))
+    S = np.where(inside[:, None], paths.slope[j], 0.0)
+    P = np.where(inside[:, None], paths.p[j] + S * (t - paths.t[j])[:, None],
+                 np.where((i < 0)[:, None], paths.p[0], paths.p[-1]))
+    return P, S
 
 
 #: Longest RK45 step, s: |h lambda| stays inside RK45's stability region for the short period.
@@ -180,6 +201,8 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
             sol = dopri45(f, (t0, t1), ya, t_eval=te, rtol=rtol, atol=(atol * ATOL_SCALE).tolist(),
                           first_step=first, max_step=MAX_STEP)
         else:
+            from scipy.integrate import solve_ivp  # imported when asked for: ~0.5 s of a command's start-up
+
             sol = solve_ivp(lambda t, y: f(t, y.tolist()), (t0, t1), np.array(ya), method="RK45", t_eval=te,
                             rtol=rtol, atol=atol * ATOL_SCALE, first_step=first, max_step=MAX_STEP)
         if sol.status < 0:
