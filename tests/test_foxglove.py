@@ -106,13 +106,19 @@ def test_simulated_recording_validates_against_foxglove_schemas(perch_log, npm_s
     assert {t: n for t, n in log.topics.items() if t.startswith("/foxglove/")} == counts
 
 
-def test_imported_ulog_validates(npm_schemas, tmp_path):
+@pytest.fixture(scope="module")
+def imported_px4(tmp_path_factory):
+    """The shared PX4 ULog imported with the default aircraft drawn: (MCAP path, import result)."""
     from perchlink.geometry.aircraft import default_aircraft_path, load_aircraft
     from perchlink.recording.convert import import_log
 
     src = shared_log("px4_babyshark_vtol_hover_real.ulg")
-    out = tmp_path / "px4.mcap"
-    res = import_log(src, out, aircraft=load_aircraft(default_aircraft_path()))
+    out = tmp_path_factory.mktemp("fox-px4") / "px4.mcap"
+    return out, import_log(src, out, aircraft=load_aircraft(default_aircraft_path()))
+
+
+def test_imported_ulog_validates(npm_schemas, imported_px4):
+    out, res = imported_px4
     assert res["foxglove"]["attitude"] == "logged" and res["foxglove"]["position"].startswith("GPS")
     counts: dict[str, int] = {}
     first_pose = None
@@ -246,17 +252,6 @@ def test_no_foxglove_flag_and_layout(tmp_path):
     assert {t for t in lon.topics if t.startswith("/foxglove/")} == set(F.TOPICS) - {F.LOG_TOPIC} | \
         ({F.LOG_TOPIC} if lon.events else set())
     assert lon.topics["/sim/state"] == loff.topics["/sim/state"]
-    # the shipped layout shows topics and fields a recording has
-    layout = json.loads((ROOT / "docs" / "foxglove" / "perchlink_layout.json").read_text())
-    state = lon.arrays("/sim/state")
-    for pid, cfg in layout["configById"].items():
-        for p in cfg.get("paths", []):
-            topic, field = p["value"].split(".")[:2]
-            assert topic in lon.topics and field in state, (pid, p["value"])
-        if pid.startswith("3D"):
-            assert cfg["followTf"] == "body" and set(cfg["topics"]) <= set(lon.topics)
-        if pid.startswith("Log"):
-            assert cfg["topicToRender"] == F.LOG_TOPIC
 
 
 def test_off_means_no_foxglove_topics_even_copied(tmp_path):
@@ -269,7 +264,8 @@ def test_off_means_no_foxglove_topics_even_copied(tmp_path):
             rec.message(F.TRANSFORMS_TOPIC, 0.0, {"transforms": []}, F.SCHEMA_TRANSFORMS)
             rec.state(0.0, {"t": 0.0, "x": 1.0, "z": -5.0, "theta": 0.0})
         fox = {t: n for t, n in read_log(out).topics.items() if t.startswith("/foxglove/")}
-        assert fox == ({F.TRANSFORMS_TOPIC: 2, F.POSE_TOPIC: 1} if on else {})
+        # (no aircraft: the parts topic has the one body -> airframe a layout follows)
+        assert fox == ({F.TRANSFORMS_TOPIC: 2, F.POSE_TOPIC: 1, F.PART_TRANSFORMS_TOPIC: 1} if on else {})
 
 
 def test_layer_math():
@@ -286,3 +282,114 @@ def test_layer_math():
     (_t, _s, data), = [m for m in lay.from_state(0.0, {"x": float("nan"), "z": 1.0, "theta": 0.0})
                        if m[0] == F.TRANSFORMS_TOPIC]
     assert json.loads(data)["transforms"][0]["translation"]["x"] == 0.0
+
+
+# ---------------------------------------------------------------- the shipped layouts
+
+#: Plot path modifiers Foxglove Studio and Lichtblick know (their Plot panel's list: the math functions,
+#: ``negative``, ``deg2rad``, ``rad2deg``; ``derivative``). An unknown one (e.g. ``.@degrees``) is ignored by
+#: the viewer, which then plots the raw value under the layout's label.
+VIEWER_MODIFIERS = {"abs", "acos", "asin", "atan", "ceil", "cos", "log", "log1p", "log2", "log10", "round",
+                    "sign", "sin", "sqrt", "tan", "trunc", "negative", "deg2rad", "rad2deg", "derivative"}
+#: Panel types of the layouts (the Log panel's type is still ``RosOut`` in both viewers: ``Log`` is unknown)
+PANEL_TYPES = {"3D", "Plot", "RosOut"}
+
+
+def _message_path(path: str) -> tuple[str, list[str], str | None]:
+    """``/topic.field."quoted[0]".@modifier`` -> (topic, field names, modifier)."""
+    import re
+
+    m = re.fullmatch(r'(/[^."]+)((?:\.(?:[A-Za-z0-9_]+|"[^"]*"))+)(?:\.@([A-Za-z0-9_]+))?', path)
+    assert m, f"not a message path Foxglove parses: {path!r}"
+    names = [n.strip('"') for n in re.findall(r'\.([A-Za-z0-9_]+|"[^"]*")', m.group(2))]
+    return m.group(1), names, m.group(3)
+
+
+def _recording_index(path: Path) -> dict:
+    """What a viewer would find in an MCAP (mcap library's reader): the first message of each topic and
+    the frames the first FrameTransforms of each topic names (every message of a topic names the same)."""
+    from mcap.reader import make_reader
+
+    first: dict[str, object] = {}
+    frames: set[str] = set()
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic in first:
+                continue
+            data = first[channel.topic] = json.loads(message.data)
+            if schema is not None and schema.name == "foxglove.FrameTransforms":
+                for t in data["transforms"]:
+                    frames |= {t["parent_frame_id"], t["child_frame_id"]}
+    return {"first": first, "frames": frames}
+
+
+def _check_layout(layout: dict, index_of) -> int:
+    """Every panel of ``layout`` is placed and of a known type; every message path, topic and frame it names
+    is in the recording ``index_of(topic)`` returns for it. Returns the number of plotted paths checked."""
+    placed: set[str] = set()
+
+    def walk(node):
+        if isinstance(node, str):
+            placed.add(node)
+        else:
+            walk(node["first"])
+            walk(node["second"])
+
+    walk(layout["layout"])
+    assert placed == set(layout["configById"])
+    n = 0
+    for pid, cfg in layout["configById"].items():
+        kind = pid.split("!")[0]
+        assert kind in PANEL_TYPES, pid
+        if kind == "Plot":
+            for p in cfg["paths"]:
+                topic, names, mod = _message_path(p["value"])
+                assert mod is None or mod in VIEWER_MODIFIERS, (pid, p["value"])
+                msg = index_of(topic)["first"].get(topic)
+                assert msg is not None, f"{pid}: no topic {topic} in the matching recording"
+                for name in names:
+                    assert isinstance(msg, dict) and name in msg, f"{pid}: {p['value']}: no field {name!r}"
+                    msg = msg[name]
+                assert isinstance(msg, (int, float)), (pid, p["value"], msg)
+                n += 1
+        elif kind == "3D":
+            for t in cfg["topics"]:
+                assert t in index_of(t)["first"], (pid, t)
+            assert cfg["followTf"] in index_of(F.TRANSFORMS_TOPIC)["frames"], (pid, cfg["followTf"])
+        elif kind == "RosOut":
+            assert cfg["topicToRender"] == F.LOG_TOPIC and F.LOG_TOPIC in index_of(F.LOG_TOPIC)["first"]
+    return n
+
+
+def test_perchlink_layout_paths_exist_in_a_recording(perch_log):
+    layout = json.loads((ROOT / "docs" / "foxglove" / "perchlink_layout.json").read_text())
+    idx = _recording_index(perch_log)
+    assert _check_layout(layout, lambda _topic: idx) >= 11
+    # the 3-D panel follows a z-up frame (following ``body``, z down, the viewer shows the scene upside down)
+    assert layout["configById"]["3D!perchlink"]["followTf"] == "airframe"
+
+
+def test_imported_layout_paths_exist_in_imported_logs(imported_px4, tmp_path):
+    """The imported-log layout's ArduPilot paths are in an imported DataFlash log, its PX4 paths in an
+    imported ULog, its Foxglove topics in one of them (the aircraft only with --aircraft), the frame it
+    follows in both (also without --aircraft)."""
+    from perchlink.recording.convert import import_log
+
+    ardupilot = tmp_path / "ardupilot.mcap"
+    import_log(shared_log("arduplane_4.7_sitl_takeoff_guided.BIN"), ardupilot, foxglove=True)
+    idx = {"ardupilot": _recording_index(ardupilot), "px4": _recording_index(imported_px4[0])}
+    both = {"first": {**idx["ardupilot"]["first"], **idx["px4"]["first"]},
+            "frames": idx["ardupilot"]["frames"] & idx["px4"]["frames"]}
+    seen: set[str] = set()
+
+    def index_of(topic: str) -> dict:
+        kind = topic.split("/")[1]
+        if kind == "foxglove":
+            return both
+        assert kind in idx, f"{topic}: neither an ArduPilot nor a PX4 topic"
+        seen.add(kind)
+        return idx[kind]
+
+    layout = json.loads((ROOT / "docs" / "foxglove" / "imported_layout.json").read_text())
+    assert _check_layout(layout, index_of) >= 12 and seen == {"ardupilot", "px4"}
+    assert F.SCENE_TOPIC not in idx["ardupilot"]["first"] and "airframe" in idx["ardupilot"]["frames"]

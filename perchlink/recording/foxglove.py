@@ -25,7 +25,9 @@ Frames (all right-handed, metres):
   about north, so that Foxglove's grid is the ground and up is up;
 * ``body``: body axes at the cg (x forward, y right, z down), placed by x, y, z and roll, pitch, yaw;
 * ``airframe``: the aircraft file's geometry frame (x aft from the nose, y right, z up), placed in
-  ``body`` by the configuration's cg (:func:`perchlink.geometry.mesh.to_body`);
+  ``body`` by the configuration's cg (:func:`perchlink.geometry.mesh.to_body`); without an aircraft,
+  one ``body -> airframe`` at the cg (the half turn only), so that a viewer can follow a z-up frame
+  (following ``body``, z down, shows the scene upside down);
 * ``boom`` (origin at the hinge, turned by ``theta_b``), ``tail`` (at the tail pivot, turned by
   ``theta_t`` with respect to the boom, so the tail incidence is ``theta_t - theta_b``);
 * ``<outer wing surface>_right`` / ``_left``: origin at the root quarter chord, turned by ``iota``
@@ -461,6 +463,13 @@ class FoxgloveLayer:
             if not self._scene_sent:
                 out.append((SCENE_TOPIC, SCHEMA_SCENE, _dumps(fr.scene({"sec": sec, "nsec": nsec}))))
                 self._scene_sent = True
+        elif not self._scene_sent:
+            # no aircraft drawn: still one body -> airframe (the half turn, at the cg), so that a layout
+            # can follow a z-up frame at the aircraft (a viewer following ``body``, z down, is upside down)
+            tf = {"transforms": [transform({"sec": sec, "nsec": nsec}, "body", "airframe", (0.0, 0.0, 0.0),
+                                           BODY_FROM_AIRFRAME)]}
+            out.append((PART_TRANSFORMS_TOPIC, SCHEMA_TRANSFORMS, _dumps(tf)))
+            self._scene_sent = True
         self._prev_t = t
         return out
 
@@ -596,13 +605,16 @@ def flight_messages(log, layer: FoxgloveLayer) -> tuple[list[tuple[str, str, flo
 
 def write_flight_topics(sink, layer: FoxgloveLayer | None) -> dict[str, str] | None:
     """For an import: read back what ``sink`` (a :class:`~perchlink.recording.mcap_sink.McapSink`)
-    wrote so far and add the Foxglove topics derived from its attitude, position and events."""
+    wrote so far (or take the importer's in-memory view of it, ``sink.written``) and add the Foxglove
+    topics derived from its attitude, position and events."""
     if layer is None:
         return None
-    from .reader import read_log
+    log = getattr(sink, "written", None)
+    if log is None:
+        from .reader import read_log
 
-    sink.flush()
-    log = read_log(sink.path)
+        sink.flush()
+        log = read_log(sink.path)
     msgs, info = flight_messages(log, layer)
     if msgs:
         msgs.sort(key=lambda m: m[2])
