@@ -473,6 +473,31 @@ def test_ulog_numpy_data_reader_equals_pyulog_whole_cut_and_damaged():
     a = {(x.name, x.multi_id): x for x in whole.data_list}[("vehicle_attitude", 0)]
     assert a.data["q[0]"].dtype == np.float32 and a.data["timestamp"].dtype == np.uint64
 
+
+def test_ulog_import_in_memory_view_reads_like_the_written_file(tmp_path):
+    """The Foxglove hook of a ULog import takes the import's in-memory view (sink.written) instead of
+    reading the file back: for every topic it equals what the reader reads from the file (fields, dtypes,
+    values with NaN for +-inf, log-time order), its events too, and the Foxglove messages derived from
+    it are those derived from the file."""
+    from perchlink.recording.foxglove import flight_messages, make_layer
+    from perchlink.recording.ulog import import_ulog
+
+    seen = {}
+    out = tmp_path / "u.mcap"
+    import_ulog(_log(PX4_ULG), out, on_close=[lambda sink: seen.update(w=sink.written)])
+    w, log = seen["w"], read_log(out)
+    assert w.topics == log.topics
+    for tp in w.topics:
+        if tp == EVENT_TOPIC:
+            continue
+        a, b = w.arrays(tp), log.arrays(tp)
+        assert list(a) == list(b), tp
+        for k in a:
+            assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k], equal_nan=True), f"{tp}.{k}"
+    assert w.events == log.events and len(w.events) > 3
+    mine, info = flight_messages(w, make_layer(True))
+    assert (mine, info) == flight_messages(log, make_layer(True)) and info["attitude"] == "logged"
+
 # ---------------------------------------------------------------- export and info of imported logs
 
 

@@ -38,6 +38,7 @@ _MSG = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, 
 _MSG_DTYPE = np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("lt", "<u8"),
                        ("pt", "<u8")])
 _IDX_DTYPE = np.dtype([("lt", "<u8"), ("off", "<u8")])
+_MSG_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, entries' byte length
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 COMPRESSIONS = ("zstd", "lz4", "none")
 
@@ -54,6 +55,22 @@ def _map(d: dict[str, str]) -> bytes:
 
 def _record(op: int, body: bytes) -> bytes:
     return _REC.pack(op, len(body)) + body
+
+
+def _index_entries(chs: np.ndarray, lts: np.ndarray, offs: np.ndarray, in_order: bool
+                   ) -> list[tuple[int, bytes, int]]:
+    """A chunk's message index entries per channel: [(channel id, (log time, offset) entries as
+    ``_IDX_DTYPE`` bytes in log-time order, count)], by channel id; ``in_order``: the messages are
+    in log-time order already."""
+    by = np.argsort(chs, kind="stable") if in_order else np.lexsort((lts, chs))
+    sc = chs[by]
+    e = np.empty(len(by), _IDX_DTYPE)
+    e["lt"] = lts[by]
+    e["off"] = offs[by]
+    eb = e.tobytes()
+    cuts = [0, *(np.flatnonzero(sc[1:] != sc[:-1]) + 1).tolist(), len(by)]
+    w = _IDX_DTYPE.itemsize
+    return [(int(sc[a]), eb[w * a:w * b], b - a) for a, b in zip(cuts[:-1], cuts[1:])]
 
 
 class ChunkWriter:
@@ -189,6 +206,8 @@ class ChunkWriter:
             cuts.append(min(int(np.searchsorted(ends, base + self._chunk_size, "left")) + 1, n))
         ch = np.asarray(channel_ids)
         lt = np.asarray(log_times, dtype=np.uint64)
+        # in log-time order (the usual case) every channel's entries are too: no sort per channel
+        in_order = bool(np.all(lt[1:] >= lt[:-1]))
         # chunks are compressed (and their CRCs computed) on worker threads while the next chunk is
         # put together: zstandard, lz4 and zlib release the GIL
         pool = ThreadPoolExecutor(2) if len(cuts) > 2 and (os.cpu_count() or 1) > 1 else None
@@ -201,17 +220,9 @@ class ChunkWriter:
             offs = (ends[a:b] - (lens[a:b] + 31) - base).astype(np.uint64)
             chs = ch[a:b]
             lts = lt[a:b]
-            index: dict[int, np.ndarray] = {}
-            by = np.argsort(chs, kind="stable")
-            sc = chs[by]
-            edges = np.flatnonzero(np.diff(sc)) + 1
-            for sel in np.split(by, edges):
-                e = np.empty(len(sel), _IDX_DTYPE)
-                e["lt"] = lts[sel]
-                e["off"] = offs[sel]
-                index[int(chs[sel[0]])] = e
-            for c, e in index.items():
-                self._counts[c] += len(e)
+            index = _index_entries(chs, lts, offs, in_order)
+            for c, _e, k in index:
+                self._counts[c] += k
             self._n_messages += b - a
             data = b"".join(parts)
             packed = pool.submit(self._pack, data) if pool is not None else None
@@ -226,7 +237,12 @@ class ChunkWriter:
     def _close_chunk(self) -> None:
         if not self._parts:
             return
-        index = {c: np.array(v, _IDX_DTYPE) for c, v in self._index.items()}
+        index = []
+        for c in sorted(self._index):
+            e = np.array(self._index[c], _IDX_DTYPE)
+            if len(e) > 1 and np.any(np.diff(e["lt"].astype(np.int64)) < 0):
+                e = e[np.argsort(e["lt"], kind="stable")]
+            index.append((c, e.tobytes(), len(e)))
         data = b"".join(self._parts)
         c0, c1 = self._c0, self._c1
         self._parts, self._size, self._index, self._c0, self._c1 = [], 0, {}, None, 0
@@ -235,8 +251,10 @@ class ChunkWriter:
     def _pack(self, data: bytes) -> tuple[bytes, int]:
         return (self._compress(data) if self._compress is not None else data), zlib.crc32(data)
 
-    def _write_chunk(self, data: bytes, t0: int, t1: int, index: dict[int, np.ndarray],
+    def _write_chunk(self, data: bytes, t0: int, t1: int, index: list[tuple[int, bytes, int]],
                      packed: tuple[bytes, int] | None = None) -> None:
+        """One chunk and its message indexes: ``index`` = [(channel id, its (log time, offset)
+        entries as ``_IDX_DTYPE`` bytes, in log-time order, count)], by channel id."""
         comp, crc = self._pack(data) if packed is None else packed
         head = struct.pack("<QQQI", t0, t1, len(data), crc) + _s(self._comp_name) + _U64.pack(len(comp))
         start = self._pos
@@ -246,12 +264,8 @@ class ChunkWriter:
         offsets = {}
         idx_parts = []
         p = self._pos
-        for c in sorted(index):
-            e = index[c]
-            if len(e) > 1 and np.any(np.diff(e["lt"].astype(np.int64)) < 0):
-                e = e[np.argsort(e["lt"], kind="stable")]
-            body = _U16.pack(c) + _U32.pack(e.nbytes) + e.tobytes()
-            rec = _record(OP_MESSAGE_INDEX, body)
+        for c, eb, _k in index:
+            rec = _MSG_INDEX_HEAD.pack(OP_MESSAGE_INDEX, 6 + len(eb), c, len(eb)) + eb
             offsets[c] = p
             p += len(rec)
             idx_parts.append(rec)

@@ -67,7 +67,10 @@ class McapSink:
     (None: flush only when a chunk reaches ``chunk_size`` bytes, i.e. no crash safety).
     ``level``: the zstd level (None: 3, zstandard's default).
     ``on_close``: callables ``f(sink)`` run first thing in :meth:`close`, while the sink still writes
-    (an import adds its Foxglove topics there, derived from what it wrote).
+    (an import adds its Foxglove topics there, derived from what it wrote). An importer that holds
+    what it wrote in memory may set :attr:`written` to an object that reads like
+    :class:`~perchlink.recording.reader.Log` for it (``topics``, ``arrays(topic)``, ``events``), so
+    that those hooks need not read the file back.
     """
 
     #: The Recorder sends this sink its Foxglove topics (:mod:`perchlink.recording.foxglove`).
@@ -87,6 +90,8 @@ class McapSink:
         on_close=(),
     ):
         self.on_close = list(on_close)
+        #: what was written, as a Log reads it back (set by an importer; None: read the file)
+        self.written = None
         if compression not in _COMPRESSION:
             raise ValueError(f"compression must be one of zstd, lz4, none, got {compression!r}")
         self.path = Path(path)

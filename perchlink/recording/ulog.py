@@ -364,6 +364,33 @@ def _read_data_section(u: Any, data: bytes, start: int) -> dict | None:
     return {"end": p, "messages": nd + n_other, "reason": reason, "damaged": []}
 
 
+class _Written:
+    """What :func:`import_ulog` wrote, as :class:`~perchlink.recording.reader.Log` reads it back
+    (``topics``, ``arrays``, ``events``), from the arrays in memory: the import's Foxglove hook derives
+    its topics from it instead of reading the file again. Values as the JSON round trip gives them:
+    float64, NaN for NaN and +-inf (null); times in log-time order, ``t`` = log time in s."""
+
+    def __init__(self, topics: list, times: list[np.ndarray], events: list[dict]):
+        self._topics = {tp[0]: (tp[2], tp[3], ts) for tp, ts in zip(topics, times)}
+        self.topics = {tp[0]: len(ts) for tp, ts in zip(topics, times)}
+        if events:
+            self.topics[S.EVENT_TOPIC] = len(events)
+        self.events = events
+
+    def arrays(self, topic: str) -> dict[str, np.ndarray]:
+        names, cols, ts = self._topics[topic]
+        order = np.argsort(ts, kind="stable")
+        out = {"t": (ts[order].astype(np.int64) * 1000) / 1e9}
+        with np.errstate(invalid="ignore"):
+            for k, c in zip(names, cols):
+                v = c[order].astype(np.float64)
+                if c.dtype.kind == "f":
+                    v[np.isinf(v)] = np.nan
+                out["t_payload" if k == "t" else k] = v
+        out["_seq"] = order.astype(np.float64)
+        return out
+
+
 def _mav_type_name(v: Any) -> str | None:
     try:
         from pymavlink import mavutil
@@ -450,6 +477,7 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) 
             stats["first_time"] = stats["last_time"] = None
         events = _events(u)
         last_good = stats.get("last_good_time")
+        written_events = []
         for i, (t, kind, text, fields) in enumerate(sorted(events, key=lambda e: e[0])):
             p = {"kind": kind, "text": text, **fields, "_seq": i}
             if kind in ("dropout", "parameter") and last_good is not None and t / 1e6 > last_good + 10:
@@ -457,6 +485,10 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) 
                 p["time_unreliable"] = True
                 p["text"] = text + " (when is unknown: its time is that of a message stamped outside the log)"
             sink.write(S.EVENT_TOPIC, max(t, 0) / 1e6, p, S.SCHEMA_EVENT)
+            ev = {"t": int(max(t, 0) / 1e6 * 1e9 + 0.5) / 1e9, **p}  # the log time as the sink stores it
+            ev.pop("_seq")
+            written_events.append(ev)
+        sink.written = _Written(topics, times, written_events)
         params = {k: v for k, v in u.initial_parameters.items()}
         sink.add_metadata("perchlink.parameters", {k: repr(v) if isinstance(v, float) else str(v)
                                                    for k, v in params.items()})
