@@ -232,6 +232,74 @@ def read_truth(bin_path: str | Path) -> dict:
             "modes": modes}
 
 
+def retime_from_log(res: dict, tr: dict) -> dict:
+    """The schedule of :func:`fly` re-timed from the log itself: the script knows the vehicle's time only
+    from the MAVLink stream, which lags it on a loaded machine (by seconds of simulated time at
+    ``--speedup`` 4), so the windows are taken from the log: MANUAL from its MODE message, each doublet
+    and the pulse from RCOU's elevator while in MANUAL (the first and last sample off trim, the first of
+    the other sign). Returns a copy of ``res`` (the script's own times kept under ``scheduled``)."""
+    import copy
+
+    import numpy as np
+
+    out = copy.deepcopy(res)
+    out["scheduled"] = {k: copy.deepcopy(res[k]) for k in ("manual_trim", "doublets", "phugoid_pulse")}
+    t_rc, u = tr["t_rc"], tr["elev_unit"]
+    sched_manual = res["manual_trim"]["t0_s"] - 5.0
+    modes = tr["modes"] + [(np.inf, -1)]
+    manual = [(t, modes[i + 1][0]) for i, (t, m) in enumerate(modes[:-1]) if m == 0]  # MANUAL is mode 0
+    if not manual:
+        return out
+    in_manual = np.zeros(len(t_rc), bool)
+    for a, b in manual:
+        in_manual |= (t_rc >= a) & (t_rc < b)
+    t_man = min((a for a, _ in manual), key=lambda a: abs(a - sched_manual))
+    first_start = res["doublets"][0]["start_s"] if res["doublets"] else res["phugoid_pulse"]["start_s"]
+    ref_mask = in_manual & (t_rc >= t_man + 1.0) & (t_rc < first_start - 1.0)
+    if not ref_mask.any():
+        return out
+    ref = float(np.median(u[ref_mask]))
+    dev = np.where(in_manual, u - ref, 0.0)
+    active = np.nonzero(np.abs(dev) > 1e-6)[0]
+    episodes, cur = [], []
+    for i in active:  # runs of off-trim samples, split where RCOU sat on trim for more than 0.25 s
+        if cur and t_rc[i] - t_rc[cur[-1]] > 0.25:
+            episodes.append(cur)
+            cur = []
+        cur.append(i)
+    if cur:
+        episodes.append(cur)
+    shift = 0.0
+    doublets = [e for e in episodes if (dev[e] > 0).any() and (dev[e] < 0).any()]
+    pulses = [e for e in episodes if not ((dev[e] > 0).any() and (dev[e] < 0).any()) and t_rc[e[-1]] - t_rc[e[0]] > 1.0]
+    used = set()
+    for d in out["doublets"]:
+        cands = [k for k, e in enumerate(doublets) if k not in used and abs(t_rc[e[0]] - d["start_s"]) < 4.0]
+        if not cands:
+            continue
+        k = min(cands, key=lambda k: abs(t_rc[doublets[k][0]] - d["start_s"]))
+        used.add(k)
+        e = doublets[k]
+        s0 = np.sign(dev[e[0]])
+        rev = next(i for i in e if np.sign(dev[i]) == -s0)
+        shift = float(t_rc[e[0]] - d["start_s"])
+        d.update(start_s=float(t_rc[e[0]]), reverse_s=float(t_rc[rev]), end_s=float(t_rc[e[-1]]),
+                 free_end_s=d["free_end_s"] + shift)
+    p = out["phugoid_pulse"]
+    cands = [e for e in pulses if abs(t_rc[e[0]] - p["start_s"]) < 4.0]
+    if cands:
+        e = min(cands, key=lambda e: abs(t_rc[e[0]] - p["start_s"]))
+        shift = float(t_rc[e[0]] - p["start_s"])
+        p.update(start_s=float(t_rc[e[0]]), end_s=float(t_rc[e[-1]]), free_end_s=p["free_end_s"] + shift)
+    end_manual = next((b for a, b in manual if a <= p["start_s"] < b), p["free_end_s"])
+    p["free_end_s"] = float(min(p["free_end_s"], end_manual))
+    m = out["manual_trim"]
+    m["t0_s"] = float(t_man + 5.0)
+    if out["doublets"]:
+        m["t1_s"] = float(out["doublets"][0]["start_s"] - 0.1)
+    return out
+
+
 def window_means(tr: dict, t0: float, t1: float) -> dict:
     """Means (and standard deviations) of the truth over a window: the measured trim."""
     import numpy as np

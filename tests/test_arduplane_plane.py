@@ -53,7 +53,8 @@ def flight(tmp_path_factory):
     fly = _script()
     res = fly.fly(tmp_path_factory.mktemp("arduplane_plane"), speedup=4.0, doublets=5, log=lambda *_: None)
     assert res["log"] and Path(res["log"]).is_file(), res
-    return fly, res, fly.read_truth(res["log"])
+    tr = fly.read_truth(res["log"])
+    return fly, fly.retime_from_log(res, tr), tr  # the windows from the log, not the lagging stream
 
 
 def _variant(tmp_path, old: str, new: str) -> Path:
