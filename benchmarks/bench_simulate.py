@@ -6,11 +6,14 @@ right-hand side (``lookup_list``, cached slow axes) against the previous one (``
 FlightCore (fixed-step RK4 of the SITL) steps per second, with and without the loads asked after each
 step, against the FlightCore before its speed-up (``benchmarks/legacy_physics.py``: arrays per step,
 the end-of-step loads evaluated on top of the four stages). Best of several runs (shared machine).
-Run: python benchmarks/bench_simulate.py
+First, the same simulate() calls in the landed version (``--baseline REF``, default the commit before the
+issue-15 speed work; ``benchmarks/landed.py``), CPU time, rounds alternating between the two trees.
+Run: python benchmarks/bench_simulate.py [--landed-only]
 """
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
@@ -36,8 +39,73 @@ def best(fn, repeat: int = 5) -> float:
     return min(out)
 
 
+#: Run in the landed tree (benchmarks/landed.py): CPU seconds of simulate() per scenario, best of N.
+LANDED = r"""
+import sys, time
+from perchlink.dynamics import load_model
+from perchlink.simulation.scenario import load_scenario, resolve_scenario
+from perchlink.simulation.simulator import simulate
+m = load_model()
+for name in sys.argv[1].split(","):
+    sc = load_scenario(resolve_scenario(name))
+    simulate(m, sc)
+    out = []
+    for _ in range(int(sys.argv[2])):
+        t0 = time.process_time(); simulate(m, sc); out.append(time.process_time() - t0)
+    print(name, min(out))
+"""
+
+
+def cpu_best(fn, repeat: int = 5) -> float:
+    out = []
+    for _ in range(repeat):
+        t0 = time.process_time()
+        fn()
+        out.append(time.process_time() - t0)
+    return min(out)
+
+
+def against_landed(model, ref: str, rounds: int = 4, repeat: int = 5) -> None:
+    """simulate() of the perch and the doublet here and in the landed version ``ref``, CPU time, rounds
+    alternating between the two (same load), best over all."""
+    import tempfile
+
+    from landed import landed_tree, run_in
+
+    names = ("perch", "doublet")
+    scs = {n: load_scenario(resolve_scenario(n)) for n in names}
+    for sc in scs.values():
+        simulate(model, sc)
+    new = {n: math.inf for n in names}
+    old = dict(new)
+    with tempfile.TemporaryDirectory(prefix="bench_sim_") as tmp:
+        tree = landed_tree(ref, tmp)
+        for _ in range(rounds):
+            for line in run_in(tree, LANDED, [",".join(names), str(repeat)]).split("\n"):
+                if line.strip():
+                    n, v = line.split()
+                    old[n] = min(old[n], float(v))
+            for n in names:
+                new[n] = min(new[n], cpu_best(lambda sc=scs[n]: simulate(model, sc), repeat))
+    for n in names:
+        T = scs[n].duration
+        print(f"batch RK45 {n} {T:g} s, CPU time: {T / new[n]:.0f} simulated s per CPU s; landed version ({ref}) "
+              f"{T / old[n]:.0f}; ratio {old[n] / new[n]:.2f}")
+
+
 def main() -> None:
+    import argparse
+
+    from landed import BASELINE
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--baseline", default=BASELINE, help=f"git ref of the landed version (default {BASELINE})")
+    ap.add_argument("--landed-only", action="store_true", help="only the comparison with the landed version")
+    args = ap.parse_args()
     model = load_model(progress=True)
+    against_landed(model, args.baseline)
+    if args.landed_only:
+        return
     for name in ("perch", "doublet"):
         sc = load_scenario(resolve_scenario(name))
         res = simulate(model, sc)  # warm caches

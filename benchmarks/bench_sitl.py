@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import socket
 import subprocess
 import sys
@@ -54,10 +55,38 @@ for k in range(frames):
         if m.time_usec == want:
             break
     if t0 is None:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
     t_us = m.time_usec
     c.mav.hil_actuator_controls_send(t_us, nan, 0, 0)
-print(time.perf_counter() - t0, flush=True)
+print(time.perf_counter() - t0, time.process_time() - c0, flush=True)
+"""
+
+#: The floor of the lockstep transport: a server that only parses each HIL_ACTUATOR_CONTROLS (pymavlink)
+#: and answers the next HIGHRES_IMU (pymavlink framing), no physics, no telemetry, no log.
+ECHO = r"""
+import os, socket, sys, time
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mavlink
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", 0))
+print(s.getsockname()[1], flush=True)
+frames, dt_us = int(sys.argv[1]), int(sys.argv[2])
+mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+data, peer = s.recvfrom(512)
+t_us, cpu0, n = 0, None, 0
+s.settimeout(5)
+while n < frames:
+    for m in mav.parse_buffer(data) or []:
+        if m.get_type() == "HIL_ACTUATOR_CONTROLS":
+            if cpu0 is None:
+                cpu0 = time.process_time()
+            t_us += dt_us
+            n += 1
+            s.sendto(mav.highres_imu_encode(t_us, 0, 0, -9.8, 0, 0, 0, 0, 0, 0, 1013, 0, 0, 20, 0xFFFF).pack(mav), peer)
+    if n >= frames:
+        break
+    data, peer = s.recvfrom(512)
+print(time.process_time() - cpu0, flush=True)
 """
 
 
@@ -154,16 +183,61 @@ def run_lockstep(model, lock_steps: int, sim_seconds: float, tmp: str) -> dict:
     proc = subprocess.Popen([sys.executable, "-c", CLIENT, str(off), str(frames), str(dt_us)],
                             stdout=subprocess.PIPE, text=True, env=env)
     try:
+        c0 = _cpu()
         st = srv.run(duration=frames * lock_steps * srv.core.dt, wall_timeout=120)
+        server_cpu = _cpu() - c0
         out, _ = proc.communicate(timeout=30)
     finally:
         s.close()
         if proc.poll() is None:
             proc.kill()
-    client_wall = float(out.strip().splitlines()[-1]) if out.strip() else float("nan")
+    last = out.strip().splitlines()[-1].split() if out.strip() else ["nan", "nan"]
+    client_wall, client_cpu = float(last[0]), float(last[1])
     sim = frames * lock_steps * srv.core.dt
     return {"lock_steps": lock_steps, "frames": frames, "sim_s": sim, "server_wall_s": st.wall_time,
-            "sim_s_per_wall_s": sim / client_wall, "frames_per_s": frames / client_wall}
+            "sim_s_per_wall_s": sim / client_wall, "frames_per_s": frames / client_wall,
+            "server_cpu_us_per_frame": server_cpu / frames * 1e6, "client_cpu_us_per_frame": client_cpu / frames * 1e6}
+
+
+def _cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def run_echo_floor(frames: int = 4000, dt_us: int = 4000) -> dict:
+    """The benchmark's client against :data:`ECHO` (pymavlink framing both ways, no simulation)."""
+    env = dict(os.environ, PYTHONPATH=ROOT)
+    echo = subprocess.Popen([sys.executable, "-c", ECHO, str(frames), str(dt_us)], stdout=subprocess.PIPE,
+                            text=True, env=env)
+    try:
+        port = int(echo.stdout.readline())
+        out = subprocess.run([sys.executable, "-c", CLIENT, str(port), str(frames), str(dt_us)], capture_output=True,
+                             text=True, env=env, timeout=120).stdout
+        echo_cpu = float(echo.communicate(timeout=30)[0].strip().splitlines()[-1])
+    finally:
+        if echo.poll() is None:
+            echo.kill()
+    wall, client_cpu = (float(x) for x in out.strip().splitlines()[-1].split())
+    sim = frames * dt_us * 1e-6
+    return {"frames": frames, "sim_s_per_wall_s": sim / wall, "frames_per_s": frames / wall,
+            "echo_cpu_us_per_frame": echo_cpu / frames * 1e6, "client_cpu_us_per_frame": client_cpu / frames * 1e6}
+
+
+def lockstep_part(model, tmp: str, out: dict, quiet: bool) -> None:
+    out["lockstep_floor"] = floor = run_echo_floor()
+    if not quiet:
+        print(f"lockstep floor (the same client against a pymavlink echo: no physics, telemetry or log): "
+              f"{floor['sim_s_per_wall_s']:.1f} simulated s per wall s ({floor['frames_per_s']:.0f} frames/s; CPU per "
+              f"frame: echo {floor['echo_cpu_us_per_frame']:.0f} us, client {floor['client_cpu_us_per_frame']:.0f} us)",
+              flush=True)
+    out["lockstep"] = []
+    for n in (1, 5):
+        res = run_lockstep(model, n, 4.0 if n == 1 else 10.0, tmp)
+        out["lockstep"].append(res)
+        if not quiet:
+            print(f"lockstep, {n} step(s) per frame: {res['sim_s_per_wall_s']:.2f} simulated s per wall s "
+                  f"({res['frames_per_s']:.0f} frames/s; CPU per frame: server {res['server_cpu_us_per_frame']:.0f} "
+                  f"us, client {res['client_cpu_us_per_frame']:.0f} us)", flush=True)
 
 
 def main(argv=None) -> int:
@@ -172,12 +246,19 @@ def main(argv=None) -> int:
     ap.add_argument("--rates", default="250,500,750,1000,1500,2000,3000", help="physics rates to try (Hz)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--rerun-only", action="store_true", help="only the --rerun step-cost comparison")
+    ap.add_argument("--lockstep-only", action="store_true", help="only the lockstep part (3) and its floor")
     args = ap.parse_args(argv)
     from perchlink.dynamics import load_model
 
     model = load_model()
     out: dict = {"cpu_count": os.cpu_count(), "load_avg": os.getloadavg()}
     with tempfile.TemporaryDirectory() as tmp:
+        if args.lockstep_only:
+            lockstep_part(model, tmp, out, args.json)
+            if args.json:
+                json.dump(out, sys.stdout, indent=2)
+                print()
+            return 0
         try:
             import rerun  # noqa: F401
         except ImportError:
@@ -231,13 +312,7 @@ def main(argv=None) -> int:
                   f"keeping up on average (>= 99 % of real time): {out['max_rate_keeping_up_hz']} Hz")
             print(f"flat out at 250 Hz (speedup limit): {fast['realtime_factor']:.2f} simulated s per wall s "
                   f"({fast['realtime_factor'] * 250:.0f} steps/s)", flush=True)
-        out["lockstep"] = []
-        for n in (1, 5):
-            res = run_lockstep(model, n, 4.0 if n == 1 else 10.0, tmp)
-            out["lockstep"].append(res)
-            if not args.json:
-                print(f"lockstep, {n} step(s) per frame: {res['sim_s_per_wall_s']:.2f} simulated s per wall s "
-                      f"({res['frames_per_s']:.0f} frames/s)", flush=True)
+        lockstep_part(model, tmp, out, args.json)
     if args.json:
         json.dump(out, sys.stdout, indent=2)
         print()

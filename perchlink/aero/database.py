@@ -129,9 +129,10 @@ class AeroDatabase:
         self._off2 = fast[:, None] + slow[None, :]  # (4 fast, 16 slow)
         self._skey: tuple | None = None
         self._sbase = 0
-        self._sw = [1.0] * 16
+        self._sw = np.ones(16)
         self._blocks: dict[tuple[int, int], list] = {}
         self._rows: dict[int, np.ndarray] = {}
+        self._cells: dict[int, np.ndarray] = {}  # lookup(): the 64 corner rows of a cell
         self.out_of_table = 0
         self.out_of_table_axes = {k: 0 for k in self._axis_names}
         self._warned: set[str] = set()
@@ -187,9 +188,15 @@ class AeroDatabase:
                 wb = [a * u for a in wb] + [a * t for a in wb]
             k += 1
         self._calls += 1
-        # Corner c = a + 8 b (a: bits of axes 0-2, b: bits of axes 3-5) -> rows[b, a, :].
-        rows = self._flat.take(self._offsets + base, axis=0).reshape(8, 8, -1)
-        return np.dot(wb, np.dot(wa, rows))
+        # Corner c = a + 8 b (a: bits of axes 0-2, b: bits of axes 3-5) -> rows[b, a, :], cached by cell
+        # (trim's root finder stays in one or two cells). The weights go to np.dot as arrays: the same
+        # conversion np.dot makes of a list, ~3 us less per call.
+        rows = self._cells.get(base)
+        if rows is None:
+            if len(self._cells) > 4096:
+                self._cells.clear()
+            rows = self._cells[base] = self._flat.take(self._offsets + base, axis=0).reshape(8, 8, -1)
+        return np.dot(np.array(wb), np.dot(np.array(wa), rows))
 
     def lookup_list(self, alpha: float, iota: float, theta_b: float, tail_incidence: float, delta_a: float,
                     delta_e: float) -> list[float]:
@@ -250,16 +257,31 @@ class AeroDatabase:
 
     def _set_slow(self, key: tuple[float, float, float, float]) -> None:
         """Cell and 16 corner weights of the slow axes 1-4 (corner bit j = side along axis 1 + j)."""
-        i1, t1 = self._cell_of(1, key[0])
-        i2, t2 = self._cell_of(2, key[1])
-        i3, t3 = self._cell_of(3, key[2])
-        i4, t4 = self._cell_of(4, key[3])
-        st = self._strides
-        self._sbase = i1 * st[1] + i2 * st[2] + i3 * st[3] + i4 * st[4]
+        # _cell_of of the four axes written out (the same operations): this runs on every right-hand-side
+        # call while the aircraft morphs
+        ns, los, inv, st = self._n, self._lo, self._inv, self._strides
+        base = 0
+        ts = []
+        for k in (1, 2, 3, 4):
+            n = ns[k]
+            if n == 1:
+                ts.append(0.0)
+                continue
+            x = (key[k - 1] - los[k]) * inv[k]
+            i = int(x)
+            if i >= n - 1:
+                i = n - 2
+            elif i < 0:
+                i = 0
+            ts.append(x - i)
+            base += i * st[k]
+        self._sbase = base
+        t1, t2, t3, t4 = ts
         u1, u2, u3, u4 = 1.0 - t1, 1.0 - t2, 1.0 - t3, 1.0 - t4
         w12 = (u1 * u2, t1 * u2, u1 * t2, t1 * t2)
         w34 = (u3 * u4, t3 * u4, u3 * t4, t3 * t4)
-        self._sw = [a * b for b in w34 for a in w12]
+        # an array now: np.dot converting a list of 16 floats costs more than the product itself (~3 us)
+        self._sw = np.array([a * b for b in w34 for a in w12])
         self._skey = key
         self._blocks = {}
 

@@ -100,6 +100,7 @@ class FlightModel:
             self._a_lo, self._a_hi = self._alpha_edges[0] - 1e-9, self._alpha_edges[1] + 1e-9
         self.post_stall_calls = 0  # look-ups answered by the post-stall model (trial stages included)
         self._pivot_key, self._pivot = None, (0.0, 0.0)
+        self._mass_model = None  # the aircraft's (perchlink.geometry.aircraft._MassModel), on first use
 
     # ------------------------------------------------------------------ pieces
     def mass(self, config: dict[str, float]) -> tuple[float, float, float, float]:
@@ -224,8 +225,18 @@ class FlightModel:
         table reference point to cg over c, as in :meth:`_static`; rpx, rpz: cg to the thrust line)."""
         key = (tb, tt)
         if key != self._shape_key:
-            m, x_cg, z_cg, iy = mp = self.mass({"theta_b": tb, "theta_t": tt})
-            l_t = self.tail_arm({"theta_b": tb, "theta_t": tt}, x_cg)
+            mm = self._mass_model
+            if mm is None or mm.aircraft is not self.aircraft:  # a copy may carry another aircraft (batch runs)
+                self.mass({"theta_b": tb, "theta_t": tt})  # builds the aircraft's mass model
+                mm = self._mass_model = self.aircraft.__dict__["_mass_model"]
+            # mass() and tail_arm() written out (mass_properties, tail_pivot: the same operations)
+            m, x_cg, z_cg, iy = mp = mm.at(tb, tt)
+            if self._tail_ac is None:
+                l_t = 0.0
+            else:
+                b = self.aircraft.boom
+                px = b.hinge_x + b.length * math.cos(tb)  # _rot(length, 0, tb)[0]: minus 0 * sin, exactly
+                l_t = px + self._tail_ac[0] - x_cg
             _, xp, zp, _ = self._prop
             self._shape_val = (m, x_cg, z_cg, iy, l_t, mp, -(self.x_ref - x_cg) / self.c,
                                -(self.z_ref - z_cg) / self.c, l_t / self.c, -(xp - x_cg), -(zp - z_cg))
