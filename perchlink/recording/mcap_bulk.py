@@ -117,6 +117,9 @@ class ChunkWriter:
         self._index: dict[int, list[tuple[int, int]]] = {}
         self._c0: int | None = None
         self._c1 = 0
+        # chunks add_messages(wait=False) left compressing, and the threads compressing them
+        self._pending: list = []
+        self._pool: ThreadPoolExecutor | None = None
 
     # ------------------------------------------------------------ low level
 
@@ -181,14 +184,18 @@ class ChunkWriter:
             self._close_chunk()
 
     def add_messages(self, channel_ids: np.ndarray, sequences: np.ndarray, log_times: np.ndarray,
-                     publish_times: np.ndarray, datas: Sequence[bytes]) -> None:
+                     publish_times: np.ndarray, datas: Sequence[bytes], *, wait: bool = True) -> None:
         """Many messages, in the order given (for readers that read in file order, that should be log
         time order): arrays of channel ids, sequence numbers, log times and publish times (ns), and
-        the encoded messages. Closes the open chunk first; writes chunks of about ``chunk_size``."""
+        the encoded messages. Closes the open chunk first; writes chunks of about ``chunk_size``.
+        ``wait=False``: return while the chunks are still being compressed on worker threads; they are
+        written (in order, before any later chunk) by the next call that writes a chunk, by
+        :meth:`flush` or :meth:`finish` (records written meanwhile, such as metadata, land before them)."""
         n = len(datas)
         if not n:
             return
         self._close_chunk()
+        self._drain()
         lens = np.fromiter(map(len, datas), np.int64, n)
         heads = np.empty(n, _MSG_DTYPE)
         heads["op"] = OP_MESSAGE
@@ -209,9 +216,14 @@ class ChunkWriter:
         # in log-time order (the usual case) every channel's entries are too: no sort per channel
         in_order = bool(np.all(lt[1:] >= lt[:-1]))
         # chunks are compressed (and their CRCs computed) on worker threads while the next chunk is
-        # put together: zstandard, lz4 and zlib release the GIL
-        pool = ThreadPoolExecutor(2) if len(cuts) > 2 and (os.cpu_count() or 1) > 1 else None
-        pending = []
+        # put together (and, with wait=False, while the caller goes on): zstandard, lz4 and zlib release
+        # the GIL
+        pool = None
+        if (len(cuts) > 2 or not wait) and (os.cpu_count() or 1) > 1:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(2, thread_name_prefix="perchlink-mcap-chunk")
+            pool = self._pool
+        pending = self._pending
         for a, b in zip(cuts[:-1], cuts[1:]):
             parts: list = [None] * (2 * (b - a))
             parts[0::2] = [hb[i:i + 31] for i in range(31 * a, 31 * b, 31)]
@@ -227,16 +239,19 @@ class ChunkWriter:
             data = b"".join(parts)
             packed = pool.submit(self._pack, data) if pool is not None else None
             pending.append((data, int(lts.min()), int(lts.max()), index, packed))
-        try:
-            for data, t0, t1, index, packed in pending:
-                self._write_chunk(data, t0, t1, index, None if packed is None else packed.result())
-        finally:
-            if pool is not None:
-                pool.shutdown()
+        if wait:
+            self._drain()
+
+    def _drain(self) -> None:
+        """Write the chunks :meth:`add_messages` left compressing, in order."""
+        pending, self._pending = self._pending, []
+        for data, t0, t1, index, packed in pending:
+            self._write_chunk(data, t0, t1, index, None if packed is None else packed.result())
 
     def _close_chunk(self) -> None:
         if not self._parts:
             return
+        self._drain()
         index = []
         for c in sorted(self._index):
             e = np.array(self._index[c], _IDX_DTYPE)
@@ -283,11 +298,16 @@ class ChunkWriter:
     def flush(self) -> None:
         """Close the open chunk and flush the stream (a file cut after this reads to here)."""
         self._close_chunk()
+        self._drain()
         self._f.flush()
 
     def finish(self) -> None:
         """Close the open chunk; write DataEnd, the summary, the Footer and the closing magic."""
         self._close_chunk()
+        self._drain()
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
         self._write(_record(OP_DATA_END, _U32.pack(0)))
         summary_start = self._pos
         groups: list[tuple[int, list[bytes]]] = [

@@ -217,13 +217,17 @@ class McapSink:
             counts = np.bincount(which, minlength=len(channels))
             for i, (topic, _s) in enumerate(channels):
                 self._chans[topic].count += int(counts[i])
-            self._w.add_messages(ids[which], seqs, log_ns, log_ns, datas)
+            # without a flush interval (no crash safety asked for) the chunks are left compressing on
+            # worker threads while the caller goes on; they are written by the next chunk or the close
+            crash_safe = self._flush_ns is not None
+            self._w.add_messages(ids[which], seqs, log_ns, log_ns, datas, wait=crash_safe)
             t0, t1 = int(log_ns.min()), int(log_ns.max())
             if self._t_first is None:
                 self._t_first = t0
                 self._last_flush_log = t0
             self._t_last = max(self._t_last, t1)
-            self._flush_locked(t1)
+            if crash_safe:
+                self._flush_locked(t1)
 
     def _add(self, ch: _Chan, t: float, data: bytes, seq: int | None, publish_ns: int | None) -> None:
         if self._closed:

@@ -34,6 +34,7 @@ import json
 import os
 import struct
 import time
+from itertools import repeat
 from pathlib import Path
 from typing import Any
 
@@ -103,15 +104,18 @@ def _column_json(c: np.ndarray) -> bytes:
 def encode_rows(names: list[str], cols: list[np.ndarray]) -> list[bytes]:
     """The JSON object of every row of one topic, ``{"<name>": value, ..., "_seq": row}``: the same
     bytes as ``S.dumps`` of a dict per row (values as Python numbers: float32 as the double it
-    equals, NaN and infinities as null), but each column goes through orjson once, as one list."""
+    equals, NaN and infinities as null), but each column goes through orjson once, as one list, and
+    each row is one ``bytes.join`` of the key prefixes and its value tokens."""
     n = len(cols[0]) if cols else 0
     if not n:
         return []
-    keys = [S.dumps(k).replace(b"%", b"%%") for k in names]
-    template = b"{" + b"".join(k + b":%b," for k in keys) + b'"_seq":%b}'
-    toks = [_column_json(c)[1:-1].split(b",") for c in cols]
-    toks.append(_column_json(np.arange(n))[1:-1].split(b","))
-    return list(map(template.__mod__, zip(*toks)))
+    keys = [S.dumps(k) for k in names] + [b'"_seq"']
+    pieces: list = []
+    for i, (k, c) in enumerate(zip(keys, [*cols, np.arange(n)])):
+        pieces.append(repeat((b"{" if i == 0 else b",") + k + b":", n))
+        pieces.append(_column_json(c)[1:-1].split(b","))
+    pieces.append(repeat(b"}", n))
+    return list(map(b"".join, zip(*pieces)))
 
 
 def walk_framing(data: bytes) -> dict:
@@ -231,6 +235,7 @@ def _read_data_section(u: Any, data: bytes, start: int) -> dict | None:
     p = start
     n_sync = n_other = 0
     hdr = ULog._MessageHeader()
+    keep = doffs.append
     while p + 3 <= n:
         size = data[p] | data[p + 1] << 8
         t = data[p + 2]
@@ -241,7 +246,7 @@ def _read_data_section(u: Any, data: bytes, start: int) -> dict | None:
             if size < 2:
                 odd = True
                 break  # pyulog stops here (its struct.error)
-            doffs.append(p)
+            keep(p)
             p = q
             continue
         payload = data[p + 3:q]
