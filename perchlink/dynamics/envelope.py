@@ -60,7 +60,13 @@ def run_envelope(model, t, alpha, act, actuators, V=None) -> tuple[dict, list[tu
     worst = "ok"
     order = list(STATUSES)
     n = len(t)
+    # samples inside the table on every axis while no axis is out change nothing: found at once where the
+    # model can say so (FlightModel.inside_mask), the others looked at one by one
+    mask = getattr(model, "inside_mask", None)
+    inside = mask(alpha, act, actuators).tolist() if mask is not None and n else [False] * n
     for k in range(n):
+        if inside[k] and not any(inside_prev.values()):
+            continue
         if V is not None and not V[k] >= V_AERO_MIN:
             continue
         cfg = dict(zip(actuators, (float(x) for x in act[k])))

@@ -173,6 +173,22 @@ class FlightModel:
                                    else "table edge value (clamped)")}
         return out
 
+    def inside_mask(self, alpha, act, actuators=ACTUATORS) -> np.ndarray:
+        """Per sample (``alpha`` (n,), actuator rows ``act`` (n, len(actuators))): whether :meth:`envelope`
+        is {} there (every axis inside the table: the same comparisons on the same floats, vectorized;
+        NaN is outside). Lets a run's envelope check skip its samples inside the table."""
+        alpha = np.asarray(alpha, dtype=float)
+        act = np.asarray(act, dtype=float).reshape(len(alpha), -1)
+        cols = {n: act[:, k] for k, n in enumerate(actuators)}
+        zero = np.zeros(len(alpha))
+        c = {n: cols.get(n, zero) for n in ("iota", "theta_b", "theta_t", "delta_a", "delta_e")}
+        vals = (alpha, c["iota"], c["theta_b"], c["theta_t"] - c["theta_b"], c["delta_a"], c["delta_e"])
+        ok = np.ones(len(alpha), dtype=bool)
+        t = self.table
+        for k, v in enumerate(vals):
+            ok &= (t._lo[k] - 1e-9 <= v) & (v <= t._hi[k] + 1e-9)
+        return ok
+
     def coefficients(self, alpha: float, config: dict[str, float], qhat: float = 0.0, adhat: float = 0.0,
                      mass: tuple[float, float, float, float] | None = None) -> tuple[float, float, float, dict]:
         """(CL, CD, Cm about the cg, aux) at angle of attack ``alpha`` and the normalized rates

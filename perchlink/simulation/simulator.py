@@ -86,6 +86,15 @@ class SimResult:
             # All samples at once: the actuators as paths.at() gives them (the same floats) and the loads of
             # FlightModel.loads_many (the scalar loads to ~1e-15), the mass of the model's shape cache.
             m, out = self._model, []
+            # loads_many is FlightModel._rhs on arrays: another model class (coefficients), or one with its own
+            # right-hand side, gets its derivatives() per sample
+            if not (isinstance(m, FlightModel) and type(m)._rhs is FlightModel._rhs):
+                for k, tk in enumerate(self.t):
+                    p, r = self._paths.at(tk)
+                    _, loads = m.derivatives(tk, self.y[k], p, r)
+                    out.append(state_record(tk, self.y[k], p, self.cmd[k], loads, m.mass(dict(zip(ACTUATORS, p)))))
+                self._records = out
+                return out
             P, Rt = _paths_at_many(self._paths, self.t)
             shapes: dict = {}
             loads = m.loads_many(self.t, self.y, P, Rt, shapes)
