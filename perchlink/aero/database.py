@@ -327,8 +327,12 @@ class AeroDatabase:
         i = np.clip(x.astype(np.intp), 0, np.maximum(n - 2, 0))
         t = np.where(n > 1, x - i, 0.0)
         base = (i * np.array(self._strides)).sum(axis=1)
-        bits = self._corner_bits  # (2^d, d)
-        w = np.prod(np.where(bits[None] == 1, t[:, None, :], 1.0 - t[:, None, :]), axis=2)  # (n, 64)
+        # corner weights (n, 64) by doubling along the axes, corner bit k = side along axis k: the product
+        # of the six factors in axis order, as np.prod over them gives it, without the (n, 64, 6) temporaries
+        w = np.ones((len(p), 1))
+        for k in range(t.shape[1]):
+            tk = t[:, k:k + 1]
+            w = np.concatenate([w * (1.0 - tk), w * tk], axis=1)
         rows = self._flat[base[:, None] + self._offsets[None, :]]  # (n, 64, n_out)
         return np.einsum("nc,nco->no", w, rows)
 
