@@ -1,4 +1,5 @@
-"""PX4 ULog (``.ulg``) to MCAP, losslessly, read with PyPI ``pyulog``.
+"""PX4 ULog (``.ulg``) to MCAP, losslessly: :func:`read_ulog` gives PyPI ``pyulog``'s ``ULog`` (pyulog
+parses the header, definitions and non-data messages; the data messages are gathered with numpy).
 
 * Topic ``/px4/<topic>/<multi_id>`` for every logged uORB topic instance (``/px4/sensor_accel/0``,
   ``/px4/sensor_accel/1``, ...).
@@ -11,7 +12,9 @@
 * Log time: the message's ``timestamp`` (us since the PX4 boot); the MCAP publish time is the same.
 * Written in bulk: each topic's columns JSON-encoded at once (:func:`encode_rows`, the same bytes as
   one ``S.dumps`` per message), then all messages in log-time order through
-  :meth:`McapSink.write_encoded` (zstd level 1).
+  :meth:`McapSink.write_encoded` (zstd level 1, compressed on worker threads while the import goes on).
+* The Foxglove topics of an import (``on_close`` hooks) read what was written from memory
+  (``sink.written``, a :class:`_Written`), not from the file.
 * Parameters: initial values -> metadata ``perchlink.parameters``; in-flight changes (ULog
   parameter messages after the definitions) -> events (kind ``parameter``). Defaults (if logged) ->
   metadata ``perchlink.parameter_defaults``.
@@ -22,9 +25,10 @@
   multi-part info (boot console output, perf counters) -> attachments ``ulog/<key>.txt``.
 * Metadata ``perchlink.import``: source format, file, sha256, vehicle, firmware, statistics.
 
-Damaged and truncated files: pyulog reads what it can (it resynchronises on sync markers and stops
-at an incomplete message); the importer also walks the file's message framing to say where the
-readable data ends (``stopped_at``: byte offset, the last good log time).
+Damaged and truncated files: read as pyulog reads them (it resynchronises on sync markers and stops
+at an incomplete message); for a damaged file the importer also walks the file's message framing
+(:func:`walk_framing`) to say where the readable data ends (``stopped_at``: byte offset, the last good
+log time) and which stretches were skipped.
 """
 
 from __future__ import annotations
