@@ -2,15 +2,20 @@
 
 The paper gives span (~2 m) and weight (~40 N) only; everything else in sim/aircraft/ares_c.toml is a
 designer's guess. This script varies those guesses within ranges a designer of a 2 m, 40 N aircraft
-would accept (RANGES below), evaluates the 17 claims (perchlink.reporting.claims) on each candidate and
-keeps the best. The aerodynamic database depends on the geometry only (airfoils, twist, tail size, boom
-length): it is built once per geometry with the claims' reduced axes (a few seconds); the mass layout,
-inertia, parasite drag and propulsion line are varied on that database at ~1 s per candidate (trim and
-modes), and the best candidates are then simulated (Figs. 14-16, ~2 s each) and refined locally.
+would accept (RANGES below), evaluates the 17 claims (perchlink.reporting.claims) on each candidate
+and keeps the best (score: failed claims plus distances to the numeric bands).
 
-    python scripts/calibrate_ares_c.py --geometries 8 --inner 12 --refine 16 --out DIR
+The aerodynamic database depends on the geometry only (airfoils, twist, tail size, boom length,
+flaperon chord): it is built once per geometry with the claims' reduced axes (a few seconds). The mass
+layout, inertia, parasite drag and propulsion line are varied on that database at ~1 s per candidate
+(trim and modes); the best candidates are then simulated (Figs. 14-16, ~2 s each) and refined by a
+(1+1) evolution strategy. With --place-cg the cg is not sampled: the battery is placed by bisection
+where the short period splits into real roots at alpha -1.5 deg (Fig. 10's small static margin).
 
-writes DIR/best.toml (the best aircraft file), DIR/log.jsonl (every candidate) and prints the claims of
+    python scripts/calibrate_ares_c.py --place-cg --geometries 10 --inner 8 --refine 30 --out DIR
+
+writes DIR/best.toml (the best aircraft file, with its provenance header, as shipped in
+sim/aircraft/ares_c_calibrated.toml), DIR/log.jsonl (every candidate) and prints the claims of
 the best set. Reproducible: --seed.
 """
 
@@ -33,11 +38,15 @@ AIRFOILS = ROOT / "sim" / "airfoils"
 #: Unknowns and the range a designer of a 2 m, 40 N aircraft would accept.
 RANGES = {
     # geometry (needs a database build)
-    "airfoils": ["s8036/sd7062/sd7037", "sd7062/sd7062/sd7037", "s8036/s8036/sd7062", "sd7062/sd7037/sd7037"],
+    # sections at the centreline / centre-body edge / outer-wing root / tip (the shipped UIUC files); the
+    # outer wing is its own folding panel, so its root section may differ from the centre body's edge
+    "airfoils": ["s8036/sd7062/sd7062/sd7037", "sd7062/sd7062/sd7062/sd7037", "s8036/s8036/s8036/sd7062",
+                 "sd7062/sd7037/sd7037/sd7037", "sd7037/sd7037/sd7062/sd7037"],
     "root_twist_deg": (-2.0, 3.0),     # centre-body incidence relative to the fuselage datum
     "washout_deg": (-4.0, 0.0),        # outer-wing tip twist
     "tail_scale": (0.8, 1.3),          # tail panel length and chords (tail volume ~0.25..0.6)
     "boom_m": (0.30, 0.60),            # hinge to tail pivot
+    "flaperon_chord": (0.15, 0.30),    # flaperon chord fraction (span 0.45..0.95 of the semispan kept)
     # on the same database
     "battery_x_m": (-0.15, 0.25),      # nose pod to the centre-body spar: cg ~0.10..0.23 m
     "structure_iyy": (0.01, 0.06),     # distributed structure's own pitch inertia (kg m^2)
@@ -45,7 +54,10 @@ RANGES = {
     "prop_z_m": (-0.05, 0.05),         # thrust line above/below the datum
     "prop_angle_deg": (-4.0, 4.0),     # thrust line inclination
 }
-GEOMETRY_KEYS = ("airfoils", "root_twist_deg", "washout_deg", "tail_scale", "boom_m")
+GEOMETRY_KEYS = ("airfoils", "root_twist_deg", "washout_deg", "tail_scale", "boom_m", "flaperon_chord")
+#: With --place-cg the battery (the cg) is not sampled but placed by bisection where the short period
+#: splits into real roots at this trim alpha (flaperon 5 deg): the small static margin of Fig. 10.
+SPLIT_ALPHA_DEG = -1.5
 
 
 def _sub(text: str, pattern: str, repl: str, count: int = 1) -> str:
@@ -61,14 +73,18 @@ def aircraft_text(p: dict, template: str | None = None, airfoil_dir: str | None 
     t = template or TEMPLATE.read_text()
     if airfoil_dir:
         t = _sub(t, r'^airfoil_dirs = \["\.\./airfoils"\]$', f"airfoil_dirs = [{json.dumps(str(airfoil_dir))}]")
-    cl, root, tip = p["airfoils"].split("/")
-    t = _sub(t, r'^  airfoil = "s8036"$', f'  airfoil = "{cl}"')
-    t = _sub(t, r'^  airfoil = "sd7062"$', f'  airfoil = "{root}"', count=2)
-    t = _sub(t, r'^  airfoil = "sd7037"$', f'  airfoil = "{tip}"')
+    cl, edge, root, tip = p["airfoils"].split("/")
+    # via placeholders: a section named like a landed one must not be renamed again
+    t = _sub(t, r'^  airfoil = "s8036"$', '  airfoil = "@CL@"')
+    t = _sub(t, r'^  airfoil = "sd7062"$', '  airfoil = "@EDGE@"')
+    t = _sub(t, r'^  airfoil = "sd7062"$', '  airfoil = "@ROOT@"')
+    t = _sub(t, r'^  airfoil = "sd7037"$', '  airfoil = "@TIP@"')
+    t = t.replace("@CL@", cl).replace("@EDGE@", edge).replace("@ROOT@", root).replace("@TIP@", tip)
     # the centre body's two stations and the outer wing's root: twist 0.0 -> root twist
     t = _sub(t, r"^  twist_deg = 0\.0$", f"  twist_deg = {p['root_twist_deg']:.3f}", count=3)
     t = _sub(t, r"^  twist_deg = -2\.0    # washout$", f"  twist_deg = {p['root_twist_deg'] + p['washout_deg']:.3f}"
              "    # washout")
+    t = _sub(t, r"^  chord_fraction = 0\.25$", f"  chord_fraction = {p['flaperon_chord']:.3f}")
     k = p["tail_scale"]
     t = _sub(t, r"^  chord_m = 0\.20$", f"  chord_m = {0.20 * k:.4f}")
     t = _sub(t, r"^  chord_m = 0\.16$", f"  chord_m = {0.16 * k:.4f}")
@@ -87,10 +103,38 @@ def aircraft_text(p: dict, template: str | None = None, airfoil_dir: str | None 
     return t
 
 
+def shipped_text(p: dict, score_line: str = "") -> str:
+    """``aircraft_text`` with the provenance header of sim/aircraft/ares_c_calibrated.toml."""
+    t = aircraft_text(p)
+    head = t[:t.index("schema = 1")]
+    vals = "\n".join(f"#    {k} = {v:.4g}" if isinstance(v, float) else f"#    {k} = {v}" for k, v in p.items())
+    new_head = f"""# ARES-C, calibrated against the paper's stated results (issue 14): the landed ares_c.toml with its
+# unknowns (cg and mass layout, inertia, tail size, boom length, incidences, airfoils, flaperon chord,
+# parasite drag, propulsion line) searched by scripts/calibrate_ares_c.py within a designer's ranges for
+# a 2 m, 40 N aircraft (RANGES there) against the claims of perchlink.reporting.claims.
+# Geometry frame: x aft from the nose, y right, z up, metres; angles in degrees. Schema: README.md here.
+#
+# The parameters found{score_line}; airfoils: centreline / centre-body edge / outer-wing root / tip;
+# battery and structure: the mass items below; prop: the thrust line; twist: centre body, tip = root + washout:
+{vals}
+# The decisive one is the cg: the battery sits in the centre body so that the static margin is ~3-9 %
+# of c_bar (the landed file: ~25-28 %), where the short period splits into real roots below alpha
+# -1.5 deg (Fig. 10). Everything else (structure, contact points, perch grasp, actuators, database
+# axes) is the landed file's; comments below that quote the landed cg (e.g. the legs' lead on the cg)
+# refer to it, not to this cg.
+"""
+    t = new_head + "\n" + t[len(head):]
+    t = _sub(t, r'^name = "ARES-C"$', 'name = "ARES-C calibrated"')
+    t = _sub(t, r"         # nose pod ahead of the centre-body leading edge$",
+             "         # calibrated: in the centre body")
+    return t
+
+
 def landed() -> dict:
     """The landed ares_c.toml's values of the parameters."""
-    return {"airfoils": "s8036/sd7062/sd7037", "root_twist_deg": 0.0, "washout_deg": -2.0, "tail_scale": 1.0,
-            "boom_m": 0.40, "battery_x_m": -0.06, "structure_iyy": 0.02, "parasite_m2": 0.006, "prop_z_m": 0.0,
+    return {"airfoils": "s8036/sd7062/sd7062/sd7037", "root_twist_deg": 0.0, "washout_deg": -2.0, "tail_scale": 1.0,
+            "boom_m": 0.40, "flaperon_chord": 0.25,
+            "battery_x_m": -0.06, "structure_iyy": 0.02, "parasite_m2": 0.006, "prop_z_m": 0.0,
             "prop_angle_deg": 0.0}
 
 
@@ -116,6 +160,8 @@ def penalty(meas: dict, claims) -> float:
     s += 0.2 * sum(band(meas["alpha_min_thrust_deg"][d], 2.5, 4.5) if math.isfinite(meas["alpha_min_thrust_deg"][d])
                    else 3.0 for d in (5.0, 10.0))
     s += 0.2 * sum(band(v, 6.5, 9.5) if math.isfinite(v) else 3.0 for v in meas["alpha_min_power_deg"].values())
+    tw = [r[3] for rows in meas["fig9"].values() for r in rows]
+    s += 5.0 * (band(min(tw), 0.067, 0.15) + band(max(tw), 0.067, 0.15)) if tw else 3.0
     neg = [r for r in meas["fig10"] if r["alpha_deg"] < 0 and r["trimmable"]]
     if neg:  # claim 8: push the negative-alpha short period toward critical damping
         z = [r["sp_zeta"] for r in neg if math.isfinite(r["sp_zeta"])]
@@ -142,12 +188,27 @@ def evaluate(model, sim: bool):
     return meas, claims, penalty(meas, claims), ""
 
 
+def split_at(model, alpha_deg: float) -> bool | None:
+    """True when the short period is split into real roots at this trim alpha (flaperon 5 deg),
+    None when the point does not trim."""
+    from perchlink.dynamics.modes import linear_modes
+    from perchlink.dynamics.trim import trim
+
+    tp = trim(model, math.radians(alpha_deg), {"delta_a": math.radians(5.0)})
+    if not tp.trimmable:
+        return None
+    return not any(m.name == "short_period" for m in linear_modes(model, tp)[0])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--geometries", type=int, default=8, help="random geometries (plus the landed one)")
     ap.add_argument("--inner", type=int, default=12, help="mass/propulsion/drag samples per geometry")
     ap.add_argument("--finalists", type=int, default=5, help="candidates simulated after the coarse stage")
-    ap.add_argument("--refine", type=int, default=16, help="local refinement steps on the best")
+    ap.add_argument("--refine", type=int, default=16, help="(1+1) evolution steps on the best (simulated)")
+    ap.add_argument("--place-cg", action="store_true",
+                    help=f"place the battery where the short period splits at alpha {SPLIT_ALPHA_DEG} deg")
+    ap.add_argument("--start", default=None, help="JSON file with a parameter set to add to the geometries")
     ap.add_argument("--seed", type=int, default=14)
     ap.add_argument("--out", default="calibration", help="output folder")
     args = ap.parse_args(argv)
@@ -165,40 +226,60 @@ def main(argv=None) -> int:
     dbs: dict[str, object] = {}
     t0 = time.perf_counter()
     n_eval = [0]
+    n_build = [0]
 
     def model_for(p):
         key = json.dumps({k: p[k] for k in GEOMETRY_KEYS}, sort_keys=True)
-        path = out / f"cand_{n_eval[0]}.toml"
+        path = out / "candidate.toml"
         path.write_text(aircraft_text(p, template, AIRFOILS))
         ac = load_aircraft(path)
         if key not in dbs:
-            if len(dbs) > 12:
+            if len(dbs) > 16:
                 dbs.pop(next(iter(dbs)))
             dbs[key] = build_database(ac, axes=CLAIM_AXES)
-        path.unlink()
+            n_build[0] += 1
         return FlightModel(ac, dbs[key])
+
+    def place(p):
+        """Bisection on the battery position for the short-period split at SPLIT_ALPHA_DEG."""
+        if not args.place_cg:
+            return p
+        lo, hi = RANGES["battery_x_m"]
+        if split_at(model_for(dict(p, battery_x_m=lo)), SPLIT_ALPHA_DEG) is not False or \
+                not split_at(model_for(dict(p, battery_x_m=hi)), SPLIT_ALPHA_DEG):
+            return p  # no split within the range: keep the sampled battery
+        for _ in range(12):
+            mid = 0.5 * (lo + hi)
+            r = split_at(model_for(dict(p, battery_x_m=mid)), SPLIT_ALPHA_DEG)
+            if r is None:
+                return p
+            lo, hi = (lo, mid) if r else (mid, hi)
+        return dict(p, battery_x_m=hi)
 
     def run(p, sim):
         n_eval[0] += 1
         try:
+            p = place(p)
             model = model_for(p)
         except Exception as e:
-            return None, None, 1e3, f"{type(e).__name__}: {e}"
+            return p, None, None, 1e3, f"{type(e).__name__}: {e}"
         meas, claims, s, err = evaluate(model, sim)
         rec = {"params": p, "sim": sim, "score": s, "error": err,
                "failed": [c.number for c in claims if not c.passed] if claims else None,
                "t": round(time.perf_counter() - t0, 1)}
         log.write(json.dumps(rec) + "\n")
         log.flush()
-        return meas, claims, s, err
+        return p, meas, claims, s, err
 
     coarse = []
     geoms = [landed()] + [sample(rng, GEOMETRY_KEYS, landed()) for _ in range(args.geometries)]
+    if args.start:
+        geoms.insert(0, dict(landed(), **json.loads(Path(args.start).read_text())["params"]))
     inner_keys = [k for k in RANGES if k not in GEOMETRY_KEYS]
     for gi, g in enumerate(geoms):
         cands = [g] + [sample(rng, inner_keys, g) for _ in range(args.inner)]
         for p in cands:
-            _, claims, s, err = run(p, sim=False)
+            p, _, claims, s, err = run(p, sim=False)
             coarse.append((s, p))
         best = min(coarse, key=lambda x: x[0])
         print(f"geometry {gi + 1}/{len(geoms)}: best score so far {best[0]:.2f} ({time.perf_counter() - t0:.0f} s)",
@@ -206,32 +287,35 @@ def main(argv=None) -> int:
     coarse.sort(key=lambda x: x[0])
     final = []
     for s, p in coarse[:args.finalists]:
-        _, claims, s2, _ = run(p, sim=True)
+        p, _, claims, s2, _ = run(p, sim=True)
         final.append((s2, p))
         print(f"finalist {s:.2f} -> {s2:.2f}", file=sys.stderr)
     final.sort(key=lambda x: x[0])
     best_s, best_p = final[0]
-    steps = {k: 0.15 * (RANGES[k][1] - RANGES[k][0]) for k in RANGES if not isinstance(RANGES[k], list)}
-    for i in range(args.refine):  # local refinement: one coordinate at a time, shrinking steps
-        k = list(steps)[i % len(steps)]
-        improved = False
-        for sgn in (+1, -1):
-            p = clip(dict(best_p, **{k: best_p[k] + sgn * steps[k]}))
-            _, _, s, _ = run(p, sim=True)
-            if s < best_s - 1e-9:
-                best_s, best_p, improved = s, p, True
-                break
-        if not improved:
-            steps[k] *= 0.5
-        print(f"refine {i + 1}/{args.refine}: {k} best {best_s:.2f}", file=sys.stderr)
-    (out / "best.toml").write_text(aircraft_text(best_p, template))
+    sigma = 0.12
+    cont = [k for k in RANGES if not isinstance(RANGES[k], list)]
+    for i in range(args.refine):  # (1+1)-ES with the 1/5th rule; geometry moves half the time
+        move_geom = rng.random() < 0.5
+        keys = [k for k in cont if (k in GEOMETRY_KEYS) == move_geom]
+        p = dict(best_p)
+        for k in keys:
+            p[k] = p[k] + sigma * (RANGES[k][1] - RANGES[k][0]) * rng.standard_normal()
+        p = clip(p)
+        p, _, _, s, _ = run(p, sim=True)
+        if s < best_s - 1e-9:
+            best_s, best_p = s, p
+            sigma = min(sigma * 1.5, 0.3)
+        else:
+            sigma = max(sigma * 0.85, 0.01)
+        print(f"refine {i + 1}/{args.refine}: best {best_s:.2f}, sigma {sigma:.3f}", file=sys.stderr)
+    (out / "best.toml").write_text(shipped_text(best_p, f" (score {best_s:.2f}, seed {args.seed})"))
     (out / "best.json").write_text(json.dumps({"params": best_p, "score": best_s}, indent=1))
     model = model_for(best_p)
     meas, claims, s, _ = evaluate(model, True)
     print(json.dumps(best_p, indent=1))
     for c in claims:
         print(f"{c.number:2d} {'pass' if c.passed else 'FAIL'}  {c.value}")
-    print(f"evaluations {n_eval[0]}, geometries {len(dbs)}, {time.perf_counter() - t0:.0f} s")
+    print(f"evaluations {n_eval[0]}, database builds {n_build[0]}, {time.perf_counter() - t0:.0f} s")
     return 0
 
 
