@@ -10,7 +10,7 @@ flaperon chord): it is built once per geometry with the claims' reduced axes (a 
 layout, inertia, parasite drag and propulsion line are varied on that database at ~1 s per candidate
 (trim and modes); the best candidates are then simulated (Figs. 14-16, ~2 s each) and refined by a
 (1+1) evolution strategy. With --place-cg the cg is not sampled: the battery is placed by bisection
-where the short period splits into real roots at alpha -1.5 deg (Fig. 10's small static margin).
+where the short period splits into real roots at alpha -2 deg (Fig. 10's small static margin).
 
     python scripts/calibrate_ares_c.py --place-cg --geometries 10 --inner 8 --refine 30 --out DIR
 
@@ -57,7 +57,7 @@ RANGES = {
 GEOMETRY_KEYS = ("airfoils", "root_twist_deg", "washout_deg", "tail_scale", "boom_m", "flaperon_chord")
 #: With --place-cg the battery (the cg) is not sampled but placed by bisection where the short period
 #: splits into real roots at this trim alpha (flaperon 5 deg): the small static margin of Fig. 10.
-SPLIT_ALPHA_DEG = -1.5
+SPLIT_ALPHA_DEG = -2.0
 
 
 def _sub(text: str, pattern: str, repl: str, count: int = 1) -> str:
@@ -114,12 +114,13 @@ def shipped_text(p: dict, score_line: str = "") -> str:
 # a 2 m, 40 N aircraft (RANGES there) against the claims of perchlink.reporting.claims.
 # Geometry frame: x aft from the nose, y right, z up, metres; angles in degrees. Schema: README.md here.
 #
-# The parameters found{score_line}; airfoils: centreline / centre-body edge / outer-wing root / tip;
-# battery and structure: the mass items below; prop: the thrust line; twist: centre body, tip = root + washout:
+# The parameters found{score_line}.
+# airfoils: centreline / centre-body edge / outer-wing root / tip; battery and structure: the mass items
+# below; prop: the thrust line; twist: centre body (tip = root + washout):
 {vals}
-# The decisive one is the cg: the battery sits in the centre body so that the static margin is ~3-9 %
+# The decisive one is the cg: the battery sits in the centre body so that the static margin is ~5-10 %
 # of c_bar (the landed file: ~25-28 %), where the short period splits into real roots below alpha
-# -1.5 deg (Fig. 10). Everything else (structure, contact points, perch grasp, actuators, database
+# -2 deg (Fig. 10). Everything else (structure, contact points, perch grasp, actuators, database
 # axes) is the landed file's; comments below that quote the landed cg (e.g. the legs' lead on the cg)
 # refer to it, not to this cg.
 """

@@ -21,16 +21,16 @@ AIRCRAFT = Path(__file__).resolve().parents[1] / "sim" / "aircraft" / "ares_c_ca
 #: Claims the calibrated aircraft does not meet, and why (the physics that conflicts).
 XFAIL: dict[int, str] = {
     3: "T/W = CD0/CL + k CL with the lifting line's k ~0.050 (e A ~6.4): the fast corner of Fig. 9 (alpha -2, "
-       "flaperon 0, CL ~0.2) runs ~0.19 once CD0 is high enough for L/D <= 15 at the slow end; lifting the fast "
+       "flaperon 0, CL ~0.27) runs ~0.18 once CD0 is high enough for L/D <= 15 at the slow end; lifting the fast "
        "corner's CL (more camber or incidence) moves the thrust minimum below claim 4's 3-4 deg",
     5: "parabolic polar: alpha_min_power = alpha_L0 + sqrt(3) (alpha_min_thrust - alpha_L0); with the thrust "
        "minimum at ~4 deg (claim 4) the flaperon-0 power minimum sits at ~10 deg; 7-9 deg for every flaperon needs "
        "CL* ~0.5, i.e. CD0 ~ k CL*^2 ~ 0.013 and L/D max ~19, which breaks claim 3 (T/W ~ 1/10)",
-    11: "the small static margin claims 8/9 need (~5 % c) makes the pitch-up to 5 deg cost only ~1 deg of "
+    11: "the small static margin claims 8/9 need (5-10 % c) makes the pitch-up to 5 deg cost only ~1.4 deg of "
         "ruddervator (the landed 27 % margin: 3.5 deg), and the shipped perch's end tail angle (-68 deg, tuned to "
-        "the landed aircraft) moves this aircraft's trim ruddervator by +1.2 deg (about -66 deg would hold it)",
+        "the landed aircraft) moves this aircraft's trim ruddervator by +1.0 deg (about -66.7 deg would hold it)",
     13: "the 60-deg boom rotation shortens the tail arm (pitch damping ~ l_t^2): near critical damping (the small "
-        "margin of claims 8/9) the perch's short-period zeta falls 1.0 -> 0.73, claim 14's fall, too much for "
+        "margin of claims 8/9) the perch's short-period zeta falls 0.96 -> 0.68, claim 14's fall, too much for "
         "'constant damping'",
     15: "the peaks are set by how the maneuver is flown, not by the aircraft: trims fed over 20 s are quasi-static "
         "and alpha overshoots 5 deg by < 0.3 deg on every candidate; only a faster command (the pitch-up within "

@@ -2,16 +2,17 @@
 
 Each claim is measured the way ``perchlink report`` computes the paper's figures (:mod:`.paper`): the
 trim sweeps of Fig. 9 (alpha -2..10 deg, flaperon 0/5/10 deg, plus a 0.25-deg sweep for the minima),
-the eigenvalues of Eq. (17) at delta_a = 5 deg over alpha -3..10 deg (Fig. 10), the trims and modes
+the eigenvalues of Eq. (17) at delta_a = 5 deg over alpha -3..10 deg in 0.5-deg steps (Fig. 10), the trims and modes
 along the shipped ``perch`` and ``pitch_up`` scenarios (Figs. 12-13) and their open-loop simulations
 (Figs. 14-16). The tolerances are stated in each claim's ``criterion`` (the paper gives numbers read
 off its figures, so a band of about half a degree or a few tens of percent is what "reproduces" means).
 
 :func:`claims_model` builds a model whose database covers only the slices the claims use (iota 0 and
--5 deg, flaperon 0..10 deg, tail incidence -10..0 deg; alpha, boom angle and ruddervator in full): its
-grid nodes are nodes of the shipped [database] grid, so every number is the same as with the full table
-(multilinear look-up inside a cell reads only that cell's corners), at about a twelfth of the cases (the
-calibration search builds one per geometry, the tests one per session).
+-5 deg, flaperon 0..10 deg, tail incidence -15..5 deg; alpha, boom angle and ruddervator in full): its
+grid nodes are nodes of the shipped [database] grid, and every node the claims read has the same
+neighbours (the derived slopes are central differences on the grid), so every number is the same as
+with the full table (multilinear look-up inside a cell reads only that cell's corners), at a seventh of
+the cases (the calibration search builds one per geometry, the tests one per session).
 """
 
 from __future__ import annotations
@@ -23,10 +24,12 @@ from pathlib import Path
 import numpy as np
 
 #: Database axes (deg: min, max, step) the claims need; nodes coincide with the shipped [database] grid.
-CLAIM_AXES = {"iota": (-5.0, 0.0, 5.0), "delta_a": (0.0, 10.0, 10.0), "tail_incidence": (-10.0, 0.0, 5.0)}
+#: tail_incidence keeps a node beyond each one used (-10..0 deg): the table's tail lift slope is a central
+#: difference along that axis (perchlink.dynamics.derivatives), one-sided at an axis edge.
+CLAIM_AXES = {"iota": (-5.0, 0.0, 5.0), "delta_a": (0.0, 10.0, 10.0), "tail_incidence": (-15.0, 5.0, 5.0)}
 FIG9_ALPHAS_DEG = tuple(float(a) for a in np.arange(-2.0, 10.01, 1.0))
 FIG9_FLAPERONS_DEG = (0.0, 5.0, 10.0)
-FIG10_ALPHAS_DEG = tuple(float(a) for a in np.arange(-3.0, 10.01, 1.0))
+FIG10_ALPHAS_DEG = tuple(float(a) for a in np.arange(-3.0, 10.01, 0.5))
 FINE_ALPHAS_DEG = tuple(float(a) for a in np.arange(-2.0, 12.01, 0.25))
 
 
@@ -220,7 +223,8 @@ def evaluate(meas: dict) -> list[Claim]:
     neg = [r for r in f10 if r["alpha_deg"] < 0 and r["trimmable"]]
     no_osc = [r["alpha_deg"] for r in neg if r["pairs"] < 2]
     add(8, "at negative angles of attack the short-period oscillation disappears", "Fig. 10",
-        "a trimmable alpha in -3..-1 deg with fewer than two complex pairs (the short period split into real roots)",
+        "a trimmable negative alpha (-3..-0.5 deg) with fewer than two complex pairs (the short period split "
+        "into real roots)",
         ("no short-period pair at alpha " + ", ".join(f"{a:g}" for a in no_osc)) if no_osc else
         ("short period still complex at negative alpha; zeta " +
          ", ".join(f"{_f(r['sp_zeta'])} at {r['alpha_deg']:g}" for r in neg) if neg else "no negative-alpha trim"),
