@@ -33,13 +33,14 @@ def register(sub) -> None:
                     "the launch-dispersion Monte Carlo. Docs: docs/optimize.md.")
     q.add_argument("scenario", nargs="?", default=None, metavar="SCENARIO",
                    help="perch problem: a TOML file or the name of a shipped one (default glider_perch)")
-    q.add_argument("--knots", type=_count(3), default=41, metavar="N",
-                   help="collocation knots (N - 1 intervals; default 41)")
+    q.add_argument("--knots", type=_count(3), default=None, metavar="N",
+                   help="collocation knots (N - 1 intervals; default 41, the ARES-C problem: its [mesh])")
     q.add_argument("--runs", type=_count(0), default=None, metavar="N",
                    help="Monte Carlo runs with the tracker (default: the problem's, 100; 0 skips)")
     q.add_argument("--seed", type=int, default=None, help="Monte Carlo seed (default: the problem's)")
     q.add_argument("--fixed-config", action="store_true",
-                   help="freeze the morph degrees of freedom (ARES-C problems; the glider has none)")
+                   help="ARES-C problems (e.g. 'ares'): solve only the frozen configuration (by default both the "
+                        "frozen and the morphing perch are solved and compared); the glider has no morph")
     q.add_argument("--out", "-o", default=None, metavar="FILE",
                    help="write the optimal schedule (glider: .csv or .json; knots: t, state, input)")
     q.add_argument("--plot", default=None, metavar="DIR",
@@ -55,7 +56,14 @@ def run(args) -> int:
     from ..optimize.perch import optimize_perch, write_schedule
     from ..optimize.problem import load_problem, resolve_problem
 
-    problem = load_problem(resolve_problem(args.scenario))
+    path = resolve_problem(args.scenario)
+    from ..optimize.ares import is_ares_problem
+
+    if is_ares_problem(path):
+        from .optimize_ares import run_ares
+
+        return run_ares(args, path)
+    problem = load_problem(path)
     if args.fixed_config:
         raise InputError(f"'{problem.name}' flies the flat-plate glider, which has no morph degrees of freedom: "
                          "--fixed-config is for an ARES-C perch problem (not implemented yet)")
@@ -65,7 +73,7 @@ def run(args) -> int:
                          f"actuators from a trim): write it as .csv or .json, not '{out.name}'", field="--out")
     plot_dir = check_output_dir(args.plot, "figure folder") if args.plot else None
     require_casadi()
-    rec, res, detail = optimize_perch(problem, args.knots, runs=args.runs, seed=args.seed)
+    rec, res, detail = optimize_perch(problem, args.knots or 41, runs=args.runs, seed=args.seed)
     if out is not None:
         write_schedule(out, res, _plain(rec))
         rec["schedule_file"] = str(out)

@@ -1,0 +1,503 @@
+"""The ARES-C's perch: from a scenario's cruise trim to the slowest arrival inside an altitude corridor,
+by Hermite-Simpson direct collocation (CasADi + IPOPT) over :func:`perchlink.optimize.ares_rhs.casadi_rhs`
+(the simulator's own right-hand side, the table's own multilinear interpolation).
+
+Controls: the actuator positions ``iota, theta_b, theta_t, delta_e, throttle`` at the knots, linear in
+time between them (first-order hold), so each actuator moves at a constant rate on each interval. That
+is exactly what the simulator's rate-limited actuators do with a piecewise-linear command inside their
+rate limits, so the schedule is written as a scenario of absolute ``ramp`` commands and flown as it is.
+``delta_a`` (the flaperons) stays at the trim's value. With ``fixed_config`` the morph degrees of
+freedom (iota, theta_b, theta_t) are held at the trim's.
+
+Per interval the right-hand side is evaluated at both knots and at the Hermite midpoint with that
+interval's actuator rates (Eq. 3's dI_y/dt uses the boom's and the tail's; the rates jump at the knots,
+so the knot values are not shared between intervals: 3 evaluations per interval). Defect:
+``x[k+1] - x[k] - h/6 (f0 + 4 fc + f1)``, ``xc = (x[k] + x[k+1])/2 + h/8 (f0 - f1)``.
+
+Constraints: the start is the trim (state and actuators); actuator limits and rates (the aircraft
+file's, rates times ``rate_margin``); the table's validity: alpha at every knot and midpoint within the
+table's alpha range (the post-stall blend is not used: the optimum stays inside the table), the wing
+incidence, boom angle, tail incidence (theta_t - theta_b) and ruddervator within the table's axes;
+u > 0 and V >= ``v_min``; the altitude within ``corridor_m`` of the start at every knot (and so above
+the ground); the time within [t_min, t_max].
+
+Cost: the speed at the end, plus ``rate_weight`` times the integral of the squared actuator rates, each
+over its rate limit (a small regularization; the speed alone leaves the schedule under-determined
+where the table's interpolation is flat).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..dynamics.model import ACTUATORS, FlightModel
+from ..errors import InputError
+from ..geometry.aircraft import _Fields, read_toml
+from . import require_casadi
+from .ares_rhs import casadi_rhs, table_bounds
+
+#: The optimizer's controls (actuator positions at the knots), in this order.
+CONTROLS = ("iota", "theta_b", "theta_t", "delta_e", "throttle")
+MORPH = ("iota", "theta_b", "theta_t")
+#: State scales (u, w, q, theta, x, z) for the NLP's variables and defects.
+_XSCALE = np.array([20.0, 5.0, 1.0, 0.5, 100.0, 5.0])
+
+
+@dataclass
+class AresPerchProblem:
+    name: str = "ares"
+    description: str = ""
+    start_scenario: str = "cruise"  # the scenario whose initial trim is the start (name or path)
+    aircraft: str | None = None  # None: the start scenario's aircraft (the shipped ARES-C)
+    corridor_m: float = 3.0
+    t_min: float = 2.0
+    t_max: float = 20.0
+    t_guess: float = 8.0
+    v_min: float = 2.0
+    rate_margin: float = 0.999
+    alpha_margin: float = 0.0035  # rad (0.2 deg) inside the table's alpha edges (room for the projection)
+    corridor_margin: float = 0.1  # m inside the corridor, for the same reason
+    rate_weight: float = 1e-3
+    intervals: int = 60
+    source: str = ""
+
+
+def load_ares_problem(path: str | Path) -> AresPerchProblem:
+    """An ARES-C perch problem file (``sim/optimize/ares.toml``); errors name the file and the field."""
+    path = Path(path)
+    top, _ = read_toml(path, "perch problem")
+    p = AresPerchProblem(name=top.text("name", path.stem), description=top.text("description", ""),
+                         start_scenario=top.text("start_scenario"), source=str(path))
+    if top.has("aircraft"):
+        p.aircraft = top.text("aircraft")
+    tt: _Fields = top.table("time", required=False)
+    p.t_min, p.t_max = tt.num("min_s", p.t_min, positive=True), tt.num("max_s", p.t_max, positive=True)
+    p.t_guess = tt.num("guess_s", p.t_guess, positive=True)
+    if not p.t_min <= p.t_guess <= p.t_max:
+        raise InputError("need min_s <= guess_s <= max_s", file=path, field="time")
+    f = top.table("final", required=False)
+    p.corridor_m = f.num("corridor_m", p.corridor_m, positive=True)
+    p.v_min = f.num("v_min_m_s", p.v_min, positive=True)
+    c = top.table("cost", required=False)
+    p.rate_weight = c.num("rate_weight", p.rate_weight, nonneg=True)
+    m = top.table("mesh", required=False)
+    n = m.num("intervals", p.intervals, positive=True)
+    if n != int(n) or n < 2:
+        raise InputError("must be a whole number >= 2", file=path, field="mesh.intervals")
+    p.intervals = int(n)
+    return p
+
+
+def is_ares_problem(path: str | Path) -> bool:
+    """Whether a problem file is an ARES-C perch problem (it names a ``start_scenario``)."""
+    top, _ = read_toml(Path(path), "perch problem")
+    return top.has("start_scenario")
+
+
+@dataclass
+class AresResult:
+    status: str
+    success: bool
+    cost: float
+    T: float
+    t: np.ndarray  # (N+1,)
+    x: np.ndarray  # (N+1, 6) u, w, q, theta, x, z
+    act: np.ndarray  # (N+1, 6) actuator positions in ACTUATORS order
+    defect_max: float
+    alpha_knots: np.ndarray
+    alpha_mid: np.ndarray
+    V: np.ndarray
+    fixed_config: bool
+    intervals: int
+    altitude0: float
+    trim: object = None
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def final_speed(self) -> float:
+        return float(self.V[-1])
+
+    def record(self) -> dict:
+        a = np.degrees
+        alt = -self.x[:, 5]
+        return {"status": self.status, "success": self.success, "cost": self.cost,
+                "fixed_config": self.fixed_config, "T_s": self.T, "final_speed_m_s": self.final_speed,
+                "initial_speed_m_s": float(self.V[0]), "altitude_change_m": float(alt[-1] - alt[0]),
+                "altitude_range_m": [float(alt.min() - alt[0]), float(alt.max() - alt[0])],
+                "distance_m": float(self.x[-1, 4] - self.x[0, 4]),
+                "alpha_peak_deg": float(a(max(self.alpha_knots.max(), self.alpha_mid.max()))),
+                "final_alpha_deg": float(a(self.alpha_knots[-1])), "final_pitch_deg": float(a(self.x[-1, 3])),
+                "final_flight_path_deg": float(a(self.x[-1, 3] - self.alpha_knots[-1])),
+                "final_actuators": {n: (float(v) if n == "throttle" else float(a(v)))
+                                    for n, v in zip(ACTUATORS, self.act[-1])},
+                "defect_max": self.defect_max, "intervals": self.intervals, "solver": self.stats}
+
+
+def _guess_from(res: AresResult, N: int) -> tuple[np.ndarray, np.ndarray, float]:
+    s = np.linspace(0.0, 1.0, N + 1)
+    so = res.t / res.T
+    X = np.stack([np.interp(s, so, res.x[:, i]) for i in range(6)])
+    U = np.stack([np.interp(s, so, res.act[:, ACTUATORS.index(n)]) for n in CONTROLS])
+    return X, U, res.T
+
+
+def solve_ares_perch(model: FlightModel, problem: AresPerchProblem, *, fixed_config: bool = False,
+                     intervals: int | None = None, warm: AresResult | None = None, print_level: int = 0,
+                     max_iter: int = 3000, tol: float = 1e-9, ipopt_options: dict | None = None,
+                     smooth_eps: float = 0.0) -> AresResult:
+    """Solve the perch from the start scenario's trim (see the module docstring). ``warm``: an earlier
+    solution to start from (e.g. the frozen configuration's optimum for the morphing problem: it is
+    feasible there, so the morphing optimum found from it is no worse)."""
+    from ..simulation.scenario import initial_trim, load_scenario, resolve_scenario
+    from ..simulation.simulator import trim_state
+
+    ca = require_casadi()
+    N = int(intervals or problem.intervals)
+    if N < 2:
+        raise InputError(f"need at least 2 intervals, got {N}")
+    sc = load_scenario(resolve_scenario(problem.start_scenario))
+    tp0 = initial_trim(model, sc)
+    y0 = trim_state(tp0, sc.altitude0)
+    a0 = np.array([tp0.config[n] for n in ACTUATORS])
+    f = casadi_rhs(model, with_outputs=True, smooth_eps=smooth_eps, delta_a=float(a0[4]))
+    acts = model.aircraft.actuators
+    tbl = table_bounds(model)
+
+    opti = ca.Opti()
+    Xs = opti.variable(6, N + 1)
+    X = Xs * _XSCALE[:, None]
+    U = opti.variable(len(CONTROLS), N + 1)
+    T = opti.variable()
+    h = T / N
+    A = ca.vertcat(U[0:4, :], a0[4] * ca.DM.ones(1, N + 1), U[4, :])  # ACTUATORS order
+    R = (A[:, 1:] - A[:, :-1]) / h
+    F0, al0, _ = f.map(N)(X[:, :-1], A[:, :-1], R)
+    F1, al1, V1 = f.map(N)(X[:, 1:], A[:, 1:], R)
+    Xc = 0.5 * (X[:, :-1] + X[:, 1:]) + h / 8 * (F0 - F1)
+    Fc, alc, Vc = f.map(N)(Xc, 0.5 * (A[:, :-1] + A[:, 1:]), R)
+    defects = (X[:, 1:] - X[:, :-1] - h / 6 * (F0 + 4 * Fc + F1)) / _XSCALE[:, None]
+    opti.subject_to(ca.vec(defects) == 0)
+
+    opti.subject_to(Xs[:, 0] == y0 / _XSCALE)
+    for j, n in enumerate(CONTROLS):
+        a = acts[n]
+        lo, hi = a.min, a.max
+        if n in ("iota", "theta_b", "delta_e"):  # also within the table's axis
+            lo, hi = max(lo, tbl[n][0]), min(hi, tbl[n][1])
+        opti.subject_to(U[j, 0] == a0[ACTUATORS.index(n)])
+        if fixed_config and n in MORPH:
+            opti.subject_to(U[j, 1:] == a0[ACTUATORS.index(n)])
+            continue
+        opti.subject_to(opti.bounded(lo, U[j, 1:], hi))
+        dmax = a.rate * problem.rate_margin * h
+        dU = U[j, 1:] - U[j, :-1]
+        opti.subject_to(opti.bounded(-dmax, dU, dmax))
+    if not fixed_config:
+        ti_lo, ti_hi = tbl["tail_incidence"]
+        opti.subject_to(opti.bounded(ti_lo, U[2, 1:] - U[1, 1:], ti_hi))
+    alo, ahi = tbl["alpha"][0] + problem.alpha_margin, tbl["alpha"][1] - problem.alpha_margin
+    opti.subject_to(opti.bounded(alo, al1, ahi))
+    opti.subject_to(opti.bounded(alo, alc, ahi))
+    opti.subject_to(X[0, 1:] >= 1.0)
+    opti.subject_to(V1 >= problem.v_min)
+    h0 = sc.altitude0
+    cor = problem.corridor_m - problem.corridor_margin
+    lo_alt = h0 - problem.corridor_m
+    if sc.ground is not None and lo_alt <= sc.ground:
+        raise InputError(f"the altitude corridor reaches the ground ({sc.ground:g} m)", file=problem.source,
+                         field="final.corridor_m")
+    opti.subject_to(opti.bounded(-(h0 + cor), X[5, 1:], -(h0 - cor)))
+    opti.subject_to(opti.bounded(problem.t_min, T, problem.t_max))
+
+    rates = np.array([acts[n].rate for n in CONTROLS])
+    dUn = (U[:, 1:] - U[:, :-1]) / rates[:, None]
+    reg = problem.rate_weight * ca.sum1(ca.sum2(dUn * dUn)) / h  # integral of (rate / rate limit)^2 dt
+    speed = V1[-1]
+    opti.minimize(speed + reg)
+
+    if warm is not None:
+        Xg, Ug, Tg = _guess_from(warm, N)
+    else:
+        Tg = problem.t_guess
+        s = np.linspace(0.0, 1.0, N + 1)
+        Xg = np.repeat(y0[:, None], N + 1, axis=1)
+        Xg[4] = y0[0] * math.cos(y0[3]) * Tg * s
+        Ug = np.repeat(np.array([a0[ACTUATORS.index(n)] for n in CONTROLS])[:, None], N + 1, axis=1)
+    opti.set_initial(Xs, Xg / _XSCALE[:, None])
+    opti.set_initial(U, Ug)
+    opti.set_initial(T, Tg)
+    wopts = {"mu_init": 1e-4, "bound_push": 1e-8, "bound_frac": 1e-8} if warm is not None else {}
+    opti.solver("ipopt", {**{f"ipopt.{k}": v for k, v in wopts.items()}, "print_time": False,
+                          "ipopt.print_level": print_level, "ipopt.sb": "yes",
+                          "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10, "ipopt.max_iter": max_iter,
+                          **{f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()}})
+    t0 = time.perf_counter()
+    try:
+        val = opti.solve().value
+    except RuntimeError:
+        val = opti.debug.value
+    wall = time.perf_counter() - t0
+    st = opti.stats()
+    Tv = float(val(T))
+    xv = np.asarray(val(X)).reshape(6, N + 1).T.copy()
+    Av = np.asarray(val(A)).reshape(6, N + 1).T.copy()
+    status = str(st.get("return_status", "unknown"))
+    al0v = np.asarray(val(al0)).ravel()
+    return AresResult(
+        status=status, success=bool(st.get("success", False)), cost=float(val(speed + reg)), T=Tv,
+        t=np.linspace(0.0, Tv, N + 1), x=xv, act=Av,
+        defect_max=float(np.max(np.abs(np.asarray(val(defects)) * _XSCALE[:, None]))),
+        alpha_knots=np.concatenate([al0v[:1], np.asarray(val(al1)).ravel()]),
+        alpha_mid=np.asarray(val(alc)).ravel(),
+        V=np.hypot(xv[:, 0], xv[:, 1]), fixed_config=fixed_config, intervals=N, altitude0=h0, trim=tp0,
+        stats={"solver": "ipopt", "return_status": status, "iterations": int(st.get("iter_count", -1)),
+               "wall_s": wall, "final_speed_m_s": float(val(speed)), "rate_regularization": float(val(reg)),
+               "method": "hermite-simpson, first-order-hold actuator positions", "intervals": N,
+               "knots": N + 1, "warm_start": warm is not None,
+               "table": f"smoothed (eps {smooth_eps:g} cells)" if smooth_eps > 0 else "exact (multilinear)"})
+
+
+def solve_both(model: FlightModel, problem: AresPerchProblem, intervals: int | None = None, **kw
+               ) -> tuple[AresResult, AresResult]:
+    """(frozen, morphing): the frozen configuration's optimum, then the morphing problem warm-started
+    from it (the frozen optimum is a feasible point of the morphing problem, so IPOPT, a descent method
+    from a feasible start, ends no worse than it in practice; the report checks it)."""
+    frozen = solve_ares_perch(model, problem, fixed_config=True, intervals=intervals, **kw)
+    morph = solve_ares_perch(model, problem, fixed_config=False, intervals=intervals, warm=frozen, **kw)
+    return frozen, morph
+
+
+# ------------------------------------------------------------------ the schedule as a scenario
+
+def schedule_toml(res: AresResult, problem: AresPerchProblem, *, tol: float = 1e-12) -> str:
+    """The optimum as a scenario: the start scenario's initial state and environment, one absolute
+    ``ramp`` command per interval and actuator that moves (degrees / throttle fraction, full precision),
+    the duration the manoeuvre's time."""
+    from ..simulation.scenario import load_scenario, resolve_scenario
+
+    src = load_scenario(resolve_scenario(problem.start_scenario))
+    kind = "frozen configuration" if res.fixed_config else "morphing"
+    lines = [f"# Optimized ARES-C perch ({kind}) written by `perchlink optimize perch {problem.name}`:",
+             f"# from the '{src.name}' trim, {res.intervals} intervals, T = {res.T:.4f} s, final speed "
+             f"{res.final_speed:.4f} m/s (collocation).",
+             "# Each actuator's schedule is piecewise linear within its rate limit (absolute ramps).",
+             f'name = "{problem.name}_perch_{"frozen" if res.fixed_config else "morphing"}"',
+             f'description = "Optimized perch ({kind}) from the {src.name} trim"',
+             f"duration_s = {res.T!r}", f"output_rate_hz = {src.output_rate!r}", "",
+             "[initial]", f"alpha_deg = {math.degrees(src.alpha0)!r}", f"gamma_deg = {math.degrees(src.gamma0)!r}",
+             f"altitude_m = {src.altitude0!r}", "[initial.config]"]
+    for k, v in src.config0.items():
+        lines.append(f"{k} = {v!r}" if k == "throttle" else f"{k}_deg = {math.degrees(v)!r}")
+    env = src.environment
+    lines += ["", "[environment]", f"altitude_m = {env.altitude_m!r}"]
+    if src.ground is not None:
+        lines += ["", "[ground]", f"altitude_m = {src.ground!r}"]
+    for n in CONTROLS:
+        j = ACTUATORS.index(n)
+        v = res.act[:, j]
+        if np.all(np.abs(v - v[0]) <= tol):
+            continue
+        for k in range(res.intervals):
+            if abs(v[k + 1] - v[k]) <= tol:
+                continue
+            val = f"value = {float(v[k + 1])!r}" if n == "throttle" else f"value_deg = {math.degrees(v[k + 1])!r}"
+            lines += ["", "[[command]]", f'actuator = "{n}"', 'kind = "ramp"', f"t_start_s = {float(res.t[k])!r}",
+                      f"t_end_s = {float(res.t[k + 1])!r}", val]
+    return "\n".join(lines) + "\n"
+
+
+def write_schedule_toml(path: str | Path, res: AresResult, problem: AresPerchProblem) -> Path:
+    path = Path(path)
+    if path.suffix.lower() != ".toml":
+        raise InputError(f"the ARES-C schedule is a scenario: --out must end in .toml, got '{path.name}'",
+                         field="--out")
+    path.write_text(schedule_toml(res, problem))
+    return path
+
+
+def resimulate(model: FlightModel, scenario_path: str | Path, res: AresResult, *, rtol: float = 1e-9) -> dict:
+    """Fly a written schedule with ``perchlink simulate``'s simulator (RK45, ``rtol``, atol scaled as
+    the simulator's) and compare its end with the optimum's."""
+    from ..simulation.scenario import load_scenario
+    from ..simulation.simulator import simulate
+
+    sc = load_scenario(scenario_path)
+    r = simulate(model, sc, rtol=rtol, atol=rtol)
+    Y = r.y
+    V = np.hypot(Y[:, 0], Y[:, 1])
+    alpha = np.arctan2(Y[:, 1], Y[:, 0])
+    alt = -Y[:, 5]
+    yf, xf = Y[-1], res.x[-1]
+    return {"integrator": f"RK45 (perchlink.simulation.simulate), rtol {rtol:g}", "t_end_s": float(r.t[-1]),
+            "final_speed_m_s": float(V[-1]), "altitude_change_m": float(alt[-1] - alt[0]),
+            "alpha_peak_deg": float(np.degrees(alpha.max())), "distance_m": float(Y[-1, 4] - Y[0, 4]),
+            "position_error_m": float(math.hypot(yf[4] - xf[4], yf[5] - xf[5])),
+            "speed_error_m_s": float(V[-1] - res.final_speed),
+            "velocity_error_m_s": float(math.hypot(yf[0] - xf[0], yf[1] - xf[1])),
+            "pitch_error_deg": float(math.degrees(yf[3] - xf[3])), "stopped": r.stopped,
+            "final_state": [float(v) for v in yf]}
+
+
+def dense(res: AresResult) -> dict:
+    """The knots as series for figures (degrees for angles)."""
+    return {"t": res.t, "x": res.x[:, 4], "altitude": -res.x[:, 5], "V": res.V,
+            "alpha_deg": np.degrees(res.alpha_knots), "theta_deg": np.degrees(res.x[:, 3]),
+            "act": {n: (res.act[:, j] if n == "throttle" else np.degrees(res.act[:, j]))
+                    for j, n in enumerate(ACTUATORS)}}
+
+
+__all__ = ["AresPerchProblem", "AresResult", "CONTROLS", "dense", "is_ares_problem", "load_ares_problem",
+           "resimulate", "schedule_toml", "solve_ares_perch", "solve_both", "write_schedule_toml"]
+
+
+# ------------------------------------------------------------------ the pipeline
+
+#: Continuation: the table's corners rounded over these fractions of a cell, then the exact table.
+SMOOTHING = (0.05, 0.01, 0.002)
+
+
+def exact_defect(model: FlightModel, res: AresResult) -> float:
+    """The largest collocation defect of ``res`` recomputed on the EXACT table (the simulator's)."""
+    ca = require_casadi()
+    f = casadi_rhs(model)
+    N, h = res.intervals, res.T / res.intervals
+    X, A = res.x.T, res.act.T
+    R = (A[:, 1:] - A[:, :-1]) / h
+    F0 = np.asarray(f.map(N)(X[:, :-1], A[:, :-1], R))
+    F1 = np.asarray(f.map(N)(X[:, 1:], A[:, 1:], R))
+    Xc = 0.5 * (X[:, :-1] + X[:, 1:]) + h / 8 * (F0 - F1)
+    Fc = np.asarray(f.map(N)(Xc, 0.5 * (A[:, :-1] + A[:, 1:]), R))
+    del ca
+    return float(np.max(np.abs(X[:, 1:] - X[:, :-1] - h / 6 * (F0 + 4 * Fc + F1))))
+
+
+def project_exact(model: FlightModel, res: AresResult, *, tol: float = 1e-12) -> AresResult:
+    """The schedule of ``res`` (actuator knots and T, held) with the states re-solved on the EXACT table:
+    the square system "defects = 0, start = the trim" (Newton steps by IPOPT, no objective), so the
+    trajectory satisfies the simulator's dynamics to the collocation's accuracy. The path constraints are
+    not re-imposed: :meth:`AresResult.record` reports where the projected path lies (alpha, altitude)."""
+    ca = require_casadi()
+    f = casadi_rhs(model, with_outputs=True)
+    N, T = res.intervals, res.T
+    h = T / N
+    A = ca.DM(res.act.T)
+    R = (A[:, 1:] - A[:, :-1]) / h
+    opti = ca.Opti()
+    Xs = opti.variable(6, N + 1)
+    X = Xs * _XSCALE[:, None]
+    F0, al0, _ = f.map(N)(X[:, :-1], A[:, :-1], R)
+    F1, al1, _ = f.map(N)(X[:, 1:], A[:, 1:], R)
+    Xc = 0.5 * (X[:, :-1] + X[:, 1:]) + h / 8 * (F0 - F1)
+    Fc, alc, _ = f.map(N)(Xc, 0.5 * (A[:, :-1] + A[:, 1:]), R)
+    defects = (X[:, 1:] - X[:, :-1] - h / 6 * (F0 + 4 * Fc + F1)) / _XSCALE[:, None]
+    opti.subject_to(ca.vec(defects) == 0)
+    opti.subject_to(Xs[:, 0] == res.x[0] / _XSCALE)
+    opti.minimize(0)
+    opti.set_initial(Xs, res.x.T / _XSCALE[:, None])
+    opti.solver("ipopt", {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": tol,
+                          "ipopt.constr_viol_tol": tol, "ipopt.max_iter": 200})
+    try:
+        val = opti.solve().value
+    except RuntimeError:
+        val = opti.debug.value
+    st = opti.stats()
+    xv = np.asarray(val(X)).reshape(6, N + 1).T.copy()
+    V = np.hypot(xv[:, 0], xv[:, 1])
+    out = AresResult(
+        status=res.status, success=res.success, cost=float(V[-1] + res.stats["rate_regularization"]), T=T,
+        t=res.t.copy(), x=xv, act=res.act.copy(), defect_max=0.0,
+        alpha_knots=np.concatenate([np.asarray(val(al0)).ravel()[:1], np.asarray(val(al1)).ravel()]),
+        alpha_mid=np.asarray(val(alc)).ravel(), V=V, fixed_config=res.fixed_config, intervals=N,
+        altitude0=res.altitude0, trim=res.trim,
+        stats={**res.stats, "final_speed_m_s": float(V[-1]), "table": "exact (multilinear): the smoothed "
+               f"optimum's schedule with the states re-solved ({st.get('return_status', 'unknown')}, "
+               f"{int(st.get('iter_count', -1))} iterations)", "smoothed_final_speed_m_s": res.final_speed,
+               "smoothed_cost": res.cost, "smoothed_table": res.stats["table"]})
+    out.defect_max = exact_defect(model, out)
+    return out
+
+
+def solve_continued(model: FlightModel, problem: AresPerchProblem, *, fixed_config: bool,
+                    intervals: int | None = None, warm: AresResult | None = None, smoothing=SMOOTHING,
+                    max_iter: int = 1000) -> tuple[AresResult, list]:
+    """Solve on the smoothed tables of ``smoothing`` in turn (each warm-started from the last), then
+    project the last optimum's schedule onto the exact table (:func:`project_exact`). IPOPT on the exact
+    table itself stalls at its kinks (Error_In_Step_Computation or the iteration limit, tried), hence the
+    continuation. Returns (result on the exact table, the stages' records)."""
+    stages, res = [], warm
+    for e in smoothing:
+        res = solve_ares_perch(model, problem, fixed_config=fixed_config, intervals=intervals, warm=res,
+                               smooth_eps=e, max_iter=max_iter, tol=1e-8)
+        stages.append({"table": res.stats["table"], "status": res.status, "iterations": res.stats["iterations"],
+                       "cost": res.cost, "wall_s": res.stats["wall_s"]})
+    ex = project_exact(model, res)
+    stages.append({"table": "exact", "projection": ex.stats["table"], "cost": ex.cost, "defect_max": ex.defect_max})
+    ex.stats["stages"] = stages
+    return ex, stages
+
+
+def optimize_ares(model: FlightModel, problem: AresPerchProblem, *, intervals: int | None = None,
+                  fixed_only: bool = False, out: str | Path | None = None, smoothing=SMOOTHING,
+                  resim: bool = True) -> tuple[dict, dict]:
+    """``perchlink optimize perch ares``: the frozen configuration's perch, then (unless ``fixed_only``)
+    the morphing perch warm-started from it; each written as a scenario (``out``: the morphing one, or
+    the frozen one with ``fixed_only``; the other beside it as ``<stem>_frozen.toml``; without ``out``
+    in a temporary folder) and re-flown by the simulator. Returns (record, {name: AresResult})."""
+    import tempfile
+
+    from ..simulation.scenario import load_scenario, resolve_scenario
+
+    sc = load_scenario(resolve_scenario(problem.start_scenario))
+    rec = {"problem": problem.name, "method": "direct collocation (Hermite-Simpson, first-order-hold actuator "
+           "positions), CasADi + IPOPT over the simulator's right-hand side; continuation on the table's "
+           f"corners ({', '.join(f'{e:g}' for e in smoothing)} cells) then the exact table",
+           "start": f"'{sc.name}' trim at {sc.altitude0:g} m", "corridor_m": problem.corridor_m,
+           "results": {}, "notes": []}
+    results = {}
+    frozen, _ = solve_continued(model, problem, fixed_config=True, intervals=intervals, smoothing=smoothing)
+    results["frozen"] = frozen
+    if not fixed_only:
+        morph, _ = solve_continued(model, problem, fixed_config=False, intervals=intervals, warm=frozen,
+                                   smoothing=smoothing[-1:])
+        results["morphing"] = morph
+    tmp = None
+    if out is None:
+        tmp = tempfile.TemporaryDirectory()
+        base = Path(tmp.name) / f"{problem.name}_perch.toml"
+    else:
+        base = Path(out)
+    for name, r in results.items():
+        d = r.record()
+        d["success_or_feasible"] = bool(r.success or r.defect_max < 1e-6)
+        tb = table_bounds(model)["alpha"]
+        amax = max(r.alpha_knots.max(), r.alpha_mid.max())
+        if amax > tb[1] + 1e-9 or min(r.alpha_knots.min(), r.alpha_mid.min()) < tb[0] - 1e-9:
+            rec["notes"].append(f"{name}: the angle of attack leaves the table (peak {math.degrees(amax):.3f} deg): "
+                                "the post-stall blend is in use there")
+        alt = -r.x[:, 5] - r.altitude0
+        if np.max(np.abs(alt)) > problem.corridor_m + 1e-9:
+            rec["notes"].append(f"{name}: the exact-table path leaves the +-{problem.corridor_m:g} m corridor "
+                                f"({alt.min():+.3f} .. {alt.max():+.3f} m)")
+        if not r.success:
+            rec["notes"].append(f"{name}: IPOPT ended with {r.status} on the {r.stats['table']} table; max defect on "
+                                f"the exact table {r.defect_max:.1e}")
+        main = (name == "morphing") or fixed_only
+        p = base if main else base.with_name(base.stem + "_frozen.toml")
+        write_schedule_toml(p, r, problem)
+        if out is not None:
+            d["schedule_file"] = str(p)
+        if resim:
+            d["resimulated"] = resimulate(model, p, r)
+        rec["results"][name] = d
+    if "morphing" in results:
+        mc, fc = results["morphing"].cost, results["frozen"].cost
+        rec["comparison"] = {"morphing_cost": mc, "frozen_cost": fc, "morphing_no_worse": bool(mc <= fc + 1e-9),
+                             "gain_m_s": results["frozen"].final_speed - results["morphing"].final_speed}
+    if tmp is not None:
+        tmp.cleanup()
+    return rec, results
