@@ -35,6 +35,9 @@ def run_metadata(model, scenario=None, *, seed: int | None = None, kind: str = "
     return meta, att
 
 
+_CMD_KEYS = tuple(n + "_cmd" for n in ACTUATORS)
+
+
 def record_result(recorder, result, *, telemetry=None) -> None:
     """Write a batch SimResult through a Recorder: /sim/state every sample, /sim/command whenever a
     command changes, /sim/event for phases and contact events (``result.events``: (t, kind, text) or
@@ -47,9 +50,9 @@ def record_result(recorder, result, *, telemetry=None) -> None:
         while ei < len(events) and events[ei][0] <= t + 1e-12:
             _event(recorder, events[ei])
             ei += 1
-        cmd = tuple(rec[n + "_cmd"] for n in ACTUATORS)
+        cmd = tuple(map(rec.__getitem__, _CMD_KEYS))
         if cmd != last:
-            recorder.command(t, {"t": t, "source": "scenario", **{n: c for n, c in zip(ACTUATORS, cmd)}})
+            recorder.command(t, {"t": t, "source": "scenario", **dict(zip(ACTUATORS, cmd))})
             last = cmd
         recorder.state(t, rec)
         if telemetry is not None:
