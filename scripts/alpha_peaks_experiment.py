@@ -7,7 +7,8 @@ script flies variants and prints the peak, the overshoot after the maneuver and 
 
 - ``shipped``: the scenario as shipped (21 trims over 20 s);
 - ``2 knots``: the start and end trims only (commands linear end to end);
-- ``over 5 s`` / ``over 1 s``: the same trims compressed into 5 s or 1 s;
+- ``over 10 s`` / ``over 5 s`` / ``over 1 s``: the same trims compressed into 10, 5 or 1 s;
+- ``staircase``: each of the 21 trims commanded as a step when it is reached (held until the next);
 - ``step``: the end trim commanded at t = 10 s (the actuators' rate limits shape it);
 - ``throttle held``: the trims' surfaces, but the throttle left at its cruise value;
 - ``morph first`` / ``elevator first`` (perch only): the morph (iota, theta_b, theta_t) over 10..20 s and
@@ -36,12 +37,18 @@ def _schedules(model, sc, variant: str):
     s = np.array([(t - t0) / (t1 - t0) for t, _ in path])
     if variant == "2 knots":
         path, s = [path[0], path[-1]], np.array([0.0, 1.0])
-    times = {"over 5 s": 5.0, "over 1 s": 1.0}.get(variant, t1 - t0)
+    times = {"over 10 s": 10.0, "over 5 s": 5.0, "over 1 s": 1.0}.get(variant, t1 - t0)
     out = {}
     for n in ACTUATORS:
         v = np.array([tp.config[n] for _, tp in path])
         if variant == "step":
             tt, vv = [0.0, t0, t0], [v[0], v[0], v[-1]]
+        elif variant == "staircase":
+            ts = t0 + s * (t1 - t0)
+            tt, vv = [0.0], [v[0]]
+            for k in range(1, len(v)):
+                tt += [ts[k], ts[k]]
+                vv += [v[k - 1], v[k]]
         elif variant == "throttle held" and n == "throttle":
             tt, vv = [0.0], [v[0]]
         elif variant in ("morph first", "elevator first"):
@@ -61,7 +68,8 @@ def run(model, variants=None) -> list[dict]:
     rows = []
     for name in ("perch", "pitch_up"):
         sc = load_scenario(resolve_scenario(name))
-        vs = variants or (["shipped", "2 knots", "over 5 s", "over 1 s", "step", "throttle held"]
+        vs = variants or (["shipped", "2 knots", "staircase", "over 10 s", "over 5 s", "over 1 s", "step",
+                           "throttle held"]
                           + (["morph first", "elevator first"] if name == "perch" else []))
         for v in vs:
             r = simulate(model, sc, output_rate=20.0, schedules=_schedules(model, sc, v))
