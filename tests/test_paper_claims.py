@@ -98,3 +98,17 @@ def test_criteria_decide_on_synthetic_numbers(calibrated):
         r.update(pairs=2, sp=complex(-8.0, 9.0), sp_zeta=0.66, reals=[])
     c = {x.number: x for x in evaluate(m)}
     assert not c[8].passed and not c[9].passed
+
+
+def test_claims_page(calibrated, tmp_path):
+    """The report's page: one row per claim with its figure, perchlink's number and the mark."""
+    from perchlink.reporting.claims import write_claims_page
+
+    model, _, claims = calibrated
+    page = write_claims_page(model, tmp_path, list(claims.values())).read_text()
+    rows = [r for r in page.splitlines() if r.startswith("| ") and not r.startswith("| #")]
+    assert len(rows) == 17
+    for c, r in zip(claims.values(), rows):
+        assert r.startswith(f"| {c.number} |") and c.figure in r and c.value in r
+        assert r.endswith("| pass |") == c.passed and r.endswith("| **FAIL** |") == (not c.passed)
+    assert f"{sum(c.passed for c in claims.values())} of 17 hold" in page
