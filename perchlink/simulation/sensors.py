@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -65,8 +66,9 @@ class SensorLevels:
                             alpha_noise=math.radians(0.5), alpha_bias=math.radians(0.3), gps_vel_noise=0.1,
                             gps_vz_noise=0.2)
 
-    @property
+    @cached_property
     def any(self) -> bool:
+        """Whether any level is above zero (frozen: computed once; the SITL asks on every step)."""
         return any(getattr(self, f.name) > 0 for f in fields(self))
 
     def as_dict(self) -> dict[str, float]:

@@ -330,7 +330,7 @@ class SitlServer:
             if self.player is not None:
                 self.player.before_step()
             core.step()
-            if not np.all(np.isfinite(core.y)):
+            if not all(map(math.isfinite, core.y_list)):  # the state as floats: no array per step
                 raise FloatingPointError("the state is no longer finite")
         except (FloatingPointError, ValueError, ZeroDivisionError, OverflowError) as e:
             self._halt(str(e))
