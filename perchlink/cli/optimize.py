@@ -27,7 +27,8 @@ def register(sub) -> None:
     osub = p.add_subparsers(dest="problem_kind", metavar="PROBLEM")
     q = osub.add_parser(
         "perch", help="an optimal perch: direct collocation, re-simulation, TVLQR tracker, Monte Carlo",
-        description="Solve a perch problem (sim/optimize/*.toml; default glider_perch, Tedrake's perching glider) "
+        description="Solve a perch problem (sim/optimize/*.toml; default glider_perch, Tedrake's perching glider; "
+                    "'ares': the ARES-C from its cruise trim, frozen and morphing) "
                     "by Hermite-Simpson direct collocation in CasADi + IPOPT, re-simulate the optimal schedule "
                     "open loop with scipy's RK45 (rtol 1e-9), build a time-varying LQR tracker along it and fly "
                     "the launch-dispersion Monte Carlo. Docs: docs/optimize.md.")
@@ -42,9 +43,10 @@ def register(sub) -> None:
                    help="ARES-C problems (e.g. 'ares'): solve only the frozen configuration (by default both the "
                         "frozen and the morphing perch are solved and compared); the glider has no morph")
     q.add_argument("--out", "-o", default=None, metavar="FILE",
-                   help="write the optimal schedule (glider: .csv or .json; knots: t, state, input)")
+                   help="write the optimal schedule (glider: .csv or .json; knots: t, state, input; ARES-C: a "
+                        "scenario .toml that `perchlink simulate` flies, the frozen one beside it as *_frozen.toml)")
     q.add_argument("--plot", default=None, metavar="DIR",
-                   help="write figures: trajectory.png, states.png, monte_carlo.png")
+                   help="write figures: trajectory.png, states.png, monte_carlo.png (ARES-C: ares_perch.png)")
     add_json_arg(q)
     q.set_defaults(func=run)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
