@@ -313,7 +313,7 @@ class JsonBackend:
         self._closed = False
         self.peer: tuple[str, int] | None = None
         self.mavlink = None
-        self._mav_next = 0.0
+        self._mav_next = self._mav_tick = 0.0  # wall clock: next socket read, next once-a-second tick
         if mavlink:
             from .adapter import MavlinkAdapter
 
@@ -449,7 +449,8 @@ class JsonBackend:
 
     def _mavlink_tick(self) -> None:
         """perchlink's own telemetry (``mavlink``): the streams due on simulation time every frame; the
-        sockets read, heartbeats and the once-a-second bookkeeping every MAVLINK_POLL_S of wall time."""
+        sockets read and the heartbeats due (each link's interval) every MAVLINK_POLL_S of wall time, the
+        adapter's once-a-second bookkeeping once a second (as the standalone SITL's loop)."""
         a = self.mavlink
         if a.core is not self.core:  # ArduPilot restarted: a new core from t = 0, the streams from it
             a.core = self.core
@@ -461,12 +462,9 @@ class JsonBackend:
             now = time.perf_counter()
             if now >= self._mav_next:
                 a.poll(now + 0.001)
-                beat = now >= getattr(self, "_mav_beat", 0.0)
-                if beat:
-                    self._mav_beat = now + 1.0
-                    for link in a.links:
-                        if link.targets():
-                            link.mav.send(a.encode("HEARTBEAT", link))
+                a.heartbeats_due(now)
+                if now >= self._mav_tick:
+                    self._mav_tick = now + 1.0
                     a.second_tick()
                 self._mav_next = now + MAVLINK_POLL_S
         except OSError:  # a ground station gone: the physics goes on

@@ -422,13 +422,7 @@ class SitlServer:
     def _housekeeping(self, now: float) -> float:
         """Heartbeats (wall clock, per link) and the once-a-second tick; returns the next wake time."""
         a = self.adapter
-        nxt = now + 1.0
-        for link in a.links:
-            if now >= link.next_heartbeat:
-                if link.targets():
-                    link.mav.send(a.encode("HEARTBEAT", link))
-                link.next_heartbeat = max(link.next_heartbeat + link.heartbeat_interval, now)
-            nxt = min(nxt, link.next_heartbeat)
+        nxt = min(now + 1.0, a.heartbeats_due(now))
         if now >= self._next_tick:
             span = now - self._tick_start
             load = self._busy / span if span > 0 else 0.0

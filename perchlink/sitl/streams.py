@@ -5,6 +5,7 @@ HOME_POSITION). The physics record -> message encoding itself is :mod:`perchlink
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 from .. import __version__
@@ -82,6 +83,18 @@ class StreamsMixin:
     def heartbeat(self) -> None:
         """HEARTBEAT on every link (called on the wall clock)."""
         self.send_all(heartbeat_message(self.mode, self.status))
+
+    def heartbeats_due(self, now: float) -> float:
+        """HEARTBEAT on each link whose own interval (1 s, or what its ground station asked) has come at
+        wall-clock time ``now``; returns when the next one is due (the caller's wake-up)."""
+        nxt = math.inf
+        for link in self.links:
+            if now >= link.next_heartbeat:
+                if link.targets():
+                    link.mav.send(self.encode("HEARTBEAT", link))
+                link.next_heartbeat = max(link.next_heartbeat + link.heartbeat_interval, now)
+            nxt = min(nxt, link.next_heartbeat)
+        return nxt
 
     def send_frame(self, link: Link | None = None) -> None:
         """The lockstep frame: HIGHRES_IMU at the current simulation time, on the offboard link."""
