@@ -440,7 +440,9 @@ def test_perchlinks_own_telemetry_beside_ardupilot(model):
                 peer.frame(400, k, pwm)  # the adapter reads its sockets between frames
                 k += 1
                 drain()
-            for _ in range(60):  # the STATUSTEXT of the refused override
+            deadline = time.monotonic() + 10  # the STATUSTEXT of the refused override (sockets read every 20 ms)
+            while time.monotonic() < deadline and not any(
+                    m.get_type() == "STATUSTEXT" and "RC_CHANNELS_OVERRIDE" in m.text for m in got):
                 peer.frame(400, k, pwm)
                 k += 1
                 drain()
