@@ -176,15 +176,23 @@ def lanchester_period(V: float, g: float = 9.80665) -> float:
 
 
 def phugoid_approx(s: dict[str, float], g: float = 9.80665) -> np.ndarray:
-    """Phugoid roots with alpha held quasi-static by the pitch balance (M_alpha alpha + M_q q = 0).
+    """Phugoid roots with alpha held quasi-static by the pitch balance (M_u u + M_alpha alpha + M_q q = 0).
 
-    Lanchester's pi sqrt(2) V/g assumes alpha constant. With alpha = -(M_q/M_alpha) q, the alpha row
-    gives q = -Z_u u / V_eff with V_eff = V + Z_q - Z_alpha M_q / M_alpha, and the (u, theta) pair
-    lambda^2 - X_u lambda - g Z_u / V_eff = 0. On light aircraft with long tail arms the extra term
-    Z_alpha M_q / M_alpha is comparable to V and stretches the period well beyond Lanchester's.
+    Lanchester's pi sqrt(2) V/g assumes alpha constant. With alpha = -(M_u u + M_q q)/M_alpha, the alpha
+    row gives q = -Z_u' u / V_eff with Z_u' = Z_u - Z_alpha M_u / M_alpha and V_eff = V + Z_q -
+    Z_alpha M_q / M_alpha, and the (u, theta) pair lambda^2 - X_u lambda - g Z_u' / V_eff = 0. On light
+    aircraft with long tail arms the term Z_alpha M_q / M_alpha is comparable to V and stretches the period
+    well beyond Lanchester's. M_u (speed stability) is not zero when the aerodynamic Cm0 balances a thrust
+    line off the cg: the thrust moment stays fixed while the aerodynamic one grows as V^2.
+
+    What it neglects (the pitch inertia and alpha-dot in the fast rows) changes the frequency at second
+    order in the separation r = wn_phugoid / wn_short_period: measured against Eq. (17)'s exact roots on
+    two ARES-C airframes, seven cg positions and alpha 0..8 deg, |error| ~0.16-0.25 r^2 while the short
+    period is a complex pair (tests/test_dynamics.py); it grows as the short period splits.
     """
     v_eff = s["V"] + s["Z_q"] - s["Z_alpha"] * s["M_q"] / s["M_alpha"]
-    return np.roots([1.0, -s["X_u"], -g * s["Z_u"] / v_eff])
+    z_u = s["Z_u"] - s["Z_alpha"] * s["M_u"] / s["M_alpha"]
+    return np.roots([1.0, -s["X_u"], -g * z_u / v_eff])
 
 
 def short_period_approx(s: dict[str, float]) -> np.ndarray:
