@@ -47,59 +47,103 @@ MAX_EVENTS = 20
 V_AERO_MIN = 1.0
 
 
+ORDER = list(STATUSES)  # best first
+
+
+class EnvelopeWatch:
+    """A run's excursions outside the table, sample by sample (a batch run's samples, or a SITL's steps as
+    they are taken): :meth:`sample` returns the ``(t, "aero", text)`` events of that sample (an axis leaving
+    the table, coming back; at most :data:`MAX_EVENTS` per axis, then one note), :meth:`summary` the
+    run's ``aero_status`` and ``out_of_table`` so far. Time outside is sample-and-hold: a sample found
+    outside counts until the next sample."""
+
+    def __init__(self, model):
+        self.model = model
+        self.out: dict[str, dict] = {}
+        self.events: list[tuple[float, str, str]] = []
+        self.worst = "ok"
+        self._out_prev: dict[str, bool] = {}
+        self._pending: tuple[float, list[str]] | None = None  # (t, axes outside) of the last judged sample
+
+    @property
+    def outside(self) -> bool:
+        """Whether an axis was outside the table at the last sample judged."""
+        return any(self._out_prev.values())
+
+    def sample(self, t: float, alpha: float, config, V: float | None = None, inside: bool | None = None
+               ) -> list[tuple[float, str, str]]:
+        """One sample at time ``t``: ``alpha``, ``config`` (a dict actuator -> SI value, or a callable giving
+        it: only called when the sample is judged), airspeed ``V`` (below :data:`V_AERO_MIN`: at rest, not
+        judged), ``inside``: True when the caller knows every axis is inside the table (skipped while no
+        axis is out). Returns this sample's events (also appended to :attr:`events`)."""
+        pend, self._pending = self._pending, None
+        if pend is not None:
+            dt = t - pend[0]
+            for name in pend[1]:
+                self.out[name]["duration_s"] += dt
+        if inside and not self.outside:
+            return []
+        if V is not None and not V >= V_AERO_MIN:
+            return []
+        cfg = config() if callable(config) else config
+        env = point_envelope(self.model, alpha, cfg)
+        st = envelope_status(env)
+        if ORDER.index(st) > ORDER.index(self.worst):
+            self.worst = st
+        events: list[tuple[float, str, str]] = []
+        out, prev = self.out, self._out_prev
+        for name in set(env) | set(prev):
+            r = env.get(name)
+            was_out = prev.get(name, False)
+            if r is not None:
+                o = out.get(name)
+                if o is None:
+                    o = out[name] = {"table_deg": r["table_deg"], "treatment": r["treatment"], "model": r["model"],
+                                     "beyond_deg": 0.0, "value_deg": r["value_deg"], "t_s": t,
+                                     "first_t_s": t, "duration_s": 0.0}
+                if abs(r["beyond_deg"]) > abs(o["beyond_deg"]):
+                    o.update(beyond_deg=r["beyond_deg"], value_deg=r["value_deg"], t_s=t)
+                if not was_out:
+                    o["exits"] = o.get("exits", 0) + 1
+                    if o["exits"] <= MAX_EVENTS:
+                        events.append((t, "aero", "leaves the aerodynamic table: " + describe(name, r)))
+                    elif o["exits"] == MAX_EVENTS + 1:
+                        events.append((t, "aero", f"{name}: further excursions outside the aerodynamic "
+                                                  "table not logged (see the run summary)"))
+                prev[name] = True
+            elif was_out:
+                if out[name]["exits"] <= MAX_EVENTS:
+                    events.append((t, "aero", f"{name} back inside the aerodynamic table"))
+                prev[name] = False
+        if env:
+            self._pending = (t, list(env))
+        self.events.extend(events)
+        return events
+
+    def summary(self) -> dict:
+        """``aero_status`` (the worst status met) and ``out_of_table`` (per axis: the farthest excursion, its
+        value and time, the time spent outside, the treatment, the number of exits)."""
+        return {"aero_status": self.worst, "out_of_table": self.out}
+
+
 def run_envelope(model, t, alpha, act, actuators, V=None) -> tuple[dict, list[tuple[float, str, str]]]:
     """A run's excursions outside the table from its samples (time ``t``, ``alpha``, actuator rows ``act``
-    in the order ``actuators``): (summary, events). Summary: ``aero_status`` (the worst status met) and
-    ``out_of_table`` (per axis: the farthest excursion, its value and time, the time spent outside, the
-    treatment); events ``(t, "aero", text)`` where an axis leaves the table and where it comes back (at most
-    :data:`MAX_EVENTS` per axis: a run dithering about an edge says so once, the summary has the rest).
-    ``V``: the airspeed of each sample; samples below :data:`V_AERO_MIN` are skipped (at rest)."""
-    out: dict[str, dict] = {}
-    events: list[tuple[float, str, str]] = []
-    inside_prev: dict[str, bool] = {}
-    worst = "ok"
-    order = list(STATUSES)
+    in the order ``actuators``): (summary, events), by :class:`EnvelopeWatch` over the samples. Summary:
+    ``aero_status`` (the worst status met) and ``out_of_table`` (per axis: the farthest excursion, its value
+    and time, the time spent outside, the treatment); events ``(t, "aero", text)`` where an axis leaves the
+    table and where it comes back (at most :data:`MAX_EVENTS` per axis: a run dithering about an edge says
+    so once, the summary has the rest). ``V``: the airspeed of each sample; samples below
+    :data:`V_AERO_MIN` are skipped (at rest)."""
+    watch = EnvelopeWatch(model)
     n = len(t)
     # samples inside the table on every axis while no axis is out change nothing: found at once where the
     # model can say so (FlightModel.inside_mask), the others looked at one by one
     mask = getattr(model, "inside_mask", None)
     inside = mask(alpha, act, actuators).tolist() if mask is not None and n else [False] * n
     for k in range(n):
-        if inside[k] and not any(inside_prev.values()):
-            continue
-        if V is not None and not V[k] >= V_AERO_MIN:
-            continue
-        cfg = dict(zip(actuators, (float(x) for x in act[k])))
-        env = point_envelope(model, float(alpha[k]), cfg)
-        st = envelope_status(env)
-        if order.index(st) > order.index(worst):
-            worst = st
-        dt = float(t[k + 1] - t[k]) if k + 1 < n else 0.0
-        for name in set(env) | set(inside_prev):
-            r = env.get(name)
-            was_out = inside_prev.get(name, False)
-            if r is not None:
-                o = out.get(name)
-                if o is None:
-                    o = out[name] = {"table_deg": r["table_deg"], "treatment": r["treatment"], "model": r["model"],
-                                     "beyond_deg": 0.0, "value_deg": r["value_deg"], "t_s": float(t[k]),
-                                     "first_t_s": float(t[k]), "duration_s": 0.0}
-                if abs(r["beyond_deg"]) > abs(o["beyond_deg"]):
-                    o.update(beyond_deg=r["beyond_deg"], value_deg=r["value_deg"], t_s=float(t[k]))
-                o["duration_s"] += dt
-                if not was_out:
-                    o["exits"] = o.get("exits", 0) + 1
-                    if o["exits"] <= MAX_EVENTS:
-                        events.append((float(t[k]), "aero", "leaves the aerodynamic table: " + describe(name, r)))
-                    elif o["exits"] == MAX_EVENTS + 1:
-                        events.append((float(t[k]), "aero", f"{name}: further excursions outside the aerodynamic "
-                                                            "table not logged (see the run summary)"))
-                inside_prev[name] = True
-            elif was_out:
-                if out[name]["exits"] <= MAX_EVENTS:
-                    events.append((float(t[k]), "aero", f"{name} back inside the aerodynamic table"))
-                inside_prev[name] = False
-    return {"aero_status": worst, "out_of_table": out}, events
+        watch.sample(float(t[k]), float(alpha[k]), lambda k=k: dict(zip(actuators, (float(x) for x in act[k]))),
+                     None if V is None else V[k], inside[k])
+    return watch.summary(), watch.events
 
 
 def summary_lines(summary: dict) -> list[str]:
@@ -113,4 +157,5 @@ def summary_lines(summary: dict) -> list[str]:
     return lines
 
 
-__all__ = ["STATUSES", "V_AERO_MIN", "point_envelope", "envelope_status", "describe", "run_envelope", "summary_lines"]
+__all__ = ["STATUSES", "V_AERO_MIN", "EnvelopeWatch", "point_envelope", "envelope_status", "describe", "run_envelope",
+           "summary_lines"]
