@@ -64,6 +64,9 @@ class EnvelopeWatch:
         self.worst = "ok"
         self._out_prev: dict[str, bool] = {}
         self._pending: tuple[float, list[str]] | None = None  # (t, axes outside) of the last judged sample
+        #: The last judged sample's envelope ({} inside) and its changes: (axis, True leaving / False back)
+        self.env: dict[str, dict] = {}
+        self.changes: list[tuple[str, bool]] = []
 
     @property
     def outside(self) -> bool:
@@ -77,6 +80,8 @@ class EnvelopeWatch:
         judged), ``inside``: True when the caller knows every axis is inside the table (skipped while no
         axis is out). Returns this sample's events (also appended to :attr:`events`)."""
         pend, self._pending = self._pending, None
+        if self.changes:
+            self.changes = []
         if pend is not None:
             dt = t - pend[0]
             for name in pend[1]:
@@ -86,7 +91,7 @@ class EnvelopeWatch:
         if V is not None and not V >= V_AERO_MIN:
             return []
         cfg = config() if callable(config) else config
-        env = point_envelope(self.model, alpha, cfg)
+        env = self.env = point_envelope(self.model, alpha, cfg)
         st = envelope_status(env)
         if ORDER.index(st) > ORDER.index(self.worst):
             self.worst = st
@@ -104,6 +109,7 @@ class EnvelopeWatch:
                 if abs(r["beyond_deg"]) > abs(o["beyond_deg"]):
                     o.update(beyond_deg=r["beyond_deg"], value_deg=r["value_deg"], t_s=t)
                 if not was_out:
+                    self.changes.append((name, True))
                     o["exits"] = o.get("exits", 0) + 1
                     if o["exits"] <= MAX_EVENTS:
                         events.append((t, "aero", "leaves the aerodynamic table: " + describe(name, r)))
@@ -112,6 +118,7 @@ class EnvelopeWatch:
                                                   "table not logged (see the run summary)"))
                 prev[name] = True
             elif was_out:
+                self.changes.append((name, False))
                 if out[name]["exits"] <= MAX_EVENTS:
                     events.append((t, "aero", f"{name} back inside the aerodynamic table"))
                 prev[name] = False

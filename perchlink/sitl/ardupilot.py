@@ -87,6 +87,7 @@ from ..geometry.servo_map import (  # noqa: F401 (re-exported)
 )
 from ..simulation.scenario import Scenario
 from ..simulation.simulator import FlightCore, scenario_contact, trim_state
+from .events import PhysicsEvents
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 9002
 MAGIC_16, MAGIC_32 = 18458, 29569
@@ -273,6 +274,8 @@ class JsonBackend:
         # standalone SITL: contact loads in the one right-hand side, their events after every frame
         self.model.contact = scenario_contact(self.model, self.scenario)
         self.monitor = ContactMonitor(self.model.contact) if self.model.contact is not None else None
+        self.events = PhysicsEvents(self.model, self.monitor, event=self.event, halt=self._crash,  # sitl/events.py
+                                    statustext=self._statustext)
         self.servo_map = resolve_servo_map(self.model.aircraft, servo_map)
         self.start_free = bool(start_free)
         self.min_physics_hz = float(min_physics_hz)
@@ -551,21 +554,18 @@ class JsonBackend:
                 self.halted = self.stats.halted = str(e)
                 self.event("error", f"physics stopped at t = {core.t:.3f} s: {e}; the state is frozen")
                 return
-            if self.monitor is not None:
-                self._contact_events()
+            self.events.check(core)  # contact and aero-table events, the standalone SITL's code (sitl/events.py)
+            self.stats.contact_events = self.events.contact_events
 
-    def _contact_events(self) -> None:
-        """Touchdown, perch capture, crash, rest: a log event each (and a STATUSTEXT on perchlink's own
-        MAVLink, if on); a crash freezes the state, as the standalone SITL's does."""
-        for e in self.core.contact_events(self.monitor):
-            fields = {k: v for k, v in e.items() if k not in ("t", "kind", "text")}
-            self.event(e["kind"], e["text"], **fields)
-            self.stats.contact_events += 1
-            if self.mavlink is not None:
-                self.mavlink.statustext(e["text"][:150])
-            if e["kind"] == "crash":
-                self.halted = self.stats.halted = e["text"]
-                self.event("error", f"physics stopped at t = {self.core.t:.3f} s: {e['text']}; the state is frozen")
+    def _crash(self, text: str) -> None:
+        """A crash freezes the state, as the standalone SITL's does."""
+        self.halted = self.stats.halted = text
+        self.event("error", f"physics stopped at t = {self.core.t:.3f} s: {text}; the state is frozen")
+        self._statustext(f"physics stopped: {text}", 2)  # MAV_SEVERITY_CRITICAL
+
+    def _statustext(self, text: str, severity: int) -> None:
+        if self.mavlink is not None:  # perchlink's own telemetry (--out)
+            self.mavlink.statustext(text[:150], severity)
 
     def _reply(self) -> bytes:
         core, m = self.core, self.model

@@ -39,6 +39,7 @@ from ..simulation.scenario import Scenario, command_schedules, initial_trim, loa
 from ..simulation.sensors import SensorLevels, SensorModel
 from ..simulation.simulator import FlightCore, scenario_contact, trim_state
 from .adapter import DEFAULT_HOME, MavlinkAdapter, mavlink
+from .events import PhysicsEvents
 from .scenario_player import ScenarioPlayer, scenario_phases
 from .telemetry import extended_sys_state
 
@@ -147,6 +148,11 @@ class SitlServer:
         # loads in the model's right-hand side, their events from the monitor after every step
         self.model.contact = scenario_contact(self.model, self.scenario)
         self.monitor = ContactMonitor(self.model.contact) if self.model.contact is not None else None
+        # contact events and the aerodynamic table's excursions after every step (the code the ArduPilot
+        # backend shares): log events and STATUSTEXT; a crash halts the physics
+        self.events = PhysicsEvents(self.model, self.monitor, event=lambda *a, **k: self.adapter.event(*a, **k),
+                                    statustext=lambda text, sev: self.adapter.statustext(text[:200], sev),
+                                    halt=self._halt)
         self._landed_sent: tuple[int, float] | None = None  # (state, simulation time) last sent
         self.core = FlightCore(self.model, self.trim0, altitude=self.altitude0, rate_hz=rate_hz)
         play = (scenario is not None) if play is None else play
@@ -287,7 +293,7 @@ class SitlServer:
         core._rate = np.zeros(len(ACTUATORS))
         self.halted = None
         if self.monitor is not None:
-            self.monitor.reset()  # releases a grasp
+            self.events.reset()  # releases a grasp
             core._end = None
         self.adapter.status = mavlink.MAV_STATE_ACTIVE
         self.adapter.event("reset", "simulation reset to the initial trim")
@@ -335,25 +341,12 @@ class SitlServer:
         except (FloatingPointError, ValueError, ZeroDivisionError, OverflowError) as e:
             self._halt(str(e))
             return
-        if self.monitor is not None:
-            self._contact_events()
+        self.events.check(core)
         self.adapter.check_rc_timeout()
         self._record()
         self.adapter.emit_streams()
         if self.monitor is not None:
             self._landed_state()
-
-    def _contact_events(self) -> None:
-        """Touchdown, perch capture, crash, rest...: a log event and STATUSTEXT each; a crash stops the physics."""
-        a = self.adapter
-        for e in self.core.contact_events(self.monitor):
-            fields = {k: v for k, v in e.items() if k not in ("t", "kind", "text")}
-            a.event(e["kind"], e["text"], **fields)
-            if e["kind"] == "crash":
-                self._halt(e["text"])
-            else:
-                a.statustext(e["text"], mavlink.MAV_SEVERITY_WARNING if e["kind"] == "perch_miss"
-                             else mavlink.MAV_SEVERITY_NOTICE)
 
     def _landed_state(self) -> None:
         """EXTENDED_SYS_STATE on every link with a peer: when the landed state changes, and at LANDED_STATE_HZ."""

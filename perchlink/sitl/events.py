@@ -1,0 +1,104 @@
+"""What the physics says after a SITL step, for both loops (the standalone :class:`~perchlink.sitl.server.SitlServer`
+and the ArduPilot JSON backend, :class:`~perchlink.sitl.ardupilot.JsonBackend`): one piece of code, two sets of
+sinks.
+
+- **Contact** (:class:`perchlink.dynamics.contact.ContactMonitor`: touchdown, lift-off, perch capture or miss,
+  crash, rest): a log event each (kind, text and the event's fields) and a STATUSTEXT (NOTICE; a missed perch
+  WARNING); a crash stops the physics (the loop's ``halt``).
+- **Aerodynamics outside the table** (:class:`perchlink.dynamics.envelope.EnvelopeWatch`, the check whose
+  events ``perchlink simulate`` logs): an ``aero`` log event where an axis leaves the table and where it comes
+  back (the same texts as simulate's, at most ``MAX_EVENTS`` per axis), and a short STATUSTEXT, rate-limited
+  on simulation time: ``alpha 16.4 deg beyond the table (16 deg): post-stall model`` (WARNING) and
+  ``alpha back inside the table (peak 18.2 deg, 1.3 s outside)`` (INFO). Within
+  :data:`AERO_TEXT_INTERVAL_S` of the last leaving text, an excursion is not announced (neither its leaving
+  nor its return); the next leaving text counts those held back. The log has them all.
+"""
+
+from __future__ import annotations
+
+import math
+
+from ..dynamics.envelope import EnvelopeWatch
+from ..dynamics.model import ACTUATORS
+
+#: Simulation seconds between two STATUSTEXTs announcing that the aerodynamics left the table.
+AERO_TEXT_INTERVAL_S = 2.0
+
+#: MAV_SEVERITY values (MAVLink common.xml), without importing pymavlink here
+WARNING, NOTICE, INFO = 4, 5, 6
+_TREATMENT = {"post_stall": "post-stall model", "clamped": "clamped to the table's edge"}
+
+
+class PhysicsEvents:
+    """Contact and aerodynamic-table events of a FlightCore, after every step (or frame).
+
+    ``model``: the loop's model (its envelope); ``monitor``: a ContactMonitor or None; ``event(kind, text,
+    **fields)``: the log; ``statustext(text, severity)``: the ground stations (may do nothing);
+    ``halt(text)``: a crash stops the physics. :meth:`check` takes the core (a loop may replace it).
+    """
+
+    def __init__(self, model, monitor, *, event, statustext, halt, text_interval_s: float = AERO_TEXT_INTERVAL_S):
+        self.monitor = monitor
+        self.watch = EnvelopeWatch(model)
+        self.event, self.statustext, self.halt = event, statustext, halt
+        self.text_interval_s = float(text_interval_s)
+        self.contact_events = 0
+        self.aero_events = 0
+        self.aero_texts = 0
+        self._next_text_t = -math.inf
+        self._held = 0  # excursions not announced since the last leaving text
+        self._announced: dict[str, dict] = {}  # axis -> {"peak": record, "t0": s} while an announced one lasts
+
+    def reset(self) -> None:
+        """Back to the start (a reset or restart): the grasp released; the table check goes on."""
+        if self.monitor is not None:
+            self.monitor.reset()
+
+    def check(self, core) -> None:
+        """The events of the step just taken by ``core``."""
+        if self.monitor is not None:
+            for e in core.contact_events(self.monitor):
+                self.contact_events += 1
+                fields = {k: v for k, v in e.items() if k not in ("t", "kind", "text")}
+                self.event(e["kind"], e["text"], **fields)
+                if e["kind"] == "crash":
+                    self.halt(e["text"])
+                else:
+                    self.statustext(e["text"], WARNING if e["kind"] == "perch_miss" else NOTICE)
+        loads = core.loads
+        w = self.watch
+        for _, kind, text in w.sample(core.t, loads.alpha, lambda: dict(zip(ACTUATORS, core.act_list)), loads.V):
+            self.aero_events += 1
+            self.event(kind, text)
+        if w.outside or w.changes:
+            self._aero_texts(core.t)
+
+    def _aero_texts(self, t: float) -> None:
+        w, ann = self.watch, self._announced
+        for name, r in w.env.items():  # the peak of each announced excursion
+            a = ann.get(name)
+            if a is not None and abs(r["beyond_deg"]) > abs(a["peak"]["beyond_deg"]):
+                a["peak"] = r
+        for name, leaving in w.changes:
+            if leaving:
+                if t < self._next_text_t:
+                    self._held += 1
+                    continue
+                r = w.env[name]
+                lo, hi = r["table_deg"]
+                edge = hi if r["beyond_deg"] > 0 else lo
+                more = f" (+{self._held} more not announced)" if self._held else ""
+                self.statustext(f"{name} {r['value_deg']:.4g} deg beyond the table ({edge:g} deg): "
+                                f"{_TREATMENT.get(r['treatment'], r['treatment'])}{more}", WARNING)
+                self.aero_texts += 1
+                self._held = 0
+                self._next_text_t = t + self.text_interval_s
+                ann[name] = {"peak": r, "t0": t}
+            elif name in ann:
+                a = ann.pop(name)
+                self.statustext(f"{name} back inside the table (peak {a['peak']['value_deg']:.4g} deg, "
+                                f"{t - a['t0']:.3g} s outside)", INFO)
+                self.aero_texts += 1
+
+
+__all__ = ["AERO_TEXT_INTERVAL_S", "PhysicsEvents"]
