@@ -2,10 +2,16 @@
 able to take any actuator over.
 
 The schedules are those of the batch simulator (:func:`perchlink.simulation.scenario.command_schedules`:
-maneuver trims, steps, ramps, doublets). Before each physics step of ``dt`` the player sets the
-command of every actuator it still owns to the schedule's value at the middle of the step (the
-FlightCore holds a command over a step, so a ramp is followed to within half a step, and a step on
-the step grid switches at its time exactly).
+maneuver trims, steps, ramps, doublets). Before each physics step of ``dt`` the player sets, for every
+actuator it still owns, the command to the schedule's value at the END of the step (a step of the
+schedule at that instant not yet taken) and the actuator's rate for that step to what reaches it
+linearly, never above the actuator's rate limit: so at every step's end the actuator is where the
+batch simulator's rate-limited follower of the schedule is (a ramp within the rate limit exactly,
+to rounding: an optimizer's schedule of absolute ramps is flown knot for knot), a step on the step
+grid switches at its time and then moves at the rate limit, and within a step the actuator moves
+linearly (the schedule's chord where a knot falls inside the step). The actuator's own rate limit is
+restored when the schedule lets it go; a rate limit set meanwhile (PARAM_SET ``*_RATE``) is kept as
+the limit.
 
 Ownership per actuator (docs/sitl.md, "Scenarios"):
 
@@ -19,6 +25,7 @@ Ownership per actuator (docs/sitl.md, "Scenarios"):
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 
 from ..dynamics.model import ACTUATORS
 
@@ -72,6 +79,10 @@ class ScenarioPlayer:
         self._next_phase = 0
         self.announce = announce or (lambda kind, text: None)
         self.applied = 0  # commands set from the schedules (changes only)
+        self._knots = {n: (f.t.tolist(), f.v.tolist()) for n, f in self.schedules.items()}
+        #: each actuator's rate limit (the core's rate array holds the per-step rate while the schedule drives)
+        self._limit = {n: float(core.rate[core.index[n]]) for n in self.schedules}
+        self._written: dict[str, float] = {}  # the per-step rate last written (anything else is a new limit)
 
     def value(self, name: str, t: float) -> float:
         """The schedule's command for ``name`` at scenario time ``t``, within the current limits."""
@@ -80,23 +91,59 @@ class ScenarioPlayer:
         v = self.schedules[name](t)
         return min(max(v, float(core.lo[k])), float(core.hi[k]))
 
+    def end_value(self, name: str, t: float) -> float:
+        """The schedule's value at ``t`` approached from before (a step at ``t``, to within 1 ns, is not
+        yet taken), within the current limits: the command for a step that ends at ``t``."""
+        ts, vs = self._knots[name]
+        i = bisect_left(ts, t - 1e-9) - 1  # the last knot before t
+        if i < 0:
+            v = vs[0]
+        elif i >= len(ts) - 1:
+            v = vs[-1]
+        else:  # PiecewiseLinear's interpolation, on its segment ending at or after t
+            t0, t1 = ts[i], ts[i + 1]
+            v = vs[i] + (vs[i + 1] - vs[i]) * (t - t0) / (t1 - t0)
+        core = self.core
+        k = core.index[name]
+        return min(max(v, float(core.lo[k])), float(core.hi[k]))
+
+    def rate_limit(self, name: str) -> float:
+        """The actuator's rate limit: the core's rate unless it is the per-step rate this player wrote
+        (a rate set by someone else since, e.g. PARAM_SET ``*_RATE``, is the new limit)."""
+        r = float(self.core.rate[self.core.index[name]])
+        w = self._written.get(name)
+        if w is None or r != w:
+            self._limit[name] = r
+        return self._limit[name]
+
+    def _release(self, name: str) -> None:
+        """The schedule no longer drives ``name``: its own rate limit back in the core."""
+        if name in self._written:
+            self.core.rate[self.core.index[name]] = self.rate_limit(name)
+            del self._written[name]
+
     def before_step(self) -> None:
-        """Set the commands of the actuators the scenario still owns for the coming step; announce
-        the phases that start within it."""
+        """Set the commands (and the step's rates) of the actuators the scenario still owns for the coming
+        step; announce the phases that start within it."""
         core = self.core
         t = core.t - core.t0
-        tm = t + 0.5 * core.dt
+        dt = core.dt
+        tm, te = t + 0.5 * dt, t + dt
         while self._next_phase < len(self.phases) and self.phases[self._next_phase][0] < tm:
             tp, text = self.phases[self._next_phase]
             self._next_phase += 1
             self.announce("phase", f"{self.name} t={tp:g}s: {text}")
+        act = core.act_list
         for n in self.active:
             if self.owner[n] != SCENARIO:
                 continue
-            v = self.value(n, tm)
+            v = self.end_value(n, te)
             k = core.index[n]
+            # the rate that arrives at v at the step's end (a hair more, so that it does exactly), capped
+            r = min(self.rate_limit(n), abs(v - act[k]) / dt * (1.0 + 1e-12))
+            core.rate[k] = self._written[n] = r
             if v != core.cmd[k]:
-                core.set_command(n, v)
+                core.cmd[k] = v
                 self.applied += 1
 
     def owns(self, name: str) -> bool:
@@ -107,6 +154,7 @@ class ScenarioPlayer:
         took = [n for n in names if self.owner.get(n, GCS) != GCS]
         for n in took:
             self.owner[n] = GCS
+            self._release(n)
         if took:
             self.announce("override", f"{source} has {', '.join(took)}: the {self.name} schedule no longer "
                                       f"drives {'it' if len(took) == 1 else 'them'}")
@@ -116,6 +164,7 @@ class ScenarioPlayer:
         took = [n for n in names if self.owner.get(n) == SCENARIO]
         for n in took:
             self.owner[n] = RC
+            self._release(n)
         if took:
             self.announce("override", f"{source} overrides {', '.join(took)} (the {self.name} schedule "
                                       f"resumes when the override ends)")
