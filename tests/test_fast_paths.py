@@ -60,3 +60,30 @@ def test_cli_registers_only_the_named_subcommand():
     a1 = one.parse_args(["trim", "--alpha", "2"])
     a2 = full.parse_args(["trim", "--alpha", "2"])
     assert vars(a1) == vars(a2)
+
+
+@pytest.mark.parametrize("name,duration", [("perch", 32.0), ("wind_doublet", 12.0)])
+def test_vectorized_rhs_equals_the_scalar_rhs(name, duration):
+    """FlightModel.rhs_many (the one vectorized coding, here through derivatives_many) against the scalar _rhs:
+    on the run's samples (morphing, wind) and off them (states perturbed, boom and tail rates of both signs),
+    every derivative to rounding."""
+    sc = load_scenario(resolve_scenario(name))
+    sc.duration = duration
+    model = load_model(None, env=sc.environment)
+    res = simulate(model, sc, contact=False)
+    rng = np.random.default_rng(3)
+    t = res.t[::5]
+    P = np.array([res._paths.at(tk)[0] for tk in t])
+    R = np.array([res._paths.at(tk)[1] for tk in t])
+    Y = res.y[::5].copy()
+    n = len(t)
+    Y2 = Y + rng.normal(0.0, 1.0, (n, 6)) * [0.5, 0.3, 0.2, 0.02, 0.0, 0.0]
+    R2 = R.copy()
+    R2[:, 1:3] = rng.uniform(-1.0, 1.0, (n, 2))
+    for Yk, Rk in ((Y, R), (Y2, R2)):
+        got = model.derivatives_many(t, Yk, P, Rk)
+        want = np.array([model._rhs(float(tk), y.tolist(), p.tolist(), r.tolist(), False)[0]
+                         for tk, y, p, r in zip(t, Yk, P, Rk)])
+        # the terms of udot, wdot, qdot are of the order of g and of the moments over I_y: 1e-12 of those
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-11)
+        assert np.abs(got - want).max() > 0 or name != "perch"  # not the scalar path itself

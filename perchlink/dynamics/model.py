@@ -24,6 +24,11 @@ from .environment import Environment
 ACTUATORS = ("iota", "theta_b", "theta_t", "delta_e", "delta_a", "throttle")
 #: Rigid-body state order (Eqs. 5-10): body velocities, pitch rate, pitch angle, earth position.
 STATE = ("u", "w", "q", "theta", "x", "z")
+#: The table channels the right-hand side reads, each group summed (:meth:`FlightModel.rhs_values`): CL, CD,
+#: Cm about the table's reference point (wing-body + tail), a_t, deps/dalpha, CLa_wb, xac_wb.
+RHS_CHANNELS = (("wing_body.CL", "tail.CL"), ("wing_body.CD", "tail.CD"), ("wing_body.Cm", "tail.Cm"), ("a_t",),
+                ("deps_dalpha",), ("CLa_wb",), ("xac_wb",))
+_RHS_VALUES: dict = {}  # id(table) -> (table, rhs_values array)
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,8 @@ class FlightModel:
         self._cos_eps, self._sin_eps = math.cos(p.angle), math.sin(p.angle)
         self._kd = [self._i[n] for n in ("a_t", "deps_dalpha", "CLa_wb", "xac_wb")]
         self._wing_k = self.geom.wing  # Datcom 7.1.1.2's configuration-independent factors
+        k1, A, wd, k3 = self._wing_k
+        self._kq, self._k1k3 = k1 * A / wd, k1 * k3  # the wing's Cm_q, collected (rhs_many)
         self._shape_key: tuple[float, float] | None = None
         self._shape_val = None
         self._env_seen = None
@@ -344,35 +351,147 @@ class FlightModel:
         fz -= dl * ca
         return dy, Loads(V, alpha, CL + CL_ad * adot * c / (2 * V), CD, Cm, fx, fz, my, T, qbar)
 
+    # ------------------------------------------------------------------ Eqs. (5)-(10) on arrays
+    @property
+    def thrust_line(self) -> tuple[float, float, float, float]:
+        """(max thrust N, x, z of the thrust line's point, its angle rad) of the aircraft's propulsion."""
+        return self._prop
+
+    def rhs_values(self) -> np.ndarray:
+        """The table's channels the right-hand side reads, summed as it sums them (:data:`RHS_CHANNELS`:
+        CL, CD, Cm about the table's reference point, a_t, deps/dalpha, CLa_wb, xac_wb) on the table's grid:
+        ``values[..., 7]``. Interpolating these is interpolating the channels and summing after (the same
+        multilinear value, ~1e-16 apart). Built once per table (read-only, shared)."""
+        key = id(self.table)
+        got = _RHS_VALUES.get(key)
+        if got is None or got[0] is not self.table:
+            names = list(self.table.names)
+            v = self.table.values
+            arr = np.stack([sum(v[..., names.index(n)] for n in group) for group in RHS_CHANNELS], axis=-1)
+            arr.flags.writeable = False
+            if len(_RHS_VALUES) > 4:
+                _RHS_VALUES.clear()
+            got = _RHS_VALUES[key] = (self.table, arr)
+        return got[1]
+
+    def shape_arrays(self, m, x_cg, z_cg, iy, px) -> tuple:
+        """The mass and lever-arm terms :meth:`rhs_many` reads, from the mass properties and the tail pivot's
+        x (arrays over runs or samples, or floats): (m, x_cg, I_y, dx, dz, l_t/c, rpx, rpz, 2 l_t/c, -x_cg/c,
+        1/m), the same operations as :meth:`_shape_terms`."""
+        c = self.c
+        lc = (px + self._tail_ac[0] - x_cg) / c if self._tail_ac is not None else 0.0 * x_cg
+        _, xp, zp, _ = self._prop
+        return (m, x_cg, iy, -(self.x_ref - x_cg) / c, -(self.z_ref - z_cg) / c, lc, -(xp - x_cg), -(zp - z_cg),
+                2.0 * lc, -x_cg / c, 1.0 / m)
+
+    def thrust_arrays(self, T, rpx, rpz) -> tuple:
+        """(tx, tz, pitching moment about the cg) of thrust ``T`` (arrays; None for a part that is zero):
+        the :meth:`rhs_many` argument ``thrust``."""
+        if not np.any(T):
+            return None, None, None
+        tx, tz = T * self._cos_eps, -T * self._sin_eps
+        return tx, (tz if self._sin_eps != 0.0 else None), rpz * tx - rpx * tz
+
+    def rhs_many(self, Y, st, ct, ua, wa, V, V2, v, shape, cdp, thrust=(None, None, None), idot=None, rho=None,
+                 loads: bool = False, out: np.ndarray | None = None):
+        """Eqs. (5)-(10) of :meth:`_rhs` on arrays: the one vectorized coding of the equations (the batch
+        engine's right-hand side over runs, the ``/sim/state`` loads over samples).
+
+        ``Y``: the state rows (u, w, q, ...); ``st, ct``: sin and cos of theta; ``ua, wa``: the air-relative
+        body velocity, ``V`` its norm and ``V2`` its square; ``v``: the :data:`RHS_CHANNELS` rows at each
+        (alpha, configuration) (:meth:`rhs_values` interpolated); ``shape``: :meth:`shape_arrays`; ``cdp``:
+        the parasite drag coefficient; ``thrust``: :meth:`thrust_arrays`; ``idot``: dI_y/dt (None: 0);
+        ``rho``: the density (default: the environment's at altitude 0). Every argument an array over the
+        same points or a float. The same terms as :meth:`_rhs` (the Datcom rotary terms, the alpha-dot solve,
+        the cg transfer), with sin and cos of alpha as wa / V and ua / V and the lift and drag forces
+        collected per coefficient: equal to the scalar right-hand side to rounding (~1e-15 relative).
+
+        Returns dY (6, n) (into ``out`` if given); with ``loads``: (dY, dict of the :class:`Loads` fields CL,
+        CD, Cm, fx, fz, my, qbar as arrays)."""
+        u, w, q = Y[0], Y[1], Y[2]
+        m, x_cg, iy, dx, dz, lc, rpx, rpz, lc2, xb0, inv_m = shape
+        c, c2, g = self.c, 0.5 * self.c, self.env.g
+        inv_V = 1.0 / V
+        sa, ca = wa * inv_V, ua * inv_V
+        CL = v[0]
+        CD = v[1] + cdp
+        if self.drag_scale != 1.0:
+            CD = CD * self.drag_scale
+        cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
+        xbar_c = v[6] * (1.0 / c) + xb0  # (xac - x_cg) / c
+        clq_t = lc2 * v[3]
+        # Cm = Cm_static + Cm_q q_hat with Cm_q = cmq_t + the wing's term, cmq_t = -clq_t l_t/c
+        qhat = q * (c2 * inv_V)
+        dCL = (clq_t + (0.5 + 2.0 * xbar_c) * v[5]) * qhat  # CL_q q_hat
+        Cm = v[2] + dz * cx - dx * cz + ((self._kq * ((2.0 * xbar_c + 0.5) * xbar_c) + self._k1k3) - clq_t * lc) * qhat
+        rho = self.env.density(0.0) if rho is None else rho
+        qS = (0.5 * rho * self.S) * V2
+        tx, tz, my_t = thrust
+        # L sin(a) - D cos(a) = qS (cx + dCL sin(a)); -L cos(a) - D sin(a) = qS (cz - dCL cos(a))
+        fx = qS * (cx + dCL * sa)
+        fz = qS * (cz - dCL * ca)
+        if tx is not None:
+            fx += tx
+            if tz is not None:
+                fz += tz
+        udot0 = fx * inv_m - w * q - g * st  # Eq. (5)
+        wdot0 = fz * inv_m + u * q + g * ct  # Eq. (6)
+        kd = qS * (c2 * inv_V) * v[4]  # times clq_t: CL_ad's, times cmq_t: Cm_ad's
+        kad = kd * clq_t
+        adot = ((ua * wdot0 - wa * udot0) / V2) / (1.0 + kad * inv_m * inv_V)
+        dl = kad * adot * inv_m
+        my = qS * c * Cm - (kd * clq_t * lc * c) * adot  # + qS c Cm_ad alpha_dot c / (2V)
+        if my_t is not None:
+            my = my + my_t
+        dY = np.empty((6,) + np.shape(u)) if out is None else out
+        dY[0] = udot0 + dl * sa
+        dY[1] = wdot0 - dl * ca
+        dY[2] = my / iy if idot is None else (my - idot * q) / iy  # Eq. (9)
+        dY[3] = q  # Eq. (10)
+        dY[4] = u * ct + w * st  # Eq. (7)
+        dY[5] = w * ct - u * st  # Eq. (8)
+        if not loads:
+            return dY
+        return dY, {"CL": CL + dCL + (clq_t * v[4]) * adot * (c2 * inv_V), "CD": CD, "Cm": Cm,
+                    "fx": fx + kad * adot * sa, "fz": fz - kad * adot * ca, "my": my, "qbar": (0.5 * rho) * V2}
+
     def loads_many(self, t, Y, A, R, shapes: dict | None = None) -> list[Loads]:
         """The :class:`Loads` of :meth:`derivatives` at many samples at once: times ``t`` (n,), states ``Y``
         (n, 6), actuators ``A`` and their rates ``R`` (n, 6, :data:`ACTUATORS` order): what a batch run's
         ``/sim/state`` records need at every output sample.
 
-        The same arithmetic as :meth:`_rhs` on arrays, with the table's vectorized look-up
-        (``lookup_many``: the same multilinear value, another summation order) and the mass terms of each
-        distinct (theta_b, theta_t) from :meth:`_shape_terms`: equal to the scalar loads to ~1e-15
-        relative. Samples the array form does not cover go through :meth:`_rhs` itself: beyond the
-        table's alpha range (the post-stall blend), in reach of the ground or the perch (contact), or
-        at rest (V < 1e-3). ``shapes``: a dict that collects the :meth:`_shape_terms` of each
-        (theta_b, theta_t) met (the mass tuple is item 5)."""
+        :meth:`rhs_many` over the samples, with the table's vectorized look-up (``lookup_many``: the same
+        multilinear value, another summation order) and the mass terms of each distinct (theta_b, theta_t)
+        from :meth:`_shape_terms`: equal to the scalar loads to ~1e-15 relative. Samples the array form
+        does not cover go through :meth:`_rhs` itself: beyond the table's alpha range (the post-stall
+        blend), in reach of the ground or the perch (contact), or at rest (V < 1e-3). ``shapes``: a dict
+        that collects the :meth:`_shape_terms` of each (theta_b, theta_t) met (the mass tuple is item 5)."""
+        return self._many(t, Y, A, R, shapes, False)[0]
+
+    def derivatives_many(self, t, Y, A, R) -> np.ndarray:
+        """:meth:`derivatives` (dy only) at many samples at once, as :meth:`loads_many` evaluates them: (n, 6)."""
+        return self._many(t, Y, A, R, None, True)[1]
+
+    def _many(self, t, Y, A, R, shapes, dy_too: bool) -> tuple[list[Loads], np.ndarray]:
+        """(loads, dY (n, 6)) of :meth:`loads_many` and :meth:`derivatives_many` (dY's dI_y/dt terms only
+        with ``dy_too``)."""
         t = np.asarray(t, dtype=float)
         Y = np.asarray(Y, dtype=float)
         A = np.asarray(A, dtype=float)
         R = np.asarray(R, dtype=float)
         n = len(t)
+        dY = np.empty((n, 6))
         if n == 0:
-            return []
+            return [], dY
         env = self.env
-        u, w, q, theta, z = Y[:, 0], Y[:, 1], Y[:, 2], Y[:, 3], Y[:, 5]
+        u, w, theta, z = Y[:, 0], Y[:, 1], Y[:, 3], Y[:, 5]
         iota, tb, tt, de, da, throttle = (A[:, k] for k in range(6))
         st, ct = np.sin(theta), np.cos(theta)
         if env.wind_x == 0.0 and env.wind_z == 0.0 and not env.gusts:
             ua, wa = u, w
         else:
             wxz = np.array([env.wind(tk) for tk in t.tolist()])
-            ua = u - (wxz[:, 0] * ct - wxz[:, 1] * st)
-            wa = w - (wxz[:, 0] * st + wxz[:, 1] * ct)
+            ua, wa = air_relative(u, w, st, ct, wxz[:, 0], wxz[:, 1])
         V = np.hypot(ua, wa)
         alpha = np.arctan2(wa, ua)
         rho = (np.full(n, env.density(0.0)) if env.constant_density
@@ -380,73 +499,55 @@ class FlightModel:
         scalar = (V < 1e-3) | ~((self._a_lo <= alpha) & (alpha <= self._a_hi))
         if self.contact is not None:
             scalar |= z >= self.contact.z_active
-        vec = np.flatnonzero(~scalar)
+        k = np.flatnonzero(~scalar)
         out: list[Loads | None] = [None] * n
-        if len(vec):
-            k = vec
+        if len(k):
             # mass terms per distinct shape (the scalar path's cache, in order of first appearance)
             shapes = {} if shapes is None else shapes
             sv = [shapes.get(key) or shapes.setdefault(key, self._shape_terms(*key))
                   for key in zip(tb[k].tolist(), tt[k].tolist())]
-            cols = np.array([(x[0], x[1], x[6], x[7], x[8], x[9], x[10]) for x in sv])
-            m, x_cg, dx, dz, lc, rpx, rpz = cols.T
-            a, Vk = alpha[k], V[k]
+            m, x_cg, iy, dx, dz, lc, rpx, rpz = np.array([(x[0], x[1], x[3], x[6], x[7], x[8], x[9], x[10])
+                                                          for x in sv]).T
+            c = self.c
             v = []
             for j in range(0, len(k), 2048):  # lookup_many gathers 64 corners per point: in chunks
                 kk = k[j:j + 2048]
                 v.append(self.table.lookup_many(np.stack([alpha[kk], iota[kk], tb[kk], tt[kk] - tb[kk], da[kk],
                                                           de[kk]], axis=1)))
             v = np.concatenate(v).T
-            c = self.c
-            ik = self._k
-            CL = v[ik[0]] + v[ik[1]]
-            CD = (v[ik[2]] + v[ik[3]] + self._cd_parasite) * self.drag_scale
-            cm_ref = v[ik[4]] + v[ik[5]]
-            sa, ca = np.sin(a), np.cos(a)
-            cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
-            Cm = cm_ref + dz * cx - dx * cz
-            i_at, i_deps, i_cla, i_xac = self._kd
-            deps = v[i_deps]
-            xbar_c = (v[i_xac] - x_cg) / c
-            k1, Aw, wd, k3 = self._wing_k
-            clq_t = 2.0 * v[i_at] * lc
-            cmq_t = -clq_t * lc
-            CL_q = clq_t + (0.5 + 2.0 * xbar_c) * v[i_cla]
-            Cm_q = cmq_t + k1 * (Aw * (2.0 * xbar_c * xbar_c + 0.5 * xbar_c) / wd + k3)
-            CL_ad, Cm_ad = clq_t * deps, cmq_t * deps
-            qhat = q[k] * c / (2 * Vk)
-            CL = CL + CL_q * qhat
-            Cm = Cm + Cm_q * qhat
-            qbar = 0.5 * rho[k] * Vk * Vk
-            qS = qbar * self.S
-            L, D = qS * CL, qS * CD
+            names = list(self.table.names)
+            v = [sum(v[names.index(nm)] for nm in group) for group in RHS_CHANNELS]
+            Vk = V[k]
             T = throttle[k] * self._prop[0]
-            tx, tz = T * self._cos_eps, -T * self._sin_eps
-            fx = tx + L * sa - D * ca
-            fz = tz - L * ca - D * sa
-            my = qS * c * Cm + rpz * tx - rpx * tz
-            g = env.g
-            udot0 = fx / m - w[k] * q[k] - g * st[k]
-            wdot0 = fz / m + u[k] * q[k] + g * ct[k]
-            kad = qS * CL_ad * c / (2 * Vk)
-            adot = ((ua[k] * wdot0 - wa[k] * udot0) / (Vk * Vk)) / (1.0 + kad / (m * Vk))
-            dl = kad * adot
-            my = my + qS * c * Cm_ad * adot * c / (2 * Vk)
-            fx = fx + dl * sa
-            fz = fz - dl * ca
-            CLo = CL + CL_ad * adot * c / (2 * Vk)
-            for j, row in zip(k.tolist(), zip(Vk.tolist(), a.tolist(), CLo.tolist(), CD.tolist(), Cm.tolist(),
-                                              fx.tolist(), fz.tolist(), my.tolist(), T.tolist(), qbar.tolist())):
+            idot = None
+            if dy_too:  # Eq. (3)'s dI_y/dt per sample, as the scalar path computes it
+                idot = np.array([0.0 if rb == 0.0 and rt == 0.0 else self._iy_rate(b_, t_, rb, rt)
+                                 for b_, t_, rb, rt in zip(tb[k].tolist(), tt[k].tolist(), R[k, 1].tolist(),
+                                                           R[k, 2].tolist())])
+            dy, ld = self.rhs_many(Y[k].T, st[k], ct[k], ua[k], wa[k], Vk, Vk * Vk, v,
+                                   (m, x_cg, iy, dx, dz, lc, rpx, rpz, 2.0 * lc, -x_cg / c, 1.0 / m),
+                                   self._cd_parasite, self.thrust_arrays(T, rpx, rpz), idot, rho[k], loads=True)
+            for j, row in zip(k.tolist(), zip(Vk.tolist(), alpha[k].tolist(), ld["CL"].tolist(), ld["CD"].tolist(),
+                                              ld["Cm"].tolist(), ld["fx"].tolist(), ld["fz"].tolist(),
+                                              ld["my"].tolist(), T.tolist(), ld["qbar"].tolist())):
                 out[j] = Loads(*row)
+            dY[k] = dy.T
         for j in np.flatnonzero(scalar).tolist():
-            out[j] = self._rhs(float(t[j]), Y[j].tolist(), A[j].tolist(), R[j].tolist(), True)[1]
-        return out
+            d, out[j] = self._rhs(float(t[j]), Y[j].tolist(), A[j].tolist(), R[j].tolist(), True)
+            dY[j] = d
+        return out, dY
 
     def _iy_rate(self, tb: float, tt: float, rb: float, rt: float) -> float:
         """:meth:`iy_rate` on floats (same central difference)."""
         h = 1e-4
         at = self.aircraft.__dict__["_mass_model"].at  # built by the mass() call of _shape_terms
         return (at(tb + h * rb, tt + h * rt)[3] - at(tb - h * rb, tt - h * rt)[3]) / (2 * h)
+
+
+def air_relative(u, w, st, ct, wx, wz):
+    """Body-axis velocity relative to the air (ua, wa) of the body velocities over the ground ``u, w`` in a
+    wind (``wx``, ``wz``: earth x and z down), ``st, ct``: sin and cos of theta (arrays or floats)."""
+    return u - (wx * ct - wz * st), w - (wx * st + wz * ct)
 
 
 def _floats(v) -> list[float]:

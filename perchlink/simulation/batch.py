@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import copy
 import math
-import threading
 import zlib
 from dataclasses import dataclass, field, replace
 
@@ -38,7 +37,7 @@ import numpy as np
 
 from ..dynamics.actuators import ActuatorPaths, PiecewiseLinear, rate_limited_path
 from ..dynamics.environment import Environment, Gust, Turbulence
-from ..dynamics.model import ACTUATORS, FlightModel
+from ..dynamics.model import ACTUATORS, FlightModel, air_relative
 from ..dynamics.trim import TrimPoint, trim
 from ..dynamics.turbulence import Dryden
 from ..errors import InputError
@@ -70,9 +69,6 @@ FLAGS = {
               "batch engine",
     "diverged": "airspeed fell to zero or the state stopped being finite",
 }
-#: Table channels the right-hand side reads, combined: (CL, CD, Cm about the reference, a_t, deps, CLa, xac).
-_COMBINED = (("wing_body.CL", "tail.CL"), ("wing_body.CD", "tail.CD"), ("wing_body.Cm", "tail.Cm"), ("a_t",),
-             ("deps_dalpha",), ("CLa_wb",), ("xac_wb",))
 
 
 def parameter_seed(seed: int, run: int, name: str) -> np.random.SeedSequence:
@@ -246,7 +242,7 @@ def trim_many(model: FlightModel, setups: list[RunSetup], table: "BatchTable | N
     out: list = [None] * n
     if n == 0:
         return out
-    table = table or BatchTable(model.table)
+    table = table or BatchTable(model)
     ac0 = model.aircraft
     de_lo, de_hi = ac0.actuators["delta_e"].min, ac0.actuators["delta_e"].max
     grid = model.table.axes["delta_e"]
@@ -276,7 +272,7 @@ def trim_many(model: FlightModel, setups: list[RunSetup], table: "BatchTable | N
     W = m * env.g
     rho = model.aero_density(0.0)
     S, c = model.S, model.c
-    tmax, xp, zp, eps_t = model._prop
+    tmax, xp, zp, eps_t = model.thrust_line
     rpx, rpz = -(xp - x_cg), -(zp - z_cg)
     arm = rpz * math.cos(eps_t) + rpx * math.sin(eps_t)
     dx, dz = -(model.x_ref - x_cg) / c, -(model.z_ref - z_cg) / c
@@ -413,11 +409,11 @@ def _ground_threshold(model, scenario: Scenario, setups: list[RunSetup]):
 # ------------------------------------------------------------------ the vectorized table
 
 class BatchTable:
-    """The aero table's combined channels (``_COMBINED``) for array look-ups over runs."""
+    """The right-hand side's table channels (``FlightModel.rhs_values``) for array look-ups over runs."""
 
-    def __init__(self, table):
-        self._shared = _shared_arrays(table)  # read-only arrays, shared by the look-ups of one table
-        self.data = self._shared["data"]
+    def __init__(self, model: FlightModel):
+        table = model.table
+        self.data = model.rhs_values()  # read-only, shared by the look-ups of one table
         self.lo = np.array([a[0] for a in table.axes.values()])
         self.hi = np.array([a[-1] for a in table.axes.values()])
         self.n = [len(a) for a in table.axes.values()]
@@ -510,24 +506,6 @@ class BatchTable:
                 np.multiply(wat, te, out=w[:, k + 1])
                 k += 2
         return np.einsum("nk,nkc->cn", w, g.reshape(n, 8, -1))
-
-
-_LOCK = threading.Lock()
-_SHARED: list = []  # [(aero table, arrays)]: the last table's combined channels and per-cell forms
-
-
-def _shared_arrays(table) -> dict:
-    """The combined channels (and, once asked, the per-cell forms) of an aero table, kept for the last
-    table (the chunks of a Monte Carlo use the same); never changed once built, so threads (Dask
-    workers) may share them. The per-call state (the last reduction) lives in each BatchTable."""
-    with _LOCK:
-        if _SHARED and _SHARED[0][0] is table:
-            return _SHARED[0][1]
-        names = list(table.names)
-        v = table.values
-        arrays = {"data": np.stack([sum(v[..., names.index(n)] for n in group) for group in _COMBINED], axis=-1)}
-        _SHARED[:] = [(table, arrays)]
-        return arrays
 
 
 # ------------------------------------------------------------------ the engine
@@ -678,19 +656,11 @@ def _fly(model, scenario, setups, nom, rate_hz, traces, trace_rate_hz, progress)
     wind = _Wind(S, model.env, scenario.duration, rate_hz)
     if wind.note:
         notes.append(wind.note)
-    table = BatchTable(model.table)
+    table = BatchTable(model)
     varied_tail = bool(np.ptp(R.off[2] - R.off[1]) > 0)
     paths = nom.paths
-    env = model.env
-    g = env.g
-    rho = env.density(0.0)
-    Sref, c = model.S, model.c
-    x_ref, z_ref = model.x_ref, model.z_ref
-    tmax, xp, zp, _ = model._prop
-    ce, se = model._cos_eps, model._sin_eps
-    k1w, Aw, wdw, k3w = model._wing_k
-    tail_ac_x = model._tail_ac[0] if model._tail_ac is not None else None
-    ds = model.drag_scale
+    rho = model.env.density(0.0)
+    tmax = model.thrust_line[0]
     lo_a, hi_a = float(table.lo[0]) - 1e-9, float(table.hi[0]) + 1e-9
     lo_e, hi_e = float(table.lo[5]) - 1e-9, float(table.hi[5]) + 1e-9
     lo_t, hi_t = float(table.lo[3]) - 1e-9, float(table.hi[3]) + 1e-9
@@ -733,11 +703,7 @@ def _fly(model, scenario, setups, nom, rate_hz, traces, trace_rate_hz, progress)
             if len(shape_cache) > 8:
                 shape_cache.clear()
             tt = tt0 + R.off[2] if varied_tail else tt0 + float(R.off[2][0])
-            m, x_cg, z_cg, iy, px = R.mass(tb, tt0)
-            l_t = px + tail_ac_x - x_cg if tail_ac_x is not None else 0.0 * x_cg
-            lc = l_t / c
-            v = shape_cache[key] = (m, x_cg, iy, -(x_ref - x_cg) / c, -(z_ref - z_cg) / c, lc, -(xp - x_cg),
-                                    -(zp - z_cg), 2.0 * lc, tt, -x_cg / c, 1.0 / m)
+            v = shape_cache[key] = (model.shape_arrays(*R.mass(tb, tt0)), tt)
         return v
 
     iy_cache: dict = {}
@@ -754,8 +720,6 @@ def _fly(model, scenario, setups, nom, rate_hz, traces, trace_rate_hz, progress)
                                  / (2 * hh))
         return v
 
-    c2 = 0.5 * c
-    inv_c = 1.0 / c
     thrust_cache: dict = {}
 
     def thrust(thr0, tb, tt0):
@@ -765,25 +729,15 @@ def _fly(model, scenario, setups, nom, rate_hz, traces, trace_rate_hz, progress)
         if v is None:
             if len(thrust_cache) > 8:
                 thrust_cache.clear()
-            T = (thr0 + off_thr) * tmax
-            if not T.any():
-                v = (None, None, None)
-            else:
-                _, _, _, _, _, _, rpx, rpz, _, _, _, _ = shape(tb, tt0)
-                tx, tz = T * ce, -T * se
-                v = (tx, tz if se != 0.0 else None, rpz * tx - rpx * tz)
-            thrust_cache[key] = v
+            sh = shape(tb, tt0)[0]
+            v = thrust_cache[key] = model.thrust_arrays((thr0 + off_thr) * tmax, sh[6], sh[7])
         return v
 
-    half_rho_S = 0.5 * rho * Sref
     off_de, off_thr = R.off[3], R.off[5]
     cdp = R.cdp
-    kq = k1w * Aw / wdw
-    k1k3 = k1w * k3w
 
     def rhs(t, Y, p, r, check=False):
-        # FlightModel._rhs on arrays over runs: the same operations (module docstring); sin and cos of
-        # alpha as wa / V and ua / V
+        # FlightModel.rhs_many over runs, with the runs' winds, table look-up, mass terms and thrust
         counter[0] += 1
         u, w, q, theta, _, _ = Y
         iota, tb, tt0, de0, da, thr0 = p
@@ -792,13 +746,11 @@ def _fly(model, scenario, setups, nom, rate_hz, traces, trace_rate_hz, progress)
         if wind.still:
             ua, wa = u, w
         else:
-            wx, wz = wind.at(t)
-            ua = u - (wx * ct - wz * st)
-            wa = w - (wx * st + wz * ct)
+            ua, wa = air_relative(u, w, st, ct, *wind.at(t))
         V2 = ua * ua + wa * wa
         V = np.sqrt(V2)
         alpha = np.arctan2(wa, ua)
-        m, x_cg, iy, dx, dz, lc, rpx, rpz, lc2, tt, xb0, inv_m = shape(tb, tt0)
+        sh, tt = shape(tb, tt0)
         ti = tt - tb
         if check:  # the model's scope, at every step's state: flag and freeze, never extrapolate quietly
             bad = ~(V >= 1e-3)
@@ -815,49 +767,10 @@ def _fly(model, scenario, setups, nom, rate_hz, traces, trace_rate_hz, progress)
             V2 = V * V
         red = table.reduce(iota, tb, da, None if varied_tail else ti)
         v = table.interp(red, alpha, de, ti if varied_tail else None)
-        inv_V = 1.0 / V
-        sa, ca = wa * inv_V, ua * inv_V
-        CL = v[0]
-        CD = v[1] + cdp
-        if ds != 1.0:
-            CD = CD * ds
-        cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
-        xbar_c = v[6] * inv_c + xb0  # (xac - x_cg) / c
-        clq_t = lc2 * v[3]
-        # Cm = Cm_static + Cm_q q_hat with Cm_q = cmq_t + wing term, cmq_t = -clq_t l_t/c
-        qhat = q * (c2 * inv_V)
-        dCL = (clq_t + (0.5 + 2.0 * xbar_c) * v[5]) * qhat  # CL_q q_hat
-        Cm = v[2] + dz * cx - dx * cz + ((kq * ((2.0 * xbar_c + 0.5) * xbar_c) + k1k3) - clq_t * lc) * qhat
-        qS = half_rho_S * V2
-        tx, tz, my_t = thrust(thr0, tb, tt0)
-        # L sin(a) - D cos(a) = qS (cx + dCL sin(a)); -L cos(a) - D sin(a) = qS (cz - dCL cos(a))
-        fx = qS * (cx + dCL * sa)
-        fz = qS * (cz - dCL * ca)
-        if tx is not None:
-            fx += tx
-            if tz is not None:
-                fz += tz
-        udot0 = fx * inv_m - w * q - g * st
-        wdot0 = fz * inv_m + u * q + g * ct
-        kd = qS * (c2 * inv_V) * v[4]  # times clq_t: CL_ad's, times cmq_t: Cm_ad's
-        kad = kd * clq_t
-        adot = ((ua * wdot0 - wa * udot0) / V2) / (1.0 + kad * inv_m * inv_V)
-        dl = kad * adot * inv_m
-        my = qS * c * Cm - (kd * clq_t * lc * c) * adot  # + qS c Cm_ad alpha_dot c / (2V)
-        if my_t is not None:
-            my = my + my_t
         rb, rt = r[1], r[2]
-        if rb == 0.0 and rt == 0.0:
-            qdot = my / iy
-        else:
-            qdot = (my - iy_rate(tb, tt0, rb, rt) * q) / iy
-        dY = np.empty_like(Y)
-        dY[0] = udot0 + dl * sa
-        dY[1] = wdot0 - dl * ca
-        dY[2] = qdot
-        dY[3] = q
-        dY[4] = u * ct + w * st
-        dY[5] = w * ct - u * st
+        idot = None if rb == 0.0 and rt == 0.0 else iy_rate(tb, tt0, rb, rt)
+        dY = model.rhs_many(Y, st, ct, ua, wa, V, V2, v, sh, cdp, thrust(thr0, tb, tt0), idot, rho,
+                            out=np.empty_like(Y))
         if frozen[0]:
             dY[:, ~alive] = 0.0  # frozen runs
         return dY, alpha, V
