@@ -606,7 +606,10 @@ def build_database(aircraft: Aircraft, *, panels: int = DEFAULT_PANELS, executor
         "aircraft": aircraft.name, "aircraft_sha256": aircraft.sha256, "aircraft_source": aircraft.source,
         "perchlink_version": __version__, "format_version": FORMAT_VERSION, "panels": panels,
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"), "seconds": round(seconds, 3),
-        "combinations": total, "converged_fraction": float(conv.mean()), "max_iterations": int(iters.max()),
+        "combinations": total, "converged_fraction": float(conv.mean()),
+        # per alpha node: non-convergence gathers beyond stall, at the table's alpha edges
+        "converged_fraction_by_alpha": np.moveaxis(conv.reshape((len(grid["theta_b"]),) + shape), 1, 0)
+        .reshape(shape[0], -1).mean(axis=1).round(5).tolist(), "max_iterations": int(iters.max()),
         "mean_iterations": float(iters.mean()), "solver": dict(options, method="Weissinger + DeYoung-Harper"),
         "units": {"angles": "rad", "coefficients": f"on S = {ref.area:g} m^2 and c_bar = {ref.chord:g} m",
                   "Cm": f"about x = {ref.x:g} m, z = {ref.z:g} m (geometry frame), nose-up positive",
