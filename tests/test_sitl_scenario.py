@@ -289,3 +289,122 @@ def test_cli_rerun_without_display_saves_a_verified_rrd(tmp_path):
                 "/doublet/plot/actuators/delta_e/cmd"):
         assert rows.get(ent) == n_state, (ent, rows.get(ent))
     assert rows.get("/doublet/events", 0) >= 2  # start and stop at least
+
+
+# ------------------------------------------------------------------ an optimizer-style schedule and its perch
+
+RAMP_T = 6.123456789012345  # s: 12 intervals of an irrational-looking length, as a collocation mesh has
+RAMP_N = 12
+
+
+def _ramp_knots(model, tp0) -> dict[str, list[float]]:
+    """Knot values (SI) per moving actuator: throttle closed, a ruddervator pull-up with a wobble, the boom
+    swung down and the tail, iota a swing; every interval within 60 % of the rate limit."""
+    acts = model.aircraft.actuators
+    h = RAMP_T / RAMP_N
+    k = np.arange(RAMP_N + 1)
+    de0, thr0 = tp0.config["delta_e"], tp0.config["throttle"]
+    tb = -math.radians(1.1) * k
+    knots = {"throttle": np.maximum(thr0 * (1.0 - k / 2.0), 0.0),
+             "delta_e": de0 - math.radians(0.5) * k + math.radians(1.5) * np.sin(1.7 * k),
+             "iota": -math.radians(1.2) * (1.0 - np.cos(0.9 * k)), "theta_b": tb,
+             "theta_t": tb + math.radians(2.0) * np.sin(1.3 * k)}
+    for n, v in knots.items():
+        a = acts[n]
+        assert a.min <= v.min() and v.max() <= a.max and np.abs(np.diff(v)).max() <= 0.6 * a.rate * h, n
+    return {n: v.tolist() for n, v in knots.items()}
+
+
+def _ramp_toml(knots: dict, perch: str = "") -> str:
+    """The scenario as `perchlink optimize perch ares --out` writes one: absolute ramps, full precision."""
+    lines = ['name = "ramp_perch"', f"duration_s = {RAMP_T!r}", "output_rate_hz = 250.0", "", "[initial]",
+             "alpha_deg = 2.0", "altitude_m = 30.0", "", "[ground]", "altitude_m = 0.0", perch]
+    for n, v in knots.items():
+        for j in range(RAMP_N):
+            val = f"value = {v[j + 1]!r}" if n == "throttle" else f"value_deg = {math.degrees(v[j + 1])!r}"
+            lines += ["", "[[command]]", f'actuator = "{n}"', 'kind = "ramp"',
+                      f"t_start_s = {RAMP_T * j / RAMP_N!r}", f"t_end_s = {RAMP_T * (j + 1) / RAMP_N!r}", val]
+    return "\n".join(lines) + "\n"
+
+
+def _read_ramps(path, start: dict[str, float]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The file's ramps read independently of perchlink (tomllib): per actuator the knots (t, SI value)
+    from ``start`` (the initial trim's positions), holding between ramps."""
+    import tomllib
+
+    doc = tomllib.loads(path.read_text())
+    out = {}
+    for n, v0 in start.items():
+        ts, vs = [0.0], [v0]
+        for c in sorted((c for c in doc["command"] if c["actuator"] == n), key=lambda c: c["t_start_s"]):
+            assert c["kind"] == "ramp"
+            v = c["value"] if n == "throttle" else math.radians(c["value_deg"])
+            ts += [c["t_start_s"], c["t_end_s"]]
+            vs += [vs[-1], v]
+        out[n] = (np.array(ts), np.array(vs))
+    return out
+
+
+@pytest.fixture(scope="module")
+def ramp_perch(model, tmp_path_factory):
+    """The schedule flown once by simulate without a perch; the perch is put where the claw is at 80 % of
+    the run, grasped at up to 2 m/s more than the claw's speed there; then the scenario with it."""
+    from perchlink.dynamics.contact import Contact
+    from perchlink.simulation.scenario import initial_trim, load_scenario
+    from perchlink.simulation.simulator import simulate
+
+    d = tmp_path_factory.mktemp("ramp_perch")
+    path = d / "ramp_perch.toml"
+    probe = d / "probe.toml"
+    probe.write_text(_ramp_toml({}))
+    knots = _ramp_knots(model, initial_trim(model, load_scenario(probe)))
+    path.write_text(_ramp_toml(knots))
+    free = simulate(model, load_scenario(path), rtol=1e-9, atol=1e-9)
+    k = int(np.searchsorted(free.t, 0.8 * RAMP_T))
+    claw = Contact(model.aircraft, ground=0.0).states(free.y[k], free.act[k])[1]
+    perch = (f"[perch]\nx_m = {claw.x!r}\naltitude_m = {-claw.z!r}\n"
+             f"capture_speed_m_s = {math.hypot(claw.vx, claw.vz) + 2.0!r}\n")
+    path.write_text(_ramp_toml(knots, perch))
+    batch = simulate(model, load_scenario(path), rtol=1e-9, atol=1e-9)
+    return path, knots, batch
+
+
+def test_optimizer_style_ramps_flown_knot_for_knot_to_the_perch(model, ramp_perch, tmp_path):
+    """sitl --scenario on a schedule of many absolute ramps (as the perch optimizer writes): the logged actuator
+    positions are the file's knots (read independently) at every step, and the perch capture comes as in
+    simulate: an event in the MCAP, a STATUSTEXT, EXTENDED_SYS_STATE from in the air to on the ground."""
+    from perchlink.recording import read_log
+
+    path, knots, batch = ramp_perch
+    cap = [e for e in batch.contact_events if e["kind"] == "perch"]
+    assert cap, batch.contact_events  # simulate grasps it
+    log = tmp_path / "ramp.mcap"
+    srv = SitlServer(model, scenario=str(path), gcs="udpin:127.0.0.1:0", offboard="udpin:127.0.0.1:0",
+                     lockstep=True, lock_steps=10, log=log)
+    with srv.background(wall_timeout=60):
+        gcs = Client(srv.addresses["gcs"][1])
+        gcs.hello()
+        assert gcs.wait("HEARTBEAT") is not None
+        ls = Lockstep(srv, gcs)
+        ls.until(RAMP_T + 0.2)
+        gcs.collect(0.3)
+        gcs.close()
+        ls.off.close()
+    assert srv.halted is None
+    st = read_log(log).arrays("/sim/state")
+    ramps = _read_ramps(path, {n: srv.trim0.config[n] for n in knots})
+    t = st["t_payload"]
+    for n, (tk, vk) in ramps.items():
+        assert len(tk) == 2 * RAMP_N + 1 and np.ptp(vk) > 0
+        # exactly the schedule perchlink builds from the file (command_schedules, as simulate flies it) ...
+        np.testing.assert_allclose(st[n], [srv.schedules[n](x) for x in t], rtol=0, atol=1e-12, err_msg=n)
+        # ... which is the file's knots, linear in between, to 1e-7 (its left limits at t - 1 ns add up over
+        # the ramps: scenario._limits)
+        np.testing.assert_allclose(st[n], np.interp(t, tk, vk), rtol=0, atol=1e-7, err_msg=n)
+    ev = read_log(log).events
+    perch = [e for e in ev if e["kind"] == "perch"]
+    assert len(perch) == 1 and perch[0]["t"] == pytest.approx(cap[0]["t"], abs=0.02)
+    assert perch[0]["speed_m_s"] == pytest.approx(cap[0]["speed_m_s"], abs=0.05)
+    assert "perch capture" in texts(gcs)
+    landed = [m.landed_state for m in msgs_of(gcs, "EXTENDED_SYS_STATE")]
+    assert landed[0] == M.MAV_LANDED_STATE_IN_AIR and landed[-1] == M.MAV_LANDED_STATE_ON_GROUND
