@@ -1,28 +1,36 @@
 """The coupled pair's speed: a real ArduPlane SITL flying perchlink's physics through the JSON backend.
 
-    python benchmarks/bench_ardupilot.py [--rates 200] [--speedups 1,10,1000] [--pin] [--json]
+    python benchmarks/bench_ardupilot.py [--rate 200] [--speedups 1,10,1000] [--baseline REF] [--rounds 2]
+                                         [--placements free,split,same] [--no-legacy] [--json]
 
-For each frame rate (ArduPlane's SIM_RATE_HZ: one UDP round trip and one physics frame each) and
-each ``--speedup`` (1000 = flat out: ArduPlane never sleeps), the pair is started (the physics in
-its own process, as the CLI runs it; this process is the ground station), air-started in FBWA,
-switched to AUTO on a straight track, and measured over a window of simulated time:
+The physics runs in its own process as ``perchlink sitl --ardupilot`` runs it (this process is the ground
+station, streams at 2 Hz), air-started in FBWA, switched to AUTO on a straight track and measured over a
+window of simulated time. Printed, in one run:
 
-* simulated s per wall s of the pair;
-* the physics side's wall time per frame (packet in -> reply sent: servo map, RK4 steps, reply, MCAP
-  logging, the sendto), split into the handling (packet -> reply bytes) and the send, and the rest
-  of each frame (ArduPlane's side and the UDP hops);
-* the CPU time per frame of each process (the physics from ``os.times``, ArduPlane from
-  /proc/PID/stat): the frame is physics CPU + ArduPlane CPU + time neither runs (wake-ups);
-* the physics' share of each frame (goal flat out: under 25 %) and the pair's speed (goal: at
-  least 10x real time).
+* the pair's simulated s per wall s at each ``--speedup`` (1000 = flat out: ArduPlane never sleeps);
+* flat out, per frame (ArduPlane's SIM_RATE_HZ: one UDP round trip each), from a probe around the
+  physics' socket (``SocketProbe``: its thread's CPU clock and its scheduler statistics,
+  /proc/self/task/TID/schedstat, and the kernel's arrival time of each servo packet, SO_TIMESTAMPNS):
+  - the physics' CPU per frame (its main thread: every piece of work per frame, before or after the reply);
+  - its wall time from packet in to reply sent, *including* the time it was descheduled (runnable but
+    another process ran: the woken ArduPlane on its core), and *excluding* it;
+  - its time on the frame's critical path: the reply path excluding descheduled time, plus the work after
+    the previous reply that the packet had to wait for (it arrived before the physics called recv);
+  - ArduPlane's CPU per frame (all its threads, /proc/PID/task/*/schedstat, over the window);
+  - the share of the frame under each definition (the goal, flat out: under 25 %), the times the physics
+    was preempted per frame, and the pair's speed (goal: at least 10x);
+* the landed version (``--baseline``, default the commit before the reply-path work; its code from
+  ``benchmarks/landed.py``, flying this tree's aircraft files) measured the same way in the same run,
+  rounds alternating with the current code, and the ratios;
+* controlled placements (``--placements``): ``free`` (the scheduler's choice), ``split`` (physics on CPU
+  0, ArduPlane on CPU 1), ``same`` (both on CPU 0), all current code, flat out;
+* the physics alone: ArduPlane's packets captured in the flat-out run replayed through
+  ``JsonBackend.handle`` + ``after_reply`` (no sockets, MCAP logging on) in this tree and in the landed
+  tree (CPU per frame, alternating, best of several), and against the code before the FlightCore
+  speed-up (``benchmarks/legacy_physics.py``, same reply bytes checked), with where the time goes.
 
-Baseline, in the same process: the free-flight packets the physics received from ArduPlane in the
-flat-out run (captured by the physics process) are replayed through ``JsonBackend.handle`` (no
-sockets, MCAP logging on) by the current code and by the code before the FlightCore speed-up
-(``benchmarks/legacy_physics.py``: the previous FlightCore, frame and reply), alternating, best of
-several rounds; both must give the same reply bytes. Printed: us per frame of each, their ratio, the
-RK4 right-hand-side evaluations per step, and where the current code's time per frame goes.
-Needs ArduPlane ($ARDUPLANE_BIN or ../shared/ardupilot/arduplane).
+Needs ArduPlane ($ARDUPLANE_BIN or ../shared/ardupilot/arduplane); without it, the physics alone on
+synthetic packets.
 """
 
 from __future__ import annotations
@@ -31,6 +39,8 @@ import argparse
 import json
 import os
 import pickle
+import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -42,6 +52,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from landed import env_for, landed_tree  # noqa: E402
 from legacy_physics import LegacyBackend  # noqa: E402
 
 from perchlink.dynamics import load_model  # noqa: E402
@@ -51,7 +62,9 @@ from perchlink.sitl.arduplane import ArduPlane, find_arduplane, free_instance, s
 
 MAP = ROOT / "sim" / "ardupilot" / "ares_c_servos.toml"
 PARM = ROOT / "sim" / "ardupilot" / "ares_c.parm"
-CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+#: The landed version the ratios are taken against: the last commit before the issue-12 reply-path work
+#: (events checked after the reply, the packet parse, the servo and EAS caches, the loop's clock reads).
+BASELINE = "c13b29e"
 
 
 def synthetic_packets(rate: int, frames: int) -> list[bytes]:
@@ -152,11 +165,108 @@ def physics_alone(model, packets: list[bytes], rounds: int = 5) -> dict:
             "same_replies": same, "timed_us_per_frame": t_timed + t_timed_after, "parts_us": parts}
 
 
-CHILD = r"""
-import json, os, pickle, sys
+#: The physics process (run with the landed tree or this one first on PYTHONPATH): the backend as the CLI
+#: runs it, its socket wrapped by a probe. Argv: port, servo map, log, capture file, probe (0/1).
+CHILD = r'''
+import json, os, pickle, resource, socket, sys, threading, time
 from perchlink.dynamics import load_model
 from perchlink.sitl.ardupilot import JsonBackend
-be = JsonBackend(load_model(), port=int(sys.argv[1]), servo_map=sys.argv[2], log=sys.argv[3])
+
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux; the arrival time of each datagram (ns)
+KEYS = ("frames", "path_wall", "path_desched", "path_cpu", "path_switches", "send_wall", "send_cpu",
+        "after_wall", "after_cpu", "after_desched", "recv_wall", "recv_desched", "late_frames", "late",
+        "late_desched", "lat_wake", "cycles", "cycle_wall", "cycle_cpu", "cycle_desched", "first", "last")
+
+
+class SocketProbe:
+    """The backend's socket, timed: perf_counter, this thread's CPU clock and its scheduler statistics
+    (run_delay: time runnable but not running; pcount: times switched in) at recv entry/return and at
+    sendto entry/return, and the kernel's arrival time of each packet. Counts free-flight frames only."""
+
+    def __init__(self, sock, be):
+        self.s, self.be = sock, be
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        self.fd = os.open(f"/proc/self/task/{threading.get_native_id()}/schedstat", os.O_RDONLY)
+        self.n = dict.fromkeys(KEYS, 0.0)
+        self.n["first"] = None
+        self.prev = None  # (wall, cpu, run_delay, pcount, realtime) at the last sendto's return
+        self.rx = None
+
+    def _ss(self):
+        v = os.pread(self.fd, 96, 0).split()
+        return int(v[1]) * 1e-9, int(v[2])
+
+    def recvfrom(self, size):
+        pc, tt = time.perf_counter, time.thread_time
+        w0, c0, rt0 = pc(), tt(), time.time_ns()
+        d0, _ = self._ss()
+        try:
+            data, anc, _f, addr = self.s.recvmsg(size, 64)
+        except OSError:
+            self.prev = None
+            raise
+        wa, ca, rta = pc(), tt(), time.time_ns()
+        da, pa = self._ss()
+        n, p = self.n, self.prev
+        if p is not None and not self.be.held:
+            n["after_wall"] += w0 - p[0]
+            n["after_cpu"] += c0 - p[1]
+            n["after_desched"] += d0 - p[2]
+            n["recv_wall"] += wa - w0
+            n["recv_desched"] += da - d0
+            arr = None
+            for lvl, typ, raw in anc:
+                if lvl == socket.SOL_SOCKET and typ == SO_TIMESTAMPNS and len(raw) >= 16:
+                    sec, nsec = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16], "little")
+                    arr = sec * 1000000000 + nsec
+            if arr is not None:
+                if arr < rt0:  # the packet waited for the physics to finish its after-reply work
+                    n["late_frames"] += 1
+                    n["late"] += (rt0 - max(arr, p[4])) * 1e-9
+                    n["late_desched"] += (d0 - p[2]) * min(1.0, (rt0 - max(arr, p[4])) / max(rt0 - p[4], 1))
+                else:  # it came while the physics slept in recv: the wake-up (the transport's)
+                    n["lat_wake"] += (rta - arr) * 1e-9
+            n["cycles"] += 1
+            n["cycle_wall"] += wa - p[5]
+            n["cycle_cpu"] += ca - p[6]
+            n["cycle_desched"] += da - p[7]
+        self.rx = (wa, ca, da, pa)
+        return data, addr
+
+    def sendto(self, data, addr):
+        pc, tt = time.perf_counter, time.thread_time
+        wb, cb = pc(), tt()
+        r = self.s.sendto(data, addr)
+        wc, cc, rtc = pc(), tt(), time.time_ns()
+        dc, pcn = self._ss()
+        rx = self.rx
+        if rx is not None and not self.be.held:
+            n = self.n
+            n["frames"] += 1
+            n["path_wall"] += wc - rx[0]
+            n["path_cpu"] += cc - rx[1]
+            n["path_desched"] += dc - rx[2]
+            n["path_switches"] += pcn - rx[3]
+            n["send_wall"] += wc - wb
+            n["send_cpu"] += cc - cb
+            if n["first"] is None:
+                n["first"] = rx[0]
+            n["last"] = rx[0]
+        self.prev = (wc, cc, dc, pcn, rtc) + (rx if rx is not None else (wc, cc, dc, pcn))[:3]
+        return r
+
+    def close(self):
+        os.close(self.fd)
+        self.s.close()
+
+    def getsockname(self):
+        return self.s.getsockname()
+
+
+port, smap, log, cap, probe = int(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4], sys.argv[5] == "1"
+be = JsonBackend(load_model(), port=port, servo_map=smap, log=log)
+if probe:
+    be.sock = SocketProbe(be.sock, be)
 captured, handle = [], be.handle
 def capture(data, **kw):
     if not be.held and len(captured) < 12000:
@@ -164,63 +274,76 @@ def capture(data, **kw):
     return handle(data, **kw)
 be.handle = capture
 print("ready", flush=True)
-import resource
 c0, r0 = os.times(), resource.getrusage(resource.RUSAGE_SELF)
 st = be.run(idle_timeout=1.5, wall_timeout=900)
 c1, r1 = os.times(), resource.getrusage(resource.RUSAGE_SELF)
-with open(sys.argv[4], "wb") as f:
+with open(cap, "wb") as f:
     pickle.dump(captured, f)
 d = st.as_dict()
 d["cpu_s"] = (c1.user - c0.user) + (c1.system - c0.system)
-d["involuntary_switches"] = r1.ru_nivcsw - r0.ru_nivcsw  # preempted (e.g. by ArduPlane, once woken)
+d["involuntary_switches"] = r1.ru_nivcsw - r0.ru_nivcsw
+d["probe"] = be.sock.n if probe else None
 print(json.dumps(d), flush=True)
-"""
+'''
 
 
-def _proc_cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a process (all its threads), from /proc/PID/stat."""
+def _proc_sched_s(pid: int) -> tuple[float, float]:
+    """(CPU s, s runnable but waiting for a CPU) of a process, all its threads (/proc/PID/task/*/schedstat)."""
+    cpu = wait = 0.0
     try:
-        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(f[11]) + int(f[12])) / CLK_TCK
-    except (OSError, IndexError, ValueError):
-        return float("nan")
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            try:
+                v = Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()
+                cpu, wait = cpu + int(v[0]) * 1e-9, wait + int(v[1]) * 1e-9
+            except (OSError, IndexError, ValueError):
+                pass
+    except OSError:
+        return float("nan"), float("nan")
+    return cpu, wait
 
 
-def _pin(pid: int, cpu: int) -> None:
-    """Every thread of a process onto one CPU (Linux)."""
+def _pin(pid: int, cpus: set[int]) -> None:
+    """Every thread of a process onto these CPUs (Linux)."""
     for tid in os.listdir(f"/proc/{pid}/task"):
         try:
-            os.sched_setaffinity(int(tid), {cpu})
+            os.sched_setaffinity(int(tid), cpus)
         except OSError:
             pass
 
 
-def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: Path, pin: bool = False) -> dict:
-    """The physics in its own process (as ``perchlink sitl --ardupilot`` runs), ArduPlane, and this
-    process as the ground station (streams at 2 Hz). ``pin``: the physics on CPU 0 and ArduPlane on
-    CPU 1 (``taskset``), so that neither runs on the other's core once woken by its packet."""
+#: Where the two processes run: (physics CPUs, ArduPlane CPUs); None = the scheduler's choice.
+PLACEMENTS = {"free": None, "split": ({0}, {1}), "same": ({0}, {0})}
+
+
+def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: Path, *, tree: str | None = None,
+         placement: str = "free", probe: bool = True, tag: str = "") -> dict:
+    """One coupled run. ``tree``: the landed tree for the physics process (None: this one)."""
     inst = free_instance(1)
     rate_parm = workdir / f"rate{rate}.parm"
     rate_parm.write_text(f"SIM_RATE_HZ {rate}\n")
-    cap = workdir / f"packets_{rate}_{speedup:g}.pkl"
+    name = f"{rate}_{speedup:g}_{placement}_{'landed' if tree else 'current'}{tag}"
+    cap = workdir / f"packets_{name}.pkl"
     child = subprocess.Popen([sys.executable, "-c", CHILD, str(9002 + 10 * inst), str(MAP),
-                              str(workdir / f"pair_{rate}_{speedup:g}.mcap"), str(cap)], stdout=subprocess.PIPE,
-                             text=True, cwd=ROOT)
+                              str(workdir / f"pair_{name}.mcap"), str(cap), "1" if probe else "0"],
+                             stdout=subprocess.PIPE, text=True, cwd=tree or ROOT, env=env_for(tree))
     try:
-        assert child.stdout.readline().strip() == "ready"
-        with ArduPlane(workdir / f"ap_{rate}_{speedup:g}", speedup=speedup, instance=inst,
+        line = child.stdout.readline().strip()
+        if line != "ready":
+            raise SystemExit(f"the physics process did not start ({line!r})")
+        with ArduPlane(workdir / f"ap_{name}", speedup=speedup, instance=inst,
                        defaults=[plane_parm, PARM, rate_parm]) as ap:
             ap.wait_ready(120, streams_hz=2)
-            if pin:
-                _pin(child.pid, 0)
-                _pin(ap.proc.pid, 1)
+            where = PLACEMENTS[placement]
+            if where is not None:
+                _pin(child.pid, where[0])
+                _pin(ap.proc.pid, where[1])
             ap.upload_mission(straight_mission(ap.home, [(300, 100), (60000, 100)]))
             ap.air_start(1450, settle_s=3.0)
             ap.set_mode("AUTO")
             ap.rc_override(None)
-            s0, w0, a0 = ap.sim_time, time.perf_counter(), _proc_cpu_s(ap.proc.pid)
+            s0, w0, a0 = ap.sim_time, time.perf_counter(), _proc_sched_s(ap.proc.pid)
             ap.run_for(window_s, timeout=60 + 3 * window_s / min(speedup, 5))
-            s1, w1, a1 = ap.sim_time, time.perf_counter(), _proc_cpu_s(ap.proc.pid)
+            s1, w1, a1 = ap.sim_time, time.perf_counter(), _proc_sched_s(ap.proc.pid)
         out, _ = child.communicate(timeout=60)
     finally:
         if child.poll() is None:
@@ -228,26 +351,62 @@ def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: 
             child.wait()
     st = json.loads(out.strip().splitlines()[-1])
     frames = (s1 - s0) * st["frame_rate"]
-    period = (w1 - w0) / frames
-    phys = st["free_time_per_frame_us"] * 1e-6
-    send = st["send_s"] / st["frames"]
-    with open(cap, "rb") as f:
-        packets = pickle.load(f)
-    return {"rate_hz": rate, "speedup": speedup, "sim_s": s1 - s0, "wall_s": w1 - w0, "frames": frames,
-            "realtime_factor": (s1 - s0) / (w1 - w0), "frame_us": 1e6 * period, "physics_us": 1e6 * phys,
-            "physics_handle_us": st["free_reply_per_frame_us"], "physics_send_us": 1e6 * send,
-            "physics_send_cpu_us": st["send_cpu_per_frame_us"],
-            "physics_cpu_path_share": 1e-6 * (st["free_reply_per_frame_us"] + st["send_cpu_per_frame_us"]) / period,
-            "physics_after_us": st["after_per_frame_us"],
-            "lookahead_hit_rate": st["lookahead_hits"] / max(st["free_frames"], 1),
-            "rest_us": 1e6 * (period - phys), "physics_share": phys / period,
-            "physics_cpu_us": 1e6 * st["cpu_s"] / st["frames"],
-            "physics_preempted_per_frame": st["involuntary_switches"] / st["frames"],
-            "arduplane_cpu_us": 1e6 * (a1 - a0) / frames,
-            "frame_rate_seen": st["frame_rate"], "bad_packets": st["bad_packets"], "duplicates": st["duplicates"],
-            "packets": packets}
+    r = {"rate_hz": rate, "speedup": speedup, "placement": placement, "code": "landed" if tree else "current",
+         "sim_s": s1 - s0, "wall_s": w1 - w0, "realtime_factor": (s1 - s0) / (w1 - w0),
+         "frame_us": 1e6 * (w1 - w0) / frames, "arduplane_cpu_us": 1e6 * (a1[0] - a0[0]) / frames,
+         "arduplane_wait_us": 1e6 * (a1[1] - a0[1]) / frames,
+         "process_cpu_us": 1e6 * st["cpu_s"] / st["frames"], "duplicates": st["duplicates"],
+         "bad_packets": st["bad_packets"], "lookahead_hit_rate": st["lookahead_hits"] / max(st["free_frames"], 1)}
+    n = st.get("probe")
+    if n and n["frames"] > 100 and n["cycles"] > 100:
+        f, c = n["frames"], n["cycles"]
+        us = 1e6
+        r.update({
+            "probe_frames": f,
+            "probe_frame_us": us * n["cycle_wall"] / c,  # recv return to recv return, free frames
+            "physics_cpu_us": us * n["cycle_cpu"] / c,  # the physics thread's CPU per frame, all of it
+            "path_incl_us": us * n["path_wall"] / f,  # packet in -> reply sent, wall, including descheduled
+            "path_excl_us": us * (n["path_wall"] - n["path_desched"]) / f,
+            "path_cpu_us": us * n["path_cpu"] / f,
+            "path_desched_us": us * n["path_desched"] / f,
+            "preempted_per_frame": (n["path_switches"]) / f,  # switched back in during the reply path
+            "send_wall_us": us * n["send_wall"] / f, "send_cpu_us": us * n["send_cpu"] / f,
+            "after_cpu_us": us * n["after_cpu"] / c, "after_wall_us": us * n["after_wall"] / c,
+            "after_desched_us": us * n["after_desched"] / c,
+            "late_fraction": n["late_frames"] / c,
+            "late_us": us * (n["late"] - n["late_desched"]) / c,  # after-reply work the next packet waited for
+            "wake_us": us * n["lat_wake"] / max(c - n["late_frames"], 1),
+            "recv_wall_us": us * n["recv_wall"] / c,
+        })
+        r["critical_us"] = r["path_excl_us"] + r["late_us"]
+        fr = r["probe_frame_us"]
+        r["share"] = {"physics CPU per frame": r["physics_cpu_us"] / fr,
+                      "on the critical path (reply path + waited-for work, excl. descheduled)": r["critical_us"] / fr,
+                      "the same + all of ArduPlane's waits for a CPU": (r["critical_us"] + r["arduplane_wait_us"]) / fr,
+                      "reply path, wall excl. descheduled": r["path_excl_us"] / fr,
+                      "reply path, wall incl. descheduled": r["path_incl_us"] / fr,
+                      "ArduPlane CPU per frame": r["arduplane_cpu_us"] / r["frame_us"]}
+    with open(cap, "rb") as fh:
+        r["packets"] = pickle.load(fh)
+    return r
 
 
+def _print_pair(r: dict, label: str) -> None:
+    print(f"  {label}: {r['realtime_factor']:.2f}x real time ({r['sim_s']:.1f} s in {r['wall_s']:.2f} s), "
+          f"frame {r['frame_us']:.0f} us, ArduPlane CPU {r['arduplane_cpu_us']:.0f} us per frame (and "
+          f"{r['arduplane_wait_us']:.0f} us runnable waiting for a CPU)", flush=True)
+    if "share" not in r:
+        return
+    print(f"    physics per frame: CPU {r['physics_cpu_us']:.1f} us (its thread; the process with its log threads "
+          f"{r['process_cpu_us']:.1f}); reply path {r['path_cpu_us']:.1f} us CPU, wall {r['path_excl_us']:.1f} us "
+          f"excluding / {r['path_incl_us']:.1f} us including {r['path_desched_us']:.1f} us descheduled (sendto "
+          f"{r['send_wall_us']:.1f} us wall, {r['send_cpu_us']:.1f} CPU), switched out {r['preempted_per_frame']:.2f} "
+          f"times per frame on it; after the reply {r['after_cpu_us']:.1f} us CPU ({r['after_desched_us']:.1f} us "
+          f"descheduled); the next packet waited for the physics in {100 * r['late_fraction']:.0f} % of frames, "
+          f"{r['late_us']:.1f} us per frame; critical path {r['critical_us']:.1f} us; "
+          f"{100 * r['lookahead_hit_rate']:.0f} % of frames stepped ahead", flush=True)
+    print("    share of the frame (" + f"{r['probe_frame_us']:.0f} us seen by the physics): "
+          + "; ".join(f"{k} {100 * v:.0f} %" for k, v in r["share"].items()), flush=True)
 def _print_alone(tag: str, b: dict) -> None:
     print(f"{tag}: {b['frames']} frames through JsonBackend.handle (no sockets, logging on): "
           f"{b['us_per_frame']:.1f} us per frame of CPU, previous code {b['legacy_us_per_frame']:.1f} us: "
@@ -262,12 +421,81 @@ def _print_alone(tag: str, b: dict) -> None:
         print(f"    {k}: {v:.1f} us per frame")
 
 
+
+
+#: The physics alone in a tree (this one or the landed one): the captured packets through handle(defer=True)
+#: + after_reply(), as the loop runs them, CPU per frame, best of N. Argv: packets pickle, servo map, N.
+REPLAY = r'''
+import pickle, sys, tempfile, time
+from perchlink.dynamics import load_model
+from perchlink.sitl.ardupilot import JsonBackend
+packets = pickle.load(open(sys.argv[1], "rb"))
+m, best, pc = load_model(), (float("inf"),) * 3, time.perf_counter
+with tempfile.TemporaryDirectory() as d:
+    for k in range(int(sys.argv[3])):
+        be = JsonBackend(m, port=0, servo_map=sys.argv[2], start_free=True, log=f"{d}/r{k}.mcap")
+        be.handle(packets[0])
+        h, a, tp = be.handle, be.after_reply, 0.0
+        c0 = time.process_time()
+        for p in packets[1:]:
+            t0 = pc()
+            h(p, defer=True)
+            tp += pc() - t0
+            a()
+        c = time.process_time() - c0
+        best = min(best, (c, tp, c - tp))
+        be.close()
+print(*(1e6 * v / (len(packets) - 1) for v in best))
+'''
+
+
+def replay_in(tree: str | None, packets_file: Path, repeat: int = 3) -> tuple[float, float, float]:
+    """(CPU us per frame, of it the reply path (handle, wall), the rest (after_reply)), best of ``repeat``."""
+    p = subprocess.run([sys.executable, "-c", REPLAY, str(packets_file), str(MAP), str(repeat)], env=env_for(tree),
+                       cwd=tree or ROOT, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"replay failed ({'landed' if tree else 'current'} tree):\n{p.stderr}")
+    return tuple(float(v) for v in p.stdout.split()[-3:])
+
+
+def probe_cost_us(n: int = 20000) -> float:
+    """CPU per frame the probe itself adds (a recv + a sendto through it, less the bare socket calls)."""
+    import socket
+
+    ns: dict = {}
+    exec(CHILD.split("port, smap")[0], ns)  # the probe class, without running the child
+
+    class Held:
+        held = False
+
+    a, b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    a.bind(("127.0.0.1", 0))
+    b.bind(("127.0.0.1", 0))
+    pa, pb = a.getsockname(), b.getsockname()
+    probe = ns["SocketProbe"](a, Held())
+    out = []
+    for sock in (a, probe, a, probe):
+        t0 = time.process_time()
+        for _ in range(n):
+            b.sendto(b"x" * 40, pa)
+            sock.recvfrom(4096)
+            sock.sendto(b"y" * 200, pb)
+            b.recvfrom(4096)
+        out.append(time.process_time() - t0)
+    probe.close()
+    b.close()
+    return 1e6 * (min(out[1], out[3]) - min(out[0], out[2])) / n
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rates", default="200")
+    ap.add_argument("--rate", type=int, default=200, help="ArduPlane's SIM_RATE_HZ (default 200)")
     ap.add_argument("--speedups", default="1,10,1000")
+    ap.add_argument("--baseline", default=BASELINE, help=f"git ref of the landed version (default {BASELINE})")
+    ap.add_argument("--rounds", type=int, default=2, help="flat-out rounds of current and landed, alternating")
+    ap.add_argument("--placements", default="free,split,same", help="flat-out placements to run (current code)")
+    ap.add_argument("--no-legacy", action="store_true", help="skip the pre-FlightCore-speed-up comparison")
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--pin", action="store_true", help="also run flat out with the physics on CPU 0, ArduPlane on 1")
     args = ap.parse_args()
     model = load_model()
     try:
@@ -277,48 +505,86 @@ def main() -> int:
         _print_alone("SIM_RATE_HZ 200 (synthetic packets)", physics_alone(model, synthetic_packets(200, 4000)))
         return 0
     plane_parm = binary.with_name("plane.parm")
-    rows = []
-    with tempfile.TemporaryDirectory() as d:
-        for rate in [int(r) for r in args.rates.split(",")]:
-            print(f"SIM_RATE_HZ {rate}:", flush=True)
-            captured = None
-            runs = [(sp, False) for sp in sorted(float(s) for s in args.speedups.split(","))]
-            can_pin = hasattr(os, "sched_setaffinity") and len(os.sched_getaffinity(0)) >= 2
-            if args.pin and can_pin:
-                runs.append((max(sp for sp, _ in runs), True))
-            for sp, pin in runs:
-                window = 5.0 if sp <= 1 else 30.0 if sp <= 10 else 60.0
-                r = pair(plane_parm, rate, sp, window, Path(d), pin)
-                r["pinned"] = pin
-                captured = r.pop("packets") or captured
+    rate, rows = args.rate, []
+    flat = max(float(s) for s in args.speedups.split(","))
+    can_pin = hasattr(os, "sched_setaffinity") and len(os.sched_getaffinity(0)) >= 2
+    print(f"SIM_RATE_HZ {rate}, aircraft: {model.aircraft.name}; load average "
+          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}; landed version {args.baseline}", flush=True)
+    with tempfile.TemporaryDirectory(prefix="bench_ap_") as d:
+        d = Path(d)
+        tree = landed_tree(args.baseline, str(d))
+        # the landed code flies this tree's aircraft files (sim/): a comparison of the code on the same aircraft
+        shutil.copytree(ROOT / "sim", Path(tree) / "sim", dirs_exist_ok=True)
+        print(f"probe cost: {probe_cost_us():.1f} us CPU per frame (in every physics CPU number below, both "
+              "versions)", flush=True)
+        for sp in sorted(float(s) for s in args.speedups.split(",")):
+            if sp >= flat:
+                continue
+            r = pair(plane_parm, rate, sp, 5.0 if sp <= 1 else 30.0, d)
+            r.pop("packets")
+            rows.append(r)
+            _print_pair(r, f"--speedup {sp:g}")
+        cur, old, captured = [], [], None
+        for k in range(args.rounds):
+            for t in (None, tree) if k % 2 == 0 else (tree, None):
+                r = pair(plane_parm, rate, flat, 60.0, d, tree=t, tag=str(k))
+                pk = r.pop("packets")
+                if t is None and len(pk) > 100:
+                    captured = pk
+                (old if t else cur).append(r)
                 rows.append(r)
-                print(f"  --speedup {sp:g}{' (pinned: physics CPU 0, ArduPlane CPU 1)' if pin else ''}: "
-                      f"{r['realtime_factor']:.2f}x real time ({r['sim_s']:.1f} s in "
-                      f"{r['wall_s']:.2f} s), frame {r['frame_us']:.0f} us = physics {r['physics_us']:.0f} us "
-                      f"({100 * r['physics_share']:.0f} %: handling {r['physics_handle_us']:.0f} + sendto "
-                      f"{r['physics_send_us']:.0f} of which CPU {r['physics_send_cpu_us']:.0f}: handling + sendto CPU "
-                      f"= {100 * r['physics_cpu_path_share']:.0f} % of the frame; "
-                      f"after the reply, in ArduPlane's time: {r['physics_after_us']:.0f}, "
-                      f"{100 * r['lookahead_hit_rate']:.0f} % of free frames stepped ahead) + ArduPlane and UDP "
-                      f"{r['rest_us']:.0f} us; CPU per frame: "
-                      f"physics {r['physics_cpu_us']:.0f} us, ArduPlane {r['arduplane_cpu_us']:.0f} us; "
-                      f"physics preempted {r['physics_preempted_per_frame']:.2f} times per frame; "
-                      f"{r['duplicates']} duplicates", flush=True)
-            packets = captured if captured and len(captured) > 100 else synthetic_packets(rate, 4000)
+                _print_pair(r, f"--speedup {flat:g} (flat out), {'landed ' + args.baseline if t else 'current'}, "
+                               f"round {k + 1}")
+        for pl in [p for p in args.placements.split(",") if p and p != "free"]:
+            if not can_pin:
+                print(f"  placement {pl}: skipped (no sched_setaffinity or fewer than 2 CPUs)")
+                continue
+            r = pair(plane_parm, rate, flat, 60.0, d, placement=pl)
+            r.pop("packets")
+            rows.append(r)
+            where = PLACEMENTS[pl]
+            _print_pair(r, f"--speedup {flat:g}, placement {pl} (physics on CPU {sorted(where[0])}, ArduPlane on "
+                           f"{sorted(where[1])})")
+
+        def med(rs, k):
+            vals = [x[k] for x in rs if k in x]
+            return statistics.median(vals) if vals else float("nan")
+
+        print(f"flat out, current vs landed {args.baseline} (medians of {args.rounds} rounds each, alternating):")
+        for k, what in (("realtime_factor", "pair speed, x real time"), ("frame_us", "frame, us"),
+                        ("physics_cpu_us", "physics CPU per frame, us"),
+                        ("critical_us", "physics on the critical path, us"),
+                        ("path_excl_us", "reply path wall excl. descheduled, us"),
+                        ("path_incl_us", "reply path wall incl. descheduled, us"),
+                        ("arduplane_cpu_us", "ArduPlane CPU per frame, us")):
+            c, o = med(cur, k), med(old, k)
+            print(f"  {what}: {c:.1f} vs {o:.1f} (ratio landed/current {o / c:.2f})")
+        pkfile = d / "captured.pkl"
+        packets = captured if captured else synthetic_packets(rate, 4000)
+        pkfile.write_bytes(pickle.dumps(packets))
+        new_t, old_t = [], []
+        for k in range(3):
+            for t in (None, tree) if k % 2 == 0 else (tree, None):
+                (old_t if t else new_t).append(replay_in(t, pkfile))
+        nb, ob = min(new_t), min(old_t)
+        print(f"  physics alone ({len(packets) - 1} of ArduPlane's packets, handle + after_reply as the loop calls "
+              f"them, logging on, best of 9): CPU {nb[0]:.1f} us per frame vs landed {ob[0]:.1f} (ratio "
+              f"{ob[0] / nb[0]:.2f}); on the reply's path (handle) {min(x[1] for x in new_t):.1f} vs "
+              f"{min(x[1] for x in old_t):.1f} us (ratio {min(x[1] for x in old_t) / min(x[1] for x in new_t):.2f})")
+        if not args.no_legacy:
             b = physics_alone(model, packets)
             b["rate_hz"] = rate
             rows.append({"physics_alone": b})
-            _print_alone(f"  physics alone, SIM_RATE_HZ {rate} (ArduPlane's packets of the fastest run)", b)
-    for r in rows:
-        if r.get("speedup", 0) >= 100:
-            need = r["rest_us"] / 3
-            tag = " pinned" if r["pinned"] else ""
-            print(f"goal check SIM_RATE_HZ {r['rate_hz']}{tag}: physics share {100 * r['physics_share']:.0f} % "
-                  f"({'<' if r['physics_share'] < 0.25 else 'NOT <'} 25 %; under 25 % needs the physics side "
-                  f"<= {need:.0f} us per frame against this ArduPlane + UDP {r['rest_us']:.0f} us), pair "
-                  f"{r['realtime_factor']:.1f}x ({'>=' if r['realtime_factor'] >= 10 else 'NOT >='} 10x); counting "
-                  f"only the physics' CPU on the reply's path (the sendto's wall time is mostly ArduPlane running "
-                  f"once woken): {100 * r['physics_cpu_path_share']:.0f} %")
+            _print_alone("  physics alone, against the code before the FlightCore speed-up", b)
+    for r in [min(cur, key=lambda x: x.get("probe_frame_us", 1e9))] if cur else []:
+        if "share" not in r:
+            continue
+        print(f"goal check (SIM_RATE_HZ {rate}, flat out, current code, the faster round): pair "
+              f"{r['realtime_factor']:.1f}x ({'>=' if r['realtime_factor'] >= 10 else 'NOT >='} 10x); physics share:")
+        for k, v in r["share"].items():
+            if k.startswith("ArduPlane"):
+                continue
+            print(f"  {k}: {100 * v:.0f} % ({'<' if v < 0.25 else 'NOT <'} 25 %)")
     if args.json:
         print(json.dumps(rows, indent=1))
     return 0

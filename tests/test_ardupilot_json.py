@@ -163,7 +163,7 @@ def test_restart_goes_back_to_the_start_trim(backend, tmp_path):
     pwm_up[2] = 1700  # throttle up: live, released after LIVE_FRAMES frames, the model accelerates
     for k in range(400):
         r = peer.frame(400, k, pwm_up)
-    assert not be.held and r["position"][0] > 20
+    assert not be.held and r["position"][0] > 0.9 * be.trim0.V  # 1 s flown at trim speed or faster
     assert r["velocity"][0] > be.trim0.V + 0.05
     r0 = peer.frame(400, 0, pwm)  # ArduPilot restarted: its frame count starts again
     assert be.stats.restarts == 1 and be.held

@@ -117,6 +117,11 @@ class BadPacket(ValueError):
 
 def parse_packet(data: bytes) -> tuple[int, int, tuple[int, ...]]:
     """(frame_rate, frame_count, pwm values) of a servo packet; raises :class:`BadPacket`."""
+    s = _BY_SIZE.get(len(data))
+    if s is not None:  # one unpack for a good packet (the checks below give the reason for a bad one)
+        v = s[0].unpack(data)
+        if v[0] == s[1] and 1 <= v[1] <= MAX_FRAME_RATE:
+            return v[1], v[2], v[3:]
     if len(data) < 2:
         raise BadPacket(f"short packet ({len(data)} bytes)")
     magic = struct.unpack_from("<H", data)[0]
@@ -133,6 +138,9 @@ def parse_packet(data: bytes) -> tuple[int, int, tuple[int, ...]]:
     if not 1 <= rate <= MAX_FRAME_RATE:
         raise BadPacket(f"frame rate {rate} Hz outside 1..{MAX_FRAME_RATE}")
     return rate, count, v[3:]
+
+
+_BY_SIZE = {PACKET_16.size: (PACKET_16, MAGIC_16), PACKET_32.size: (PACKET_32, MAGIC_32)}
 
 
 def pack_packet(frame_rate: int, frame_count: int, pwm, channels: int = 16) -> bytes:
@@ -199,7 +207,6 @@ class JsonStats:
     lookahead_hits: int = 0  # frames whose steps were already computed while waiting (the servos held)
     lookahead_misses: int = 0
     free_reply_s: float = 0.0  # of free_physics_s: packet in -> reply ready (before the sendto)
-    send_cpu_s: float = 0.0  # CPU time of the sendto calls (send_s less any time this thread waited)
     send_s: float = 0.0  # of physics_s: the sendto calls (the kernel's loopback delivery; the wall time can
     #                      include ArduPlane running on this core once woken)
     frame_rate: int = 0
@@ -220,7 +227,6 @@ class JsonStats:
         d.update(time_per_frame_us=self.time_per_frame_us, free_time_per_frame_us=self.free_time_per_frame_us,
                  send_per_frame_us=1e6 * self.send_s / self.frames if self.frames else 0.0,
                  after_per_frame_us=1e6 * self.after_s / self.frames if self.frames else 0.0,
-                 send_cpu_per_frame_us=1e6 * self.send_cpu_s / self.frames if self.frames else 0.0,
                  free_reply_per_frame_us=1e6 * self.free_reply_s / self.free_frames if self.free_frames else 0.0,
                  realtime_factor=self.realtime_factor)
         return d
@@ -282,6 +288,7 @@ class JsonBackend:
         self.log_rate_hz = float(log_rate_hz)
         self.live_frames = max(int(live_frames), 1)
         self.stats = JsonStats()
+        self._eas_env = self._eas_k = None
         self.core: FlightCore | None = None
         self._frame_rate = 0
         self._steps_per_frame = 1
@@ -350,7 +357,9 @@ class JsonBackend:
         self._cmd_due: tuple[float, dict] | None = None
         self._log_due = False
         self._ahead = None
+        self._check_due = False
         self._frames_since_log = 0
+        self._pwm_seen = None
         self.halted: str | None = None
 
     @property
@@ -431,6 +440,8 @@ class JsonBackend:
         self.stats.frames += 1
         self.stats.sim_time = self.core.t
         if not defer:
+            if self._check_due:
+                self._check_events()
             self._write_log()
         return self.last_reply
 
@@ -439,6 +450,8 @@ class JsonBackend:
         next frame's steps computed ahead with the servos as they are (ArduPlane's outputs change at its
         loop rate, slower than the frame rate: most frames hold them), taken by the next frame if its
         servo values give the same commands (:meth:`FlightCore.adopt`: the same floats as stepping)."""
+        if self._check_due:
+            self._check_events()
         self._write_log()
         if self.mavlink is not None:
             self._mavlink_tick()
@@ -520,7 +533,11 @@ class JsonBackend:
             core.steps += n
             core.t = core.t0 + core.steps * core.dt
         else:
-            cmds = self.servo_map.commands(pwm)  # the same dict object for the same PWM values
+            if pwm == self._pwm_seen:  # the servos as in the last frame: their commands are applied (and logged)
+                cmds = self._cmds_applied
+            else:
+                self._pwm_seen = pwm
+                cmds = self.servo_map.commands(pwm)  # the same dict object for the same PWM values
             if cmds is not self._cmds_applied:  # else the commands are already applied (and logged)
                 self._cmds_applied = cmds
                 changed = {}
@@ -554,8 +571,15 @@ class JsonBackend:
                 self.halted = self.stats.halted = str(e)
                 self.event("error", f"physics stopped at t = {core.t:.3f} s: {e}; the state is frozen")
                 return
-            self.events.check(core)  # contact and aero-table events, the standalone SITL's code (sitl/events.py)
-            self.stats.contact_events = self.events.contact_events
+            self._check_due = True  # its contact and aero-table events: after the reply (_check_events)
+
+    def _check_events(self) -> None:
+        """The events of the frame's steps (contact, aero table: the standalone SITL's code, sitl/events.py),
+        checked once the reply is sent (before the next frame's steps, so a crash still freezes the next
+        frame on): they only log, send a STATUSTEXT or halt."""
+        self._check_due = False
+        self.events.check(self.core)
+        self.stats.contact_events = self.events.contact_events
 
     def _crash(self, text: str) -> None:
         """A crash freezes the state, as the standalone SITL's does."""
@@ -571,11 +595,17 @@ class JsonBackend:
         core, m = self.core, self.model
         u, w, q, theta, x, z = core.y_list
         loads = core.loads  # the end-of-step evaluation: the next step's first RK4 stage reuses it
-        mass = core.mass()
+        mass = core.mass()[0]
         ct, st = math.cos(theta), math.sin(theta)
-        eas = loads.V * math.sqrt(m.env.density(z) / RHO0)
-        reply = encode_longitudinal(core.t, q, loads.fx / mass[0], loads.fz / mass[0], x, z, u * ct + w * st,
-                                    -u * st + w * ct, theta, eas)
+        env = m.env
+        if env.constant_density:  # EAS / TAS: one density for the run (cached per environment)
+            if self._eas_env is not env:
+                self._eas_env, self._eas_k = env, math.sqrt(env.density(0.0) / RHO0)
+            k = self._eas_k
+        else:
+            k = math.sqrt(env.density(z) / RHO0)
+        reply = encode_longitudinal(core.t, q, loads.fx / mass, loads.fz / mass, x, z, u * ct + w * st,
+                                    -u * st + w * ct, theta, loads.V * k)
         self._frames_since_log += 1
         if self.recorder is not None and self._frames_since_log >= getattr(self, "_log_every", 1):
             self._frames_since_log = 0
@@ -589,14 +619,13 @@ class JsonBackend:
         without a packet (after the first), or :meth:`stop`. Closes the socket and the log at the end."""
         if self._closed:
             raise RuntimeError("this JsonBackend has already run; make a new one")
-        clock, cpu = time.perf_counter, time.thread_time
-        start = last_rx = clock()
+        clock = time.perf_counter
+        start = last_rx = now = clock()
         wall_end = None if wall_timeout is None else start + wall_timeout
         self.ready.set()
-        sock, st = self.sock, self.stats
+        sock, st, stop, handle, after = self.sock, self.stats, self._stop, self.handle, self.after_reply
         try:
-            while not self._stop.is_set():
-                now = clock()
+            while not stop.is_set():  # four clock reads per frame: packet in, reply ready, sent, after done
                 if wall_end is not None and now >= wall_end:
                     break
                 if duration is not None and self.core.t >= duration - 0.5 * self.core.dt:
@@ -606,17 +635,18 @@ class JsonBackend:
                 try:
                     data, addr = sock.recvfrom(4096)
                 except (TimeoutError, BlockingIOError):  # the receive timeout: nothing came
+                    now = clock()
                     continue
                 except OSError:
-                    if self._stop.is_set():
+                    if stop.is_set():
                         break
+                    now = clock()
                     continue
-                t0 = clock()
-                last_rx = t0
-                reply = self.handle(data, defer=True)
+                t0 = last_rx = clock()
+                reply = handle(data, defer=True)
                 if reply is not None:
                     self.peer = addr
-                    t1, c1 = clock(), cpu()
+                    t1 = clock()
                     try:
                         sock.sendto(reply, addr)
                         st.replies += 1
@@ -624,19 +654,18 @@ class JsonBackend:
                         pass
                     t2 = clock()
                     st.send_s += t2 - t1
-                    st.send_cpu_s += cpu() - c1
                     if not self.held:
                         st.free_reply_s += t1 - t0
-                    dt = t2 - t0
                 else:
-                    dt = clock() - t0
+                    t2 = clock()
+                dt = t2 - t0
                 st.physics_s += dt
                 if not self.held:
                     st.free_frames += 1
                     st.free_physics_s += dt
-                t3 = clock()
-                self.after_reply()
-                st.after_s += clock() - t3
+                after()
+                now = clock()
+                st.after_s += now - t2
         finally:
             st.wall_time = clock() - start
             st.sim_time = self.core.t
@@ -650,7 +679,9 @@ class JsonBackend:
         if self._closed:
             return
         self._closed = True
-        self._write_log()  # a frame handled with defer=True and no after_reply
+        if self._check_due:  # a frame handled with defer=True and no after_reply
+            self._check_events()
+        self._write_log()
         self.event("phase", "stop: " + self.stats.summary())
         try:
             self.sock.close()
