@@ -8,10 +8,11 @@ sinks.
 - **Aerodynamics outside the table** (:class:`perchlink.dynamics.envelope.EnvelopeWatch`, the check whose
   events ``perchlink simulate`` logs): an ``aero`` log event where an axis leaves the table and where it comes
   back (the same texts as simulate's, at most ``MAX_EVENTS`` per axis), and a short STATUSTEXT, rate-limited
-  on simulation time: ``alpha 16.4 deg beyond the table (16 deg): post-stall model`` (WARNING) and
+  per axis on simulation time: ``alpha 16.4 deg beyond the table (16 deg): post-stall model`` (WARNING) and
   ``alpha back inside the table (peak 18.2 deg, 1.3 s outside)`` (INFO). Within
-  :data:`AERO_TEXT_INTERVAL_S` of the last leaving text, an excursion is not announced (neither its leaving
-  nor its return); the next leaving text counts those held back. The log has them all.
+  :data:`AERO_TEXT_INTERVAL_S` of that axis's last leaving text, an excursion of it is not announced (neither
+  its leaving nor its return); the axis's next leaving text counts those held back. The log has them (up to
+  ``MAX_EVENTS`` per axis, as simulate's).
 """
 
 from __future__ import annotations
@@ -45,8 +46,8 @@ class PhysicsEvents:
         self.contact_events = 0
         self.aero_events = 0
         self.aero_texts = 0
-        self._next_text_t = -math.inf
-        self._held = 0  # excursions not announced since the last leaving text
+        self._next_text_t: dict[str, float] = {}  # axis -> simulation time of its next leaving text
+        self._held: dict[str, int] = {}  # axis -> its excursions not announced since its last leaving text
         self._announced: dict[str, dict] = {}  # axis -> {"peak": record, "t0": s} while an announced one lasts
 
     def reset(self) -> None:
@@ -81,18 +82,18 @@ class PhysicsEvents:
                 a["peak"] = r
         for name, leaving in w.changes:
             if leaving:
-                if t < self._next_text_t:
-                    self._held += 1
+                if t < self._next_text_t.get(name, -math.inf):
+                    self._held[name] = self._held.get(name, 0) + 1
                     continue
                 r = w.env[name]
                 lo, hi = r["table_deg"]
                 edge = hi if r["beyond_deg"] > 0 else lo
-                more = f" (+{self._held} more not announced)" if self._held else ""
+                held = self._held.pop(name, 0)
+                more = f" (+{held} more not announced)" if held else ""
                 self.statustext(f"{name} {r['value_deg']:.4g} deg beyond the table ({edge:g} deg): "
                                 f"{_TREATMENT.get(r['treatment'], r['treatment'])}{more}", WARNING)
                 self.aero_texts += 1
-                self._held = 0
-                self._next_text_t = t + self.text_interval_s
+                self._next_text_t[name] = t + self.text_interval_s
                 ann[name] = {"peak": r, "t0": t}
             elif name in ann:
                 a = ann.pop(name)
