@@ -2,8 +2,9 @@
 
 Trim curves (Fig. 9), eigenvalue migration with trim alpha (Fig. 10) and along the maneuvers
 (Fig. 13), trim change along the maneuvers (Fig. 12), and the perch vs pitch-up trajectories,
-velocities and angle of attack (Figs. 14-16); and the page "the paper's claims" (``claims.md``,
-:mod:`.claims`): each stated result, its figure, perchlink's number and pass/fail.
+velocities and angle of attack (Figs. 14-16); the optimized ARES-C perch, morphing and frozen, flown by
+simulate from the shipped schedules (:func:`.ares_perch.perch_section`); and the page "the paper's
+claims" (``claims.md``, :mod:`.claims`): each stated result, its figure, perchlink's number and pass/fail.
 """
 
 from __future__ import annotations
@@ -154,6 +155,10 @@ def write_report(model, out_dir: str | Path) -> dict:
     for n, v in numbers.items():
         lines.append(f"| {n} | {v['alpha_peak_deg']:.2f} | {v['alpha_final_deg']:.2f} | {v['V_initial_m_s']:.2f} | "
                      f"{v['V_final_m_s']:.2f} | {v['delta_e_initial_deg']:.2f} | {v['delta_e_final_deg']:.2f} |")
+    from .ares_perch import perch_section
+
+    perch = perch_section(model, out)  # the shipped optimized perch schedules, flown (or a line: absent)
+    lines += [""] + perch["lines"]
     from .claims import claims_markdown, evaluate_claims, write_claims_page
 
     claims = evaluate_claims(model)
@@ -162,4 +167,5 @@ def write_report(model, out_dir: str | Path) -> dict:
               f"also [{claims_page.name}]({claims_page.name}))", ""] + claims_markdown(claims)[4:]
     (out / "report.md").write_text("\n".join(lines) + "\n")
     return {"figures": {k: str(v) for k, v in figs.items()}, "page": str(out / "report.md"), "maneuvers": numbers,
-            "claims_page": str(claims_page), "claims": [c.as_record() for c in claims]}
+            "claims_page": str(claims_page), "claims": [c.as_record() for c in claims],
+            "ares_perch": {k: v for k, v in perch.items() if k != "lines"}}
