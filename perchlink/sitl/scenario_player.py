@@ -4,14 +4,16 @@ able to take any actuator over.
 The schedules are those of the batch simulator (:func:`perchlink.simulation.scenario.command_schedules`:
 maneuver trims, steps, ramps, doublets). Before each physics step of ``dt`` the player sets, for every
 actuator it still owns, the command to the schedule's value at the END of the step (a step of the
-schedule at that instant not yet taken) and the actuator's rate for that step to what reaches it
-linearly, never above the actuator's rate limit: so at every step's end the actuator is where the
-batch simulator's rate-limited follower of the schedule is (a ramp within the rate limit exactly,
-to rounding: an optimizer's schedule of absolute ramps is flown knot for knot), a step on the step
-grid switches at its time and then moves at the rate limit, and within a step the actuator moves
-linearly (the schedule's chord where a knot falls inside the step). The actuator's own rate limit is
-restored when the schedule lets it go; a rate limit set meanwhile (PARAM_SET ``*_RATE``) is kept as
-the limit.
+schedule at that instant not yet taken) and the actuator's rate for that step: while the actuator is
+on the schedule (within :data:`TRACKING` of its value at the step's start, where it does not jump),
+the rate that reaches the command linearly, never above the rate limit; else (behind it: after a step
+of the schedule, a ramp faster than the rate, a hand-back) the rate limit, stopping at the command.
+So the actuator moves as the batch simulator's rate-limited follower of the schedule: a ramp within
+the rate limit exactly at every step's end (to rounding; an optimizer's schedule of absolute ramps is
+flown knot for knot) and linearly within the step (the chord where a knot falls inside it); a step
+on the step grid switches at its time and is followed at the rate limit, arriving within the step
+where it does. The actuator's own rate limit is restored when the schedule lets it go; a rate limit
+set meanwhile (PARAM_SET ``*_RATE``) is kept as the limit.
 
 Ownership per actuator (docs/sitl.md, "Scenarios"):
 
@@ -25,11 +27,13 @@ Ownership per actuator (docs/sitl.md, "Scenarios"):
 from __future__ import annotations
 
 import math
-from bisect import bisect_left
+from bisect import bisect_left, bisect_right
 
 from ..dynamics.model import ACTUATORS
 
 SCENARIO, RC, GCS = "scenario", "rc", "gcs"
+#: An actuator this close to its schedule's value (rad, throttle fraction) is on it (tracking a ramp).
+TRACKING = 1e-9
 
 
 def _fmt(name: str, v: float) -> str:
@@ -91,11 +95,12 @@ class ScenarioPlayer:
         v = self.schedules[name](t)
         return min(max(v, float(core.lo[k])), float(core.hi[k]))
 
-    def end_value(self, name: str, t: float) -> float:
+    def end_value(self, name: str, t: float, *, before: bool = True) -> float:
         """The schedule's value at ``t`` approached from before (a step at ``t``, to within 1 ns, is not
-        yet taken), within the current limits: the command for a step that ends at ``t``."""
+        yet taken), within the current limits: the command for a step that ends at ``t``. ``before=False``:
+        from after (a step at ``t`` taken: the schedule's own value at ``t``)."""
         ts, vs = self._knots[name]
-        i = bisect_left(ts, t - 1e-9) - 1  # the last knot before t
+        i = (bisect_left(ts, t - 1e-9) if before else bisect_right(ts, t)) - 1  # the last knot before t
         if i < 0:
             v = vs[0]
         elif i >= len(ts) - 1:
@@ -139,8 +144,13 @@ class ScenarioPlayer:
                 continue
             v = self.end_value(n, te)
             k = core.index[n]
-            # the rate that arrives at v at the step's end (a hair more, so that it does exactly), capped
-            r = min(self.rate_limit(n), abs(v - act[k]) / dt * (1.0 + 1e-12))
+            lim = self.rate_limit(n)
+            if abs(act[k] - self.end_value(n, t, before=False)) <= TRACKING:
+                # on the schedule (which does not jump here): the rate that arrives at v at the step's end
+                # (a hair more, so that it does exactly), capped
+                r = min(lim, abs(v - act[k]) / dt * (1.0 + 1e-12))
+            else:  # behind it (a step, a ramp faster than the rate, a hand-back): at the limit, stopping at v
+                r = lim
             core.rate[k] = self._written[n] = r
             if v != core.cmd[k]:
                 core.cmd[k] = v
