@@ -408,3 +408,29 @@ def test_optimizer_style_ramps_flown_knot_for_knot_to_the_perch(model, ramp_perc
     assert "perch capture" in texts(gcs)
     landed = [m.landed_state for m in msgs_of(gcs, "EXTENDED_SYS_STATE")]
     assert landed[0] == M.MAV_LANDED_STATE_IN_AIR and landed[-1] == M.MAV_LANDED_STATE_ON_GROUND
+
+
+def test_player_rates_give_way_to_the_limit_and_come_back(model, ramp_perch):
+    """The per-step rates the player writes never exceed the actuator's limit, a limit set meanwhile (as
+    PARAM_SET *_RATE does) is the new one (the ramp is then followed at it, behind the schedule), and the
+    limit is back in the core when a ground station takes the actuator."""
+    path, knots, _ = ramp_perch
+    srv = SitlServer(model, scenario=str(path), gcs="udpin:127.0.0.1:0", offboard="udpin:127.0.0.1:0", lockstep=True)
+    try:
+        core, pl = srv.core, srv.player
+        k = core.index["theta_b"]
+        limit = model.aircraft.actuators["theta_b"].rate
+        for _ in range(50):
+            srv._step()
+            assert 0.0 < core.rate[k] <= limit
+        slow = 0.25 * abs(knots["theta_b"][1] - knots["theta_b"][0]) / (RAMP_T / RAMP_N)  # a quarter of the ramp's
+        core.rate[k] = slow
+        p0 = core.act_list[k]
+        for _ in range(50):
+            srv._step()
+        assert abs(core.act_list[k] - p0) == pytest.approx(50 * core.dt * slow, rel=1e-9)  # at the new limit
+        assert abs(core.act_list[k] - srv.schedules["theta_b"](core.t)) > 1e-4  # behind the schedule
+        pl.take(["theta_b"], "DO_SET_ACTUATOR")
+        assert core.rate[k] == slow and pl.owner["theta_b"] == "gcs"
+    finally:
+        srv.close()
