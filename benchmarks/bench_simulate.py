@@ -7,7 +7,9 @@ FlightCore (fixed-step RK4 of the SITL) steps per second, with and without the l
 step, against the FlightCore before its speed-up (``benchmarks/legacy_physics.py``: arrays per step,
 the end-of-step loads evaluated on top of the four stages). Best of several runs (shared machine).
 First, the same simulate() calls in the landed version (``--baseline REF``, default the commit before the
-issue-15 speed work; ``benchmarks/landed.py``), CPU time, rounds alternating between the two trees.
+issue-15 speed work; ``benchmarks/landed.py``), CPU time, rounds alternating between the two trees, both
+flying this tree's default aircraft file (named in the output); and this tree's direct right-hand side
+(``simulate(..., path_terms=False)``: no per-piece morph terms) in the same rounds.
 Run: python benchmarks/bench_simulate.py [--landed-only]
 """
 
@@ -41,11 +43,12 @@ def best(fn, repeat: int = 5) -> float:
 
 #: Run in the landed tree (benchmarks/landed.py): CPU seconds of simulate() per scenario, best of N.
 LANDED = r"""
-import sys, time
+import os, sys, time
+os.environ["PERCHLINK_CACHE"] = sys.argv[4]  # its own aero-database cache (its format version may differ)
 from perchlink.dynamics import load_model
 from perchlink.simulation.scenario import load_scenario, resolve_scenario
 from perchlink.simulation.simulator import simulate
-m = load_model()
+m = load_model(sys.argv[3])
 for name in sys.argv[1].split(","):
     sc = load_scenario(resolve_scenario(name))
     simulate(m, sc)
@@ -65,9 +68,10 @@ def cpu_best(fn, repeat: int = 5) -> float:
     return min(out)
 
 
-def against_landed(model, ref: str, rounds: int = 4, repeat: int = 5) -> None:
-    """simulate() of the perch and the doublet here and in the landed version ``ref``, CPU time, rounds
-    alternating between the two (same load), best over all."""
+def against_landed(model, ref: str, aircraft: str, rounds: int = 4, repeat: int = 5) -> None:
+    """simulate() of the perch and the doublet here (with and without the path's terms) and in the landed
+    version ``ref`` (the same aircraft file), CPU time, rounds alternating between the trees (same load),
+    best over all."""
     import tempfile
 
     from landed import landed_tree, run_in
@@ -77,20 +81,23 @@ def against_landed(model, ref: str, rounds: int = 4, repeat: int = 5) -> None:
     for sc in scs.values():
         simulate(model, sc)
     new = {n: math.inf for n in names}
-    old = dict(new)
+    old, direct = dict(new), dict(new)
     with tempfile.TemporaryDirectory(prefix="bench_sim_") as tmp:
         tree = landed_tree(ref, tmp)
+        cache = os.path.join(tmp, "cache")
         for _ in range(rounds):
-            for line in run_in(tree, LANDED, [",".join(names), str(repeat)]).split("\n"):
+            for line in run_in(tree, LANDED, [",".join(names), str(repeat), aircraft, cache]).split("\n"):
                 if line.strip():
                     n, v = line.split()
                     old[n] = min(old[n], float(v))
             for n in names:
                 new[n] = min(new[n], cpu_best(lambda sc=scs[n]: simulate(model, sc), repeat))
+                direct[n] = min(direct[n], cpu_best(lambda sc=scs[n]: simulate(model, sc, path_terms=False), repeat))
     for n in names:
         T = scs[n].duration
         print(f"batch RK45 {n} {T:g} s, CPU time: {T / new[n]:.0f} simulated s per CPU s; landed version ({ref}) "
-              f"{T / old[n]:.0f}; ratio {old[n] / new[n]:.2f}")
+              f"{T / old[n]:.0f}; ratio {old[n] / new[n]:.2f}; this tree's direct right-hand side (path_terms=False) "
+              f"{T / direct[n]:.0f}, ratio {direct[n] / new[n]:.2f}")
 
 
 def main() -> None:
@@ -102,8 +109,13 @@ def main() -> None:
     ap.add_argument("--baseline", default=BASELINE, help=f"git ref of the landed version (default {BASELINE})")
     ap.add_argument("--landed-only", action="store_true", help="only the comparison with the landed version")
     args = ap.parse_args()
-    model = load_model(progress=True)
-    against_landed(model, args.baseline)
+    from perchlink.geometry.aircraft import resolve_aircraft
+
+    aircraft = str(resolve_aircraft(None))
+    model = load_model(aircraft, progress=True)
+    ac = model.aircraft
+    print(f"aircraft: the default, {os.path.basename(aircraft)} ({ac.name}, sha256 {ac.sha256[:12]})")
+    against_landed(model, args.baseline, aircraft)
     if args.landed_only:
         return
     for name in ("perch", "doublet"):
@@ -116,6 +128,21 @@ def main() -> None:
               f"solve_ivp baseline {sc.duration / w_old:.0f} s/s; ratio {w_old / w_new:.2f}")
     sc = load_scenario(resolve_scenario("perch"))
     sched, tp0 = command_schedules(model, sc)
+    w_trim = cpu_best(lambda: command_schedules(model, sc))
+    w_path = cpu_best(lambda: simulate(model, sc, schedules=sched))
+    w_direct = cpu_best(lambda: simulate(model, sc, schedules=sched, path_terms=False))
+    res = simulate(model, sc, schedules=sched)
+    print(f"perch, where the CPU goes: the scenario's trims (command_schedules) {w_trim * 1e3:.1f} ms; the "
+          f"integration alone {w_path * 1e3:.1f} ms with the path's terms ({w_path / res.nfev * 1e6:.1f} us per RHS "
+          f"call), {w_direct * 1e3:.1f} ms with the direct right-hand side: ratio {w_direct / w_path:.2f}")
+    pt = model.along(res._paths)
+    ts = np.linspace(10.5, 29.5, 2000).tolist()  # morphing
+    yl = res.y[len(res.t) // 3].tolist()
+    at = res._paths.at_list
+    c_path = cpu_best(lambda: [pt.rhs(t, yl) for t in ts]) / len(ts)
+    c_direct = cpu_best(lambda: [model.rhs(t, yl, *at(t)) for t in ts]) / len(ts)
+    print(f"one morphing RHS call (t = 10.5..29.5 s): along the path {c_path * 1e6:.1f} us, direct (at_list + rhs) "
+          f"{c_direct * 1e6:.1f} us: ratio {c_direct / c_path:.2f}")
     n_steps = 2500
     cmds = [[(n, sched[n](k / 250.0)) for n in ACTUATORS] for k in range(n_steps)]
 

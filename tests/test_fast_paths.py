@@ -87,3 +87,65 @@ def test_vectorized_rhs_equals_the_scalar_rhs(name, duration):
         # the terms of udot, wdot, qdot are of the order of g and of the moments over I_y: 1e-12 of those
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-11)
         assert np.abs(got - want).max() > 0 or name != "perch"  # not the scalar path itself
+
+
+def _direct_and_path(name):
+    sc = load_scenario(resolve_scenario(name))
+    model = load_model(None, env=sc.environment)
+    res = simulate(model, sc, path_terms=False)
+    return model, sc, res
+
+
+@pytest.mark.parametrize("name", ["perch", "landing"])
+def test_path_terms_equal_the_direct_rhs(name):
+    """FlightModel.along (the morph-dependent terms per piece of a known actuator path) against the direct
+    right-hand side with paths.at_list: at random times, on the path's knots (segment ends) and a hair either
+    side, on and around the slow axes' cell boundaries (the pieces' starts), before and after the path; at
+    states on and off the trajectory (beyond the table's alpha range too: the direct look-up there)."""
+    model, sc, res = _direct_and_path(name)
+    paths = res._paths
+    pt = model.along(paths)
+    rng = np.random.default_rng(11)
+    T = sc.duration
+    starts = [s for i in range(-1, len(paths.t)) for s in pt._segment(i)[0][1:]]  # cell crossings inside segments
+    assert name != "perch" or len(starts) >= 5  # the morph crosses cells of the slow axes
+    ts = np.concatenate([rng.uniform(0.0, T, 400), paths.t, starts, [-1.0, T + 1.0]])
+    ts = np.concatenate([ts, ts + 1e-12, ts - 1e-12, ts + 1e-7])
+    rng.shuffle(ts)
+    used = 0
+    for t in ts.tolist():
+        k = min(max(int(np.searchsorted(res.t, t)), 0), len(res.t) - 1)
+        y = (res.y[k] + rng.normal(0.0, 1.0, 6) * [1.0, 1.0, 0.3, 0.05, 0.0, 0.0]).tolist()
+        if rng.random() < 0.05:
+            y[1] = y[0] * 0.6  # alpha ~31 deg: beyond the table (post-stall or clamped): the direct look-up
+        p, r = paths.at_list(t)
+        want = model.rhs(t, y, p, r)
+        got = pt.rhs(t, y)
+        # the terms of udot, wdot are of the order of g, those of qdot of the moments over I_y: 1e-12 of those
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-11)
+        used += pt._piece[3] is not None
+    assert used > 0.9 * len(ts)  # the cached reduction, not the fallback
+    assert pt.calls == len(ts)
+
+
+def test_iy_rate_in_closed_form_equals_the_central_difference():
+    from perchlink.dynamics.model import _iy_central_difference
+
+    model = load_model(None)
+    model._shape_terms(0.0, 0.0)
+    mm = model.aircraft.__dict__["_mass_model"]
+    rng = np.random.default_rng(5)
+    for tb, tt, rb, rt in rng.uniform([-1.3, -1.6, -2.0, -2.0], [0.3, 0.5, 2.0, 2.0], (500, 4)).tolist():
+        # the central difference's own rounding: ~1e-16 of I_y over the step 2e-4
+        assert _iy_central_difference(mm, tb, tt, rb, rt) == pytest.approx(model._iy_rate(tb, tt, rb, rt), abs=1e-11)
+
+
+def test_simulate_along_the_path_equals_the_direct_simulate():
+    """The whole perch flown with the path's terms (the default) and with the direct right-hand side: the same
+    flight within the integration's tolerance (rtol 1e-6: step sequences may part at rounding)."""
+    model, sc, direct = _direct_and_path("perch")
+    res = simulate(model, sc)
+    assert np.array_equal(res.t, direct.t)
+    tol = np.array([1e-3, 1e-3, 1e-3, 1e-4, 2e-3, 2e-3])  # u, w m/s, q rad/s, theta rad, x, z m
+    assert (np.abs(res.y - direct.y).max(axis=0) < tol).all(), np.abs(res.y - direct.y).max(axis=0)
+    assert abs(res.nfev - direct.nfev) < 0.05 * direct.nfev

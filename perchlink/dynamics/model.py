@@ -11,6 +11,7 @@ Coefficients do not depend on airspeed (low Mach, one Reynolds number per strip)
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -237,6 +238,10 @@ class FlightModel:
         dy, loads = self._rhs(t, _floats(y), _floats(act), _floats(act_rate), True)
         return np.array(dy), loads
 
+    def along(self, paths) -> "PathTerms":
+        """This model's right-hand side along a known actuator path (:class:`PathTerms`: ``.rhs(t, y)``)."""
+        return PathTerms(self, paths)
+
     def rhs(self, t: float, y, act, act_rate) -> list[float]:
         """:meth:`derivatives` without the loads, on and to plain floats (sequences of 6): what the
         integrators call. Same arithmetic: both are :meth:`_rhs`."""
@@ -266,9 +271,12 @@ class FlightModel:
             self._shape_key = key
         return self._shape_val
 
-    def _rhs(self, t: float, y, act, act_rate, want_loads: bool) -> tuple[list[float], Loads | None]:
+    def _rhs(self, t: float, y, act, act_rate, want_loads: bool, path: "PathTerms | None" = None
+             ) -> tuple[list[float], Loads | None]:
         # The hot path of every integrator: _static and rotary_terms are written out here (the same
-        # operations in the same order, so the same floats), sin/cos of alpha taken once.
+        # operations in the same order, so the same floats), sin/cos of alpha taken once. ``path``: the
+        # morph-dependent terms (table reduction, mass terms, dI_y/dt) of a known actuator path at t
+        # (PathTerms.rhs); None: computed here from act and act_rate (the direct path).
         u, w, q, theta, _, z = y
         iota, tb, tt, de, da, throttle = act
         env = self.env
@@ -292,30 +300,37 @@ class FlightModel:
         alpha = math.atan2(wa, ua)
         rho = self._rho if self._rho is not None else env.density(z)
         qbar = 0.5 * rho * V * V
-        sv = self._shape_val if (tb, tt) == self._shape_key else self._shape_terms(tb, tt)
+        if path is None:
+            sv = self._shape_val if (tb, tt) == self._shape_key else self._shape_terms(tb, tt)
+            cv = None
+        else:
+            sv = path.sv
+            cv = path.table(alpha, de)  # None where the path has no reduction (outside the table: clamped, post-stall)
         m, x_cg, _, iy, _, _, dx, dz, lc, rpx, rpz = sv
         c = self.c
         qhat = q * c / (2 * V)
-        if self._a_lo <= alpha <= self._a_hi:
-            v = self.table.lookup_list(alpha, iota, tb, tt - tb, da, de)
-        else:  # beyond the table's alpha range: the post-stall blend
-            v = self._post_row(alpha, iota, tb, tt, da, de)
+        if cv is not None:  # RHS_CHANNELS, summed
+            CL, CD, cm_ref, v_at, deps, v_cla, v_xac = cv
+        else:
+            if self._a_lo <= alpha <= self._a_hi:
+                v = self.table.lookup_list(alpha, iota, tb, tt - tb, da, de)
+            else:  # beyond the table's alpha range: the post-stall blend
+                v = self._post_row(alpha, iota, tb, tt, da, de)
+            k = self._k
+            CL, CD, cm_ref = v[k[0]] + v[k[1]], v[k[2]] + v[k[3]], v[k[4]] + v[k[5]]
+            i_at, i_deps, i_cla, i_xac = self._kd
+            v_at, deps, v_cla, v_xac = v[i_at], v[i_deps], v[i_cla], v[i_xac]
         # _static: static CL, CD, Cm transferred from the table's reference point to the cg
-        k = self._k
-        CL = v[k[0]] + v[k[1]]
-        CD = (v[k[2]] + v[k[3]] + self._cd_parasite) * self.drag_scale
-        cm_ref = v[k[4]] + v[k[5]]
+        CD = (CD + self._cd_parasite) * self.drag_scale
         sa, ca = math.sin(alpha), math.cos(alpha)
         cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
         Cm = cm_ref + dz * cx - dx * cz
         # rotary_terms: Datcom q and alpha-dot derivatives about the cg
-        i_at, i_deps, i_cla, i_xac = self._kd
-        deps = v[i_deps]
-        xbar_c = (v[i_xac] - x_cg) / c
+        xbar_c = (v_xac - x_cg) / c
         k1, A, wd, k3 = self._wing_k
-        clq_t = 2.0 * v[i_at] * lc
+        clq_t = 2.0 * v_at * lc
         cmq_t = -clq_t * lc
-        CL_q = clq_t + (0.5 + 2.0 * xbar_c) * v[i_cla]
+        CL_q = clq_t + (0.5 + 2.0 * xbar_c) * v_cla
         Cm_q = cmq_t + k1 * (A * (2.0 * xbar_c * xbar_c + 0.5 * xbar_c) / wd + k3)
         CL_ad, Cm_ad = clq_t * deps, cmq_t * deps
         CL += CL_q * qhat
@@ -341,7 +356,7 @@ class FlightModel:
         if rb == 0.0 and rt == 0.0:  # only the boom and the tail move mass (iy_rate)
             qdot = my / iy  # Eq. (9)
         else:
-            qdot = (my - self._iy_rate(tb, tt, rb, rt) * q) / iy
+            qdot = (my - (self._iy_rate(tb, tt, rb, rt) if path is None else path.idot) * q) / iy
         dy = [udot, wdot, qdot, q,  # Eq. (10): theta_dot = q
               u * ct + w * st,  # Eq. (7)
               -u * st + w * ct]  # Eq. (8)
@@ -542,6 +557,242 @@ class FlightModel:
         h = 1e-4
         at = self.aircraft.__dict__["_mass_model"].at  # built by the mass() call of _shape_terms
         return (at(tb + h * rb, tt + h * rt)[3] - at(tb - h * rb, tt - h * rt)[3]) / (2 * h)
+
+
+class PathTerms:
+    """The right-hand side along an actuator path known in advance (a scenario's scripted commands): the
+    terms of :meth:`FlightModel._rhs` that depend on the morph and flaperon positions only, hence on time
+    only, computed once per piece of the path instead of at every call. ``rhs(t, y)`` is
+    ``model.rhs(t, y, *paths.at_list(t))`` to rounding (~1e-15 relative); the rest of the right-hand side
+    is :meth:`FlightModel._rhs` itself. A loop whose commands arrive live (the SITL) uses the direct path.
+
+    * The table: on one segment of the path (actuators linear in t) inside one cell of the four slow axes
+      (iota, theta_b, tail incidence, delta_a), the slow axes' multilinear weights are a polynomial in t
+      of the degree of the number of them moving. Per piece (segment x slow cell) and (alpha, delta_e)
+      cell, the :data:`RHS_CHANNELS` of the cell's 4 fast corners are polynomial coefficients; a call is
+      one dot of the 4 bilinear weights times the powers of t with them. Where a slow axis leaves the
+      table on a piece, or alpha or delta_e are outside it (clamped, post-stall), the direct look-up.
+    * The mass terms: :meth:`FlightModel._shape_terms` at the positions (cached while the shape holds);
+      dI_y/dt (:meth:`FlightModel._iy_rate`'s central difference, the rates the segment's) in closed form
+      (:func:`_iy_central_difference`: the difference of the two rotated mass sums, not two evaluations).
+    """
+
+    def __init__(self, model: "FlightModel", paths):
+        self.model = model
+        self.paths = paths
+        self._tl, self._pl, self._sl, self._zero = paths._tl, paths._pl, paths._sl, paths._zero
+        tab = model.table
+        self._flat = model.rhs_values().reshape(-1, len(RHS_CHANNELS))
+        self._off = tab._off2.T  # (16 slow corners, 4 fast corners): row offsets from a cell's base
+        lo, hi = tab._lo, tab._hi
+        self._alim = (max(model._a_lo, lo[0] - 1e-9), min(model._a_hi, hi[0] + 1e-9))
+        self._elim = (lo[5] - 1e-9, hi[5] + 1e-9)
+        self._segments: dict[int, tuple] = {}
+        self._piece = None
+        self._s = 0.0
+        self.sv = None
+        self.idot = 0.0
+        self.calls = 0
+        self._t, self._p, self._r = None, None, None
+        self._idot_key = None
+        self._last = len(self._tl) - 1
+        if tab._n[0] < 2 or tab._n[5] < 2:  # a single-point alpha or delta_e axis: the direct look-up
+            self._alim = (math.inf, -math.inf)
+        self._fast = (tab._lo[0], tab._inv[0], tab._n[0] - 2, tab._lo[5], tab._inv[5], tab._n[5] - 2, tab._strides[0],
+                      tab._strides[5])
+
+    def at(self, t: float) -> tuple[list[float], list[float], int]:
+        """:meth:`ActuatorPaths.at_list` (the same floats) and the segment's index (-1: before the path)."""
+        tl = self._tl
+        i = bisect_right(tl, t) - 1
+        if i < 0:
+            return self._pl[0], self._zero, -1
+        if i >= len(tl) - 1:
+            return self._pl[-1], self._zero, len(tl) - 1
+        r = self._sl[i]
+        dt = t - tl[i]
+        return [a + b * dt for a, b in zip(self._pl[i], r)], r, i
+
+    def rhs(self, t: float, y) -> list[float]:
+        """dy/dt at (t, y) along the path: :meth:`FlightModel.rhs` with the path's actuators at t."""
+        m = self.model
+        self.calls += 1
+        if t == self._t:  # the terms are functions of time: an integrator's stages share times (RK45's last two)
+            return m._rhs(t, y, self._p, self._r, False, self)[0]
+        self._t = t
+        tl = self._tl  # at() written out
+        i = bisect_right(tl, t) - 1
+        if 0 <= i < self._last:
+            r = self._sl[i]
+            dt = t - tl[i]
+            p = [a + b * dt for a, b in zip(self._pl[i], r)]
+        else:
+            i = -1 if i < 0 else self._last
+            p, r = self._pl[0 if i < 0 else i], self._zero
+        self._p, self._r = p, r
+        seg = self._segments.get(i)
+        if seg is None:
+            seg = self._segment(i)
+        starts, pieces, _ = seg
+        pc = pieces[bisect_right(starts, t) - 1] if len(pieces) > 1 else pieces[0]
+        self._piece = pc
+        self._s = t - pc[0]
+        tb, tt = p[1], p[2]
+        self.sv = m._shape_val if (tb, tt) == m._shape_key else m._shape_terms(tb, tt)
+        rb, rt = r[1], r[2]
+        if rb != 0.0 or rt != 0.0:
+            key = (tb, tt, rb, rt)
+            if key != self._idot_key:
+                self._idot_key = key
+                self.idot = _iy_central_difference(m.aircraft.__dict__["_mass_model"], tb, tt, rb, rt, seg[2])
+        return m._rhs(t, y, p, r, False, self)[0]
+
+    def table(self, alpha: float, de: float) -> list[float] | None:
+        """The :data:`RHS_CHANNELS` at (alpha, delta_e) and the slow axes at the current time (None: not here)."""
+        pc = self._piece
+        W = pc[3]
+        a_lo, a_hi = self._alim
+        e_lo, e_hi = self._elim
+        if W is None or not (a_lo <= alpha <= a_hi and e_lo <= de <= e_hi):
+            return None
+        # the (alpha, delta_e) cell: AeroDatabase._cell_of written out (the same operations)
+        lo0, inv0, na, lo5, inv5, ne, st0, st5 = self._fast
+        x = (alpha - lo0) * inv0
+        ia = int(x)
+        ia = na if ia > na else 0 if ia < 0 else ia
+        ta = x - ia
+        x = (de - lo5) * inv5
+        ie = int(x)
+        ie = ne if ie > ne else 0 if ie < 0 else ie
+        te = x - ie
+        blocks = pc[4]
+        P = blocks.get((ia, ie))
+        if P is None:  # (4 fast corners x powers, channels): the slow weights' polynomial times the corner rows
+            rows = self._flat.take(self._off + (pc[2] + ia * st0 + ie * st5), axis=0)
+            P = blocks[(ia, ie)] = np.ascontiguousarray(np.einsum("cd,cfh->fdh", W, rows).reshape(-1, rows.shape[2]))
+        ua, ue = 1.0 - ta, 1.0 - te
+        w0, w1, w2, w3 = ua * ue, ua * te, ta * ue, ta * te
+        d = pc[1]
+        if d == 0:
+            return np.dot(np.array((w0, w1, w2, w3)), P).tolist()
+        s = self._s
+        if d == 3:  # three moving slow axes (the morph): written out
+            s2 = s * s
+            s3 = s2 * s
+            return np.dot(np.array((w0, w0 * s, w0 * s2, w0 * s3, w1, w1 * s, w1 * s2, w1 * s3, w2, w2 * s, w2 * s2,
+                                    w2 * s3, w3, w3 * s, w3 * s2, w3 * s3)), P).tolist()
+        pw = [s ** k for k in range(d + 1)]
+        return np.dot(np.array([a * b for a in (w0, w1, w2, w3) for b in pw]), P).tolist()
+
+    def _segment(self, i: int) -> tuple:
+        """The pieces of segment ``i`` (between two knots of the path; -1 and the last index: before and after
+        it, constant): (start times, pieces (t_ref, degree, slow cell base, weights (16, degree + 1) or None,
+        blocks)). A piece: the part of the segment inside one cell of the slow axes."""
+        tab = self.model.table
+        tl = self._tl
+        if 0 <= i < len(tl) - 1:
+            t0, t1, p0, r = tl[i], tl[i + 1], self._pl[i], self._sl[i]
+        else:
+            t0, t1, p0, r = -math.inf, math.inf, self._pl[0 if i < 0 else -1], self._zero
+        # the slow axes (table axes 1-4) as x0 + rate (t - t0)
+        x0 = (p0[0], p0[1], p0[2] - p0[1], p0[4])
+        xr = (r[0], r[1], r[2] - r[1], r[4])
+        cuts = []
+        for j, k in enumerate((1, 2, 3, 4)):
+            if xr[j] == 0.0 or tab._n[k] == 1 or not math.isfinite(t1):
+                continue
+            for g in range(tab._n[k]):
+                tc = t0 + (tab._lo[k] + g * tab._step[k] - x0[j]) / xr[j]
+                if t0 < tc < t1:
+                    cuts.append(tc)
+        starts = [t0] + sorted(cuts)
+        ends = starts[1:] + [t1]
+        pieces = []
+        for a, b in zip(starts, ends):
+            tm = 0.5 * (a + b) if math.isfinite(a) and math.isfinite(b) else (a if math.isfinite(a) else 0.0)
+            if not math.isfinite(tm):
+                tm = 0.0
+            pieces.append(self._piece_at(tm, a, b, x0, xr, t0 if math.isfinite(t0) else 0.0))
+        h = 1e-4  # FlightModel._iy_rate's step; sin and cos of its angle steps, per segment
+        db, dp = h * r[1], h * (r[1] - r[2])
+        out = self._segments[i] = (starts, pieces, (math.sin(db), math.cos(db), math.sin(dp), math.cos(dp)))
+        return out
+
+    def _piece_at(self, tm: float, a: float, b: float, x0, xr, t0: float) -> list:
+        """One piece: [t_ref, degree, slow cell base, weights (16, degree + 1) in s = t - t_ref (None: the
+        direct look-up), blocks by (alpha, delta_e) cell]."""
+        tab = self.model.table
+        base = 0
+        W = np.ones((16, 1))
+        side = (np.arange(16)[:, None] >> np.arange(4)[None, :]) & 1  # corner bit j: side along axis 1 + j
+        inside = True
+        for j, k in enumerate((1, 2, 3, 4)):
+            for te in (a, b):  # the slow axes inside the table over the piece (else: clamped, the direct path)
+                if math.isfinite(te):
+                    xv = x0[j] + xr[j] * (te - t0)
+                    inside &= tab._lo[k] - 1e-9 <= xv <= tab._hi[k] + 1e-9
+            if not xr[j] or not (math.isfinite(a) and math.isfinite(b)):
+                xv = x0[j] + (xr[j] * (tm - t0) if xr[j] else 0.0)
+                inside &= tab._lo[k] - 1e-9 <= xv <= tab._hi[k] + 1e-9
+            if tab._n[k] == 1:
+                f0, f1 = 0.0, 0.0
+            else:
+                xm = x0[j] + xr[j] * (tm - t0)
+                ic, f0 = tab._cell_of(k, xm)
+                f0 = (xm - tab._lo[k]) * tab._inv[k] - ic  # the fraction at t_ref ...
+                f1 = xr[j] * tab._inv[k]  # ... and its rate
+                base += ic * tab._strides[k]
+            s1 = side[:, j:j + 1].astype(float)
+            c0 = s1 * f0 + (1.0 - s1) * (1.0 - f0)  # the corner's weight along this axis: c0 + c1 s
+            c1 = s1 * f1 - (1.0 - s1) * f1
+            if f1 == 0.0:
+                W = W * c0
+            else:
+                Wn = np.zeros((16, W.shape[1] + 1))
+                Wn[:, :-1] += W * c0
+                Wn[:, 1:] += W * c1
+                W = Wn
+        return [tm, W.shape[1] - 1, base, W if inside else None, {}]
+
+
+def _iy_central_difference(mm, tb: float, tt: float, rb: float, rt: float, trig=None, h: float = 1e-4) -> float:
+    """:meth:`FlightModel._iy_rate` (the central difference of I_y along the rates, step ``h`` in time) in
+    closed form: the mass model's sums at (theta_b +- h rb, phi +- h (rb - rt)) differenced term by term
+    (``cos(x + d) - cos(x - d) = -2 sin x sin d``, products as ``D(fg) = (D f S g + S f D g) / 2`` with
+    the sums S): one set of sin and cos instead of two evaluations, equal to them to rounding. ``trig``: the
+    sin and cos of h rb and h (rb - rt), if known."""
+    b = mm.boom
+    hx, hz, L = b.hinge_x, b.hinge_z, b.length
+    if trig is None:
+        db, dp = h * rb, h * (rb - rt)
+        trig = math.sin(db), math.cos(db), math.sin(dp), math.cos(dp)
+    sdb, cdb, sdp, cdp = trig
+    cb, sb = math.cos(tb), math.sin(tb)
+    phi = tb - tt
+    C, S = math.cos(phi), math.sin(phi)
+    # D: (f(+) - f(-)), S: (f(+) + f(-)) of cos and sin of the two angles
+    Dcb, Scb, Dsb, Ssb = -2.0 * sb * sdb, 2.0 * cb * cdb, 2.0 * cb * sdb, 2.0 * sb * cdb
+    DC, SC, DS, SS = -2.0 * S * sdp, 2.0 * C * cdp, 2.0 * C * sdp, 2.0 * S * cdp
+    s0, s1, s2, _ = mm.boom_s
+    t0, t1, t2, _ = mm.tail_s
+    f = mm.fixed
+    m = mm.total
+    # boom: mx, mz linear in (cb, sb); bx, bz, b2 (at()'s names)
+    Dmxb, Dmzb = s1 * Dcb - s2 * Dsb, s1 * Dsb + s2 * Dcb
+    Smxb, Smzb = s1 * Scb - s2 * Ssb, s1 * Ssb + s2 * Scb
+    Db2 = 2.0 * (hx * Dmxb + hz * Dmzb)
+    # tail pivot px, pz; the tail's mx, mz linear in (C, S)
+    Dpx, Dpz, Spx, Spz = L * Dcb, L * Dsb, 2.0 * hx + L * Scb, 2.0 * hz + L * Ssb
+    Dmxt, Dmzt = t1 * DC - t2 * DS, t1 * DS + t2 * DC
+    Smxt, Smzt = t1 * SC - t2 * SS, t1 * SS + t2 * SC
+    # t2 = t0 (px^2 + pz^2) + 2 (px mx + pz mz) + s3
+    Dt2 = t0 * (Dpx * Spx + Dpz * Spz) + (Dpx * Smxt + Spx * Dmxt) + (Dpz * Smzt + Spz * Dmzt)
+    # xc, zc: (f1 + bx + tx) / m, (f2 + bz + tz) / m
+    Dxc, Dzc = (Dmxb + t0 * Dpx + Dmxt) / m, (Dmzb + t0 * Dpz + Dmzt) / m
+    Sxc = (2.0 * (f[1] + s0 * hx) + Smxb + t0 * Spx + Smxt) / m
+    Szc = (2.0 * (f[2] + s0 * hz) + Smzb + t0 * Spz + Smzt) / m
+    # iy = own + f3 + b2 + t2 - m (xc^2 + zc^2)
+    return (Db2 + Dt2 - m * (Dxc * Sxc + Dzc * Szc)) / (2.0 * h)
 
 
 def air_relative(u, w, st, ct, wx, wz):

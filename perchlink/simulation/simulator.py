@@ -155,7 +155,8 @@ def with_contact(model: FlightModel, contact: Contact | None) -> FlightModel:
 def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol: float = 1e-6,
              output_rate: float | None = None, y0: np.ndarray | None = None,
              schedules: dict[str, PiecewiseLinear] | None = None, integrator: str = "dopri",
-             contact: Contact | None | bool = True, act0: dict[str, float] | None = None) -> SimResult:
+             contact: Contact | None | bool = True, act0: dict[str, float] | None = None,
+             path_terms: bool = True) -> SimResult:
     """Fly a scenario open-loop: Eqs. (5)-(10) integrated by RK45 from its initial trim.
 
     ``integrator``: ``"dopri"`` (default), the float-level Dormand-Prince 5(4) of
@@ -172,6 +173,10 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
 
     ``act0``: actuator positions at t = 0 (SI) that differ from the initial trim's (e.g. the throttle
     of an aircraft started on the ground with ``y0``); from there they follow the schedules at their rates.
+
+    ``path_terms``: the actuator paths are known before the flight, so the right-hand side's morph-dependent
+    terms are computed per piece of them (``FlightModel.along``: the same right-hand side to ~1e-15, faster
+    while morphing); False: the direct right-hand side at every call.
     """
     sched, tp0 = command_schedules(model, scenario) if schedules is None else (schedules, None)
     if tp0 is None:
@@ -195,6 +200,9 @@ def simulate(model: FlightModel, scenario: Scenario, *, rtol: float = 1e-6, atol
     def f(t, y):
         p, r = at(t)
         return rhs(t, y, p, r)
+
+    if path_terms and isinstance(model, FlightModel) and type(model)._rhs is FlightModel._rhs:
+        f = model.along(paths).rhs
 
     rate = output_rate or scenario.output_rate
     t_eval = np.linspace(0.0, T, int(round(T * rate)) + 1)
