@@ -473,6 +473,17 @@ class FoxgloveLayer:
         self._prev_t = t
         return out
 
+    def due(self, times: Iterable[float]) -> list[int]:
+        """Indices of the ``times`` (increasing) at which :meth:`sample` would write, called in turn at
+        each: a call that is not due changes nothing, so calling it only at these gives the same messages."""
+        out = []
+        nxt, period = self._next, self._period
+        for k, t in enumerate(times):
+            if nxt is None or t >= nxt - 1e-9:
+                out.append(k)
+                nxt = t + period if nxt is None or t >= nxt + period else nxt + period
+        return out
+
     def event(self, t: float, kind: str, text: str) -> tuple[str, str, bytes]:
         return LOG_TOPIC, SCHEMA_LOG, _dumps(log_message(t, kind, text))
 
@@ -594,7 +605,7 @@ def flight_messages(log, layer: FoxgloveLayer) -> tuple[list[tuple[str, str, flo
 
             _m, xc, zc, _iy = mass_properties(ac, d)
             cfg = (d, xc, zc)
-        for k in range(len(t)):
+        for k in layer.due(t.tolist()):  # (the samples the layer's rate keeps)
             for topic, schema, p in layer.sample(float(t[k]), tuple(ned[k]), (roll[k], pitch[k], yaw[k]), cfg):
                 out.append((topic, schema, float(t[k]), p))
     for ev in log.events:
