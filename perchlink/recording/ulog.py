@@ -38,7 +38,7 @@ import json
 import os
 import struct
 import time
-from itertools import repeat
+from itertools import chain, repeat
 from pathlib import Path
 from typing import Any
 
@@ -105,21 +105,85 @@ def _column_json(c: np.ndarray) -> bytes:
     return S.dumps(c.tolist())
 
 
+def _constant_columns(names: list[str], cols: list[np.ndarray]) -> tuple[list[bool], list]:
+    """Which columns hold one value in every row, bit for bit (-0.0 and 0.0 give different JSON
+    tokens), and every column's first value as a Python number. For the field views of one
+    structured array (pyulog's ``Data.data``), one comparison of its rows' bytes."""
+    n = len(cols[0])
+    base = cols[0].base
+    fields = getattr(getattr(base, "dtype", None), "fields", None)
+    if (fields and base.ndim == 1 and base.flags.c_contiguous and len(base) == n
+            and all(c.base is base and fields.get(k, (None,))[0] == c.dtype for k, c in zip(names, cols))):
+        first = base[0].tolist()
+        pos = {k: i for i, k in enumerate(base.dtype.names)}
+        firsts = [first[pos[k]] for k in names]
+        if n < 2:
+            return [True] * len(cols), firsts
+        raw = base.view(np.uint8).reshape(n, base.dtype.itemsize)
+        same = np.append((raw == raw[0]).all(axis=0), True)
+        edges = []
+        for k, c in zip(names, cols):
+            o = fields[k][1]
+            edges += (o, o + c.dtype.itemsize)
+        return np.logical_and.reduceat(same, edges)[0::2].tolist(), firsts
+    out = []
+    for c in cols:
+        v = c.view(f"u{c.dtype.itemsize}") if c.dtype.kind == "f" else c
+        out.append(n < 2 or bool(v[-1] == v[0]) and bool((v == v[0]).all()))
+    return out, [c[0].item() for c in cols]
+
+
+def _keys(names: list[str]) -> list[bytes]:
+    """Each name as its JSON string (one orjson call for all, unless a name holds a comma)."""
+    keys = S.dumps(names)[1:-1].split(b",")
+    return keys if len(keys) == len(names) else [S.dumps(k) for k in names]
+
+
 def encode_rows(names: list[str], cols: list[np.ndarray]) -> list[bytes]:
     """The JSON object of every row of one topic, ``{"<name>": value, ..., "_seq": row}``: the same
     bytes as ``S.dumps`` of a dict per row (values as Python numbers: float32 as the double it
     equals, NaN and infinities as null), but each column goes through orjson once, as one list, and
-    each row is one ``bytes.join`` of the key prefixes and its value tokens."""
+    each row is one ``bytes.join`` of its value tokens and the text between them."""
+    return _encode(names, cols)[0]
+
+
+def _encode(names: list[str], cols: list[np.ndarray]) -> tuple[list[bytes], list[int]]:
+    """:func:`encode_rows`, and which columns hold a null (a NaN or an infinity). A column with one
+    value in every row (flags, ids, unused fields: often half of a log's values) is not split into
+    tokens: its key and value join the constant text between the varying columns' tokens."""
     n = len(cols[0]) if cols else 0
     if not n:
-        return []
-    keys = [S.dumps(k) for k in names] + [b'"_seq"']
+        return [], []
+    keys = _keys(names)
+    const, firsts = _constant_columns(names, cols)
+    ctok = iter(S.dumps([v for v, k in zip(firsts, const) if k])[1:-1].split(b",")) if any(const) else None
     pieces: list = []
-    for i, (k, c) in enumerate(zip(keys, [*cols, np.arange(n)])):
-        pieces.append(repeat((b"{" if i == 0 else b",") + k + b":", n))
-        pieces.append(_column_json(c)[1:-1].split(b","))
-    pieces.append(repeat(b"}", n))
-    return list(map(b"".join, zip(*pieces)))
+    nulls: list[int] = []
+    fixed = [b"{"]  # the constant text since the last varying column
+    for i, (k, c, same) in enumerate(zip(keys, cols, const)):
+        fixed.append((b"," if i else b"") + k + b":")
+        if same:
+            t = next(ctok)
+            fixed.append(t)
+            if t == b"null":
+                nulls.append(i)
+            continue
+        text = _column_json(c)
+        if c.dtype.kind == "f" and b"null" in text:
+            nulls.append(i)
+        pieces.append(repeat(b"".join(fixed), n))
+        pieces.append(text[1:-1].split(b","))
+        fixed = []
+    if n > 1:
+        fixed.append(b',"_seq":')
+        pieces.append(repeat(b"".join(fixed), n))
+        pieces.append(S.dumps(np.arange(n))[1:-1].split(b","))
+        fixed = []
+    else:
+        fixed.append(b',"_seq":0')
+    fixed.append(b"}")
+    pieces.append(repeat(b"".join(fixed), n))
+    return list(map(b"".join, zip(*pieces))), nulls
 
 
 def walk_framing(data: bytes) -> dict:
@@ -327,32 +391,43 @@ def _read_data_section(u: Any, data: bytes, start: int) -> dict | None:
         mids = buf[offs + 3] | buf[offs + 4].astype(np.int64) << 8
         order = np.argsort(mids, kind="stable")
         ms = mids[order]
-        edges = np.flatnonzero(np.diff(ms)) + 1
-        for sel in np.split(order, edges):
-            mid = int(mids[sel[0]])
+        cuts = [0, *(np.flatnonzero(ms[1:] != ms[:-1]) + 1).tolist(), nd]
+        for a_, b_, mid in zip(cuts[:-1], cuts[1:], ms[cuts[:-1]].tolist()):
+            sel = order[a_:b_]  # this msg_id's data messages, in file order
             lst = subs.get(mid)
             if not lst:
                 u._missing_message_ids.add(mid)
                 corrupt = True
                 continue
-            seg = np.searchsorted(np.array([k for k, _a in lst]), sel, "right") - 1
-            if seg[0] < 0:  # data before its subscription
-                u._missing_message_ids.add(mid)
-                corrupt = True
-            for j, (_k, a) in enumerate(lst):
-                rows = sel[seg == j]
+            if len(lst) == 1:  # the common case: one subscription, all its data after it
+                if lst[0][0] > sel[0]:
+                    u._missing_message_ids.add(mid)
+                    corrupt = True
+                    sel = sel[sel >= lst[0][0]]
+                parts = [(sel, lst[0][1])]
+            else:
+                seg = np.searchsorted(np.array([k for k, _a in lst]), sel, "right") - 1
+                if seg[0] < 0:  # data before its subscription
+                    u._missing_message_ids.add(mid)
+                    corrupt = True
+                parts = [(sel[seg == j], a) for j, (_k, a) in enumerate(lst)]
+            for rows, a in parts:
                 if not len(rows):
                     continue
                 isz = a.dtype.itemsize
-                ok = (sizes[rows] >= isz) & (sizes[rows] <= a.max_data_size)
-                if not ok.all():
+                sz = sizes[rows]
+                if sz.min() < isz or sz.max() > a.max_data_size:
                     corrupt = True
-                    rows = rows[ok]
+                    rows = rows[(sz >= isz) & (sz <= a.max_data_size)]
                 start5 = offs[rows] + 5
-                tix = start5[:, None] + (a.timestamp_offset + np.arange(8))
-                stamps[rows] = buf[tix].view("<u8")[:, 0]
                 if a is final[mid]:
-                    a.buffer = buf[start5[:, None] + np.arange(isz)].reshape(-1)
+                    # (a memoryview: pyulog's Data is then a structured array over it, as in pyulog)
+                    got = buf[start5[:, None] + np.arange(isz)]
+                    a.buffer = memoryview(got.reshape(-1))
+                    stamps[rows] = got[:, a.timestamp_offset:a.timestamp_offset + 8].copy().view("<u8")[:, 0]
+                else:
+                    tix = start5[:, None] + (a.timestamp_offset + np.arange(8))
+                    stamps[rows] = buf[tix].view("<u8")[:, 0]
     last = np.maximum.accumulate(np.concatenate([[np.uint64(u._start_timestamp)], stamps]))
     for k, kind, obj in stamped:
         ts = int(last[k])
@@ -432,22 +507,22 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) 
     topics: list[tuple[str, str, list[str], list[np.ndarray]]] = []
     times: list[np.ndarray] = []
     infinite: dict[str, int] = {}
-    with np.errstate(invalid="ignore"):  # inf + -inf in the finiteness test below
-        for d in sorted(u.data_list, key=lambda d: (d.name, d.multi_id)):
-            names = [f.field_name for f in d.field_data]
-            types = [(f.field_name, f.type_str) for f in d.field_data]
-            ts = np.asarray(d.data["timestamp"], dtype=np.uint64)
-            sname = f"px4.{d.name}"
-            S.register(sname, _schema(d.name, types))
-            cols = [d.data[k] for k in names]
-            for k in names:
-                a = d.data[k]
-                if a.dtype.kind == "f" and not np.isfinite(np.add.reduce(a, dtype=np.float64)):
-                    ninf = int(np.isinf(a).sum())  # (a finite sum: no inf, no NaN; the common case)
-                    if ninf:
-                        infinite[f"{TOPIC_PREFIX}{d.name}/{d.multi_id}.{k}"] = ninf
-            topics.append((f"{TOPIC_PREFIX}{d.name}/{d.multi_id}", sname, names, cols))
-            times.append(ts)
+    encoded: list[list[bytes]] = []  # every topic's messages, JSON-encoded (one orjson pass per column)
+    for d in sorted(u.data_list, key=lambda d: (d.name, d.multi_id)):
+        names = [f.field_name for f in d.field_data]
+        types = [(f.field_name, f.type_str) for f in d.field_data]
+        ts = np.asarray(d.data["timestamp"], dtype=np.uint64)
+        sname = f"px4.{d.name}"
+        S.register(sname, _schema(d.name, types))
+        cols = [d.data[k] for k in names]
+        rows, nulls = _encode(names, cols)
+        for i in nulls:  # a column with a null: NaN or an infinity (counted)
+            ninf = int(np.isinf(cols[i]).sum())
+            if ninf:
+                infinite[f"{TOPIC_PREFIX}{d.name}/{d.multi_id}.{names[i]}"] = ninf
+        encoded.append(rows)
+        topics.append((f"{TOPIC_PREFIX}{d.name}/{d.multi_id}", sname, names, cols))
+        times.append(ts)
     n_all = sum(len(t) for t in times)
     meta = {"perchlink": {"source": "ulog import", "source_file": src.name}}
     sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False, level=_ZSTD_LEVEL,
@@ -472,12 +547,10 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) 
             r_all = np.concatenate([np.arange(len(t), dtype=np.int64) for t in times])
             order = np.argsort(t_all, kind="stable")
             t_o = t_all[order] / 1e6
-            # every message JSON-encoded a topic at a time (one orjson pass per column), then written
-            # in log-time order in bulk
-            encoded: list[bytes] = []
-            for tp in topics:
-                encoded.extend(encode_rows(tp[2], tp[3]))
-            ordered = list(map(encoded.__getitem__, order.tolist()))
+            # written in log-time order in bulk
+            flat = list(chain.from_iterable(encoded))
+            ordered = list(map(flat.__getitem__, order.tolist()))
+            del flat, encoded
             ns = t_all[order].astype(np.uint64) * np.uint64(1000)
             sink.write_encoded([(tp[0], tp[1]) for tp in topics], k_all[order], r_all[order], ns, ordered)
             stats["first_time"], stats["last_time"] = float(t_o[0]), float(t_o[-1])
