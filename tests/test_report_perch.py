@@ -51,12 +51,15 @@ def direct(model, path) -> dict:
     u, w, z = r.y[:, 0], r.y[:, 1], r.y[:, 5]
     cap = [e for e in r.contact_events if e["kind"] == "perch"]
     k = int(np.flatnonzero(np.isclose(r.t, cap[0]["t"], rtol=0, atol=1e-12))[0]) if cap else len(r.t) - 1
-    c = Contact(model.aircraft, ground=0.0)
-    dist = [math.hypot(cl.x - sc.perch.x, cl.z + sc.perch.altitude)
-            for cl in (c.states(y, a)[1] for y, a in zip(r.y, r.act))]
+    closest = None
+    if sc.perch is not None:  # a point perch: the claw's distance to it at every sample
+        assert sc.perch.kind == "point"
+        c = Contact(model.aircraft, ground=0.0)
+        closest = min(math.hypot(cl.x - sc.perch.x, cl.z + sc.perch.altitude)
+                      for cl in (c.states(y, a)[1] for y, a in zip(r.y, r.act)))
     return {"captured": bool(cap), "t": float(r.t[k]), "V": float(math.hypot(u[k], w[k])),
             "dalt": float(z[0] - z[k]), "alpha_peak": math.degrees(float(np.arctan2(w[:k + 1], u[:k + 1]).max())),
-            "closest": min(dist)}
+            "closest": closest, "perch": sc.perch is not None}
 
 
 def test_section_numbers_equal_a_direct_simulate(model, schedules, tmp_path):
@@ -105,3 +108,7 @@ def test_shipped_optimized_perch(model, tmp_path):
         assert v["airspeed_arrival_m_s"] == pytest.approx(ref["V"], rel=1e-12)
         assert v["altitude_change_m"] == pytest.approx(ref["dalt"], abs=1e-9)
         assert v["alpha_peak_deg"] == pytest.approx(ref["alpha_peak"], abs=1e-9)
+        if not ref["perch"]:
+            assert v["outcome"] == "no perch target in the scenario"
+        elif not ref["captured"]:
+            assert v["perch"]["closest"]["distance_m"] == pytest.approx(ref["closest"], abs=1e-9)

@@ -434,3 +434,31 @@ def test_player_rates_give_way_to_the_limit_and_come_back(model, ramp_perch):
         assert core.rate[k] == slow and pl.owner["theta_b"] == "gcs"
     finally:
         srv.close()
+
+
+@pytest.mark.parametrize("name", ["ares_perch.toml", "ares_perch_frozen.toml"])
+def test_shipped_optimized_perch_in_the_sitl(model, name):
+    """The shipped optimized perch (when it exists): stepped in the SITL its actuators are the schedule's at
+    every step, and it ends as simulate's run does (a perch capture at the same time, or none)."""
+    from perchlink.reporting.ares_perch import PERCH_RTOL
+    from perchlink.simulation.scenario import load_scenario
+    from perchlink.simulation.simulator import simulate
+
+    path = os.path.join(ROOT, "sim", "scenarios", name)
+    if not os.path.isfile(path):
+        pytest.skip(f"sim/scenarios/{name} not shipped yet")
+    sc = load_scenario(path)
+    batch = simulate(model, sc, rtol=PERCH_RTOL, atol=PERCH_RTOL)
+    srv = SitlServer(model, scenario=path, gcs="udpin:127.0.0.1:0", offboard="udpin:127.0.0.1:0", lockstep=True)
+    worst = 0.0
+    try:
+        while srv.core.t < sc.duration - 1e-9 and srv.halted is None:
+            srv._step()
+            t, act = srv.core.t, srv.core.act_list
+            worst = max(worst, max(abs(act[srv.core.index[n]] - f(t)) for n, f in srv.schedules.items()))
+    finally:
+        srv.close()
+    assert worst < 1e-12
+    cap_b = [e["t"] for e in batch.contact_events if e["kind"] == "perch"]
+    cap_s = [e[0] for e in srv.adapter.log if e[1] == "perch"]
+    assert len(cap_s) == len(cap_b) and all(abs(a - b) < 0.02 for a, b in zip(cap_s, cap_b))

@@ -155,7 +155,8 @@ def perch_section(model, out: str | Path, paths: dict[str, Path] | None = None) 
         diff = {k: m[k] - f[k] for k in ("airspeed_arrival_m_s", "t_arrival_s", "altitude_change_m", "alpha_peak_deg")}
     fig = _perch_figure(Path(out), results, runs)
     lines = head + [f"Each schedule flown open loop by `perchlink simulate`'s RK45 (rtol {PERCH_RTOL:g}) on aircraft "
-                    f"`{model.aircraft.name}`; the arrival is the perch capture, else the schedule's end.", "",
+                    f"`{model.aircraft.name}`; the arrival is the perch capture, else the schedule's end (alpha peak: "
+                    "up to the arrival, flying samples).", "",
                     "| run | file | arrival | time (s) | airspeed (m/s) | altitude change (m) | alpha peak (deg) | "
                     "perch | aerodynamics |", "|---|---|---|---|---|---|---|---|---|"]
     for label, v in runs.items():
@@ -168,7 +169,7 @@ def perch_section(model, out: str | Path, paths: dict[str, Path] | None = None) 
                       f"{diff['alpha_peak_deg']:+.2f} deg."]
     for label, v in runs.items():
         for name, o in v["out_of_table"].items():
-            lines.append(f"- {label}: {o['treatment']} {name} up to {o['value_deg']:.4g} deg (table "
+            lines.append(f"- {label} (the whole run): {o['treatment']} {name} up to {o['value_deg']:.4g} deg (table "
                          f"{o['table_deg'][0]:.4g}..{o['table_deg'][1]:.4g} deg), {o['duration_s']:.2f} s outside")
     lines += ["", f"![ares_perch_flown]({fig.name})", ""]
     return {"runs": runs, "difference": diff, "figure": str(fig), "lines": lines}
