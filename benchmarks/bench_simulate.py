@@ -128,9 +128,11 @@ def main() -> None:
               f"solve_ivp baseline {sc.duration / w_old:.0f} s/s; ratio {w_old / w_new:.2f}")
     sc = load_scenario(resolve_scenario("perch"))
     sched, tp0 = command_schedules(model, sc)
-    w_trim = cpu_best(lambda: command_schedules(model, sc))
-    w_path = cpu_best(lambda: simulate(model, sc, schedules=sched))
-    w_direct = cpu_best(lambda: simulate(model, sc, schedules=sched, path_terms=False))
+    w_trim = w_path = w_direct = math.inf
+    for _ in range(3):  # rounds alternating between the two (a shared machine's load)
+        w_trim = min(w_trim, cpu_best(lambda: command_schedules(model, sc)))
+        w_path = min(w_path, cpu_best(lambda: simulate(model, sc, schedules=sched)))
+        w_direct = min(w_direct, cpu_best(lambda: simulate(model, sc, schedules=sched, path_terms=False)))
     res = simulate(model, sc, schedules=sched)
     print(f"perch, where the CPU goes: the scenario's trims (command_schedules) {w_trim * 1e3:.1f} ms; the "
           f"integration alone {w_path * 1e3:.1f} ms with the path's terms ({w_path / res.nfev * 1e6:.1f} us per RHS "
@@ -139,8 +141,10 @@ def main() -> None:
     ts = np.linspace(10.5, 29.5, 2000).tolist()  # morphing
     yl = res.y[len(res.t) // 3].tolist()
     at = res._paths.at_list
-    c_path = cpu_best(lambda: [pt.rhs(t, yl) for t in ts]) / len(ts)
-    c_direct = cpu_best(lambda: [model.rhs(t, yl, *at(t)) for t in ts]) / len(ts)
+    c_path = c_direct = math.inf
+    for _ in range(3):
+        c_path = min(c_path, cpu_best(lambda: [pt.rhs(t, yl) for t in ts]) / len(ts))
+        c_direct = min(c_direct, cpu_best(lambda: [model.rhs(t, yl, *at(t)) for t in ts]) / len(ts))
     print(f"one morphing RHS call (t = 10.5..29.5 s): along the path {c_path * 1e6:.1f} us, direct (at_list + rhs) "
           f"{c_direct * 1e6:.1f} us: ratio {c_direct / c_path:.2f}")
     n_steps = 2500
