@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-from ..dynamics.envelope import EnvelopeWatch
+from ..dynamics.envelope import EnvelopeWatch, point_envelope
 from ..dynamics.model import ACTUATORS
 
 #: Simulation seconds between two STATUSTEXTs announcing that the aerodynamics left the table.
@@ -49,6 +49,13 @@ class PhysicsEvents:
         self._next_text_t: dict[str, float] = {}  # axis -> simulation time of its next leaving text
         self._held: dict[str, int] = {}  # axis -> its excursions not announced since its last leaving text
         self._announced: dict[str, dict] = {}  # axis -> {"peak": record, "t0": s} while an announced one lasts
+        # the cheap test that a step is inside the table: alpha strictly within the table's alpha range (1e-6 rad
+        # inside the edges) and the actuator positions of the last step judged inside on every other axis
+        r = point_envelope(model, math.pi / 2, {}).get("alpha")
+        self._alpha_in = ((math.radians(r["table_deg"][0]) + 1e-6, math.radians(r["table_deg"][1]) - 1e-6)
+                          if r is not None else (0.0, 0.0))
+        self._act_in = None
+        self._t_last = -math.inf
 
     def reset(self) -> None:
         """Back to the start (a reset or restart): the grasp released; the table check goes on."""
@@ -68,9 +75,19 @@ class PhysicsEvents:
                     self.statustext(e["text"], WARNING if e["kind"] == "perch_miss" else NOTICE)
         loads = core.loads
         w = self.watch
-        for _, kind, text in w.sample(core.t, loads.alpha, lambda: dict(zip(ACTUATORS, core.act_list)), loads.V):
+        if core.t < self._t_last:  # the clock went back (ArduPilot restarted: a new run from t = 0)
+            self._next_text_t.clear()
+            w._pending = None
+        self._t_last = core.t
+        act, alpha = core.act_list, loads.alpha
+        lo, hi = self._alpha_in
+        env = w.env
+        for _, kind, text in w.sample(core.t, alpha, lambda: dict(zip(ACTUATORS, act)), loads.V,
+                                      lo < alpha < hi and act == self._act_in):
             self.aero_events += 1
             self.event(kind, text)
+        if w.env is not env:  # judged: these positions are inside on the other axes, or not
+            self._act_in = act if all(k == "alpha" for k in w.env) else None
         if w.outside or w.changes:
             self._aero_texts(core.t)
 
