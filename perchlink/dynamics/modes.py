@@ -187,7 +187,7 @@ def phugoid_approx(s: dict[str, float], g: float = 9.80665) -> np.ndarray:
 
     What it neglects (the pitch inertia and alpha-dot in the fast rows) changes the frequency at second
     order in the separation r = wn_phugoid / wn_short_period: measured against Eq. (17)'s exact roots on
-    two ARES-C airframes, seven cg positions and alpha 0..8 deg, |error| ~0.16-0.25 r^2 while the short
+    two ARES-C airframes, seven cg positions and alpha 0..8 deg, |error| <= 0.25 r^2 while the short
     period is a complex pair (tests/test_dynamics.py); it grows as the short period splits.
     """
     v_eff = s["V"] + s["Z_q"] - s["Z_alpha"] * s["M_q"] / s["M_alpha"]
