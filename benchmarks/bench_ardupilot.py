@@ -1,7 +1,7 @@
 """The coupled pair's speed: a real ArduPlane SITL flying perchlink's physics through the JSON backend.
 
     python benchmarks/bench_ardupilot.py [--rate 200] [--speedups 1,10,1000] [--baseline REF] [--rounds 2]
-                                         [--placements free,split,same] [--no-legacy] [--json]
+                                         [--placements free,split,same] [--legacy] [--json]
 
 The physics runs in its own process as ``perchlink sitl --ardupilot`` runs it (this process is the ground
 station, streams at 2 Hz), air-started in FBWA, switched to AUTO on a straight track and measured over a
@@ -26,8 +26,8 @@ window of simulated time. Printed, in one run:
   0, ArduPlane on CPU 1), ``same`` (both on CPU 0), all current code, flat out;
 * the physics alone: ArduPlane's packets captured in the flat-out run replayed through
   ``JsonBackend.handle`` + ``after_reply`` (no sockets, MCAP logging on) in this tree and in the landed
-  tree (CPU per frame, alternating, best of several), and against the code before the FlightCore
-  speed-up (``benchmarks/legacy_physics.py``, same reply bytes checked), with where the time goes.
+  tree (CPU per frame, alternating, best of several); with ``--legacy`` also against the code before the
+  FlightCore speed-up (``benchmarks/legacy_physics.py``, same reply bytes checked), with where the time goes.
 
 Needs ArduPlane ($ARDUPLANE_BIN or ../shared/ardupilot/arduplane); without it, the physics alone on
 synthetic packets.
@@ -168,12 +168,12 @@ def physics_alone(model, packets: list[bytes], rounds: int = 5) -> dict:
 #: The physics process (run with the landed tree or this one first on PYTHONPATH): the backend as the CLI
 #: runs it, its socket wrapped by a probe. Argv: port, servo map, log, capture file, probe (0/1).
 CHILD = r'''
-import json, os, pickle, resource, socket, sys, threading, time
+import json, os, pickle, resource, socket, struct, sys, threading, time
 from perchlink.dynamics import load_model
 from perchlink.sitl.ardupilot import JsonBackend
 
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux; the arrival time of each datagram (ns)
-KEYS = ("frames", "path_wall", "path_desched", "path_cpu", "path_switches", "send_wall", "send_cpu",
+KEYS = ("frames", "path_wall", "path_desched", "path_cpu", "path_switches", "send_wall",
         "after_wall", "after_cpu", "after_desched", "recv_wall", "recv_desched", "late_frames", "late",
         "late_desched", "lat_wake", "cycles", "cycle_wall", "cycle_cpu", "cycle_desched", "first", "last")
 
@@ -189,8 +189,9 @@ class SocketProbe:
         self.fd = os.open(f"/proc/self/task/{threading.get_native_id()}/schedstat", os.O_RDONLY)
         self.n = dict.fromkeys(KEYS, 0.0)
         self.n["first"] = None
-        self.prev = None  # (wall, cpu, run_delay, pcount, realtime) at the last sendto's return
+        self.prev = None  # (wall, cpu, run_delay) at the last reply's sendto return and at its packet's recv return
         self.rx = None
+        self.rt_off = time.time_ns() * 1e-9 - time.perf_counter()  # realtime = perf_counter + rt_off
 
     def _ss(self):
         v = os.pread(self.fd, 96, 0).split()
@@ -198,17 +199,38 @@ class SocketProbe:
 
     def recvfrom(self, size):
         pc, tt = time.perf_counter, time.thread_time
-        w0, c0, rt0 = pc(), tt(), time.time_ns()
-        d0, _ = self._ss()
+        w0, c0 = pc(), tt()
+        d0 = self._ss()[0]
         try:
             data, anc, _f, addr = self.s.recvmsg(size, 64)
         except OSError:
-            self.prev = None
+            self.prev = self.rx = None
             raise
-        wa, ca, rta = pc(), tt(), time.time_ns()
-        da, pa = self._ss()
-        n, p = self.n, self.prev
-        if p is not None and not self.be.held:
+        wa, ca = pc(), tt()
+        self.rx = (wa, ca) + self._ss() + (w0, c0, d0, anc)  # the accounting after the reply (off its path)
+        return data, addr
+
+    def sendto(self, data, addr):
+        pc, tt = time.perf_counter, time.thread_time
+        wb = pc()
+        r = self.s.sendto(data, addr)
+        wc, cc = pc(), tt()
+        dc, pcn = self._ss()
+        rx, p, n = self.rx, self.prev, self.n
+        self.rx, self.prev = None, None
+        if rx is None or self.be.held:
+            return r
+        wa, ca, da, pa, w0, c0, d0, anc = rx
+        n["frames"] += 1
+        n["path_wall"] += wc - wa
+        n["path_cpu"] += cc - ca
+        n["path_desched"] += dc - da
+        n["path_switches"] += pcn - pa
+        n["send_wall"] += wc - wb
+        if n["first"] is None:
+            n["first"] = wa
+        n["last"] = wa
+        if p is not None:  # the previous frame's reply sent -> this packet's recv: after-reply work, the wait
             n["after_wall"] += w0 - p[0]
             n["after_cpu"] += c0 - p[1]
             n["after_desched"] += d0 - p[2]
@@ -217,47 +239,29 @@ class SocketProbe:
             arr = None
             for lvl, typ, raw in anc:
                 if lvl == socket.SOL_SOCKET and typ == SO_TIMESTAMPNS and len(raw) >= 16:
-                    sec, nsec = int.from_bytes(raw[:8], "little"), int.from_bytes(raw[8:16], "little")
-                    arr = sec * 1000000000 + nsec
+                    sec, nsec = struct.unpack_from("qq", raw)
+                    arr = sec + nsec * 1e-9 - self.rt_off  # on the perf_counter clock
             if arr is not None:
-                if arr < rt0:  # the packet waited for the physics to finish its after-reply work
+                if arr < w0:  # the packet waited for the physics to finish its after-reply work
                     n["late_frames"] += 1
-                    n["late"] += (rt0 - max(arr, p[4])) * 1e-9
-                    n["late_desched"] += (d0 - p[2]) * min(1.0, (rt0 - max(arr, p[4])) / max(rt0 - p[4], 1))
+                    late = w0 - max(arr, p[0])
+                    n["late"] += late
+                    n["late_desched"] += (d0 - p[2]) * min(1.0, late / max(w0 - p[0], 1e-9))
                 else:  # it came while the physics slept in recv: the wake-up (the transport's)
-                    n["lat_wake"] += (rta - arr) * 1e-9
+                    n["lat_wake"] += wa - arr
             n["cycles"] += 1
-            n["cycle_wall"] += wa - p[5]
-            n["cycle_cpu"] += ca - p[6]
-            n["cycle_desched"] += da - p[7]
-        self.rx = (wa, ca, da, pa)
-        return data, addr
-
-    def sendto(self, data, addr):
-        pc, tt = time.perf_counter, time.thread_time
-        wb, cb = pc(), tt()
-        r = self.s.sendto(data, addr)
-        wc, cc, rtc = pc(), tt(), time.time_ns()
-        dc, pcn = self._ss()
-        rx = self.rx
-        if rx is not None and not self.be.held:
-            n = self.n
-            n["frames"] += 1
-            n["path_wall"] += wc - rx[0]
-            n["path_cpu"] += cc - rx[1]
-            n["path_desched"] += dc - rx[2]
-            n["path_switches"] += pcn - rx[3]
-            n["send_wall"] += wc - wb
-            n["send_cpu"] += cc - cb
-            if n["first"] is None:
-                n["first"] = rx[0]
-            n["last"] = rx[0]
-        self.prev = (wc, cc, dc, pcn, rtc) + (rx if rx is not None else (wc, cc, dc, pcn))[:3]
+            n["cycle_wall"] += wa - p[3]
+            n["cycle_cpu"] += ca - p[4]
+            n["cycle_desched"] += da - p[5]
+        self.prev = (wc, cc, dc, wa, ca, da)
         return r
 
     def close(self):
         os.close(self.fd)
         self.s.close()
+
+    def fileno(self):
+        return self.s.fileno()
 
     def getsockname(self):
         return self.s.getsockname()
@@ -356,7 +360,8 @@ def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: 
          "frame_us": 1e6 * (w1 - w0) / frames, "arduplane_cpu_us": 1e6 * (a1[0] - a0[0]) / frames,
          "arduplane_wait_us": 1e6 * (a1[1] - a0[1]) / frames,
          "process_cpu_us": 1e6 * st["cpu_s"] / st["frames"], "duplicates": st["duplicates"],
-         "bad_packets": st["bad_packets"], "lookahead_hit_rate": st["lookahead_hits"] / max(st["free_frames"], 1)}
+         "bad_packets": st["bad_packets"], "lookahead_hit_rate": st["lookahead_hits"] / max(st["free_frames"], 1),
+         "lookahead_skip_rate": st.get("lookahead_skipped", 0) / max(st["free_frames"], 1)}
     n = st.get("probe")
     if n and n["frames"] > 100 and n["cycles"] > 100:
         f, c = n["frames"], n["cycles"]
@@ -370,7 +375,7 @@ def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: 
             "path_cpu_us": us * n["path_cpu"] / f,
             "path_desched_us": us * n["path_desched"] / f,
             "preempted_per_frame": (n["path_switches"]) / f,  # switched back in during the reply path
-            "send_wall_us": us * n["send_wall"] / f, "send_cpu_us": us * n["send_cpu"] / f,
+            "send_wall_us": us * n["send_wall"] / f,
             "after_cpu_us": us * n["after_cpu"] / c, "after_wall_us": us * n["after_wall"] / c,
             "after_desched_us": us * n["after_desched"] / c,
             "late_fraction": n["late_frames"] / c,
@@ -397,14 +402,16 @@ def _print_pair(r: dict, label: str) -> None:
           f"{r['arduplane_wait_us']:.0f} us runnable waiting for a CPU)", flush=True)
     if "share" not in r:
         return
-    print(f"    physics per frame: CPU {r['physics_cpu_us']:.1f} us (its thread; the process with its log threads "
-          f"{r['process_cpu_us']:.1f}); reply path {r['path_cpu_us']:.1f} us CPU, wall {r['path_excl_us']:.1f} us "
+    print(f"    physics per frame: CPU {r['physics_cpu_us']:.1f} us (its thread; the whole process over the whole "
+          f"run, its log threads and the held frames too, {r['process_cpu_us']:.1f}); reply path "
+          f"{r['path_cpu_us']:.1f} us CPU, wall {r['path_excl_us']:.1f} us "
           f"excluding / {r['path_incl_us']:.1f} us including {r['path_desched_us']:.1f} us descheduled (sendto "
-          f"{r['send_wall_us']:.1f} us wall, {r['send_cpu_us']:.1f} CPU), switched out {r['preempted_per_frame']:.2f} "
+          f"{r['send_wall_us']:.1f} us wall), switched out {r['preempted_per_frame']:.2f} "
           f"times per frame on it; after the reply {r['after_cpu_us']:.1f} us CPU ({r['after_desched_us']:.1f} us "
           f"descheduled); the next packet waited for the physics in {100 * r['late_fraction']:.0f} % of frames, "
           f"{r['late_us']:.1f} us per frame; critical path {r['critical_us']:.1f} us; "
-          f"{100 * r['lookahead_hit_rate']:.0f} % of frames stepped ahead", flush=True)
+          f"{100 * r['lookahead_hit_rate']:.0f} % of frames took steps computed ahead "
+          f"({100 * r['lookahead_skip_rate']:.0f} % not stepped ahead: the packet was already waiting)", flush=True)
     print("    share of the frame (" + f"{r['probe_frame_us']:.0f} us seen by the physics): "
           + "; ".join(f"{k} {100 * v:.0f} %" for k, v in r["share"].items()), flush=True)
 def _print_alone(tag: str, b: dict) -> None:
@@ -458,8 +465,9 @@ def replay_in(tree: str | None, packets_file: Path, repeat: int = 3) -> tuple[fl
     return tuple(float(v) for v in p.stdout.split()[-3:])
 
 
-def probe_cost_us(n: int = 20000) -> float:
-    """CPU per frame the probe itself adds (a recv + a sendto through it, less the bare socket calls)."""
+def probe_cost_us(n: int = 20000) -> tuple[float, float]:
+    """(CPU per frame the probe itself adds: a recv + a sendto through it less the bare socket calls; of it,
+    the wall time it adds to the reply path it measures: its packet-in to reply-sent less a bare sendto)."""
     import socket
 
     ns: dict = {}
@@ -473,18 +481,22 @@ def probe_cost_us(n: int = 20000) -> float:
     b.bind(("127.0.0.1", 0))
     pa, pb = a.getsockname(), b.getsockname()
     probe = ns["SocketProbe"](a, Held())
-    out = []
+    out, send, pc = [], [], time.perf_counter
     for sock in (a, probe, a, probe):
-        t0 = time.process_time()
+        t0, ts = time.process_time(), 0.0
         for _ in range(n):
             b.sendto(b"x" * 40, pa)
             sock.recvfrom(4096)
+            t1 = pc()
             sock.sendto(b"y" * 200, pb)
+            ts += pc() - t1
             b.recvfrom(4096)
         out.append(time.process_time() - t0)
+        send.append(ts)
+    path = probe.n["path_wall"] / 2  # two rounds through the probe
     probe.close()
     b.close()
-    return 1e6 * (min(out[1], out[3]) - min(out[0], out[2])) / n
+    return 1e6 * (min(out[1], out[3]) - min(out[0], out[2])) / n, 1e6 * (path - min(send[0], send[2])) / n
 
 
 def main() -> int:
@@ -494,7 +506,7 @@ def main() -> int:
     ap.add_argument("--baseline", default=BASELINE, help=f"git ref of the landed version (default {BASELINE})")
     ap.add_argument("--rounds", type=int, default=2, help="flat-out rounds of current and landed, alternating")
     ap.add_argument("--placements", default="free,split,same", help="flat-out placements to run (current code)")
-    ap.add_argument("--no-legacy", action="store_true", help="skip the pre-FlightCore-speed-up comparison")
+    ap.add_argument("--legacy", action="store_true", help="also the pre-FlightCore-speed-up comparison")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     model = load_model()
@@ -515,8 +527,9 @@ def main() -> int:
         tree = landed_tree(args.baseline, str(d))
         # the landed code flies this tree's aircraft files (sim/): a comparison of the code on the same aircraft
         shutil.copytree(ROOT / "sim", Path(tree) / "sim", dirs_exist_ok=True)
-        print(f"probe cost: {probe_cost_us():.1f} us CPU per frame (in every physics CPU number below, both "
-              "versions)", flush=True)
+        pcost = probe_cost_us()
+        print(f"probe cost: {pcost[0]:.1f} us CPU per frame, {pcost[1]:.1f} us of it on the reply path (in the "
+              "physics numbers below, both versions)", flush=True)
         for sp in sorted(float(s) for s in args.speedups.split(",")):
             if sp >= flat:
                 continue
@@ -571,7 +584,7 @@ def main() -> int:
               f"them, logging on, best of 9): CPU {nb[0]:.1f} us per frame vs landed {ob[0]:.1f} (ratio "
               f"{ob[0] / nb[0]:.2f}); on the reply's path (handle) {min(x[1] for x in new_t):.1f} vs "
               f"{min(x[1] for x in old_t):.1f} us (ratio {min(x[1] for x in old_t) / min(x[1] for x in new_t):.2f})")
-        if not args.no_legacy:
+        if args.legacy:
             b = physics_alone(model, packets)
             b["rate_hz"] = rate
             rows.append({"physics_alone": b})
@@ -585,6 +598,7 @@ def main() -> int:
             if k.startswith("ArduPlane"):
                 continue
             print(f"  {k}: {100 * v:.0f} % ({'<' if v < 0.25 else 'NOT <'} 25 %)")
+    print(f"load average at the end {' '.join(f'{x:.1f}' for x in os.getloadavg())} (2 cores, shared)")
     if args.json:
         print(json.dumps(rows, indent=1))
     return 0

@@ -492,3 +492,46 @@ def test_ground_contact_under_ardupilot(model, tmp_path):
     events = [p for _, _, p in read_log(tmp_path / "crash.mcap").iter_messages("/sim/event")]
     crash = [e for e in events if e["kind"] == "crash"]
     assert crash and crash[0]["impact_speed_m_s"] > 5.0, crash
+
+
+def test_reply_is_the_state_it_reports(model):
+    """Each reply, read as ArduPilot reads it, is the state after the frame's steps: the loads of the
+    model's public right-hand side (``derivatives``), the mass of the configuration, EAS from the ISA
+    density (constant, then varying with altitude); the servo commands follow the PWM as it changes,
+    repeats and comes back (the reply path's caches)."""
+    import dataclasses
+
+    import numpy as np
+
+    from perchlink.dynamics.environment import isa
+    from perchlink.dynamics.model import ACTUATORS
+
+    be = JsonBackend(model, port=0, servo_map=MAP, start_free=True)
+    try:
+        pwm = trim_pwm(be)
+        up = list(pwm)
+        up[1] = up[3] = pwm[1] + 60
+        seq = [pwm] * 6 + [up] * 5 + [pwm] * 4 + [up] * 3
+        for k, p in enumerate(seq + seq):
+            if k == len(seq):  # the second half: density varying with altitude
+                be.model.env = dataclasses.replace(be.model.env, constant_density=False)
+            r = arducopter_style_parse(be.handle(pack_packet(200, k, p)).decode())
+            core = be.core
+            want = be.servo_map._commands(p) if k else {}  # the first frame only answers (no step)
+            for name, v in want.items():
+                i = core.index[name]
+                assert core.cmd[i] == pytest.approx(min(max(v, core.lo[i]), core.hi[i]), abs=1e-12), (k, name)
+            y, act = core.y, core.act
+            _, loads = be.model.derivatives(core.t, y, act, np.zeros(len(ACTUATORS)))  # the backend's model
+            m = be.model.mass(dict(zip(ACTUATORS, act)))[0]
+            u, w, q, th, x, z = y
+            env = be.model.env
+            rho = isa(env.altitude_m if env.constant_density else env.altitude_m - z)[0]
+            exp = {"timestamp": core.t, "gyro": [0, q, 0], "accel_body": [loads.fx / m, 0, loads.fz / m],
+                   "position": [x, 0, z], "velocity": [u * math.cos(th) + w * math.sin(th), 0,
+                                                       -u * math.sin(th) + w * math.cos(th)],
+                   "attitude": [0, th, 0], "airspeed": loads.V * math.sqrt(rho / ap.RHO0)}
+            for key, v in exp.items():
+                assert r[key] == pytest.approx(v, rel=2e-8, abs=1e-9), (k, key)
+    finally:
+        be.close()

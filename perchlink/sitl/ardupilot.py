@@ -30,12 +30,15 @@ Protocol (ArduPilot's libraries/SITL/SIM_JSON.cpp):
 Each frame advances the physics by 1/frame_rate s, in ``n`` equal FlightCore steps (``n`` = 1 unless
 the frame rate is below ``min_physics_hz``).
 
-**The loop** sends each reply before anything that need not delay it: the frame's MCAP messages are
-written after the send, and then the next frame's steps are computed ahead with the servo values as
-they are (ArduPlane's outputs change at its loop rate, 50 Hz for the plane, so at SIM_RATE_HZ 200 most
-frames repeat the last values). A frame whose servos give the same commands takes those steps
-(:meth:`FlightCore.adopt <perchlink.simulation.simulator.FlightCore.adopt>`: the same floats as stepping
-then); any other frame steps as it comes. Both run while ArduPlane computes its next frame.
+**The loop** sends each reply before anything that need not delay it: the frame's contact and
+aero-table events are checked and its MCAP messages written after the send, and then the next frame's
+steps are computed ahead with the servo values as they are (ArduPlane's outputs change at its loop
+rate, 50 Hz for the plane, so at SIM_RATE_HZ 200 most frames repeat the last values). A frame whose
+servos give the same commands takes those steps (:meth:`FlightCore.adopt
+<perchlink.simulation.simulator.FlightCore.adopt>`: the same floats as stepping then); any other frame
+steps as it comes. All of it runs while ArduPlane computes its next frame, if ArduPlane runs on the
+other core; if its next packet is already waiting (ArduPlane, woken by the reply, ran on this core), the
+steps are not computed ahead (nothing would overlap them).
 
 **Roll and yaw are held at 0**: the model is longitudinal (pitch plane). The aircraft flies north
 from home at the altitude of the start trim. Meaningful ArduPlane modes: MANUAL, FBWA, FBWB/CRUISE
@@ -63,6 +66,7 @@ import copy
 import json
 import math
 import os
+import select
 import socket
 import struct
 import threading
@@ -206,6 +210,7 @@ class JsonStats:
     after_s: float = 0.0  # wall time after the replies (MCAP logging, stepping ahead), while ArduPilot computes
     lookahead_hits: int = 0  # frames whose steps were already computed while waiting (the servos held)
     lookahead_misses: int = 0
+    lookahead_skipped: int = 0  # frames not stepped ahead: the next packet was already waiting
     free_reply_s: float = 0.0  # of free_physics_s: packet in -> reply ready (before the sendto)
     send_s: float = 0.0  # of physics_s: the sendto calls (the kernel's loopback delivery; the wall time can
     #                      include ArduPlane running on this core once woken)
@@ -445,11 +450,16 @@ class JsonBackend:
             self._write_log()
         return self.last_reply
 
-    def after_reply(self) -> None:
-        """The work that need not delay a reply, done once it is sent: the frame's MCAP messages, then the
-        next frame's steps computed ahead with the servos as they are (ArduPlane's outputs change at its
-        loop rate, slower than the frame rate: most frames hold them), taken by the next frame if its
-        servo values give the same commands (:meth:`FlightCore.adopt`: the same floats as stepping)."""
+    def after_reply(self, next_waiting=None) -> None:
+        """The work that need not delay a reply, done once it is sent: the frame's events and MCAP messages,
+        then the next frame's steps computed ahead with the servos as they are (ArduPlane's outputs change
+        at its loop rate, slower than the frame rate: most frames hold them), taken by the next frame if its
+        servo values give the same commands (:meth:`FlightCore.adopt`: the same floats as stepping).
+
+        ``next_waiting``: a callable telling whether the next packet is already here (then the steps are
+        not computed ahead: the frame takes them at once, and a miss would be work thrown away). That is
+        the case when ArduPilot, woken by the reply, ran on this process' core: the two then take turns on
+        one CPU and stepping ahead saves nothing."""
         if self._check_due:
             self._check_events()
         self._write_log()
@@ -461,6 +471,10 @@ class JsonBackend:
         ahead = self._ahead
         if ahead is not None and ahead[0][0] is core.y_list and ahead[0][3] == core.steps:
             return  # already ahead of this state (a duplicate frame)
+        if next_waiting is not None and next_waiting():
+            self._ahead = None
+            self.stats.lookahead_skipped += 1
+            return
         self._ahead = core.lookahead(self._steps_per_frame)
 
     def _mavlink_tick(self) -> None:
@@ -624,6 +638,7 @@ class JsonBackend:
         wall_end = None if wall_timeout is None else start + wall_timeout
         self.ready.set()
         sock, st, stop, handle, after = self.sock, self.stats, self._stop, self.handle, self.after_reply
+        waiting = _readable(sock)
         try:
             while not stop.is_set():  # four clock reads per frame: packet in, reply ready, sent, after done
                 if wall_end is not None and now >= wall_end:
@@ -663,7 +678,7 @@ class JsonBackend:
                 if not self.held:
                     st.free_frames += 1
                     st.free_physics_s += dt
-                after()
+                after(waiting)
                 now = clock()
                 st.after_s += now - t2
         finally:
@@ -697,6 +712,16 @@ class JsonBackend:
         from .server import run_in_background
 
         return run_in_background(self, "perchlink-ardupilot-json", duration, wall_timeout)
+
+
+def _readable(sock):
+    """A callable: is a datagram waiting on ``sock`` (a poll without waiting; select where poll is missing)."""
+    if hasattr(select, "poll"):
+        p = select.poll()
+        p.register(sock, select.POLLIN)
+        poll = p.poll
+        return lambda: bool(poll(0))
+    return lambda: bool(select.select([sock], [], [], 0)[0])
 
 
 def _receive_timeout(sock: socket.socket, seconds: float) -> None:
