@@ -114,12 +114,14 @@ def main() -> None:
                     help="also disperse the tail incidence (the per-run tail axis of the table look-up)")
     ap.add_argument("--baseline", nargs="?", const=BEFORE, default=None,
                     help=f"first compare with the landed version REF in the same run (default {BEFORE})")
+    ap.add_argument("--aircraft", default=None, help="aircraft file or shipped name (default: the default aircraft)")
     a = ap.parse_args()
     from perchlink.geometry.aircraft import load_aircraft, resolve_aircraft
 
-    aircraft = str(resolve_aircraft(None))
+    aircraft = str(resolve_aircraft(a.aircraft))
     ac = load_aircraft(aircraft)
-    print(f"aircraft: the default, {os.path.basename(aircraft)} ({ac.name}, sha256 {ac.sha256[:12]})")
+    print(f"aircraft: {'the default, ' if a.aircraft is None else ''}{os.path.basename(aircraft)} ({ac.name}, "
+          f"sha256 {ac.sha256[:12]})")
     if a.baseline:
         against_landed(a.baseline, aircraft, a.tail, a.runs, a.repeat)
     m, sc, params, seeds = flight(aircraft, a.tail, a.runs)

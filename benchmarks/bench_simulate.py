@@ -108,13 +108,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--baseline", default=BASELINE, help=f"git ref of the landed version (default {BASELINE})")
     ap.add_argument("--landed-only", action="store_true", help="only the comparison with the landed version")
+    ap.add_argument("--aircraft", default=None, help="aircraft file or shipped name (default: the default aircraft)")
     args = ap.parse_args()
     from perchlink.geometry.aircraft import resolve_aircraft
 
-    aircraft = str(resolve_aircraft(None))
+    aircraft = str(resolve_aircraft(args.aircraft))
     model = load_model(aircraft, progress=True)
     ac = model.aircraft
-    print(f"aircraft: the default, {os.path.basename(aircraft)} ({ac.name}, sha256 {ac.sha256[:12]})")
+    print(f"aircraft: {'the default, ' if args.aircraft is None else ''}{os.path.basename(aircraft)} ({ac.name}, "
+          f"sha256 {ac.sha256[:12]})")
     against_landed(model, args.baseline, aircraft)
     if args.landed_only:
         return
