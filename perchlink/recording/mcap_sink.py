@@ -142,6 +142,13 @@ class McapSink:
             self._schema_ids[name] = sid
         return sid
 
+    def add_schema(self, name: str, data: bytes) -> None:
+        """Write the JSON Schema ``name`` from its encoded bytes now (a bulk import that has them at
+        hand), unless one of that name is written already; channels of that schema name then use it."""
+        with self._lock:
+            if name not in self._schema_ids:
+                self._schema_ids[name] = self._w.register_schema(name=name, encoding="jsonschema", data=data)
+
     def _json_channel(self, topic: str, schema_name: str | None, sample: dict) -> _Chan:
         name = schema_name or S.schema_name_for_topic(topic)
         sid = self._schema_id(name, sample)
