@@ -1,32 +1,38 @@
-"""Import speed: ``perchlink log import`` against the source readers alone, on the same files.
+"""Import speed: ``perchlink log import`` against the source readers alone, on the same files, and against
+the landed import in the same run.
 
-    python benchmarks/bench_import.py [--repeat N] [--clock wall|cpu] [--logs DIR] [FILE ...]
+    python benchmarks/bench_import.py [--repeat N] [--rounds R] [--clock wall|cpu] [--landed REF|none]
+                                      [--logs DIR] [FILE ...]
 
-For each log (default: the DataFlash and ULog files in ``../shared/logs`` or ``$PERCHLINK_SHARED_LOGS``)
-prints messages/s of
+For each log (default: the DataFlash and ULog files in ``../shared/logs`` or ``$PERCHLINK_SHARED_LOGS``;
+a DataFlash text log is made from the last binary log, as the tests do) prints messages/s of
 
-* the source reader alone: pymavlink's ``DFReader_binary`` / ``DFReader_text`` iterating every message
-  and touching every field (``getattr`` of each column), or pyulog's ``ULog(path)`` load;
-* perchlink's import (read + convert + write the MCAP file, with the Foxglove topics);
+* the source reader alone: pyulog's ``ULog(path)`` load; pymavlink's ``DFReader_binary`` /
+  ``DFReader_text`` iterating every message and touching every field (``getattr`` of each column);
+* perchlink's import (read + convert + write the MCAP file, with the Foxglove topics), into a file
+  that does not exist yet (as a user's import; overwriting a file costs the file system extra);
+* the landed import (``--landed``, default the commit before the issue-11 speed work, unpacked with
+  ``benchmarks/landed.py``) on the same file, run in a child process (two versions of a package cannot
+  share one); rounds alternate between the two trees so that both see the same machine load;
 
-and the ratio import time / reader time (goal: <= 1.5). Best of ``--repeat`` runs of each, in the
-same process; ``--clock cpu`` times the CPU the process spends (all threads: the import's chunk
-compression runs on worker threads) instead of wall time, steadier on a loaded machine.
-``read s`` is perchlink's own reading of the source: for ULog :func:`perchlink.recording.ulog.read_ulog`
-(pyulog for the definitions, numpy for the data section), for DataFlash pymavlink as the reader column.
-``writer s`` is perchlink's MCAP writer (``mcap_bulk.ChunkWriter``) alone writing the same (already
-JSON-encoded) messages as the import does: one ``add_message`` each for DataFlash (zstd level 3), one
-``add_messages`` call for ULog (zstd level 1); ``encode s`` (ULog) is the JSON encoding alone
-(``ulog.encode_rows`` over the arrays read). The import cannot be faster than read + encode + writer,
-so ``floor`` = (read + encode + writer) / reader is the best ratio this design (these JSON messages,
-zstd-compressed chunks) can reach; for DataFlash the encoding is interleaved with pymavlink's reading
-and not timed apart (encode s = 0). A DataFlash text log is made from the last binary log (as the
-tests do) unless files are given.
+and the ratios import / reader (goal <= 1.5) and this import / landed import. Every time is the best of
+``--repeat`` runs per round, then the best over ``--rounds`` rounds. ``--clock cpu`` times the CPU the
+process spends (all threads: the chunk compression and the file hash run on worker threads) instead of
+wall time: steadier on a loaded machine, and the ratio then counts the compression the wall clock hides
+on a second core.
+
+The last columns say where the ULog import's time goes (this tree, best of ``--repeat``): ``read`` =
+:func:`perchlink.recording.ulog.read_ulog` (pyulog for the definitions, numpy for the data section);
+``encode`` = the JSON encoding of every topic (``ulog.encode_rows``); ``writer`` = perchlink's MCAP
+writer (``mcap_bulk.ChunkWriter.add_messages``, zstd level 1) writing those encoded messages again;
+``floor`` = (read + encode + writer) / reader: what the import cannot beat with these JSON messages.
+For DataFlash the reader is pymavlink itself and the encoding is interleaved with it (not timed apart).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
@@ -34,11 +40,37 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from landed import landed_tree, run_in  # noqa: E402
 
 from perchlink.recording import convert  # noqa: E402
 from perchlink.recording.formats import detect_format  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
+#: The landed import the ratio is taken against: the last commit before the issue-11 import speed work.
+LANDED = "9ae6e5e"
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+
+#: The import timed in a tree (run with that tree first on the path): best of ``repeat`` per file, as JSON.
+CHILD = r"""
+import json, os, sys, time
+from perchlink.recording import convert
+clock = {"wall": time.perf_counter, "cpu": time.process_time}[sys.argv[1]]
+repeat, out_dir, files = int(sys.argv[2]), sys.argv[3], sys.argv[4:]
+res = {}
+for f in files:
+    out = os.path.join(out_dir, "landed.mcap")
+    best = float("inf")
+    for _ in range(repeat):
+        if os.path.exists(out):
+            os.unlink(out)
+        t0 = clock()
+        convert.import_log(f, out)
+        best = min(best, clock() - t0)
+    res[f] = best
+print(json.dumps(res))
+"""
 
 
 def read_dataflash(path: Path, text: bool) -> int:
@@ -61,18 +93,6 @@ def read_ulog(path: Path) -> int:
     return sum(len(d.data["timestamp"]) for d in u.data_list)
 
 
-CLOCK = time.perf_counter
-
-
-def best(fn, repeat: int) -> tuple[float, object]:
-    t_best, out = float("inf"), None
-    for _ in range(repeat):
-        t0 = CLOCK()
-        out = fn()
-        t_best = min(t_best, CLOCK() - t0)
-    return t_best, out
-
-
 def read_ulog_own(path: Path) -> int:
     from perchlink.recording.ulog import read_ulog
 
@@ -80,8 +100,20 @@ def read_ulog_own(path: Path) -> int:
     return sum(len(d.data["timestamp"]) for d in u.data_list)
 
 
-def write_only(mcap_path: Path, bulk: bool) -> float:
-    """Seconds perchlink's MCAP writer alone takes to write the messages of ``mcap_path`` again."""
+def best(fn, repeat: int, clock, before=None) -> tuple[float, object]:
+    t_best, out = float("inf"), None
+    for _ in range(repeat):
+        if before is not None:
+            before()
+        t0 = clock()
+        out = fn()
+        t_best = min(t_best, clock() - t0)
+    return t_best, out
+
+
+def write_only(mcap_path: Path, clock) -> float:
+    """Seconds perchlink's MCAP writer alone takes to write the messages of ``mcap_path`` again (one
+    ``add_messages`` call, zstd level 1, as the ULog import)."""
     import io
 
     import numpy as np
@@ -92,36 +124,31 @@ def write_only(mcap_path: Path, bulk: bool) -> float:
     log = read_log(mcap_path)
     recs = [(cid, seq, lt, pt, bytes(d)) for cid, seq, lt, pt, d in log.iter_records()]
     f = io.BytesIO()
-    w = ChunkWriter(f, chunk_size=1 << 20, compression="zstd", level=1 if bulk else None)
+    w = ChunkWriter(f, chunk_size=1 << 20, compression="zstd", level=1)
     w.start()
     ids = {}
     for cid, ch in log.channels.items():
         sid = w.register_schema(f"s{cid}", "jsonschema", b"{}")
         ids[cid] = w.register_channel(ch.topic, ch.message_encoding, sid)
-    if bulk:
-        cols = [np.array([r[i] for r in recs], dtype=np.uint64) for i in range(4)]
-        cols[0] = np.array([ids[c] for c in cols[0].tolist()], dtype=np.uint16)
-        datas = [r[4] for r in recs]
-        t0 = CLOCK()
-        w.add_messages(cols[0], cols[1], cols[2], cols[3], datas)
-    else:
-        t0 = CLOCK()
-        for cid, seq, lt, pt, d in recs:
-            w.add_message(ids[cid], log_time=lt, data=d, publish_time=pt, sequence=seq)
+    cols = [np.array([r[i] for r in recs], dtype=np.uint64) for i in range(4)]
+    cols[0] = np.array([ids[c] for c in cols[0].tolist()], dtype=np.uint16)
+    datas = [r[4] for r in recs]
+    t0 = clock()
+    w.add_messages(cols[0], cols[1], cols[2], cols[3], datas)
     w.finish()
-    return CLOCK() - t0
+    return clock() - t0
 
 
-def encode_ulog(path: Path) -> float:
+def encode_ulog(path: Path, clock) -> float:
     """Seconds the ULog import's JSON encoding alone takes (every topic of the arrays read)."""
     from perchlink.recording.ulog import encode_rows, read_ulog
 
     u = read_ulog(path.read_bytes())
-    t0 = CLOCK()
+    t0 = clock()
     for d in u.data_list:
         names = [f.field_name for f in d.field_data]
         encode_rows(names, [d.data[k] for k in names])
-    return CLOCK() - t0
+    return clock() - t0
 
 
 def make_text_log(src: Path, dst: Path) -> None:
@@ -140,52 +167,90 @@ def make_text_log(src: Path, dst: Path) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("files", nargs="*", type=Path)
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+    ap.add_argument("--repeat", type=int, default=5, help="runs per round (the best is kept)")
+    ap.add_argument("--rounds", type=int, default=2, help="rounds, alternating this tree and the landed one")
+    ap.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
                     help="wall time (default) or the process's CPU time (all threads)")
+    ap.add_argument("--landed", default=LANDED, help=f"git ref of the landed import (default {LANDED}; 'none': skip)")
     ap.add_argument("--logs", type=Path, default=Path(os.environ.get("PERCHLINK_SHARED_LOGS")
                                                       or ROOT.parent / "shared" / "logs"))
     a = ap.parse_args()
-    global CLOCK
-    CLOCK = time.perf_counter if a.clock == "wall" else time.process_time
+    clock = CLOCKS[a.clock]
     tmp = Path(tempfile.mkdtemp(prefix="bench-import-"))
-    files = list(a.files)
+    files = [p.resolve() for p in a.files]
     if not files:
         if not a.logs.is_dir():
             print(f"no logs: {a.logs} does not exist (pass files or --logs DIR)", file=sys.stderr)
             return 2
-        files = sorted(p for p in a.logs.iterdir() if p.suffix.lower() in (".bin", ".ulg", ".log"))
+        files = sorted(p.resolve() for p in a.logs.iterdir() if p.suffix.lower() in (".bin", ".ulg", ".log"))
         bins = [p for p in files if p.suffix.lower() == ".bin"]
         if bins:
             txt = tmp / (bins[-1].stem + ".log")
             make_text_log(bins[-1], txt)
             files.append(txt)
-    print(f"{'file':40s} {'format':15s} {'messages':>9s} {'reader s':>9s} {'reader msg/s':>12s} "
-          f"{'import s':>9s} {'import msg/s':>12s} {'ratio':>6s} {'read s':>8s} {'encode s':>9s} {'writer s':>9s} "
-          f"{'floor':>6s}")
+    fmts = {p: detect_format(p) for p in files}
+    files = [p for p in files if fmts[p] in ("ulog", "dataflash_bin", "dataflash_text")]
+    tree = None if a.landed.lower() == "none" else landed_tree(a.landed, str(tmp))
+    load = " ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(f"clock: {a.clock}; best of {a.repeat} runs x {a.rounds} rounds; load average {load}; "
+          f"landed import: {a.landed}")
+
+    reader: dict[Path, float] = {}
+    count: dict[Path, int] = {}
+    mine: dict[Path, float] = {}
+    landed: dict[Path, float] = {}
+    res_of: dict[Path, dict] = {}
+    out = tmp / "import.mcap"
+
+    def fresh() -> None:
+        if out.exists():
+            out.unlink()
+
+    for _r in range(a.rounds):
+        if tree is not None:
+            got = json.loads(run_in(tree, CHILD, [a.clock, str(a.repeat), str(tmp), *map(str, files)]))
+            for p in files:
+                landed[p] = min(landed.get(p, float("inf")), got[str(p)])
+        for p in files:
+            fmt = fmts[p]
+            if fmt == "ulog":
+                t_r, n = best(lambda p=p: read_ulog(p), a.repeat, clock)
+            else:
+                t_r, n = best(lambda p=p, f=fmt: read_dataflash(p, f == "dataflash_text"), a.repeat, clock)
+            reader[p] = min(reader.get(p, float("inf")), t_r)
+            count[p] = n
+            t_i, res = best(lambda p=p: convert.import_log(p, out), a.repeat, clock, before=fresh)
+            mine[p] = min(mine.get(p, float("inf")), t_i)
+            res_of[p] = res
+
+    print(f"{'file':36s} {'format':14s} {'messages':>8s} {'reader s':>8s} {'reader msg/s':>12s} {'import s':>8s} "
+          f"{'import msg/s':>12s} {'ratio':>5s} {'landed s':>8s} {'vs landed':>9s} | {'read s':>7s} "
+          f"{'encode s':>8s} {'writer s':>8s} {'floor':>5s}")
     worst = 0.0
     for p in files:
-        fmt = detect_format(p)
+        fmt = fmts[p]
+        t_r, n, t_i, res = reader[p], count[p], mine[p], res_of[p]
+        if res["messages"] != n:
+            print(f"{p.name}: the import has {res['messages']} messages, the reader {n}", file=sys.stderr)
+            return 1
+        ratio = t_i / t_r
+        worst = max(worst, ratio)
+        t_l = landed.get(p)
+        lcols = f"{t_l:8.3f} {t_i / t_l:9.2f}" if t_l else f"{'-':>8s} {'-':>9s}"
         if fmt == "ulog":
-            t_r, n = best(lambda p=p: read_ulog(p), a.repeat)
-            t_own, n_own = best(lambda p=p: read_ulog_own(p), a.repeat)
+            t_own, n_own = best(lambda p=p: read_ulog_own(p), a.repeat, clock)
             if n_own != n:
                 print(f"{p.name}: perchlink's ULog read has {n_own} messages, pyulog {n}", file=sys.stderr)
                 return 1
-        elif fmt in ("dataflash_bin", "dataflash_text"):
-            t_r, n = best(lambda p=p, f=fmt: read_dataflash(p, f == "dataflash_text"), a.repeat)
-            t_own = t_r
+            fresh()
+            convert.import_log(p, out)
+            t_e = min(encode_ulog(p, clock) for _ in range(a.repeat))
+            t_w = min(write_only(out, clock) for _ in range(a.repeat))
+            floor = f"{t_own:7.3f} {t_e:8.3f} {t_w:8.3f} {(t_own + t_e + t_w) / t_r:5.2f}"
         else:
-            continue
-        out = tmp / (p.name + ".mcap")
-        t_i, res = best(lambda p=p, out=out: convert.import_log(p, out), a.repeat)
-        ratio = t_i / t_r
-        worst = max(worst, ratio)
-        t_w = min(write_only(out, fmt == "ulog") for _ in range(a.repeat))
-        t_e = min(encode_ulog(p) for _ in range(a.repeat)) if fmt == "ulog" else 0.0
-        print(f"{p.name[:40]:40s} {fmt:15s} {n:9d} {t_r:9.3f} {n / t_r:12.0f} {t_i:9.3f} "
-              f"{res['messages'] / t_i:12.0f} {ratio:6.2f} {t_own:8.3f} {t_e:9.3f} {t_w:9.3f} "
-              f"{(t_own + t_e + t_w) / t_r:6.2f}")
+            floor = f"{'-':>7s} {'-':>8s} {'-':>8s} {'-':>5s}"
+        print(f"{p.name[:36]:36s} {fmt:14s} {n:8d} {t_r:8.3f} {n / t_r:12.0f} {t_i:8.3f} "
+              f"{res['messages'] / t_i:12.0f} {ratio:5.2f} {lcols} | {floor}")
     print(f"\nworst ratio import / reader: {worst:.2f} (goal <= 1.5; clock: {a.clock})")
     return 0
 

@@ -49,7 +49,13 @@ def _s(text: str) -> bytes:
 
 
 def _map(d: dict[str, str]) -> bytes:
-    body = b"".join(_s(str(k)) + _s(str(v)) for k, v in d.items())
+    enc = [str(x).encode() for kv in d.items() for x in kv]
+    n = len(enc)
+    lens = struct.pack(f"<{n}I", *map(len, enc))  # (one pack for all: maps of a thousand parameters)
+    parts: list = [None] * (2 * n)
+    parts[0::2] = [lens[i:i + 4] for i in range(0, 4 * n, 4)]
+    parts[1::2] = enc
+    body = b"".join(parts)
     return _U32.pack(len(body)) + body
 
 

@@ -33,10 +33,13 @@ log time) and which stretches were skipped.
 
 from __future__ import annotations
 
+import gc
+import hashlib
 import io
 import json
 import os
 import struct
+import threading
 import time
 from itertools import chain, repeat
 from pathlib import Path
@@ -46,7 +49,6 @@ import numpy as np
 
 from ..errors import InputError
 from . import schemas as S
-from .dataflash import sha256_file
 from .mcap_sink import McapSink
 
 TOPIC_PREFIX = "/px4/"
@@ -305,6 +307,16 @@ def _read_data_section(u: Any, data: bytes, start: int) -> dict | None:
     hdr = ULog._MessageHeader()
     keep = doffs.append
     while p + 3 <= n:
+        try:  # a run of data messages, kept lean (this loop runs once per message of the file): one
+            # that is cut by the file's end or too short for pyulog goes on to the general case below
+            while data[p + 2] == 68:  # 'D'
+                q = p + 3 + (data[p] | data[p + 1] << 8)
+                if q > n or q < p + 5:
+                    break
+                keep(p)
+                p = q
+        except IndexError:  # the file ends inside a message header
+            break
         size = data[p] | data[p + 1] << 8
         t = data[p + 2]
         q = p + 3 + size
@@ -487,7 +499,18 @@ def _mav_type_name(v: Any) -> str | None:
 
 def import_ulog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) -> dict:
     """Convert a PX4 ULog to MCAP; returns the statistics (also in the ``perchlink.import`` metadata)."""
-    src, dst = Path(src), Path(dst)
+    # the import makes a few hundred thousand objects (the JSON tokens) and no reference cycles: no
+    # cyclic garbage collection while it runs
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        return _import_ulog(Path(src), Path(dst), on_close)
+    finally:
+        if was:
+            gc.enable()
+
+
+def _import_ulog(src: Path, dst: Path, on_close) -> dict:
     if not src.is_file():
         raise InputError("log not found", file=src)
     if dst.exists() and src.resolve() == dst.resolve():
@@ -495,6 +518,10 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) 
     data = src.read_bytes()
     if not data.startswith(ULOG_MAGIC):
         raise InputError(f"not a ULog (starts with {data[:8]!r}, expected {ULOG_MAGIC!r})", file=src)
+    # the file's hash on another thread while it is read (hashlib lets go of the GIL)
+    digest: list[str] = []
+    hasher = threading.Thread(target=lambda: digest.append(hashlib.sha256(data).hexdigest()), daemon=True)
+    hasher.start()
     try:
         u, frame = _read(data)
     except Exception as e:  # noqa: BLE001 - pyulog raises anything on a bad file
@@ -507,13 +534,16 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) 
     topics: list[tuple[str, str, list[str], list[np.ndarray]]] = []
     times: list[np.ndarray] = []
     infinite: dict[str, int] = {}
+    schemas: dict[str, dict] = {}
     encoded: list[list[bytes]] = []  # every topic's messages, JSON-encoded (one orjson pass per column)
     for d in sorted(u.data_list, key=lambda d: (d.name, d.multi_id)):
         names = [f.field_name for f in d.field_data]
         types = [(f.field_name, f.type_str) for f in d.field_data]
         ts = np.asarray(d.data["timestamp"], dtype=np.uint64)
         sname = f"px4.{d.name}"
-        S.register(sname, _schema(d.name, types))
+        schema = _schema(d.name, types)
+        S.register(sname, schema)
+        schemas[sname] = schema
         cols = [d.data[k] for k in names]
         rows, nulls = _encode(names, cols)
         for i in nulls:  # a column with a null: NaN or an infinity (counted)
@@ -534,6 +564,8 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) 
                              "dropout_ms": int(sum(x.duration for x in u.dropouts)),
                              "infinite_values": infinite}
     try:
+        for name, schema in schemas.items():  # (encoded with orjson: the JSON of json.dumps, faster)
+            sink.add_schema(name, S.dumps(schema))
         if n_all:
             bad = 0
             for ts in times:  # damaged data: a timestamp that no clock reaches (MCAP log time is uint64 ns)
@@ -603,7 +635,8 @@ def import_ulog(src: str | os.PathLike, dst: str | os.PathLike, *, on_close=()) 
                             if x)
         modes = [(t / 1e6, f["mode"]) for t, k, _x, f in sorted(events, key=lambda e: e[0]) if k == "mode"]
         per_topic = {tp[0]: (len(tp[3][0]) if tp[3] else 0) for tp in topics}
-        imp = {"source_format": "ulog", "source_file": src.name, "sha256": sha256_file(src),
+        hasher.join()
+        imp = {"source_format": "ulog", "source_file": src.name, "sha256": digest[0],
                "vehicle": vehicle, "firmware": firmware, "sys_uuid": info.get("sys_uuid", ""),
                "clock": "timestamp (us since boot)",
                "log_time": "each message's timestamp (s since the PX4 boot)",
