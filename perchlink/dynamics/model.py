@@ -108,6 +108,7 @@ class FlightModel:
             self._a_lo, self._a_hi = self._alpha_edges[0] - 1e-9, self._alpha_edges[1] + 1e-9
         self.post_stall_calls = 0  # look-ups answered by the post-stall model (trial stages included)
         self._pivot_key, self._pivot = None, (0.0, 0.0)
+        self._arm_key, self._arm_px = None, 0.0  # tail_arm's pivot x of the last boom angle
         self._mass_model = None  # the aircraft's (perchlink.geometry.aircraft._MassModel), on first use
 
     # ------------------------------------------------------------------ pieces
@@ -133,8 +134,10 @@ class FlightModel:
         """Horizontal distance from the cg to the tail's quarter-chord centre (m, tail aft positive)."""
         if self._tail_ac is None:
             return 0.0
-        px, _ = tail_pivot(self.aircraft, config)
-        return px + self._tail_ac[0] - x_cg
+        key = (config.get("theta_b", 0.0), self.aircraft)
+        if key != self._arm_key:  # the pivot depends on the boom angle only (trim's iterations keep it)
+            self._arm_key, self._arm_px = key, tail_pivot(self.aircraft, config)[0]
+        return self._arm_px + self._tail_ac[0] - x_cg
 
     def lookup(self, alpha: float, config: dict[str, float]) -> np.ndarray:
         """Table channels at ``alpha`` and the configuration; beyond the table's alpha range the
@@ -143,8 +146,9 @@ class FlightModel:
             tb = config.get("theta_b", 0.0)
             return np.array(self._post_row(alpha, config.get("iota", 0.0), tb, config.get("theta_t", 0.0),
                                            config.get("delta_a", 0.0), config.get("delta_e", 0.0)))
-        return self.table.lookup(alpha, config.get("iota", 0.0), config.get("theta_b", 0.0),
-                                 tail_incidence(config), config.get("delta_a", 0.0), config.get("delta_e", 0.0))
+        tb = config.get("theta_b", 0.0)
+        return self.table.lookup(alpha, config.get("iota", 0.0), tb, config.get("theta_t", 0.0) - tb,
+                                 config.get("delta_a", 0.0), config.get("delta_e", 0.0))  # tail_incidence
 
     def _post_row(self, alpha: float, iota: float, tb: float, tt: float, da: float, de: float) -> list[float]:
         """The row of :meth:`lookup` for an alpha outside the table: the table at its alpha edge (the
