@@ -671,22 +671,22 @@ class PathTerms:
         te = x - ie
         blocks = pc[4]
         P = blocks.get((ia, ie))
-        if P is None:  # (4 fast corners x powers, channels): the slow weights' polynomial times the corner rows
+        if P is None:  # (channels, 4 fast corners x powers): the slow weights' polynomial times the corner rows
             rows = self._flat.take(self._off + (pc[2] + ia * st0 + ie * st5), axis=0)
-            P = blocks[(ia, ie)] = np.ascontiguousarray(np.einsum("cd,cfh->fdh", W, rows).reshape(-1, rows.shape[2]))
+            P = blocks[(ia, ie)] = np.ascontiguousarray(np.einsum("cd,cfh->hfd", W, rows).reshape(rows.shape[2], -1))
         ua, ue = 1.0 - ta, 1.0 - te
         w0, w1, w2, w3 = ua * ue, ua * te, ta * ue, ta * te
         d = pc[1]
         if d == 0:
-            return np.dot(np.array((w0, w1, w2, w3)), P).tolist()
+            return P.dot(np.array((w0, w1, w2, w3))).tolist()
         s = self._s
         if d == 3:  # three moving slow axes (the morph): written out
             s2 = s * s
             s3 = s2 * s
-            return np.dot(np.array((w0, w0 * s, w0 * s2, w0 * s3, w1, w1 * s, w1 * s2, w1 * s3, w2, w2 * s, w2 * s2,
-                                    w2 * s3, w3, w3 * s, w3 * s2, w3 * s3)), P).tolist()
+            return P.dot(np.array((w0, w0 * s, w0 * s2, w0 * s3, w1, w1 * s, w1 * s2, w1 * s3, w2, w2 * s, w2 * s2,
+                                   w2 * s3, w3, w3 * s, w3 * s2, w3 * s3))).tolist()
         pw = [s ** k for k in range(d + 1)]
-        return np.dot(np.array([a * b for a in (w0, w1, w2, w3) for b in pw]), P).tolist()
+        return P.dot(np.array([a * b for a in (w0, w1, w2, w3) for b in pw])).tolist()
 
     def _segment(self, i: int) -> tuple:
         """The pieces of segment ``i`` (between two knots of the path; -1 and the last index: before and after
