@@ -141,6 +141,10 @@ def _time_parts(be, acc: dict) -> None:
     wrap(core, "record", "state record (dict of the logged frame)")
     wrap(core, "lookahead", "stepping ahead (after the reply; RK4 steps + end loads)")
     wrap(be.servo_map, "commands", "servo map")
+    ev = getattr(be, "events", None)
+    if ev is not None:
+        wrap(ev, "check", "contact and aero-table events (sitl/events.py)")
+        wrap(ev.watch, "sample", "of the events: the aero-table check (EnvelopeWatch.sample)")
     wrap(ap_mod, "parse_packet", "packet parsing")
 
 
@@ -390,7 +394,10 @@ def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: 
                       "the same + all of ArduPlane's waits for a CPU": (r["critical_us"] + r["arduplane_wait_us"]) / fr,
                       "reply path, wall excl. descheduled": r["path_excl_us"] / fr,
                       "reply path, wall incl. descheduled": r["path_incl_us"] / fr,
-                      "ArduPlane CPU per frame": r["arduplane_cpu_us"] / r["frame_us"]}
+                      "ArduPlane CPU per frame": r["arduplane_cpu_us"] / r["frame_us"],
+                      # of the two processes' own work: what the other jobs on the machine do not pad
+                      "physics CPU of both processes' CPU": r["physics_cpu_us"] / (r["physics_cpu_us"]
+                                                                                    + r["arduplane_cpu_us"])}
     with open(cap, "rb") as fh:
         r["packets"] = pickle.load(fh)
     return r
@@ -520,8 +527,11 @@ def main() -> int:
     rate, rows = args.rate, []
     flat = max(float(s) for s in args.speedups.split(","))
     can_pin = hasattr(os, "sched_setaffinity") and len(os.sched_getaffinity(0)) >= 2
-    print(f"SIM_RATE_HZ {rate}, aircraft: {model.aircraft.name}; load average "
-          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}; landed version {args.baseline}", flush=True)
+    from perchlink.sitl.server import initial_point
+
+    tp0, alt0, _ = initial_point(model, None)
+    print(f"SIM_RATE_HZ {rate}, aircraft: {model.aircraft.name} (start trim V {tp0.V:.2f} m/s at {alt0:g} m); "
+          f"load average {' '.join(f'{x:.1f}' for x in os.getloadavg())}; landed version {args.baseline}", flush=True)
     with tempfile.TemporaryDirectory(prefix="bench_ap_") as d:
         d = Path(d)
         tree = landed_tree(args.baseline, str(d))
@@ -592,8 +602,9 @@ def main() -> int:
     for r in [min(cur, key=lambda x: x.get("probe_frame_us", 1e9))] if cur else []:
         if "share" not in r:
             continue
-        print(f"goal check (SIM_RATE_HZ {rate}, flat out, current code, the faster round): pair "
-              f"{r['realtime_factor']:.1f}x ({'>=' if r['realtime_factor'] >= 10 else 'NOT >='} 10x); physics share:")
+        print(f"goal check (SIM_RATE_HZ {rate}, flat out, current code, the fastest round: the least padded by "
+              f"other jobs): pair {r['realtime_factor']:.1f}x ({'>=' if r['realtime_factor'] >= 10 else 'NOT >='} "
+              "10x); physics share (judged on the first: the pair takes turns on one core, see docs/performance.md):")
         for k, v in r["share"].items():
             if k.startswith("ArduPlane"):
                 continue
