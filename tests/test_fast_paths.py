@@ -149,3 +149,33 @@ def test_simulate_along_the_path_equals_the_direct_simulate():
     tol = np.array([1e-3, 1e-3, 1e-3, 1e-4, 2e-3, 2e-3])  # u, w m/s, q rad/s, theta rad, x, z m
     assert (np.abs(res.y - direct.y).max(axis=0) < tol).all(), np.abs(res.y - direct.y).max(axis=0)
     assert abs(res.nfev - direct.nfev) < 0.05 * direct.nfev
+
+
+def test_path_terms_beyond_the_table_take_the_direct_look_up():
+    """A path whose boom angle leaves the table (clamped there, counted and warned by the direct look-up): the
+    pieces outside have no reduction, the calls there are the direct ones (the same counts), inside equal."""
+    import warnings
+
+    from perchlink.dynamics.actuators import ActuatorPaths
+
+    model = load_model(None)
+    ax = model.table.axes["theta_b"]
+    p0 = [0.0, float(ax[0]) + 0.05, float(ax[0]) + 0.05, 0.0, 0.0, 0.5]
+    p1 = list(p0)
+    p1[1] = p1[2] = float(ax[0]) - 0.2  # boom and tail together: the tail incidence stays
+    paths = ActuatorPaths(ACTUATORS, [(np.array([0.0, 1.0, 2.0]), np.array([a, b, b])) for a, b in zip(p0, p1)])
+    pt = model.along(paths)
+    y = [18.0, 1.0, 0.05, 0.05, 0.0, -100.0]
+    used = 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for t in np.linspace(0.0, 2.5, 101).tolist():
+            before = model.table.out_of_table
+            want = model.rhs(t, y, *paths.at_list(t))
+            direct_count = model.table.out_of_table - before
+            got = pt.rhs(t, y)
+            assert model.table.out_of_table - before == 2 * direct_count  # the path's call looked up directly
+            assert not direct_count or pt._piece[3] is None
+            used = used + (pt._piece[3] is not None)
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-11)
+    assert 5 < used < 15  # inside the table (t < 0.2 s): the reduction; beyond: the direct look-up

@@ -712,10 +712,8 @@ class PathTerms:
         starts = [t0] + sorted(cuts)
         ends = starts[1:] + [t1]
         pieces = []
-        for a, b in zip(starts, ends):
-            tm = 0.5 * (a + b) if math.isfinite(a) and math.isfinite(b) else (a if math.isfinite(a) else 0.0)
-            if not math.isfinite(tm):
-                tm = 0.0
+        for a, b in zip(starts, ends):  # both finite, or (-inf, inf) on a constant segment
+            tm = 0.5 * (a + b) if math.isfinite(a) and math.isfinite(b) else 0.0
             pieces.append(self._piece_at(tm, a, b, x0, xr, t0 if math.isfinite(t0) else 0.0))
         h = 1e-4  # FlightModel._iy_rate's step; sin and cos of its angle steps, per segment
         db, dp = h * r[1], h * (r[1] - r[2])
@@ -731,18 +729,14 @@ class PathTerms:
         side = (np.arange(16)[:, None] >> np.arange(4)[None, :]) & 1  # corner bit j: side along axis 1 + j
         inside = True
         for j, k in enumerate((1, 2, 3, 4)):
-            for te in (a, b):  # the slow axes inside the table over the piece (else: clamped, the direct path)
-                if math.isfinite(te):
-                    xv = x0[j] + xr[j] * (te - t0)
-                    inside &= tab._lo[k] - 1e-9 <= xv <= tab._hi[k] + 1e-9
-            if not xr[j] or not (math.isfinite(a) and math.isfinite(b)):
-                xv = x0[j] + (xr[j] * (tm - t0) if xr[j] else 0.0)
+            for te in ([a, b] if math.isfinite(a) else [tm]):  # inside the table over the piece (else: clamped,
+                xv = x0[j] + xr[j] * (te - t0)                  # counted, warned: the direct look-up)
                 inside &= tab._lo[k] - 1e-9 <= xv <= tab._hi[k] + 1e-9
             if tab._n[k] == 1:
                 f0, f1 = 0.0, 0.0
             else:
                 xm = x0[j] + xr[j] * (tm - t0)
-                ic, f0 = tab._cell_of(k, xm)
+                ic = tab._cell_of(k, xm)[0]
                 f0 = (xm - tab._lo[k]) * tab._inv[k] - ic  # the fraction at t_ref ...
                 f1 = xr[j] * tab._inv[k]  # ... and its rate
                 base += ic * tab._strides[k]
