@@ -8,13 +8,14 @@ aircraft does not get its own maneuver trims). :func:`single_flight` gives the s
 :func:`perchlink.simulation.simulator.simulate`: the reference the batch engine is tested against.
 
 The engine (:func:`fly_batch`) keeps the states of all runs in arrays (6, n) and evaluates
-Eqs. (5)-(10) as ``FlightModel._rhs`` does, the same operations in the same order on arrays, with the
-same table data and constants: the aero table (its channels summed wing-body + tail before the
-interpolation, a ~1e-16 difference), the Datcom rotary terms, the mass model's sums (per run), the
-propulsion, the air-relative velocity with each run's wind. The table look-up is multilinear and
-separable: the axes that all runs share at an instant (the morph shape and the flaperon, following the
-common schedule) are reduced once per stage time, the per-run ones (angle of attack, ruddervator, and
-the tail incidence when runs differ in it) interpolated over the runs.
+Eqs. (5)-(10) with ``FlightModel.rhs_many`` (the one vectorized coding of ``FlightModel._rhs``, equal to
+it to rounding), with the same table data and constants: the aero table (``FlightModel.rhs_values``: its
+channels summed wing-body + tail before the interpolation, a ~1e-16 difference), the Datcom rotary
+terms, the mass model's sums (per run), the propulsion, the air-relative velocity with each run's wind.
+The table look-up is multilinear and separable: the axes that all runs share at an instant (the morph
+shape and the flaperon, following the common schedule) are reduced once per stage time, the per-run
+ones (angle of attack, ruddervator, and the tail incidence when runs differ in it) interpolated over
+the runs.
 
 Scope, refused or flagged, never quietly extended: the batch right-hand side covers free flight inside
 the aerodynamic table. A run whose angle of attack or control deflection leaves the table (where
