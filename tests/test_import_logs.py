@@ -782,6 +782,40 @@ def test_ulog_bulk_encoding_is_byte_for_byte_the_per_message_encoding():
     assert json.loads(want[3])["x[0]"] is None and json.loads(want[0])["timestamp"] == 2**63
 
 
+@pytest.mark.parametrize("n", [1, 2, 5, 300])
+def test_ulog_encoding_of_constant_columns_is_the_per_message_encoding(n):
+    """Columns with one value in every row are folded into the text between the others (found from
+    pyulog's structured array: one byte comparison per topic): still the bytes of S.dumps of one dict
+    per row, for field views of a structured array (the import's case) and for separate arrays;
+    -0.0 next to 0.0, NaN and infinities (null) and big uint64 kept apart; the null columns reported."""
+    from perchlink.recording import schemas as S
+    from perchlink.recording.ulog import _encode, encode_rows
+
+    dt = np.dtype([("timestamp", "<u8"), ("flag", "i1"), ("x", "<f4"), ("zero", "<f4"), ("nan", "<f4"),
+                   ("inf", "<f8"), ("big", "<u8"), ("id", "<u4"), ("y", "<f8")])
+    a = np.zeros(n, dt)
+    a["timestamp"] = 1000 + np.arange(n) * 5000
+    a["flag"] = 1
+    a["x"] = np.linspace(-1, 1, n, dtype=np.float32)
+    a["zero"][1::2] = -0.0  # 0.0 and -0.0: equal numbers, different JSON tokens
+    a["nan"] = np.nan
+    a["inf"] = -np.inf
+    a["big"] = 2**64 - 1
+    a["id"] = 7
+    a["y"] = 1e-7 * np.arange(n)
+    names = list(dt.names)
+    want = [S.dumps({**dict(zip(names, row)), "_seq": i}) for i, row in enumerate(a.tolist())]
+    views = [a[k] for k in names]
+    assert all(v.base is a for v in views)  # the structured path
+    assert encode_rows(names, views) == want
+    assert encode_rows(names, [np.array(v) for v in views]) == want  # separate arrays
+    assert sorted(_encode(names, views)[1]) == [names.index("nan"), names.index("inf")]
+    row = json.loads(want[-1])
+    assert row["nan"] is None and row["inf"] is None and row["big"] == 2**64 - 1 and row["_seq"] == n - 1
+    if n > 1:
+        assert math.copysign(1.0, json.loads(want[1])["zero"]) == -1.0
+
+
 @pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
 def test_chunk_writer_is_standard_mcap(tmp_path, compression):
     """ChunkWriter: messages one by one and in bulk, metadata and attachments, read back by the mcap

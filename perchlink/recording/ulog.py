@@ -114,8 +114,15 @@ def _constant_columns(names: list[str], cols: list[np.ndarray]) -> tuple[list[bo
     n = len(cols[0])
     base = cols[0].base
     fields = getattr(getattr(base, "dtype", None), "fields", None)
-    if (fields and base.ndim == 1 and base.flags.c_contiguous and len(base) == n
-            and all(c.base is base and fields.get(k, (None,))[0] == c.dtype for k, c in zip(names, cols))):
+    edges: list[int] = []
+    if fields and base.ndim == 1 and base.flags.c_contiguous and len(base) == n:
+        for k, c in zip(names, cols):  # every column a field view of base, by its name
+            f = fields.get(k)
+            if f is None or c.base is not base or (f[0] is not c.dtype and f[0] != c.dtype):
+                edges = []
+                break
+            edges += (f[1], f[1] + c.dtype.itemsize)
+    if edges:
         first = base[0].tolist()
         pos = {k: i for i, k in enumerate(base.dtype.names)}
         firsts = [first[pos[k]] for k in names]
@@ -123,10 +130,6 @@ def _constant_columns(names: list[str], cols: list[np.ndarray]) -> tuple[list[bo
             return [True] * len(cols), firsts
         raw = base.view(np.uint8).reshape(n, base.dtype.itemsize)
         same = np.append((raw == raw[0]).all(axis=0), True)
-        edges = []
-        for k, c in zip(names, cols):
-            o = fields[k][1]
-            edges += (o, o + c.dtype.itemsize)
         return np.logical_and.reduceat(same, edges)[0::2].tolist(), firsts
     out = []
     for c in cols:
