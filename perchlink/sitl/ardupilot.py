@@ -249,6 +249,8 @@ class JsonStats:
                 + (f" ({bad})" if bad else "")
                 + ("" if self.released_at is None else f"; flown free from t = {self.released_at:.3f} s")
                 + (f"; {self.lookahead_hits} frames stepped ahead" if self.lookahead_hits else "")
+                + (f", {self.lookahead_skipped} not (the next packet already waiting)" if self.lookahead_skipped
+                   else "")
                 + ("" if self.halted is None else f"; HALTED: {self.halted}"))
 
 
