@@ -258,6 +258,8 @@ class SocketProbe:
             n["cycle_cpu"] += ca - p[4]
             n["cycle_desched"] += da - p[5]
         self.prev = (wc, cc, dc, wa, ca, da)
+        if not int(n["frames"]) % 1000:  # the realtime/monotonic offset again (NTP may slew the realtime clock)
+            self.rt_off = time.time_ns() * 1e-9 - pc()
         return r
 
     def close(self):
