@@ -53,16 +53,18 @@ def flight(aircraft: str | None, tail: bool, runs: int):
 
 
 def timed(m, sc, params, seeds, repeat: int):
-    """Best (set-up, integration, whole) wall times over ``repeat`` runs, and the last result."""
-    best_setup = best_fly = best_total = float("inf")
+    """Best (set-up, integration, whole) wall times over ``repeat`` runs, the best CPU times of the integration
+    and the whole, and the last result."""
+    best_setup = best_fly = best_total = cpu_fly = cpu_total = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         nom, setups = setup_runs(m, sc, params, seeds)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         res = fly_batch(m, sc, setups, nom)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         best_setup, best_fly, best_total = min(best_setup, t1 - t0), min(best_fly, t2 - t1), min(best_total, t2 - t0)
-    return best_setup, best_fly, best_total, setups, res
+        cpu_fly, cpu_total = min(cpu_fly, c2 - c1), min(cpu_total, c2 - c0)
+    return best_setup, best_fly, best_total, cpu_fly, cpu_total, setups, res
 
 
 #: Run in the landed tree: this file's flight() and timed() (their source), printing the best times.
@@ -78,7 +80,7 @@ from perchlink.simulation.scenario import load_scenario, resolve_scenario
 VARY = {vary!r}
 {src}
 m, sc, params, seeds = flight(sys.argv[1], sys.argv[2] == "1", int(sys.argv[3]))
-print(*timed(m, sc, params, seeds, int(sys.argv[4]))[:3])
+print(*timed(m, sc, params, seeds, int(sys.argv[4]))[:5])
 """
 
 
@@ -91,7 +93,7 @@ def against_landed(ref: str, aircraft: str, tail: bool, runs: int, repeat: int, 
 
     code = LANDED.format(vary=VARY, src=inspect.getsource(flight) + "\n" + inspect.getsource(timed))
     m, sc, params, seeds = flight(aircraft, tail, runs)
-    new = [float("inf")] * 3
+    new = [float("inf")] * 5
     old = list(new)
     with tempfile.TemporaryDirectory(prefix="bench_mc_") as tmp:
         tree = landed_tree(ref, tmp)
@@ -99,10 +101,11 @@ def against_landed(ref: str, aircraft: str, tail: bool, runs: int, repeat: int, 
             args = [aircraft, "1" if tail else "0", str(runs), str(repeat)]
             got = [float(x) for x in run_in(tree, code, args).split()]
             old = [min(a, b) for a, b in zip(old, got)]
-            new = [min(a, b) for a, b in zip(new, timed(m, sc, params, seeds, repeat)[:3])]
+            new = [min(a, b) for a, b in zip(new, timed(m, sc, params, seeds, repeat)[:5])]
     for what, k in (("batch integration", 1), ("whole Monte Carlo", 2)):
-        print(f"{what}: {new[k]:.2f} s here, {old[k]:.2f} s in the landed version ({ref}), same run: ratio "
-              f"{old[k] / new[k]:.2f}")
+        print(f"{what}: wall {new[k]:.2f} s here, {old[k]:.2f} s in the landed version ({ref}), ratio "
+              f"{old[k] / new[k]:.2f}; CPU {new[k + 2]:.2f} s here, {old[k + 2]:.2f} s landed, ratio "
+              f"{old[k + 2] / new[k + 2]:.2f} (same run, {rounds} alternating rounds)")
 
 
 def main() -> None:
@@ -125,7 +128,7 @@ def main() -> None:
     if a.baseline:
         against_landed(a.baseline, aircraft, a.tail, a.runs, a.repeat)
     m, sc, params, seeds = flight(aircraft, a.tail, a.runs)
-    best_setup, best_fly, best_total, setups, res = timed(m, sc, params, seeds, a.repeat)
+    best_setup, best_fly, best_total, _, _, setups, res = timed(m, sc, params, seeds, a.repeat)
     failed = sum(1 for f in res.flags if f)
     k = max(1, min(a.baseline_runs, a.runs))
     t0 = time.perf_counter()
