@@ -1,7 +1,7 @@
 """The coupled pair's speed: a real ArduPlane SITL flying perchlink's physics through the JSON backend.
 
     python benchmarks/bench_ardupilot.py [--rate 200] [--speedups 1,10,1000] [--baseline REF] [--rounds 2]
-                                         [--placements free,split,same] [--legacy] [--json]
+                                         [--placements free,split,same] [--instructions N] [--legacy] [--json]
 
 The physics runs in its own process as ``perchlink sitl --ardupilot`` runs it (this process is the ground
 station, streams at 2 Hz), air-started in FBWA, switched to AUTO on a straight track and measured over a
@@ -26,8 +26,10 @@ window of simulated time. Printed, in one run:
   0, ArduPlane on CPU 1), ``same`` (both on CPU 0), all current code, flat out;
 * the physics alone: ArduPlane's packets captured in the flat-out run replayed through
   ``JsonBackend.handle`` + ``after_reply`` (no sockets, MCAP logging on) in this tree and in the landed
-  tree (CPU per frame, alternating, best of several); with ``--legacy`` also against the code before the
-  FlightCore speed-up (``benchmarks/legacy_physics.py``, same reply bytes checked), with where the time goes.
+  tree (CPU per frame, alternating, best of several); with ``--instructions N`` the same replay's
+  instructions per frame under callgrind in both trees (a count the machine's load does not move);
+  with ``--legacy`` also against the code before the FlightCore speed-up (``benchmarks/legacy_physics.py``,
+  same reply bytes checked), with where the time goes.
 
 Needs ArduPlane ($ARDUPLANE_BIN or ../shared/ardupilot/arduplane); without it, the physics alone on
 synthetic packets.
@@ -474,6 +476,41 @@ def replay_in(tree: str | None, packets_file: Path, repeat: int = 3) -> tuple[fl
     return tuple(float(v) for v in p.stdout.split()[-3:])
 
 
+#: The replay as one pass over the first N packets (N = argv[3]; 0 = start-up only), for an instruction count.
+REPLAY_ONCE = r'''
+import pickle, sys, tempfile
+from perchlink.dynamics import load_model
+from perchlink.sitl.ardupilot import JsonBackend
+packets = pickle.load(open(sys.argv[1], "rb"))[: int(sys.argv[3]) + 1]
+m = load_model()
+with tempfile.TemporaryDirectory() as d:
+    be = JsonBackend(m, port=0, servo_map=sys.argv[2], start_free=True, log=f"{d}/r.mcap")
+    be.handle(packets[0])
+    for p in packets[1:]:
+        be.handle(p, defer=True)
+        be.after_reply()
+    be.close()
+'''
+
+
+def instructions_per_frame(tree: str | None, packets_file: Path, frames: int, workdir: Path) -> float | None:
+    """Instructions per frame of the replay under callgrind (the difference of ``frames`` packets and none):
+    a count the machine's load does not change. None without valgrind."""
+    if shutil.which("valgrind") is None:
+        return None
+    counts = []
+    for n in (0, frames):
+        out = workdir / f"cg_{'landed' if tree else 'current'}_{n}.out"
+        p = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, "-c",
+                            REPLAY_ONCE, str(packets_file), str(MAP), str(n)], env=env_for(tree), cwd=tree or ROOT,
+                           capture_output=True, text=True)
+        tot = [ln for ln in p.stderr.splitlines() if "Collected :" in ln]
+        if p.returncode != 0 or not tot:
+            raise SystemExit(f"callgrind failed ({'landed' if tree else 'current'} tree):\n{p.stderr[-2000:]}")
+        counts.append(int(tot[-1].split(":")[-1]))
+    return (counts[1] - counts[0]) / frames
+
+
 def probe_cost_us(n: int = 20000) -> tuple[float, float]:
     """(CPU per frame the probe itself adds: a recv + a sendto through it less the bare socket calls; of it,
     the wall time it adds to the reply path it measures: its packet-in to reply-sent less a bare sendto)."""
@@ -516,6 +553,9 @@ def main() -> int:
     ap.add_argument("--rounds", type=int, default=2, help="flat-out rounds of current and landed, alternating")
     ap.add_argument("--placements", default="free,split,same", help="flat-out placements to run (current code)")
     ap.add_argument("--legacy", action="store_true", help="also the pre-FlightCore-speed-up comparison")
+    ap.add_argument("--instructions", type=int, default=0, metavar="N",
+                    help="also count the replay's instructions per frame over N packets under callgrind, both trees "
+                         "(a few minutes; independent of the machine's load)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     model = load_model()
@@ -596,6 +636,15 @@ def main() -> int:
               f"them, logging on, best of 9): CPU {nb[0]:.1f} us per frame vs landed {ob[0]:.1f} (ratio "
               f"{ob[0] / nb[0]:.2f}); on the reply's path (handle) {min(x[1] for x in new_t):.1f} vs "
               f"{min(x[1] for x in old_t):.1f} us (ratio {min(x[1] for x in old_t) / min(x[1] for x in new_t):.2f})")
+        if args.instructions:
+            n = min(args.instructions, len(packets) - 1)
+            ic = instructions_per_frame(None, pkfile, n, d)
+            il = instructions_per_frame(tree, pkfile, n, d)
+            if ic is None:
+                print("  instructions: valgrind not found")
+            else:
+                print(f"  physics alone, instructions per frame (callgrind, {n} packets, handle + after_reply): "
+                      f"{ic / 1e3:.0f} k vs landed {il / 1e3:.0f} k (ratio {il / ic:.2f})")
         if args.legacy:
             b = physics_alone(model, packets)
             b["rate_hz"] = rate
