@@ -88,6 +88,47 @@ def test_run_model_is_the_model_of_the_dispersed_aircraft(fast_perch):
     assert disperse_aircraft(m.aircraft, {}) is m.aircraft
 
 
+def test_batch_right_hand_side_is_the_scalar_one_per_run(fast_perch):
+    """The batch engine's right-hand side (FlightModel.rhs_many over runs, its table reduction, mass sums,
+    thrust and winds) against each run's scalar FlightModel._rhs: the same RK4 stages (the nominal paths'
+    positions and rates at the stage times plus the run's command offsets) give the same states to
+    rounding for 1 s of the dispersed morphing maneuver with a gust, step after step."""
+    m, sc = fast_perch[:2]
+    nom, setups = setup_runs(m, sc, PARAMS, [0, 5, 6, 7])
+    sc1 = replace(sc, duration=1.0)
+    res = fly_batch(m, sc1, setups, nom, traces=tuple(range(len(PARAMS))), trace_rate_hz=250.0)
+    dt, hd = 1.0 / 250.0, 0.5 / 250.0
+    at = nom.paths.at_list
+    for i, rs in enumerate(setups):
+        mi = single_flight(m, rs)[0]
+        off = rs.offsets.tolist()
+
+        def stage(t, _off=off):
+            p, r = at(t)
+            return [a + o for a, o in zip(p, _off)], r
+
+        y = rs.y0.tolist()
+        tr = res.traces[i]
+        for k in range(250):
+            t = k * dt
+            (p0, r0), (pm, rm), (p1, r1) = stage(t), stage(t + hd), stage(t + dt)
+            k1 = mi._rhs(t, y, p0, r0, False)[0]
+            k2 = mi._rhs(t + hd, [a + hd * b for a, b in zip(y, k1)], pm, rm, False)[0]
+            k3 = mi._rhs(t + hd, [a + hd * b for a, b in zip(y, k2)], pm, rm, False)[0]
+            k4 = mi._rhs(t + dt, [a + dt * b for a, b in zip(y, k3)], p1, r1, False)[0]
+            y = [a + (dt / 6.0) * (b + 2.0 * c + 2.0 * d + e) for a, b, c, d, e in zip(y, k1, k2, k3, k4)]
+            assert tr["t"][k + 1] == pytest.approx(t + dt, abs=1e-12)
+            assert tr["theta"][k + 1] == pytest.approx(y[3], abs=1e-12), (i, k)
+            assert tr["altitude"][k + 1] == pytest.approx(-y[5], abs=1e-10), (i, k)
+            assert tr["x"][k + 1] == pytest.approx(y[4], abs=1e-10), (i, k)
+        wx, wz = mi.env.wind(1.0)
+        ct, st = math.cos(y[3]), math.sin(y[3])
+        ua, wa = y[0] - (wx * ct - wz * st), y[1] - (wx * st + wz * ct)
+        assert tr["V"][-1] == pytest.approx(math.hypot(ua, wa), abs=1e-11)
+        assert tr["alpha"][-1] == pytest.approx(math.atan2(wa, ua), abs=1e-12)
+    assert np.abs(res.traces[0]["theta"] - res.traces[1]["theta"]).max() > 1e-4  # the runs differ
+
+
 def test_batch_trim_equals_trim(fast_perch):
     from perchlink.dynamics.trim import trim
     from perchlink.simulation.batch import _prepare, _run_model, nominal, trim_many
