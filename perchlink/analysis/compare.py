@@ -257,7 +257,10 @@ def compare_log(path, model, tol: Tolerances | None = None, *, elevator_range=No
                                               sigma_a=max(est.noise.get("alpha", 0.0),
                                                           3 * float(np.median(est.sigma["alpha"])), 1e-4),
                                               airspeed=(est.t, est.V) if np.all(np.isfinite(est.V)) else None,
-                                              g=model.env.g, closed_loop=bool(loop["closed_loop"]))
+                                              g=model.env.g, closed_loop=bool(loop["closed_loop"]),
+                                              accel=(tel.imu["t"], tel.imu["ax"], tel.imu["az"])
+                                              if tel.imu is not None else None,
+                                              sigma_acc=est.noise.get("accel", 0.05))
                 if r is not None:
                     modes.append(_mode_record(model, r, cond, cfg0, tol, bad, loop=loop))
                     idents.append(r)

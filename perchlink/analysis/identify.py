@@ -21,7 +21,21 @@ percent when it was left out (measured on ARES-C variants; docs/compare.md):
 
 The actuator messages come at ~10 Hz while a ruddervator edge lasts a few ms, so the time of each edge
 inside its sample interval is a fitted parameter too (the edge is a ramp at the actuator's rate
-limit). Several starting points (natural frequency 3/8/20 rad/s, damping 0.3/0.8) are tried; the best
+limit). The model is discretized exactly (matrix exponential) with each step's inputs taken at the
+step's midpoint: held from its start instead, every input lags half a step, which biased zeta by
++0.015 on the exact response of a linear model.
+
+From a doublet flown open loop, the accelerometers are a third output: the normal specific force
+``a_n = a_z cos(alpha0) - a_x sin(alpha0)`` changes by ``V0 (Z_a alpha + (A_aq - 1) q + Z_d u + Z_u u/V)``
+in level flight, the alpha row's lift measured at the IMU's rate. On the ARES-C variants it narrows
+the seed-to-seed spread of wn (sd 0.9-1.4 % against 0.8-2.0 %) and removes the +0.01-0.02 zeta bias;
+on the calibrated ARES-C, whose heavily damped short period (zeta ~0.9) the q and alpha fit could not
+pin down (sd 3.4-7.7 % in wn), it cuts the spread to 0.9-1.4 % (docs/compare.md). With it the
+airspeed input's slow error (the filter's airspeed drifts: a quadratic over the window) is fitted too.
+Not from a step (it moves the aircraft to a new trim, beyond the linear model) and not in closed
+loop (the elevator moves between its logged samples).
+
+Several starting points (natural frequency 3/8/20 rad/s, damping 0.3/0.8) are tried; the best
 fit wins. wn and zeta are those of the eigenvalues of the fitted matrix; their 1-sigma (and that of
 ``M_d``) comes from the parameter covariance ``s^2 (J^T J)^-1`` propagated by finite differences.
 
@@ -110,7 +124,12 @@ def _expm3(A: np.ndarray, eye: np.ndarray) -> np.ndarray:
 SCREEN_NFEV = 8
 #: Parameter layout of the short-period fit (before the fitted edge times).
 SP_PARAMS = ("Z_alpha", "M_alpha", "M_q", "Z_de", "M_de", "q_offset", "alpha_offset", "alpha_0", "q_0",
-             "A_alpha_q", "Z_u", "M_u", "k_neg")
+             "A_alpha_q", "Z_u", "M_u", "k_neg", "a_n_offset", "uV_drift_1", "uV_drift_2")
+#: Whether the short-period fit uses the accelerometers when given (``accel``); off: the q and alpha fit alone
+#: (scripts/identify_accuracy_table.py --no-accel compares the two).
+USE_ACCEL = True
+#: Whether the airspeed input's slow error (a quadratic over the window) is fitted along with the accelerometers.
+DRIFT = True
 #: Smallest share of the input's peak a doublet's other side must reach before its own effectiveness
 #: (``k_neg``) is fitted: a one-sided step says nothing about the other side.
 TWO_SIDED_MIN = 0.3
@@ -130,7 +149,9 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
                      window: tuple[float, float], *, dt: float = 0.002,
                      sigma_q: float = 1.0, sigma_a: float = 1.0,
                      airspeed: tuple[np.ndarray, np.ndarray] | None = None, g: float = 9.80665,
-                     closed_loop: bool = False) -> Identified | None:
+                     closed_loop: bool = False,
+                     accel: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, sigma_acc: float = 0.05
+                     ) -> Identified | None:
     """Output-error short-period fit (module docstring); ``edges`` are ruddervator edges.
 
     ``airspeed`` (t, V): the measured (estimated) airspeed, whose relative change u/V drives the model
@@ -150,9 +171,23 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         ta, ya = t_a[ma], alpha[ma]
         use_a = len(ta) >= 10
     tg = np.arange(a, b + dt, dt)
+    # The inputs are held over each step of the discrete model (x_{k+1} = Ad x_k + Bd u_k), so u_k is the
+    # input at the middle of the step: held at its start, a ramp or a doublet would lag by dt / 2 (1 ms),
+    # which the fitted edge times cannot absorb when the edge sits at the first sample of its interval,
+    # and which biased zeta by +0.015 on the exact response of a linear model (docs/compare.md).
+    # Not in closed loop: there the input between samples is a reconstruction (a ramp, its own step, then a
+    # straight line to the next sample), and the half step moved a pitch hold's wn from within 6 % to -8 %
+    # (tests/test_compare_closed_loop.py): a closed-loop fit is that sensitive to its input model.
+    tu = tg + (0.0 if closed_loop else 0.5 * dt)
     # Input: linear interpolation of the logged samples, except on the fast edges, which are ramps at
-    # the rate limit starting at a fitted time inside their sample interval.
+    # the rate limit starting at a fitted time inside their sample interval. In open loop an edge whose
+    # motion the samples resolve (logged values inside it: a fast log, or an actuator slower than its rate
+    # limit) is the interpolated samples themselves (in closed loop such an edge is the input's step plus
+    # the feedback's motion after it, and keeps its fitted ramp and step, below).
     ts, vs = de_samples
+    t_first = min(e.t0 for e in edges)
+    if not closed_loop:
+        edges = [e for e in edges if int(np.sum((ts > e.t0 + 1e-9) & (ts < e.t1 - 1e-9))) == 0]
     vs_lin = vs.copy()
     for e in edges:  # remove the edge's jump from the interpolated series
         k = int(np.searchsorted(ts, e.t1 - 1e-9))
@@ -162,9 +197,9 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         # follows it (linear interpolation cuts the corners of its few-hertz motion)
         from scipy.interpolate import PchipInterpolator
 
-        base = PchipInterpolator(ts, vs_lin, extrapolate=False)(np.clip(tg, ts[0], ts[-1])) - de0
+        base = PchipInterpolator(ts, vs_lin, extrapolate=False)(np.clip(tu, ts[0], ts[-1])) - de0
     else:
-        base = np.interp(tg, ts, vs_lin) - de0
+        base = np.interp(tu, ts, vs_lin) - de0
     ne = len(edges)
     steps = np.array([e.v1 - e.v0 for e in edges])
     lo_t = np.array([e.t0 for e in edges])
@@ -180,15 +215,15 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         u = base.copy()
         for k, (s, tau) in enumerate(zip(steps, taus)):
             if amps is None:
-                u += np.sign(s) * np.clip(rate * (tg - tau), 0.0, abs(s))
+                u += np.sign(s) * np.clip(rate * (tu - tau), 0.0, abs(s))
                 continue
             A = amps[k]
             tp = tau + abs(A) / rate
-            d = np.sign(A) * np.clip(rate * (tg - tau), 0.0, abs(A))
+            d = np.sign(A) * np.clip(rate * (tu - tau), 0.0, abs(A))
             if tp < t1s[k]:  # from the ramp's plateau straight to the next logged sample
-                m = (tg >= tp) & (tg < t1s[k])
-                d[m] = A + (s - A) * (tg[m] - tp) / (t1s[k] - tp)
-                d[tg >= t1s[k]] = s
+                m = (tu >= tp) & (tu < t1s[k])
+                d[m] = A + (s - A) * (tu[m] - tp) / (t1s[k] - tp)
+                d[tu >= t1s[k]] = s
             u += d
         return u
 
@@ -203,9 +238,9 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         tv, vv = airspeed
         mv = (tv >= a) & (tv <= b) & np.isfinite(vv)
         if mv.sum() >= 10:
-            pre = mv & (tv < edges[0].t0)
+            pre = mv & (tv < t_first)
             V0 = float(np.mean(vv[pre])) if pre.any() else float(np.mean(vv[mv]))
-            uv = np.interp(tg, tv[mv], vv[mv]) / V0 - 1.0
+            uv = np.interp(tu, tv[mv], vv[mv]) / V0 - 1.0
     free = np.ones(n_fixed + ne + n_amp, bool)
     if uv is None:
         free[[10, 11]] = False
@@ -213,12 +248,36 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         free[10] = False  # Z_u from the trim's lift balance (below), not fitted
     if not two_sided:
         free[12] = False
+    # The accelerometers: the normal specific force in wind axes a_n = a_z cos(alpha0) - a_x sin(alpha0) is
+    # V (alpha' - q) - g cos(gamma), so its change is V0 (Z_a alpha + (A_aq - 1) q + Z_d u + Z_u u/V) in level
+    # flight: the lift the short period's alpha row stands for, measured at 50 Hz and more (a vane at 10 Hz,
+    # or alpha from the filter, only sees it through alpha itself). A third output with its own offset.
+    # Only from an input that goes both ways and returns (a doublet): a sustained step moves the aircraft to a
+    # new trim, and on a low-static-margin aircraft far (1 deg of ruddervator: 3.4 deg of alpha and the
+    # phugoid under way within the window), where a_n carries more than the linear model's lift (measured:
+    # wn -24 % with it, -10 % without, on the calibrated ARES-C); the step's fit keeps q and alpha. Nor in
+    # closed loop: the feedback moves the elevator between its logged samples, and a_n, which follows the
+    # elevator at once (Z_d), carries the reconstruction's error (a pitch hold: wn -7.6 % with it).
+    an = None
+    if USE_ACCEL and accel is not None and uv is not None and two_sided and not closed_loop:
+        tc, acx, acz = accel
+        mc = (tc >= a) & (tc <= b) & np.isfinite(acx) & np.isfinite(acz)
+        if mc.sum() >= 20:
+            al0 = float(np.median(ya[ta < t_first])) if use_a and np.any(ta < t_first) else 0.0
+            tn = tc[mc]
+            an = acz[mc] * math.cos(al0) - acx[mc] * math.sin(al0)
+            sig_n = max(sigma_acc, 1e-4)
+    if an is None:
+        free[13] = False
+    if not (DRIFT and uv is not None and an is not None):
+        free[[14, 15]] = False
 
     from scipy.signal import lfilter
 
     eye = np.eye(4)
     drive = np.zeros((len(tg), 3))  # columns: the ruddervator input, u/V, a unit impulse (free response)
     drive[0, 2] = 1.0
+    tau = (tu - a) / max(b - a, 1e-9)
     if uv is not None:
         drive[:, 1] = uv
     full0 = np.zeros(n_fixed + ne + n_amp)
@@ -243,6 +302,8 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         Ad, Bd = E[:2, :2], E[:2, 2:4]
         u = u_of(pp[n_fixed:n_fixed + ne], pp[n_fixed + ne:] if n_amp else None)
         drive[:, 0] = np.where(u >= 0.0, u, pp[12] * u)
+        if uv is not None:  # the measured u/V plus its fitted slow error (the filter's airspeed drifts)
+            drive[:, 1] = uv + tau * (pp[14] + pp[15] * tau)
         # x_{k+1} = Ad x_k + Bd u_k: each output is C (zI - A)^-1 B u = (b1 z^-1 + b2 z^-2) / den(z^-1) u;
         # one IIR pass 1/den over the inputs and the impulse, then the two-tap numerators per state.
         den = np.array([1.0, -np.trace(Ad), np.linalg.det(Ad)])
@@ -266,23 +327,35 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         r = (np.interp(tq, tg, X[:, 1]) + pp[5] - yq) / sigma_q
         if use_a:
             r = np.concatenate([r, (np.interp(ta, tg, X[:, 0]) + pp[6] - ya) / sigma_a])
+        if an is not None:
+            r = np.concatenate([r, (np.interp(tn, tg, normal_accel(pp, X)) + pp[13] - an) / sig_n])
         return r
 
-    q0 = float(np.median(yq[tq < edges[0].t0])) if np.any(tq < edges[0].t0) else 0.0
-    a0 = float(np.median(ya[ta < edges[0].t0])) if use_a and np.any(ta < edges[0].t0) else 0.0
+    def normal_accel(pp, X):
+        # at the grid points: the held inputs either side averaged (they are the step midpoints' values)
+        ue = drive[:, 0].copy()
+        ue[1:] = 0.5 * (ue[1:] + drive[:-1, 0])
+        return V0 * (pp[0] * X[:, 0] + (pp[9] - 1.0) * X[:, 1] + pp[3] * ue + pp[10] * drive[:, 1])
+
+    q0 = float(np.median(yq[tq < t_first])) if np.any(tq < t_first) else 0.0
+    a0 = float(np.median(ya[ta < t_first])) if use_a and np.any(ta < t_first) else 0.0
+    n0 = (float(np.median(an[tn < t_first])) if np.any(tn < t_first) else float(np.median(an))) if an is not None \
+        else 0.0
     # Multi-start in two stages: a few iterations from every starting point, then the best screened fit
     # runs to convergence, and any other only while its screened cost is below the converged best's.
     a_lo = np.where(steps > 0, 0.3 * steps, 3.0 * steps)[:n_amp]  # the edge's own step, same sign as the
     a_hi = np.where(steps > 0, 3.0 * steps, 0.3 * steps)[:n_amp]  # logged change, 0.3-3 times it
-    lo = np.concatenate([[-200, -5000, -200, -200, -5000, -1, -1, -0.5, -2, 0.3, -20, -500, 0.2], lo_t, a_lo])[free]
-    hi = np.concatenate([[50, 500, 50, 200, 5000, 1, 1, 0.5, 2, 1.5, 20, 500, 5.0], hi_t + 1e-9, a_hi])[free]
+    lo = np.concatenate([[-200, -5000, -200, -200, -5000, -1, -1, -0.5, -2, 0.3, -20, -500, 0.2, -50, -0.05, -0.05],
+                         lo_t, a_lo])[free]
+    hi = np.concatenate([[50, 500, 50, 200, 5000, 1, 1, 0.5, 2, 1.5, 20, 500, 5.0, 50, 0.05, 0.05],
+                         hi_t + 1e-9, a_hi])[free]
     trials = []
     for wn0 in (3.0, 8.0, 20.0):
         for z0 in (0.3, 0.8):
             Za0 = -2.0
             Mq0 = -2 * z0 * wn0 - Za0
             Ma0 = -(wn0 ** 2) + Za0 * Mq0
-            p0 = np.concatenate([[Za0, Ma0, Mq0, 0.0, -wn0 ** 2], [q0, a0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
+            p0 = np.concatenate([[Za0, Ma0, Mq0, 0.0, -wn0 ** 2], [q0, a0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, n0, 0.0, 0.0],
                                  0.5 * (lo_t + hi_t), steps[:n_amp]])[free]
             p0 = np.clip(p0, lo + 1e-9, hi - 1e-9)
             try:
@@ -318,6 +391,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     rms = float(np.sqrt(np.mean((np.interp(tq, tg, X[:, 1]) + p[5] - yq) ** 2)))
     method = "output-error fit, 2-state short-period model (alpha, q"
     method += "; u/V from the airspeed as an input" if uv is not None else ""
+    method += "; the accelerometers' normal specific force as a third output" if an is not None else ""
     method += "; own ruddervator effectiveness each side of trim)" if two_sided else ")"
     params = {k: float(v) for k, v, f in zip(SP_PARAMS, p, free) if f}
     # M_de is the pitch effectiveness over the positive side of the input (both sides when k_neg is not
@@ -327,7 +401,8 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     return Identified("short_period", wn, zeta, ws, zs, a, b, method, rms, "; ".join(notes), (lam, lam.conjugate()),
                       {"t": tq, "measured": yq, "fitted": np.interp(tq, tg, X[:, 1]) + p[5], "signal": "q",
                        "parameters": params, "M_de_sigma": ms, "M_de_range": u_side, "de0": de0, "two_sided": two_sided,
-                       "V0": V0, "residual_to_noise": rms / sigma_q if sigma_q > 0 else math.nan})
+                       "V0": V0, "residual_to_noise": rms / sigma_q if sigma_q > 0 else math.nan,
+                       "accelerometers": an is not None})
 
 
 def fit_phugoid(series: list[tuple[str, np.ndarray, np.ndarray, float]], window: tuple[float, float]
