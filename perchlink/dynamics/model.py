@@ -30,6 +30,8 @@ STATE = ("u", "w", "q", "theta", "x", "z")
 RHS_CHANNELS = (("wing_body.CL", "tail.CL"), ("wing_body.CD", "tail.CD"), ("wing_body.Cm", "tail.Cm"), ("a_t",),
                 ("deps_dalpha",), ("CLa_wb",), ("xac_wb",))
 _RHS_VALUES: dict = {}  # id(table) -> (table, rhs_values array)
+#: How many of its last evaluations FlightModel.coefficients remembers (a trim's repeats are ~12 calls apart).
+_COEF_MEMO = 16
 
 
 @dataclass(frozen=True)
@@ -109,6 +111,7 @@ class FlightModel:
         self.post_stall_calls = 0  # look-ups answered by the post-stall model (trial stages included)
         self._pivot_key, self._pivot = None, (0.0, 0.0)
         self._arm_key, self._arm_px = None, 0.0  # tail_arm's pivot x of the last boom angle
+        self._coef_memo = None  # coefficients(): (owner id, aircraft, table, {key: result})
         self._mass_model = None  # the aircraft's (perchlink.geometry.aircraft._MassModel), on first use
 
     # ------------------------------------------------------------------ pieces
@@ -204,11 +207,30 @@ class FlightModel:
     def coefficients(self, alpha: float, config: dict[str, float], qhat: float = 0.0, adhat: float = 0.0,
                      mass: tuple[float, float, float, float] | None = None) -> tuple[float, float, float, dict]:
         """(CL, CD, Cm about the cg, aux) at angle of attack ``alpha`` and the normalized rates
-        ``qhat = q c/(2V)``, ``adhat = alphadot c/(2V)``. ``aux`` carries the Datcom derivatives."""
+        ``qhat = q c/(2V)``, ``adhat = alphadot c/(2V)``. ``aux`` carries the Datcom derivatives.
+
+        The last :data:`_COEF_MEMO` evaluations are remembered: trim's root finder asks for the same points
+        again (the ruddervator's limits every pass, the root after the search: ~40 % of a trim's calls).
+        A repeat returns the same floats (a copy of ``aux``); evaluations that touched the table's
+        out-of-table counters or the post-stall model are not remembered (a repeat counts them again)."""
+        memo = self._coef_memo
+        if memo is None or memo[0] != id(self) or memo[1] is not self.aircraft or memo[2] is not self.table:
+            memo = self._coef_memo = (id(self), self.aircraft, self.table, {})  # a copy gets its own
+        seen = memo[3]
+        key = (alpha, qhat, adhat, mass, self.drag_scale, self._cd_parasite, tuple(config.items()))
+        got = seen.pop(key, None)
+        if got is not None:
+            seen[key] = got  # the most recent last
+            return got[0], got[1], got[2], dict(got[3])
+        counts = (self.table.out_of_table, self.post_stall_calls)
         mp = mass or self.mass(config)
         CL, CD, cm_cg, d = self._coefficients(alpha, config, mp)
         CL += d["CL_q"] * qhat + d["CL_alphadot"] * adhat
         cm_cg += d["Cm_q"] * qhat + d["Cm_alphadot"] * adhat
+        if counts == (self.table.out_of_table, self.post_stall_calls):
+            if len(seen) >= _COEF_MEMO:
+                del seen[next(iter(seen))]
+            seen[key] = (CL, CD, cm_cg, dict(d))
         return CL, CD, cm_cg, d
 
     def _static(self, v, alpha: float, x_cg: float, z_cg: float) -> tuple[float, float, float]:
