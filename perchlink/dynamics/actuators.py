@@ -41,6 +41,18 @@ class PiecewiseLinear:
         t0, t1 = self.t[i], self.t[i + 1]
         return float(self.v[i] + (self.v[i + 1] - self.v[i]) * (t - t0) / (t1 - t0))
 
+    def left(self, t: float) -> float:
+        """The limit from the left at t: before a step at t, its earlier value (exact, no nudged time)."""
+        i = int(np.searchsorted(self.t, t, side="left")) - 1
+        if i < 0:
+            return float(self.v[0])
+        if i >= len(self.t) - 1:
+            return float(self.v[-1])
+        t0, t1 = self.t[i], self.t[i + 1]
+        if t == t1:
+            return float(self.v[i + 1])
+        return float(self.v[i] + (self.v[i + 1] - self.v[i]) * (t - t0) / (t1 - t0))
+
 
 def rate_limited_path(cmd: PiecewiseLinear, p0: float, rate: float, t0: float, t1: float
                       ) -> tuple[np.ndarray, np.ndarray]:

@@ -176,7 +176,7 @@ def resolve_scenario(arg: str | Path) -> Path:
 
 def _limits(f: PiecewiseLinear, t: float) -> tuple[float, float]:
     """Left and right limits of a schedule at t (before its first knot a schedule holds its first value)."""
-    return f(t - 1e-9), f(t)
+    return f.left(t), f(t)
 
 
 def add_schedules(a: PiecewiseLinear, b: PiecewiseLinear) -> PiecewiseLinear:
