@@ -28,7 +28,8 @@ def register(sub) -> None:
     q = osub.add_parser(
         "perch", help="an optimal perch: direct collocation, re-simulation, TVLQR tracker, Monte Carlo",
         description="Solve a perch problem (sim/optimize/*.toml; default glider_perch, Tedrake's perching glider; "
-                    "'ares': the ARES-C from its cruise trim, frozen and morphing) "
+                    "'ares_perch': the ARES-C from its cruise trim to a perch, frozen and morphing; "
+                    "'ares': its slowest arrival in a +-3 m corridor) "
                     "by Hermite-Simpson direct collocation in CasADi + IPOPT, re-simulate the optimal schedule "
                     "open loop with scipy's RK45 (rtol 1e-9), build a time-varying LQR tracker along it and fly "
                     "the launch-dispersion Monte Carlo. Docs: docs/optimize.md.")
@@ -42,6 +43,9 @@ def register(sub) -> None:
     q.add_argument("--fixed-config", action="store_true",
                    help="ARES-C problems (e.g. 'ares'): solve only the frozen configuration (by default both the "
                         "frozen and the morphing perch are solved and compared); the glider has no morph")
+    q.add_argument("--cost", choices=("speed", "stall-distance"), default=None,
+                   help="ARES-C problems: the cost (default: the problem's [cost] kind): 'speed' the arrival speed "
+                        "(the claw's at a perch), 'stall-distance' the distance flown past the stall angle")
     q.add_argument("--out", "-o", default=None, metavar="FILE",
                    help="write the optimal schedule (glider: .csv or .json; knots: t, state, input; ARES-C: a "
                         "scenario .toml that `perchlink simulate` flies, the frozen one beside it as *_frozen.toml)")
@@ -66,6 +70,8 @@ def run(args) -> int:
 
         return run_ares(args, path)
     problem = load_problem(path)
+    if args.cost:
+        raise InputError(f"'{problem.name}' has the literature's fixed cost: --cost is for an ARES-C perch problem")
     if args.fixed_config:
         raise InputError(f"'{problem.name}' flies the flat-plate glider, which has no morph degrees of freedom: "
                          "--fixed-config is for an ARES-C perch problem (not implemented yet)")

@@ -15,6 +15,8 @@ def run_ares(args, path: Path) -> int:
     from ..optimize.ares import load_ares_problem, optimize_ares
 
     problem = load_ares_problem(path)
+    if args.cost:
+        problem.cost = args.cost
     if args.runs:
         raise InputError("--runs (the Monte Carlo) is for the glider's problem; the ARES-C perch has none yet")
     out = check_output(args.out, "schedule") if args.out else None
@@ -44,7 +46,12 @@ def _print(rec: dict) -> None:
         ok = "ok" if r["success"] else ("feasible, not converged" if r["success_or_feasible"] else "NOT CONVERGED")
         print(f"  {name}: [{ok}] IPOPT {r['status']}; {r['intervals']} intervals; max defect (exact table) "
               f"{r['defect_max']:.1e}; table: {r['solver']['table']}")
-        print(f"    cost {r['cost']:.4f} (final speed {r['final_speed_m_s']:.3f} m/s + rate regularization "
+        if rec.get("cost_kind") == "stall-distance":
+            main = f"distance past stall {r['stall_distance_m']:.3f} m"
+        else:
+            what = "claw speed at the perch" if r.get("perch") else "final speed"
+            main = f"{what} {r['arrival_speed_m_s']:.3f} m/s"
+        print(f"    cost {r['cost']:.4f} ({main} + rate regularization "
               f"{r['solver']['rate_regularization']:.4f}); T {r['T_s']:.3f} s; altitude change "
               f"{r['altitude_change_m']:+.2f} m; distance {r['distance_m']:.1f} m; alpha peak "
               f"{r['alpha_peak_deg']:.2f} deg;\n    final pitch {r['final_pitch_deg']:.1f} deg, flight path "
@@ -57,12 +64,34 @@ def _print(rec: dict) -> None:
             print(f"    re-simulated ({rs['integrator']}): final speed {rs['final_speed_m_s']:.3f} m/s "
                   f"({rs['speed_error_m_s']:+.3f}), misses the optimum's end by {rs['position_error_m']:.3f} m, "
                   f"altitude change {rs['altitude_change_m']:+.2f} m, alpha peak {rs['alpha_peak_deg']:.2f} deg")
+        if rs and rs.get("claw_miss_m") is not None:
+            print(f"    open loop at T: the claw {rs['claw_miss_m'] * 100:.1f} cm from the perch at "
+                  f"{rs['claw_speed_m_s']:.2f} m/s ({'reaches' if rs['reached_perch'] else 'MISSES'} the perch: "
+                  "5 cm, 2 m/s)")
+            sf = rs["scenario_flight"]
+            for e in sf["events"]:
+                print(f"    simulate: {e['text']}")
+            if not sf["captured"]:
+                cl = sf.get("closest") or {}
+                print(f"    simulate: NO perch capture (closest {cl.get('distance_m', float('nan')):.3f} m at "
+                      f"{cl.get('speed_m_s', float('nan')):.2f} m/s)")
+        if r.get("tracker"):
+            tk = r["tracker"]
+            print(f"    TVLQR tracker ({tk['integrator']}): the claw {tk['claw_miss_m'] * 100:.1f} cm from the perch "
+                  f"at {tk['claw_speed_m_s']:.2f} m/s")
+        if r.get("reached_by") is not None:
+            print(f"    reaches the perch (5 cm, 2 m/s): {r['reached_by']}")
         if r.get("schedule_file"):
             print(f"    schedule: {r['schedule_file']}  (perchlink simulate {r['schedule_file']})")
     cmp_ = rec.get("comparison")
     if cmp_:
         print(f"  morphing vs frozen: cost {cmp_['morphing_cost']:.4f} vs {cmp_['frozen_cost']:.4f} "
               f"({'no worse' if cmp_['morphing_no_worse'] else 'WORSE: the solve did not find the frozen optimum'})")
+    if rec.get("perch"):
+        pp = rec["perch"]
+        print(f"  perch: {pp['dx_m']:g} m ahead, {pp['dh_m']:+g} m; the claw under {pp['claw_speed_max_m_s']:g} m/s; "
+              f"alpha {pp['alpha_range_deg'][0]:g} .. {pp['alpha_range_deg'][1]:g} deg (post-stall blend); cost: "
+              f"{rec['cost_kind']}")
     for n in rec.get("notes", []):
         print(f"  note: {n}")
     for f in rec.get("figures", []):

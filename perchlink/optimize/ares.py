@@ -44,6 +44,8 @@ from .ares_rhs import casadi_rhs, table_bounds
 #: The optimizer's controls (actuator positions at the knots), in this order.
 CONTROLS = ("iota", "theta_b", "theta_t", "delta_e", "throttle")
 MORPH = ("iota", "theta_b", "theta_t")
+#: The cost options (``[cost] kind``, ``--cost``).
+COST_KINDS = ("speed", "stall-distance")
 #: State scales (u, w, q, theta, x, z) for the NLP's variables and defects.
 _XSCALE = np.array([20.0, 5.0, 1.0, 0.5, 100.0, 5.0])
 
@@ -54,7 +56,7 @@ class AresPerchProblem:
     description: str = ""
     start_scenario: str = "cruise"  # the scenario whose initial trim is the start (name or path)
     aircraft: str | None = None  # None: the start scenario's aircraft (the shipped ARES-C)
-    corridor_m: float = 3.0
+    corridor_m: float | None = 3.0  # None: no altitude corridor (the ground clearance only)
     t_min: float = 2.0
     t_max: float = 20.0
     t_guess: float = 8.0
@@ -64,7 +66,28 @@ class AresPerchProblem:
     corridor_margin: float = 0.1  # m inside the corridor, for the same reason
     rate_weight: float = 1e-3
     intervals: int = 60
+    coarse_intervals: int | None = None  # first smoothed stage on this coarser mesh (coarse to fine)
     source: str = ""
+    # --- the perch (a [perch] table): the claw point at (start x + perch_dx, start altitude + perch_dh) at T
+    perch_dx: float | None = None  # None: no perch (the old problem: slowest arrival in the corridor)
+    perch_dh: float = 0.0
+    claw_speed_max: float = 1.5  # m/s, the claw point's speed at T (the grasp's capture speed less a margin)
+    capture_radius: float = 0.1  # m, written into the scenario's [perch]
+    hold_s: float = 3.0  # the written scenario flies this long past T (capture, coming to rest)
+    # --- the path (a [path] table): the angle of attack's range (None: the table's, no post-stall blend)
+    alpha_min: float | None = None
+    alpha_max: float | None = None
+    ground_clearance: float = 2.0  # m above the start scenario's ground (cg) at every knot
+    # --- the cost: "speed" (the arrival speed: the claw's with a perch, the cg's without) or
+    # "stall-distance" (the distance flown beyond stall_alpha, smoothed over stall_width)
+    cost: str = "speed"
+    stall_alpha: float | None = None  # None: the table's upper alpha edge
+    stall_width: float = math.radians(1.0)
+
+    @property
+    def post_stall(self) -> bool:
+        """Whether the optimizer may use the post-stall blend (an alpha range beyond the table's)."""
+        return self.alpha_min is not None or self.alpha_max is not None
 
 
 def load_ares_problem(path: str | Path) -> AresPerchProblem:
@@ -81,15 +104,41 @@ def load_ares_problem(path: str | Path) -> AresPerchProblem:
     if not p.t_min <= p.t_guess <= p.t_max:
         raise InputError("need min_s <= guess_s <= max_s", file=path, field="time")
     f = top.table("final", required=False)
-    p.corridor_m = f.num("corridor_m", p.corridor_m, positive=True)
+    p.corridor_m = f.num("corridor_m", positive=True) if f.has("corridor_m") else None
     p.v_min = f.num("v_min_m_s", p.v_min, positive=True)
+    if top.has("perch"):
+        pt = top.table("perch")
+        p.perch_dx = pt.num("dx_m", positive=True)
+        p.perch_dh = pt.num("dh_m", 0.0)
+        p.claw_speed_max = pt.num("claw_speed_max_m_s", p.claw_speed_max, positive=True)
+        p.capture_radius = pt.num("capture_radius_m", p.capture_radius, positive=True)
+        p.hold_s = pt.num("hold_s", p.hold_s, nonneg=True)
+    pa = top.table("path", required=False)
+    if pa.has("alpha_min_deg"):
+        p.alpha_min = math.radians(pa.num("alpha_min_deg"))
+    if pa.has("alpha_max_deg"):
+        p.alpha_max = math.radians(pa.num("alpha_max_deg"))
+    for v, name in ((p.alpha_min, "alpha_min_deg"), (p.alpha_max, "alpha_max_deg")):
+        if v is not None and not -0.5 * math.pi < v < 0.5 * math.pi:
+            raise InputError("must be within (-90, 90) deg (the blend's kink at 90 deg)", file=path,
+                             field=f"path.{name}")
+    p.ground_clearance = pa.num("ground_clearance_m", p.ground_clearance, nonneg=True)
     c = top.table("cost", required=False)
     p.rate_weight = c.num("rate_weight", p.rate_weight, nonneg=True)
+    p.cost = c.text("kind", p.cost, COST_KINDS)
+    if c.has("stall_alpha_deg"):
+        p.stall_alpha = math.radians(c.num("stall_alpha_deg"))
+    p.stall_width = math.radians(c.num("stall_width_deg", math.degrees(p.stall_width), positive=True))
     m = top.table("mesh", required=False)
     n = m.num("intervals", p.intervals, positive=True)
     if n != int(n) or n < 2:
         raise InputError("must be a whole number >= 2", file=path, field="mesh.intervals")
     p.intervals = int(n)
+    if m.has("coarse_intervals"):
+        c = m.num("coarse_intervals", positive=True)
+        if c != int(c) or c < 2:
+            raise InputError("must be a whole number >= 2", file=path, field="mesh.coarse_intervals")
+        p.coarse_intervals = int(c)
     return p
 
 
@@ -135,7 +184,11 @@ class AresResult:
                 "final_flight_path_deg": float(a(self.x[-1, 3] - self.alpha_knots[-1])),
                 "final_actuators": {n: (float(v) if n == "throttle" else float(a(v)))
                                     for n, v in zip(ACTUATORS, self.act[-1])},
-                "defect_max": self.defect_max, "intervals": self.intervals, "solver": self.stats}
+                "defect_max": self.defect_max, "intervals": self.intervals,
+                "arrival_speed_m_s": self.stats.get("arrival_speed_m_s", self.final_speed),
+                "stall_distance_m": self.stats.get("stall_distance_m"), "perch": self.stats.get("perch"),
+                "iterations_total": self.stats.get("iterations_total", self.stats.get("iterations")),
+                "wall_s_total": self.stats.get("wall_s_total", self.stats.get("wall_s")), "solver": self.stats}
 
 
 def _guess_from(res: AresResult, N: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -146,15 +199,50 @@ def _guess_from(res: AresResult, N: int) -> tuple[np.ndarray, np.ndarray, float]
     return X, U, res.T
 
 
+def claw_point(model: FlightModel):
+    """The aircraft's perch point (its claw, :class:`perchlink.dynamics.contact.Claw`); refuses an aircraft
+    without one and a claw outside the body frame (the CasADi form places body-frame points only)."""
+    from ..dynamics.contact import Contact
+
+    claw = Contact(model.aircraft, ground=None).claw
+    if claw is None:
+        raise InputError(f"aircraft '{model.aircraft.name}' has no [perch] point (its claw): no perch to reach",
+                         file=model.aircraft.source, field="perch")
+    if claw.frame != "body":
+        raise InputError(f"the optimizer places a body-frame perch point only, not '{claw.frame}'",
+                         file=model.aircraft.source, field="perch.frame")
+    return claw
+
+
+def claw_state(k, claw, y, tb, tt, cos, sin):
+    """(x, z, vx, vz) of the claw in earth axes (z down) for the state y = (u, w, q, theta, x, z) and the
+    boom and tail angles: :meth:`perchlink.dynamics.contact.Contact.states`'s arithmetic over any trig."""
+    from .ares_rhs import _mass
+
+    _, xc, zc, _, _ = _mass(k, tb, tt, cos, sin)
+    rx, rz = xc - claw.x, zc - claw.z
+    u, w, q, th = y[0], y[1], y[2], y[3]
+    ct, st = cos(th), sin(th)
+    vbx, vbz = u + q * rz, w - q * rx
+    return y[4] + rx * ct + rz * st, y[5] - rx * st + rz * ct, vbx * ct + vbz * st, -vbx * st + vbz * ct
+
+
+def _sigmoid(ca, z):
+    return 0.5 * (1.0 + ca.tanh(0.5 * z))
+
+
 def solve_ares_perch(model: FlightModel, problem: AresPerchProblem, *, fixed_config: bool = False,
                      intervals: int | None = None, warm: AresResult | None = None, print_level: int = 0,
                      max_iter: int = 3000, tol: float = 1e-9, ipopt_options: dict | None = None,
-                     smooth_eps: float = 0.0) -> AresResult:
+                     smooth_eps: float = 0.0, anchor: AresResult | None = None) -> AresResult:
     """Solve the perch from the start scenario's trim (see the module docstring). ``warm``: an earlier
     solution to start from (e.g. the frozen configuration's optimum for the morphing problem: it is
-    feasible there, so the morphing optimum found from it is no worse)."""
+    feasible there, so the morphing optimum found from it is no worse). ``anchor``: instead of the
+    problem's cost, the squared distance of the schedule (actuator knots, T) from ``anchor``'s (the
+    polish of a smoothed optimum onto the exact table with every constraint held)."""
     from ..simulation.scenario import initial_trim, load_scenario, resolve_scenario
     from ..simulation.simulator import trim_state
+    from .ares_rhs import model_constants
 
     ca = require_casadi()
     N = int(intervals or problem.intervals)
@@ -164,7 +252,8 @@ def solve_ares_perch(model: FlightModel, problem: AresPerchProblem, *, fixed_con
     tp0 = initial_trim(model, sc)
     y0 = trim_state(tp0, sc.altitude0)
     a0 = np.array([tp0.config[n] for n in ACTUATORS])
-    f = casadi_rhs(model, with_outputs=True, smooth_eps=smooth_eps, delta_a=float(a0[4]))
+    ps = problem.post_stall
+    f = casadi_rhs(model, with_outputs=True, smooth_eps=smooth_eps, delta_a=float(a0[4]), post_stall=ps)
     acts = model.aircraft.actuators
     tbl = table_bounds(model)
 
@@ -176,7 +265,7 @@ def solve_ares_perch(model: FlightModel, problem: AresPerchProblem, *, fixed_con
     h = T / N
     A = ca.vertcat(U[0:4, :], a0[4] * ca.DM.ones(1, N + 1), U[4, :])  # ACTUATORS order
     R = (A[:, 1:] - A[:, :-1]) / h
-    F0, al0, _ = f.map(N)(X[:, :-1], A[:, :-1], R)
+    F0, al0, V0 = f.map(N)(X[:, :-1], A[:, :-1], R)
     F1, al1, V1 = f.map(N)(X[:, 1:], A[:, 1:], R)
     Xc = 0.5 * (X[:, :-1] + X[:, 1:]) + h / 8 * (F0 - F1)
     Fc, alc, Vc = f.map(N)(Xc, 0.5 * (A[:, :-1] + A[:, 1:]), R)
@@ -201,24 +290,61 @@ def solve_ares_perch(model: FlightModel, problem: AresPerchProblem, *, fixed_con
         ti_lo, ti_hi = tbl["tail_incidence"]
         opti.subject_to(opti.bounded(ti_lo, U[2, 1:] - U[1, 1:], ti_hi))
     alo, ahi = tbl["alpha"][0] + problem.alpha_margin, tbl["alpha"][1] - problem.alpha_margin
+    if problem.alpha_min is not None:
+        alo = problem.alpha_min
+    if problem.alpha_max is not None:
+        ahi = problem.alpha_max
     opti.subject_to(opti.bounded(alo, al1, ahi))
     opti.subject_to(opti.bounded(alo, alc, ahi))
-    opti.subject_to(X[0, 1:] >= 1.0)
+    opti.subject_to(X[0, 1:] >= (0.0 if ps else 1.0))
     opti.subject_to(V1 >= problem.v_min)
     h0 = sc.altitude0
-    cor = problem.corridor_m - problem.corridor_margin
-    lo_alt = h0 - problem.corridor_m
-    if sc.ground is not None and lo_alt <= sc.ground:
-        raise InputError(f"the altitude corridor reaches the ground ({sc.ground:g} m)", file=problem.source,
-                         field="final.corridor_m")
-    opti.subject_to(opti.bounded(-(h0 + cor), X[5, 1:], -(h0 - cor)))
+    if problem.corridor_m is not None:
+        cor = problem.corridor_m - problem.corridor_margin
+        lo_alt = h0 - problem.corridor_m
+        if sc.ground is not None and lo_alt <= sc.ground:
+            raise InputError(f"the altitude corridor reaches the ground ({sc.ground:g} m)", file=problem.source,
+                             field="final.corridor_m")
+        opti.subject_to(opti.bounded(-(h0 + cor), X[5, 1:], -(h0 - cor)))
+    if sc.ground is not None:
+        opti.subject_to(-X[5, 1:] >= sc.ground + problem.ground_clearance)
     opti.subject_to(opti.bounded(problem.t_min, T, problem.t_max))
+
+    perch = None
+    if problem.perch_dx is not None:
+        claw = claw_point(model)
+        k = model_constants(model)
+        xe = X[:, N]
+        cx, cz, cvx, cvz = claw_state(k, claw, [xe[i] for i in range(6)], A[1, N], A[2, N], ca.cos, ca.sin)
+        perch = (float(y0[4] + problem.perch_dx), float(-(h0 + problem.perch_dh)))
+        if sc.ground is not None and h0 + problem.perch_dh <= sc.ground + problem.ground_clearance:
+            raise InputError("the perch is within the ground clearance", file=problem.source, field="perch.dh_m")
+        opti.subject_to(cx == perch[0])
+        opti.subject_to(cz == perch[1])
+        claw_speed = ca.sqrt(cvx * cvx + cvz * cvz + 1e-12)
+        opti.subject_to(claw_speed <= problem.claw_speed_max)
+        speed = claw_speed
+    else:
+        speed = V1[-1]
 
     rates = np.array([acts[n].rate for n in CONTROLS])
     dUn = (U[:, 1:] - U[:, :-1]) / rates[:, None]
     reg = problem.rate_weight * ca.sum1(ca.sum2(dUn * dUn)) / h  # integral of (rate / rate limit)^2 dt
-    speed = V1[-1]
-    opti.minimize(speed + reg)
+    a_s = problem.stall_alpha if problem.stall_alpha is not None else tbl["alpha"][1]
+    ws = problem.stall_width
+
+    def post(al, V):  # the speed where alpha is past stall (a smooth step over the width)
+        return V * _sigmoid(ca, (al - a_s) / ws)
+
+    stall_dist = ca.sum2(h / 6 * (post(al0, V0) + 4 * post(alc, Vc) + post(al1, V1)))  # Simpson
+    main = stall_dist if problem.cost == "stall-distance" else speed
+    if anchor is not None:
+        Ua = np.stack([np.interp(np.linspace(0, 1, N + 1), anchor.t / anchor.T, anchor.act[:, ACTUATORS.index(n)])
+                       for n in CONTROLS])
+        dn = (U - Ua) / rates[:, None]
+        opti.minimize(ca.sum1(ca.sum2(dn * dn)) + (T - anchor.T) ** 2)
+    else:
+        opti.minimize(main + reg)
 
     if warm is not None:
         Xg, Ug, Tg = _guess_from(warm, N)
@@ -226,7 +352,12 @@ def solve_ares_perch(model: FlightModel, problem: AresPerchProblem, *, fixed_con
         Tg = problem.t_guess
         s = np.linspace(0.0, 1.0, N + 1)
         Xg = np.repeat(y0[:, None], N + 1, axis=1)
-        Xg[4] = y0[0] * math.cos(y0[3]) * Tg * s
+        if perch is not None:  # straight to the perch, the speed falling to the claw's limit
+            Xg[4] = y0[4] + (perch[0] - y0[4]) * s
+            Xg[5] = y0[5] + (perch[1] - y0[5]) * s
+            Xg[0] = y0[0] + (problem.claw_speed_max - y0[0]) * s
+        else:
+            Xg[4] = y0[0] * math.cos(y0[3]) * Tg * s
         Ug = np.repeat(np.array([a0[ACTUATORS.index(n)] for n in CONTROLS])[:, None], N + 1, axis=1)
     opti.set_initial(Xs, Xg / _XSCALE[:, None])
     opti.set_initial(U, Ug)
@@ -248,17 +379,21 @@ def solve_ares_perch(model: FlightModel, problem: AresPerchProblem, *, fixed_con
     Av = np.asarray(val(A)).reshape(6, N + 1).T.copy()
     status = str(st.get("return_status", "unknown"))
     al0v = np.asarray(val(al0)).ravel()
+    regv, mainv = float(val(reg)), float(val(main))
     return AresResult(
-        status=status, success=bool(st.get("success", False)), cost=float(val(speed + reg)), T=Tv,
+        status=status, success=bool(st.get("success", False)), cost=mainv + regv, T=Tv,
         t=np.linspace(0.0, Tv, N + 1), x=xv, act=Av,
         defect_max=float(np.max(np.abs(np.asarray(val(defects)) * _XSCALE[:, None]))),
         alpha_knots=np.concatenate([al0v[:1], np.asarray(val(al1)).ravel()]),
         alpha_mid=np.asarray(val(alc)).ravel(),
         V=np.hypot(xv[:, 0], xv[:, 1]), fixed_config=fixed_config, intervals=N, altitude0=h0, trim=tp0,
         stats={"solver": "ipopt", "return_status": status, "iterations": int(st.get("iter_count", -1)),
-               "wall_s": wall, "final_speed_m_s": float(val(speed)), "rate_regularization": float(val(reg)),
+               "wall_s": wall, "final_speed_m_s": float(np.hypot(xv[-1, 0], xv[-1, 1])),
+               "arrival_speed_m_s": float(val(speed)), "stall_distance_m": float(val(stall_dist)),
+               "cost_kind": problem.cost, "main_cost": mainv, "rate_regularization": regv,
                "method": "hermite-simpson, first-order-hold actuator positions", "intervals": N,
-               "knots": N + 1, "warm_start": warm is not None,
+               "knots": N + 1, "warm_start": warm is not None, "polish": anchor is not None,
+               "post_stall": ps, "perch": perch, "stall": (a_s, ws),
                "table": f"smoothed (eps {smooth_eps:g} cells)" if smooth_eps > 0 else "exact (multilinear)"})
 
 
@@ -288,7 +423,8 @@ def schedule_toml(res: AresResult, problem: AresPerchProblem, *, tol: float = 1e
              "# Each actuator's schedule is piecewise linear within its rate limit (absolute ramps).",
              f'name = "{problem.name}_perch_{"frozen" if res.fixed_config else "morphing"}"',
              f'description = "Optimized perch ({kind}) from the {src.name} trim"',
-             f"duration_s = {res.T!r}", f"output_rate_hz = {src.output_rate!r}", "",
+             f"duration_s = {res.T + (problem.hold_s if problem.perch_dx is not None else 0.0)!r}",
+             f"output_rate_hz = {src.output_rate!r}", "",
              "[initial]", f"alpha_deg = {math.degrees(src.alpha0)!r}", f"gamma_deg = {math.degrees(src.gamma0)!r}",
              f"altitude_m = {src.altitude0!r}", "[initial.config]"]
     for k, v in src.config0.items():
@@ -297,6 +433,12 @@ def schedule_toml(res: AresResult, problem: AresPerchProblem, *, tol: float = 1e
     lines += ["", "[environment]", f"altitude_m = {env.altitude_m!r}"]
     if src.ground is not None:
         lines += ["", "[ground]", f"altitude_m = {src.ground!r}"]
+    pp = res.stats.get("perch")
+    if pp is not None:  # the perch the claw reaches at T (the optimum's final constraint)
+        lines[2:2] = [f"# The claw reaches the perch at T (speed {res.stats['arrival_speed_m_s']:.4f} m/s, the grasp "
+                      f"captures under its capture speed); the run goes on {problem.hold_s:g} s past T."]
+        lines += ["", "[perch]", 'kind = "point"', f"x_m = {pp[0]!r}", f"altitude_m = {-pp[1]!r}",
+                  f"capture_radius_m = {problem.capture_radius!r}"]
     for n in CONTROLS:
         j = ACTUATORS.index(n)
         v = res.act[:, j]
@@ -322,25 +464,48 @@ def write_schedule_toml(path: str | Path, res: AresResult, problem: AresPerchPro
 
 def resimulate(model: FlightModel, scenario_path: str | Path, res: AresResult, *, rtol: float = 1e-9) -> dict:
     """Fly a written schedule with ``perchlink simulate``'s simulator (RK45, ``rtol``, atol scaled as
-    the simulator's) and compare its end with the optimum's."""
+    the simulator's) and compare its end with the optimum's. With a perch: first free flight (no contact)
+    to the optimum's T, where the claw's miss and speed are measured (the issue's 5 cm / 2 m/s), then the
+    scenario as written (ground and perch contact, to T + hold): its perch capture or miss events."""
+    from ..dynamics.contact import Contact
     from ..simulation.scenario import load_scenario
     from ..simulation.simulator import simulate
 
     sc = load_scenario(scenario_path)
-    r = simulate(model, sc, rtol=rtol, atol=rtol)
+    perch = res.stats.get("perch")
+    if perch is not None:
+        from dataclasses import replace
+
+        sc_free = replace(sc, duration=res.T)
+        r = simulate(model, sc_free, rtol=rtol, atol=rtol, contact=False)
+    else:
+        r = simulate(model, sc, rtol=rtol, atol=rtol)
     Y = r.y
     V = np.hypot(Y[:, 0], Y[:, 1])
     alpha = np.arctan2(Y[:, 1], Y[:, 0])
     alt = -Y[:, 5]
     yf, xf = Y[-1], res.x[-1]
-    return {"integrator": f"RK45 (perchlink.simulation.simulate), rtol {rtol:g}", "t_end_s": float(r.t[-1]),
-            "final_speed_m_s": float(V[-1]), "altitude_change_m": float(alt[-1] - alt[0]),
-            "alpha_peak_deg": float(np.degrees(alpha.max())), "distance_m": float(Y[-1, 4] - Y[0, 4]),
-            "position_error_m": float(math.hypot(yf[4] - xf[4], yf[5] - xf[5])),
-            "speed_error_m_s": float(V[-1] - res.final_speed),
-            "velocity_error_m_s": float(math.hypot(yf[0] - xf[0], yf[1] - xf[1])),
-            "pitch_error_deg": float(math.degrees(yf[3] - xf[3])), "stopped": r.stopped,
-            "final_state": [float(v) for v in yf]}
+    out = {"integrator": f"RK45 (perchlink.simulation.simulate), rtol {rtol:g}", "t_end_s": float(r.t[-1]),
+           "final_speed_m_s": float(V[-1]), "altitude_change_m": float(alt[-1] - alt[0]),
+           "alpha_peak_deg": float(np.degrees(alpha.max())), "distance_m": float(Y[-1, 4] - Y[0, 4]),
+           "position_error_m": float(math.hypot(yf[4] - xf[4], yf[5] - xf[5])),
+           "speed_error_m_s": float(V[-1] - res.final_speed),
+           "velocity_error_m_s": float(math.hypot(yf[0] - xf[0], yf[1] - xf[1])),
+           "pitch_error_deg": float(math.degrees(yf[3] - xf[3])), "stopped": r.stopped,
+           "final_state": [float(v) for v in yf]}
+    if perch is not None:
+        _, claw = Contact(model.aircraft, ground=None).states(yf, r.act[-1])
+        miss = math.hypot(claw.x - perch[0], claw.z - perch[1])
+        cs = math.hypot(claw.vx, claw.vz)
+        out.update({"claw_miss_m": miss, "claw_speed_m_s": cs,
+                    "reached_perch": bool(miss <= 0.05 and cs <= 2.0),
+                    "reached_by": "open loop" if miss <= 0.05 and cs <= 2.0 else None})
+        full = simulate(model, sc, rtol=rtol, atol=rtol)
+        ev = [e for e in full.contact_events if e.get("kind") in ("perch", "perch_miss", "touchdown", "crash")]
+        summ = full.contact_summary().get("perch", {})
+        out["scenario_flight"] = {"t_end_s": float(full.t[-1]), "captured": bool(summ.get("captured")),
+                                  "closest": summ.get("closest"), "events": ev}
+    return out
 
 
 def dense(res: AresResult) -> dict:
@@ -361,10 +526,10 @@ __all__ = ["AresPerchProblem", "AresResult", "CONTROLS", "dense", "is_ares_probl
 SMOOTHING = (0.05, 0.01, 0.002)
 
 
-def exact_defect(model: FlightModel, res: AresResult) -> float:
-    """The largest collocation defect of ``res`` recomputed on the EXACT table (the simulator's)."""
-    ca = require_casadi()
-    f = casadi_rhs(model)
+def exact_defect(model: FlightModel, res: AresResult, post_stall: bool = False) -> float:
+    """The largest collocation defect of ``res`` recomputed on the EXACT table (the simulator's; with
+    ``post_stall`` its blend beyond the table)."""
+    f = casadi_rhs(model, post_stall=post_stall)
     N, h = res.intervals, res.T / res.intervals
     X, A = res.x.T, res.act.T
     R = (A[:, 1:] - A[:, :-1]) / h
@@ -372,17 +537,16 @@ def exact_defect(model: FlightModel, res: AresResult) -> float:
     F1 = np.asarray(f.map(N)(X[:, 1:], A[:, 1:], R))
     Xc = 0.5 * (X[:, :-1] + X[:, 1:]) + h / 8 * (F0 - F1)
     Fc = np.asarray(f.map(N)(Xc, 0.5 * (A[:, :-1] + A[:, 1:]), R))
-    del ca
     return float(np.max(np.abs(X[:, 1:] - X[:, :-1] - h / 6 * (F0 + 4 * Fc + F1))))
 
 
-def project_exact(model: FlightModel, res: AresResult, *, tol: float = 1e-12) -> AresResult:
+def project_exact(model: FlightModel, res: AresResult, *, tol: float = 1e-12, post_stall: bool = False) -> AresResult:
     """The schedule of ``res`` (actuator knots and T, held) with the states re-solved on the EXACT table:
     the square system "defects = 0, start = the trim" (Newton steps by IPOPT, no objective), so the
     trajectory satisfies the simulator's dynamics to the collocation's accuracy. The path constraints are
     not re-imposed: :meth:`AresResult.record` reports where the projected path lies (alpha, altitude)."""
     ca = require_casadi()
-    f = casadi_rhs(model, with_outputs=True)
+    f = casadi_rhs(model, with_outputs=True, post_stall=post_stall)
     N, T = res.intervals, res.T
     h = T / N
     A = ca.DM(res.act.T)
@@ -390,10 +554,11 @@ def project_exact(model: FlightModel, res: AresResult, *, tol: float = 1e-12) ->
     opti = ca.Opti()
     Xs = opti.variable(6, N + 1)
     X = Xs * _XSCALE[:, None]
-    F0, al0, _ = f.map(N)(X[:, :-1], A[:, :-1], R)
-    F1, al1, _ = f.map(N)(X[:, 1:], A[:, 1:], R)
+    F0, al0, Vk0 = f.map(N)(X[:, :-1], A[:, :-1], R)
+    F1, al1, Vk1 = f.map(N)(X[:, 1:], A[:, 1:], R)
     Xc = 0.5 * (X[:, :-1] + X[:, 1:]) + h / 8 * (F0 - F1)
-    Fc, alc, _ = f.map(N)(Xc, 0.5 * (A[:, :-1] + A[:, 1:]), R)
+    Fc, alc, Vc_sym = f.map(N)(Xc, 0.5 * (A[:, :-1] + A[:, 1:]), R)
+    Vk_sym = ca.horzcat(Vk0[:, :1], Vk1)
     defects = (X[:, 1:] - X[:, :-1] - h / 6 * (F0 + 4 * Fc + F1)) / _XSCALE[:, None]
     opti.subject_to(ca.vec(defects) == 0)
     opti.subject_to(Xs[:, 0] == res.x[0] / _XSCALE)
@@ -409,7 +574,8 @@ def project_exact(model: FlightModel, res: AresResult, *, tol: float = 1e-12) ->
     xv = np.asarray(val(X)).reshape(6, N + 1).T.copy()
     V = np.hypot(xv[:, 0], xv[:, 1])
     out = AresResult(
-        status=res.status, success=res.success, cost=float(V[-1] + res.stats["rate_regularization"]), T=T,
+        status=res.status, success=res.success,
+        cost=math.nan, T=T,
         t=res.t.copy(), x=xv, act=res.act.copy(), defect_max=0.0,
         alpha_knots=np.concatenate([np.asarray(val(al0)).ravel()[:1], np.asarray(val(al1)).ravel()]),
         alpha_mid=np.asarray(val(alc)).ravel(), V=V, fixed_config=res.fixed_config, intervals=N,
@@ -418,32 +584,70 @@ def project_exact(model: FlightModel, res: AresResult, *, tol: float = 1e-12) ->
                f"optimum's schedule with the states re-solved ({st.get('return_status', 'unknown')}, "
                f"{int(st.get('iter_count', -1))} iterations)", "smoothed_final_speed_m_s": res.final_speed,
                "smoothed_cost": res.cost, "smoothed_table": res.stats["table"]})
-    out.defect_max = exact_defect(model, out)
+    out.defect_max = exact_defect(model, out, post_stall)
+    # the cost on the projected states: the arrival speed (the claw's at a perch) or the stall distance
+    speed = float(V[-1])
+    if res.stats.get("perch") is not None:
+        from .ares_rhs import model_constants
+
+        cx, cz, cvx, cvz = claw_state(model_constants(model), claw_point(model), xv[-1], res.act[-1, 1],
+                                      res.act[-1, 2], math.cos, math.sin)
+        speed = math.hypot(cvx, cvz)
+        out.stats["claw_miss_m"] = math.hypot(cx - res.stats["perch"][0], cz - res.stats["perch"][1])
+    a_s, ws = res.stats["stall"]
+    Vk = np.asarray(val(Vk_sym)).ravel()
+    Vm = np.asarray(val(Vc_sym)).ravel()
+    g = Vk / (1.0 + np.exp(-(out.alpha_knots - a_s) / ws))
+    gm = Vm / (1.0 + np.exp(-(out.alpha_mid - a_s) / ws))
+    sd = float(np.sum(h / 6 * (g[:-1] + 4 * gm + g[1:])))
+    out.stats.update({"arrival_speed_m_s": speed, "stall_distance_m": sd})
+    out.cost = (sd if res.stats.get("cost_kind") == "stall-distance" else speed) + res.stats["rate_regularization"]
     return out
 
 
 def solve_continued(model: FlightModel, problem: AresPerchProblem, *, fixed_config: bool,
                     intervals: int | None = None, warm: AresResult | None = None, smoothing=SMOOTHING,
-                    max_iter: int = 1000) -> tuple[AresResult, list]:
-    """Solve on the smoothed tables of ``smoothing`` in turn (each warm-started from the last), then
-    project the last optimum's schedule onto the exact table (:func:`project_exact`). IPOPT on the exact
-    table itself stalls at its kinks (Error_In_Step_Computation or the iteration limit, tried), hence the
-    continuation. Returns (result on the exact table, the stages' records)."""
+                    max_iter: int = 1000, polish: bool = True) -> tuple[AresResult, list]:
+    """Solve on the smoothed tables of ``smoothing`` in turn (each warm-started from the last), then move
+    the last optimum onto the exact table. IPOPT on the exact table itself stalls at its kinks
+    (Error_In_Step_Computation or the iteration limit, tried), hence the continuation. The move: with a
+    perch (final equality constraints) a **polish**, every constraint of the problem on the exact table
+    and the schedule's squared distance from the smoothed optimum's as the objective (so the perch is
+    reached on the simulator's dynamics); if that fails, or without a perch, the **projection**
+    (:func:`project_exact`: the schedule held, the states re-solved). Returns (result, the stages' records)."""
     stages, res = [], warm
     for e in smoothing:
         res = solve_ares_perch(model, problem, fixed_config=fixed_config, intervals=intervals, warm=res,
                                smooth_eps=e, max_iter=max_iter, tol=1e-8)
         stages.append({"table": res.stats["table"], "status": res.status, "iterations": res.stats["iterations"],
                        "cost": res.cost, "wall_s": res.stats["wall_s"]})
-    ex = project_exact(model, res)
-    stages.append({"table": "exact", "projection": ex.stats["table"], "cost": ex.cost, "defect_max": ex.defect_max})
+    ex = None
+    if problem.perch_dx is not None and polish:
+        pol = solve_ares_perch(model, problem, fixed_config=fixed_config, intervals=intervals, warm=res,
+                               anchor=res, max_iter=60, tol=1e-10)
+        pol.defect_max = exact_defect(model, pol, problem.post_stall)
+        stages.append({"table": "exact (polish)", "status": pol.status, "iterations": pol.stats["iterations"],
+                       "cost": pol.cost, "wall_s": pol.stats["wall_s"], "defect_max": pol.defect_max})
+        if pol.success or pol.defect_max < 1e-8:
+            pol.status, pol.success = res.status, res.success and (pol.success or pol.defect_max < 1e-8)
+            pol.stats.update({"table": f"exact (multilinear{', post-stall blend' if problem.post_stall else ''}): "
+                              f"the smoothed optimum polished ({stages[-1]['status']}, {stages[-1]['iterations']} "
+                              "iterations)", "smoothed_cost": res.cost, "smoothed_table": res.stats["table"],
+                              "iterations": res.stats["iterations"]})
+            ex = pol
+    if ex is None:
+        ex = project_exact(model, res, post_stall=problem.post_stall)
+        stages.append({"table": "exact", "projection": ex.stats["table"], "cost": ex.cost,
+                       "defect_max": ex.defect_max})
     ex.stats["stages"] = stages
+    ex.stats["iterations_total"] = int(sum(s.get("iterations", 0) for s in stages))
+    ex.stats["wall_s_total"] = float(sum(s.get("wall_s", 0.0) for s in stages))
     return ex, stages
 
 
 def optimize_ares(model: FlightModel, problem: AresPerchProblem, *, intervals: int | None = None,
                   fixed_only: bool = False, out: str | Path | None = None, smoothing=SMOOTHING,
-                  resim: bool = True) -> tuple[dict, dict]:
+                  resim: bool = True, polish: bool = True, tracker: bool = True) -> tuple[dict, dict]:
     """``perchlink optimize perch ares``: the frozen configuration's perch, then (unless ``fixed_only``)
     the morphing perch warm-started from it; each written as a scenario (``out``: the morphing one, or
     the frozen one with ``fixed_only``; the other beside it as ``<stem>_frozen.toml``; without ``out``
@@ -457,13 +661,32 @@ def optimize_ares(model: FlightModel, problem: AresPerchProblem, *, intervals: i
            "positions), CasADi + IPOPT over the simulator's right-hand side; continuation on the table's "
            f"corners ({', '.join(f'{e:g}' for e in smoothing)} cells) then the exact table",
            "start": f"'{sc.name}' trim at {sc.altitude0:g} m", "corridor_m": problem.corridor_m,
-           "results": {}, "notes": []}
+           "cost_kind": problem.cost, "results": {}, "notes": []}
+    if problem.perch_dx is not None:
+        rec["perch"] = {"dx_m": problem.perch_dx, "dh_m": problem.perch_dh,
+                        "claw_speed_max_m_s": problem.claw_speed_max,
+                        "alpha_range_deg": [None if v is None else math.degrees(v)
+                                            for v in (problem.alpha_min, problem.alpha_max)]}
     results = {}
-    frozen, _ = solve_continued(model, problem, fixed_config=True, intervals=intervals, smoothing=smoothing)
+    N = int(intervals or problem.intervals)
+    warm, stages = None, smoothing
+    if problem.coarse_intervals and problem.coarse_intervals < N and len(smoothing) > 1:
+        # coarse to fine: the first smoothed stage on the coarse mesh, the rest on the fine one from it
+        warm = solve_ares_perch(model, problem, fixed_config=True, intervals=problem.coarse_intervals,
+                                smooth_eps=smoothing[0], max_iter=1000, tol=1e-8)
+        stages = smoothing[1:]
+    frozen, _ = solve_continued(model, problem, fixed_config=True, intervals=N, smoothing=stages, warm=warm,
+                                polish=polish)
+    if warm is not None:
+        frozen.stats["stages"].insert(0, {"table": warm.stats["table"], "intervals": warm.intervals,
+                                          "status": warm.status, "iterations": warm.stats["iterations"],
+                                          "cost": warm.cost, "wall_s": warm.stats["wall_s"]})
+        frozen.stats["iterations_total"] += warm.stats["iterations"]
+        frozen.stats["wall_s_total"] += warm.stats["wall_s"]
     results["frozen"] = frozen
     if not fixed_only:
-        morph, _ = solve_continued(model, problem, fixed_config=False, intervals=intervals, warm=frozen,
-                                   smoothing=smoothing[-1:])
+        morph, _ = solve_continued(model, problem, fixed_config=False, intervals=N, warm=frozen,
+                                   smoothing=smoothing[-1:], polish=polish)
         results["morphing"] = morph
     tmp = None
     if out is None:
@@ -476,11 +699,16 @@ def optimize_ares(model: FlightModel, problem: AresPerchProblem, *, intervals: i
         d["success_or_feasible"] = bool(r.success or r.defect_max < 1e-6)
         tb = table_bounds(model)["alpha"]
         amax = max(r.alpha_knots.max(), r.alpha_mid.max())
-        if amax > tb[1] + 1e-9 or min(r.alpha_knots.min(), r.alpha_mid.min()) < tb[0] - 1e-9:
+        if problem.post_stall:
+            rec["notes"].append(f"{name}: alpha {math.degrees(min(r.alpha_knots.min(), r.alpha_mid.min())):.1f} .. "
+                                f"{math.degrees(amax):.1f} deg (knots and midpoints; the table: "
+                                f"{math.degrees(tb[0]):.0f} .. {math.degrees(tb[1]):.0f} deg, the post-stall blend "
+                                "beyond it)")
+        elif amax > tb[1] + 1e-9 or min(r.alpha_knots.min(), r.alpha_mid.min()) < tb[0] - 1e-9:
             rec["notes"].append(f"{name}: the angle of attack leaves the table (peak {math.degrees(amax):.3f} deg): "
                                 "the post-stall blend is in use there")
         alt = -r.x[:, 5] - r.altitude0
-        if np.max(np.abs(alt)) > problem.corridor_m + 1e-9:
+        if problem.corridor_m is not None and np.max(np.abs(alt)) > problem.corridor_m + 1e-9:
             rec["notes"].append(f"{name}: the exact-table path leaves the +-{problem.corridor_m:g} m corridor "
                                 f"({alt.min():+.3f} .. {alt.max():+.3f} m)")
         if not r.success:
@@ -492,12 +720,23 @@ def optimize_ares(model: FlightModel, problem: AresPerchProblem, *, intervals: i
         if out is not None:
             d["schedule_file"] = str(p)
         if resim:
-            d["resimulated"] = resimulate(model, p, r)
+            d["resimulated"] = rs = resimulate(model, p, r)
+            if r.stats.get("perch") is not None:
+                d["reached_by"] = "open loop" if rs["reached_perch"] else None
+                if not rs["reached_perch"] and tracker:  # the open loop misses 5 cm / 2 m/s: track the optimum
+                    from .ares_tracking import AresTracker
+
+                    trk = AresTracker(model, r)
+                    d["tracker"] = trk.fly()
+                    d["tracker"]["riccati_evaluations"] = trk.riccati_evaluations
+                    d["reached_by"] = "TVLQR tracker" if d["tracker"]["reached_perch"] else "neither"
         rec["results"][name] = d
     if "morphing" in results:
         mc, fc = results["morphing"].cost, results["frozen"].cost
         rec["comparison"] = {"morphing_cost": mc, "frozen_cost": fc, "morphing_no_worse": bool(mc <= fc + 1e-9),
-                             "gain_m_s": results["frozen"].final_speed - results["morphing"].final_speed}
+                             "gain_m_s": results["frozen"].final_speed - results["morphing"].final_speed,
+                             "arrival_gain_m_s": (rec["results"]["frozen"]["arrival_speed_m_s"]
+                                                  - rec["results"]["morphing"]["arrival_speed_m_s"])}
     if tmp is not None:
         tmp.cleanup()
     return rec, results

@@ -13,16 +13,25 @@ What is the same as the simulator's right-hand side (Eqs. 5-10):
 * the Datcom rotary terms (q and alpha-dot; the alpha-dot equation solved exactly, as the model does);
 * Eq. 3's dI_y/dt term, by the model's own central difference (step 1e-4 along the rates).
 
-What it does not cover (refused or left to constraints): the post-stall blend beyond the table's alpha
-range (the optimizer keeps alpha inside the table), clamping of the other axes (kept inside by
+* with ``post_stall=True``, the aircraft's post-stall blend beyond the table's alpha range
+  (:class:`perchlink.aero.post_stall.FullEnvelope`, the same formulas: Viterna's matching of the flat
+  plate to the table's edge row, the tail plate at its local angle about its own quarter chord at the
+  boom tip, the downwash slope faded with cos(alpha), the other slope channels held at the edge), written
+  as ``X = table(clamp(alpha)) + D(max(alpha, edge))`` with ``D(edge) = 0`` (so one table look-up serves
+  both sides; see :func:`_post_stall_terms`). Equal to ``FlightModel.rhs`` beyond the table to ~1e-13.
+  Without it the optimizer must keep alpha inside the table.
+
+What it does not cover (refused or left to constraints): clamping of the other axes (kept inside by
 constraints: the interpolant would extrapolate), wind and gusts, a density varying with altitude,
-ground and perch contact (the optimizer keeps the aircraft above the ground).
+ground and perch contact (the optimizer keeps the aircraft above the ground; the claw's arrival is a
+final constraint), angles of attack beyond +-90 deg where the blend has a kink (the flat plate alone).
 
 State ``y = (u, w, q, theta, x, z)`` and actuators in :data:`perchlink.dynamics.model.ACTUATORS` order.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,6 +75,37 @@ class ModelConstants:
     hinge_x: float
     hinge_z: float
     boom_length: float
+    # post-stall blend (perchlink.aero.post_stall.FullEnvelope): None when the aircraft disables it
+    post_stall: PostStallConstants | None = None
+
+
+@dataclass(frozen=True)
+class PostStallConstants:
+    """FullEnvelope's numbers: the table's alpha edges, the plates' CDmax / CDmin / cp travel, the
+    wing-body quarter chord, the tail planform (area ratio, chord, quarter-chord offset from the pivot)."""
+
+    lo: float
+    hi: float
+    cdmax_wb: float
+    cdmax_t: float
+    cdmin: float
+    cpt: float
+    wb_qc: float
+    tail_ratio: float
+    tail_chord: float
+    tail_qc_x: float
+    tail_qc_z: float
+
+
+def post_stall_constants(model: FlightModel) -> PostStallConstants | None:
+    """The post-stall blend's constants of ``model`` (None: the aircraft file disables the blend)."""
+    fe = model.post_stall
+    if fe is None:
+        return None
+    if min(abs(math.sin(fe.lo)), abs(math.sin(fe.hi))) < 1e-3:
+        raise ValueError("a table alpha edge at 0 deg: the blend's cos^2/sin weight is singular there")
+    return PostStallConstants(fe.lo, fe.hi, fe.cdmax_wb, fe.cdmax_t, fe.cdmin, fe.cpt, fe.wb_qc, fe.tail_ratio,
+                              fe.tail_chord, fe.tail_qc[0], fe.tail_qc[1])
 
 
 def model_constants(model: FlightModel) -> ModelConstants:
@@ -89,7 +129,8 @@ def model_constants(model: FlightModel) -> ModelConstants:
         drag_scale=model.drag_scale, max_thrust=max_thrust, x_prop=xp, z_prop=zp, cos_eps=model._cos_eps,
         sin_eps=model._sin_eps, wing=tuple(model._wing_k), tail_ac_x=model._tail_ac[0], g=env.g,
         rho=env.density(0.0), fixed=tuple(mm.fixed), boom_s=tuple(mm.boom_s), tail_s=tuple(mm.tail_s),
-        own_iyy=mm.own, total_mass=mm.total, hinge_x=b.hinge_x, hinge_z=b.hinge_z, boom_length=b.length)
+        own_iyy=mm.own, total_mass=mm.total, hinge_x=b.hinge_x, hinge_z=b.hinge_z, boom_length=b.length,
+        post_stall=post_stall_constants(model))
 
 
 def table_arrays(model: FlightModel) -> tuple[list[np.ndarray], np.ndarray]:
@@ -181,14 +222,80 @@ def _mass(k: ModelConstants, tb, tt, cos, sin):
     return m, xc, zc, iy, px
 
 
+def _softplus(ca, z):
+    """log(1 + exp(z)), overflow-free."""
+    return ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z)))
+
+
+def _plate(ca, a, cd_max: float, cd_min: float):
+    """perchlink.aero.post_stall.plate over casadi's trig."""
+    s, c = ca.sin(a), ca.cos(a)
+    return cd_max * s * c, cd_min + (cd_max - cd_min) * s * s
+
+
+def _force_moment(ca, CL, CD, a, rx, rz):
+    """perchlink.aero.post_stall.force_moment over casadi's trig."""
+    s, c = ca.sin(a), ca.cos(a)
+    return rz * (-CL * s + CD * c) - rx * (CL * c + CD * s)
+
+
+def _plates(ca, k: ModelConstants, a, ti, px, pz):
+    """((CL, CD, Cm) of the wing-body plate, (CL, CD, Cm) of the tail plate) at alpha ``a``, tail incidence
+    ``ti``, tail pivot (px, pz): FullEnvelope.plate_wing_body and plate_tail, the same operations."""
+    ps = k.post_stall
+    c = k.c
+    CL, CD = _plate(ca, a, ps.cdmax_wb, ps.cdmin)
+    rx = (ps.wb_qc + ps.cpt * c * (1.0 - ca.cos(a)) - k.x_ref) / c
+    wb = (CL, CD, _force_moment(ca, CL, CD, a, rx, 0.0 - k.z_ref / c))
+    at = a + ti
+    tl, td = _plate(ca, at, ps.cdmax_t, ps.cdmin)
+    tl, td = tl * ps.tail_ratio, td * ps.tail_ratio
+    x = px + ps.tail_qc_x + ps.cpt * ps.tail_chord * (1.0 - ca.cos(at))
+    z = pz + ps.tail_qc_z
+    return wb, (tl, td, _force_moment(ca, tl, td, a, (x - k.x_ref) / c, (z - k.z_ref) / c))
+
+
+def _post_stall_terms(ca, k: ModelConstants, v, alpha, ti, px, pz, smooth_rad: float):
+    """The post-stall blend as corrections to the table row ``v`` looked up at alpha clamped to the table
+    (the edge row beyond it): ``v + D_hi(max(alpha, hi)) + D_lo(min(alpha, lo))``, with, per component
+    and channel, ``D(a) = X_plate(a) - X_plate(e) + (v - X_plate(e)) (w(a) - 1)`` (so D(e) = 0 and, past
+    the edge, ``v + D`` is FullEnvelope.row's ``X_plate(a) + (v_e - X_plate(e)) w(a)``), w Viterna's
+    matching weight (cos^2/sin for CL, cos for CD and Cm, 0 beyond +-90 deg); the downwash slope times
+    w_D. ``smooth_rad`` > 0: max/min rounded by a softplus over that many radians (the continuation's
+    smooth stand-in; 0 is the exact blend). Returns the corrected list of channels."""
+    ps = k.post_stall
+    out = [v[i] for i in range(len(CHANNELS))]
+    for e, side in ((ps.hi, 1.0), (ps.lo, -1.0)):
+        if smooth_rad > 0:
+            a = e + side * smooth_rad * _softplus(ca, side * (alpha - e) / smooth_rad)
+        else:
+            a = ca.fmax(alpha, e) if side > 0 else ca.fmin(alpha, e)
+        se, ce = math.sin(e), math.cos(e)
+        inside90 = (a <= 0.5 * math.pi) if side > 0 else (a >= -0.5 * math.pi)
+        ca_ = ca.cos(a)
+        wl = ca.if_else(inside90, (ca_ * ca_ / ca.sin(a)) * (se / (ce * ce)), 0.0)
+        wd = ca.if_else(inside90, ca_ / ce, 0.0)
+        pa = _plates(ca, k, a, ti, px, pz)
+        pe = _plates(ca, k, e, ti, px, pz)
+        for comp, (iL, iD, iM) in enumerate(((0, 2, 4), (1, 3, 5))):
+            for j, (i, w) in enumerate(((iL, wl), (iD, wd), (iM, wd))):
+                out[i] = out[i] + pa[comp][j] - pe[comp][j] + (v[i] - pe[comp][j]) * (w - 1.0)
+        out[7] = out[7] + v[7] * (wd - 1.0)
+    return out
+
+
 def casadi_rhs(model: FlightModel, kind: str = "linear", *, with_outputs: bool = False, smooth_eps: float = 0.0,
-               delta_a: float = 0.0):
+               delta_a: float = 0.0, post_stall: bool = False):
     """A ``casadi.Function`` ``f(y[6], act[6], act_rate[6]) -> dy[6]`` equal to ``model.rhs(t, y, act,
-    act_rate)`` (still air, inside the table). ``with_outputs``: also ``alpha`` and ``V`` (second and
-    third outputs). ``smooth_eps`` > 0: the table's corners rounded (:func:`smooth_table`, at the fixed
-    ``delta_a``; act[4] is then ignored) instead of the exact interpolant."""
+    act_rate)`` (still air, inside the table; with ``post_stall`` also beyond the table's alpha range, up
+    to +-90 deg: the aircraft's blend). ``with_outputs``: also ``alpha`` and ``V`` (second and third
+    outputs). ``smooth_eps`` > 0: the table's corners rounded (:func:`smooth_table`, at the fixed
+    ``delta_a``; act[4] is then ignored) instead of the exact interpolant, and the blend's corners at the
+    table's alpha edges rounded over ``smooth_eps`` alpha cells."""
     ca = require_casadi()
     k = model_constants(model)
+    if post_stall and k.post_stall is None:
+        raise ValueError("the aircraft file disables the post-stall blend ([post_stall] enabled = false)")
     if smooth_eps > 0:
         st5 = smooth_table(model, smooth_eps, delta_a)
 
@@ -214,6 +321,14 @@ def casadi_rhs(model: FlightModel, kind: str = "linear", *, with_outputs: bool =
     # The table is evaluated on an MX graph: interpolants are not SX-expandable, so the look-up is a
     # separate function called on the SX inputs.
     v_sym = ca.SX.sym("v", len(CHANNELS))
+    if post_stall:
+        ps = k.post_stall
+        cell = (ps.hi - ps.lo) / (len(model.table.axes["alpha"]) - 1)
+        v_sym_in = v_sym
+        pz = k.hinge_z + k.boom_length * ca.sin(tb)
+        v_sym = ca.vertcat(*_post_stall_terms(ca, k, v_sym_in, alpha, tt - tb, px, pz, smooth_eps * cell))
+    else:
+        v_sym_in = v_sym
     CL = v_sym[0] + v_sym[1]
     CD = (v_sym[2] + v_sym[3] + k.cd_parasite) * k.drag_scale
     cm_ref = v_sym[4] + v_sym[5]
@@ -250,9 +365,11 @@ def casadi_rhs(model: FlightModel, kind: str = "linear", *, with_outputs: bool =
     iy_m = _mass(k, tb - h * rb, tt - h * rt, ca.cos, ca.sin)[3]
     qdot = (my - (iy_p - iy_m) / (2 * h) * q) / iy
     dy = ca.vertcat(udot, wdot, qdot, q, u * ct + w * st, -u * st + w * ct)
-    core = ca.Function("ares_core", [y, act, rate, v_sym], [dy, alpha, V])
+    core = ca.Function("ares_core", [y, act, rate, v_sym_in], [dy, alpha, V])
     ys, acts, rates = ca.MX.sym("y", 6), ca.MX.sym("act", 6), ca.MX.sym("act_rate", 6)
     alpha_mx = ca.atan2(ys[1], ys[0])
+    if post_stall and smooth_eps <= 0:  # the edge row beyond the table (the smoothed table saturates there)
+        alpha_mx = ca.fmin(ca.fmax(alpha_mx, k.post_stall.lo), k.post_stall.hi)
     ti = acts[2] - acts[1]
     v = tab(ca.vertcat(alpha_mx, acts[0], acts[1], ti, acts[4], acts[3]))
     dy_mx, a_mx, V_mx = core(ys, acts, rates, v)

@@ -70,33 +70,44 @@ def open_loop(problem: PerchProblem, nominal: CollocationResult, x0=None, *, rto
     return (np.array(ts), np.array(xs)), arrival(problem, nominal, x)
 
 
+def tvlqr_gains(jacobians, T: float, Q: np.ndarray, R: np.ndarray, Qf: np.ndarray, samples: int = 401
+                ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Time-varying LQR along a nominal, for any system: ``jacobians(t) -> (A (n, n), B (n, m))`` along it;
+    S(t) solves -dS/dt = Q + S A + A' S - S B R^-1 B' S backwards from S(T) = Qf (RK45, rtol 1e-8);
+    returns (sample times (samples,), gains K(t) = R^-1 B' S (samples, m, n), Riccati evaluations)."""
+    Q, R, Qf = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (Q, R, Qf))
+    n = Q.shape[0]
+    Rinv = np.linalg.inv(R)
+
+    def riccati(t, s):
+        S = s.reshape(n, n)
+        A, B = jacobians(t)
+        SB = S @ B
+        return (-(Q + S @ A + A.T @ S - SB @ Rinv @ SB.T)).ravel()
+
+    sol = solve_ivp(riccati, (T, 0.0), Qf.ravel(), method="RK45", rtol=1e-8, atol=1e-10, dense_output=True)
+    ts = np.linspace(0.0, T, samples)
+    K = np.empty((samples, R.shape[0], n))
+    for i, t in enumerate(ts):
+        S = sol.sol(t).reshape(n, n)
+        _, B = jacobians(t)
+        K[i] = Rinv @ (B.T @ S)
+    return ts, K, int(sol.nfev)
+
+
 class TVLQR:
-    """Time-varying LQR gains along a collocation optimum."""
+    """Time-varying LQR gains along a collocation optimum (the glider; :func:`tvlqr_gains` is the
+    tracker itself, shared with the ARES-C's, :mod:`perchlink.optimize.ares_tracking`)."""
 
     def __init__(self, problem: PerchProblem, nominal: CollocationResult, *, model: GliderModel | None = None,
                  samples: int = 401):
         self.model = model or GliderModel(problem.glider)
         self.nominal = nominal
-        Q = np.diag(problem.q_tracker)
-        Rinv = 1.0 / problem.r_tracker
-
-        def riccati(t, s):
-            S = s.reshape(7, 7)
-            A, B = self.model.jacobians(nominal.x_at(t), float(nominal.u_at(t)))
-            SB = S @ B
-            dS = -(Q + S @ A + A.T @ S - Rinv * SB @ SB.T)
-            return dS.ravel()
-
-        T = nominal.T
         Qf = np.diag(problem.qf_tracker if problem.qf_tracker is not None else problem.q_tracker)
-        sol = solve_ivp(riccati, (T, 0.0), Qf.ravel(), method="RK45", rtol=1e-8, atol=1e-10, dense_output=True)
-        self.t = np.linspace(0.0, T, samples)
-        self.K = np.empty((samples, 7))
-        for i, t in enumerate(self.t):
-            S = sol.sol(t).reshape(7, 7)
-            _, B = self.model.jacobians(nominal.x_at(t), float(nominal.u_at(t)))
-            self.K[i] = Rinv * (B.T @ S)[0]
-        self.riccati_evaluations = int(sol.nfev)
+        self.t, K, self.riccati_evaluations = tvlqr_gains(
+            lambda t: self.model.jacobians(nominal.x_at(t), float(nominal.u_at(t))), nominal.T,
+            np.diag(problem.q_tracker), np.array([[problem.r_tracker]]), Qf, samples)
+        self.K = K[:, 0, :]
 
     def gain(self, t) -> np.ndarray:
         """K(t): (7,) for a scalar t (linear between samples)."""
