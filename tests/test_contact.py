@@ -137,6 +137,29 @@ def test_perch_capture_holds_the_aircraft_at_the_perch(model):
     assert res.contact_summary()["perch"]["captured"]
 
 
+def test_a_far_miss_reports_its_closest_approach(model):
+    """A perch 2 m ahead of where the claw falls past at t1: the summary's closest approach is the whole run's
+    (against the claw's ballistic arc), not the first sample's, the only
+    one the monitor looked at (it looks within reach of the perch only)."""
+    contact0 = Contact(model.aircraft)
+    th = math.radians(20)
+    ve = (1.0, -1.0)
+    y0 = [ve[0] * math.cos(th) - ve[1] * math.sin(th), ve[0] * math.sin(th) + ve[1] * math.cos(th), 0, th, 0, -10.0]
+    _, claw = contact0.states(y0, [0.0] * len(ACTUATORS))
+    t1 = 0.5
+    perch = Perch(claw.x + ve[0] * t1 + 2.0, -(claw.z + ve[1] * t1 + 0.5 * G * t1 * t1), "point", capture_radius=0.1)
+    res, _ = _rest_run(model, y0, 0.8, perch=perch)
+    p = res.contact_summary()["perch"]
+    assert not p["captured"]
+    c = p["closest"]
+    tt = np.linspace(0.0, 0.8, 8001)  # the ballistic claw
+    d = np.hypot(claw.x + ve[0] * tt - perch.x, claw.z + ve[1] * tt + 0.5 * G * tt**2 + perch.altitude)
+    d0 = math.hypot(claw.x - perch.x, claw.z + perch.altitude)
+    assert c["distance_m"] < d0 - 0.3  # not the first sample
+    # within 10 cm of the ballistic arc's (by then the nose has dropped 12 deg and lift is 10 % of the weight)
+    assert abs(c["distance_m"] - d.min()) < 0.1 and abs(c["t"] - tt[d.argmin()]) < 0.1, (c, d.min())
+
+
 def test_contact_events_in_the_mcap_log(model, tmp_path):
     from perchlink.recording.reader import Log as McapLog
     from perchlink.workflows import simulate_to_log

@@ -253,6 +253,22 @@ class Contact:
         cl = self.claw
         return pts, (None if cl is None else state("perch point", "claw", cl.frame, cl.x, cl.z))
 
+    def closest_approach(self, t, Y, A) -> dict | None:
+        """The claw's closest approach to the perch over the samples (t, states Y, actuators A): t, distance,
+        the claw's speed there, pitch (deg). None without a perch or a claw. The monitor looks only within
+        reach of the perch; this is the whole run's, for a summary of a miss."""
+        if self.perch is None or self.claw is None or len(t) == 0:
+            return None
+        best = None
+        for k in range(len(t)):
+            cl = self.states(Y[k], A[k])[1]
+            px, pz = self.perch.nearest(cl.x, cl.z)
+            d = math.hypot(cl.x - px, cl.z - pz)
+            if best is None or d < best[0]:
+                best = (d, k, math.hypot(cl.vx, cl.vz))
+        d, k, v = best
+        return {"t": float(t[k]), "distance_m": d, "speed_m_s": v, "pitch_deg": math.degrees(float(Y[k][3]))}
+
     # ------------------------------------------------------------------ the grasp
     def close_grasp(self, t: float, claw: PointState, theta: float) -> Grasp:
         xp, zp = self.perch.nearest(claw.x, claw.z)

@@ -68,24 +68,6 @@ def shipped_perch_paths() -> dict[str, Path]:
     return {k: d / n for k, n in SHIPPED_PERCH.items() if (d / n).is_file()}
 
 
-def closest_approach(model, result) -> dict:
-    """The perch point's (claw's) closest approach to the scenario's perch over a run's samples: t, distance,
-    the claw's speed there, pitch."""
-    from ..dynamics.contact import Contact
-
-    perch = result.scenario.perch
-    c = Contact(model.aircraft, ground=None, perch=perch)
-    best = None
-    for k, (y, a) in enumerate(zip(result.y, result.act)):
-        cl = c.states(y, a)[1]
-        px, pz = perch.nearest(cl.x, cl.z)
-        d = math.hypot(cl.x - px, cl.z - pz)
-        if best is None or d < best[0]:
-            best = (d, k, math.hypot(cl.vx, cl.vz))
-    d, k, v = best
-    return {"t": float(result.t[k]), "distance_m": d, "speed_m_s": v, "pitch_deg": math.degrees(float(result.y[k, 3]))}
-
-
 def perch_numbers(model, result) -> dict:
     """What the report says about one flown perch schedule (a SimResult of ``simulate``): the arrival (the perch
     capture if there is one, else the run's end): its time, airspeed, ground speed and altitude change; the peak
@@ -109,8 +91,8 @@ def perch_numbers(model, result) -> dict:
         outcome = "no perch target in the scenario"
     elif perch["captured"]:
         outcome = f"captured at t = {cap['t']:.3f} s ({cap['distance_m'] * 100:.1f} cm off the perch)"
-    else:  # the perch point's closest approach over the whole run (the monitor only looks within reach)
-        c = perch["closest"] = closest_approach(model, result)
+    else:  # the perch point's closest approach over the whole run (the simulate summary's)
+        c = perch["closest"]
         outcome = (f"missed: the perch point passed {c['distance_m']:.3f} m from the perch at {c['speed_m_s']:.2f} m/s "
                    f"(t = {c['t']:.3f} s; capture within {result.scenario.perch.capture_radius:g} m)")
     aero, _ = run_envelope(model, t, alpha, result.act, ACTUATORS, V=V)

@@ -76,8 +76,11 @@ class SimResult:
         out = {"ground_altitude_m": c.ground, "contact_events": self.contact_events, "landed": mon.state,
                "stopped": self.stopped}
         if c.perch is not None:
+            captured = c.grasp is not None
+            # a miss: the closest approach over every sample (the monitor only looks within reach)
+            closest = mon.closest if captured else c.closest_approach(self.t, self.y, self.act)
             out["perch"] = {"x_m": c.perch.x, "altitude_m": c.perch.altitude, "kind": c.perch.kind,
-                            "captured": c.grasp is not None, "closest": mon.closest}
+                            "captured": captured, "closest": closest}
         return out
 
     @property
