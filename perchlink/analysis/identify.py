@@ -37,7 +37,8 @@ loop (the elevator moves between its logged samples).
 
 Several starting points (natural frequency 3/8/20 rad/s, damping 0.3/0.8) are tried; the best
 fit wins. wn and zeta are those of the eigenvalues of the fitted matrix; their 1-sigma (and that of
-``M_d``) comes from the parameter covariance ``s^2 (J^T J)^-1`` propagated by finite differences.
+``M_d``) comes from the parameter covariance ``s^2 (J^T J)^-1`` propagated by finite differences (with the
+accelerometers, each signal with its own scatter and correlation: ``_cov_sigma``).
 
 **Phugoid** — the free response after the input ends: a damped sinusoid with a common decay rate
 sigma and frequency omega_d, fitted jointly to the measured airspeed and pitch angle (each with its own
@@ -77,22 +78,35 @@ def _wz(lam1: complex) -> tuple[float, float]:
     return wn, (-lam1.real / wn if wn > 0 else math.nan)
 
 
-def _cov_sigma(res, f, p) -> tuple[float, ...]:
-    """1-sigma of the scalars f(p) (e.g. wn, zeta) from the least-squares Jacobian."""
+def _cov_sigma(res, f, p, blocks: list[slice] | None = None) -> tuple[float, ...]:
+    """1-sigma of the scalars f(p) (e.g. wn, zeta) from the least-squares Jacobian.
+
+    ``blocks``: the residual vector's parts, one per measured signal, when they differ in kind (the white
+    gyro and accelerometer beside a filtered, smooth alpha): each then enters with its own scatter and
+    sample-to-sample correlation, a sandwich ``H^-1 (sum_b k_b s2_b J_b^T J_b) H^-1`` with ``H = J^T J``.
+    One correlation for the whole vector let the accelerometer fit's 1-sigma fall 20 % below the
+    seed-to-seed scatter of wn (docs/compare.md)."""
     J = res.jac
     r = res.fun
-    dof = max(len(r) - len(p), 1)
-    s2 = float(r @ r) / dof
-    # Residuals of smooth (filtered, or model-error) signals are correlated sample to sample; the
-    # white-noise covariance would then be far too confident. Inflate by N / N_eff from the lag-1
-    # autocorrelation (N_eff = N (1 - rho) / (1 + rho)).
-    if len(r) > 3 and float(r @ r) > 0:
-        rho = float(np.clip(np.dot(r[1:], r[:-1]) / float(r @ r), 0.0, 0.99))
-        s2 *= (1.0 + rho) / (1.0 - rho)
+    dof_f = max(len(r) - len(p), 1) / max(len(r), 1)
     try:
-        cov = np.linalg.pinv(J.T @ J) * s2
+        Hi = np.linalg.pinv(J.T @ J)
     except np.linalg.LinAlgError:
         return (math.nan,) * len(f(p))
+    mid = np.zeros((len(p), len(p)))
+    for sl in blocks or [slice(0, len(r))]:
+        rb, Jb = r[sl], J[sl]
+        if len(rb) == 0:
+            continue
+        s2 = float(rb @ rb) / (len(rb) * dof_f)
+        # Residuals of smooth (filtered, or model-error) signals are correlated sample to sample; the
+        # white-noise covariance would then be far too confident. Inflate by N / N_eff from the lag-1
+        # autocorrelation (N_eff = N (1 - rho) / (1 + rho)).
+        if len(rb) > 3 and float(rb @ rb) > 0:
+            rho = float(np.clip(np.dot(rb[1:], rb[:-1]) / float(rb @ rb), 0.0, 0.99))
+            s2 *= (1.0 + rho) / (1.0 - rho)
+        mid += s2 * (Jb.T @ Jb)
+    cov = Hi @ mid @ Hi
     f0 = np.array(f(p))
     G = np.zeros((len(f0), len(p)))
     for i in range(len(p)):
@@ -386,7 +400,12 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         wn, zeta = _wz(lam)
     if uv is None:
         notes.append("no airspeed: the speed coupling (Z_u, M_u) is left out of the fit")
-    ws, zs, ms = _cov_sigma(best, lambda xx: (*_wz(_sp_eig(full(xx))), full(xx)[4]), best.x)
+    blocks = None
+    if an is not None:  # q, alpha and a_n each with its own scatter and correlation (_cov_sigma)
+        nb = [len(tq), len(ta) if use_a else 0, len(tn)]
+        cuts = np.cumsum([0, *nb])
+        blocks = [slice(int(cuts[i]), int(cuts[i + 1])) for i in range(3) if nb[i]]
+    ws, zs, ms = _cov_sigma(best, lambda xx: (*_wz(_sp_eig(full(xx))), full(xx)[4]), best.x, blocks)
     X = simulate(p)
     rms = float(np.sqrt(np.mean((np.interp(tq, tg, X[:, 1]) + p[5] - yq) ** 2)))
     method = "output-error fit, 2-state short-period model (alpha, q"
