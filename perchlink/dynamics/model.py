@@ -428,7 +428,7 @@ class FlightModel:
     def thrust_arrays(self, T, rpx, rpz) -> tuple:
         """(tx, tz, pitching moment about the cg) of thrust ``T`` (arrays; None for a part that is zero):
         the :meth:`rhs_many` argument ``thrust``."""
-        if not np.any(T):
+        if not (T.any() if isinstance(T, np.ndarray) else T):
             return None, None, None
         tx, tz = T * self._cos_eps, -T * self._sin_eps
         return tx, (tz if self._sin_eps != 0.0 else None), rpz * tx - rpx * tz
