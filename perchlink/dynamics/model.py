@@ -485,12 +485,16 @@ class FlightModel:
         if my_t is not None:
             my = my + my_t
         dY = np.empty((6,) + np.shape(u)) if out is None else out
-        dY[0] = udot0 + dl * sa
-        dY[1] = wdot0 - dl * ca
-        dY[2] = my / iy if idot is None else (my - idot * q) / iy  # Eq. (9)
-        dY[3] = q  # Eq. (10)
-        dY[4] = u * ct + w * st  # Eq. (7)
-        dY[5] = w * ct - u * st  # Eq. (8)
+        if dY.ndim > 1:  # the last operations written into the rows (the same floats, no temporaries)
+            np.add(udot0, dl * sa, out=dY[0])
+            np.subtract(wdot0, dl * ca, out=dY[1])
+            np.divide(my if idot is None else my - idot * q, iy, out=dY[2])  # Eq. (9)
+            dY[3] = q  # Eq. (10)
+            np.add(u * ct, w * st, out=dY[4])  # Eq. (7)
+            np.subtract(w * ct, u * st, out=dY[5])  # Eq. (8)
+        else:
+            dY[:] = (udot0 + dl * sa, wdot0 - dl * ca, my / iy if idot is None else (my - idot * q) / iy, q,
+                     u * ct + w * st, w * ct - u * st)
         if not loads:
             return dY
         return dY, {"CL": CL + dCL + (clq_t * v[4]) * adot * (c2 * inv_V), "CD": CD, "Cm": Cm,
