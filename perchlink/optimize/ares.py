@@ -393,7 +393,7 @@ def solve_ares_perch(model: FlightModel, problem: AresPerchProblem, *, fixed_con
                "cost_kind": problem.cost, "main_cost": mainv, "rate_regularization": regv,
                "method": "hermite-simpson, first-order-hold actuator positions", "intervals": N,
                "knots": N + 1, "warm_start": warm is not None, "polish": anchor is not None,
-               "post_stall": ps, "perch": perch, "stall": (a_s, ws),
+               "post_stall": ps, "perch": perch, "stall": (a_s, ws), "aircraft": model.aircraft.name,
                "table": f"smoothed (eps {smooth_eps:g} cells)" if smooth_eps > 0 else "exact (multilinear)"})
 
 
@@ -421,7 +421,9 @@ def schedule_toml(res: AresResult, problem: AresPerchProblem, *, tol: float = 1e
              f"# from the '{src.name}' trim, {res.intervals} intervals, T = {res.T:.4f} s, final speed "
              f"{res.final_speed:.4f} m/s (collocation).",
              "# Each actuator's schedule is piecewise linear within its rate limit (absolute ramps).",
-             f'name = "{problem.name}_perch_{"frozen" if res.fixed_config else "morphing"}"',
+             f"# Optimized for the aircraft '{res.stats.get('aircraft', '?')}': fly it with that one.",
+             f'name = "{problem.name}{"" if problem.name.endswith("perch") else "_perch"}_'
+             f'{"frozen" if res.fixed_config else "morphing"}"',
              f'description = "Optimized perch ({kind}) from the {src.name} trim"',
              f"duration_s = {res.T + (problem.hold_s if problem.perch_dx is not None else 0.0)!r}",
              f"output_rate_hz = {src.output_rate!r}", "",
@@ -506,6 +508,31 @@ def resimulate(model: FlightModel, scenario_path: str | Path, res: AresResult, *
         out["scenario_flight"] = {"t_end_s": float(full.t[-1]), "captured": bool(summ.get("captured")),
                                   "closest": summ.get("closest"), "events": ev}
     return out
+
+
+def warm_from_scenario(model: FlightModel, scenario_path: str | Path, intervals: int, *,
+                       fixed_config: bool = True) -> AresResult:
+    """A starting point from a written schedule (e.g. a shipped perch): its actuator positions at
+    ``intervals`` + 1 equally spaced knots over the schedule's time (the last ramp's end) and the states
+    the simulator flies with them (free flight). For warm starts, e.g. on another mesh."""
+    from ..simulation.scenario import command_schedules, load_scenario
+    from ..simulation.simulator import simulate
+
+    sc = load_scenario(scenario_path)
+    sched, tp0 = command_schedules(model, sc)
+    T = max(c.t_end for c in sc.commands)
+    t = np.linspace(0.0, T, intervals + 1)
+    from dataclasses import replace
+
+    r = simulate(model, replace(sc, duration=T), rtol=1e-8, atol=1e-8, contact=False, output_rate=200.0)
+    x = np.stack([np.interp(t, r.t, r.y[:, i]) for i in range(6)], axis=1)
+    act = np.stack([np.interp(t, r.t, r.act[:, j]) for j in range(6)], axis=1)
+    V = np.hypot(x[:, 0], x[:, 1])
+    al = np.arctan2(x[:, 1], x[:, 0])
+    return AresResult(status="from a scenario", success=False, cost=math.nan, T=T, t=t, x=x, act=act,
+                      defect_max=math.nan, alpha_knots=al, alpha_mid=0.5 * (al[:-1] + al[1:]), V=V,
+                      fixed_config=fixed_config, intervals=intervals, altitude0=sc.altitude0,
+                      trim=tp0, stats={"source": str(scenario_path)})
 
 
 def dense(res: AresResult) -> dict:
