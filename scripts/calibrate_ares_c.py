@@ -1,9 +1,10 @@
 """Calibrate the ARES-C's unknown parameters against the paper's claims (issue 14).
 
-The paper gives span (~2 m) and weight (~40 N) only; everything else in sim/aircraft/ares_c.toml is a
-designer's guess. This script varies those guesses within ranges a designer of a 2 m, 40 N aircraft
-would accept (RANGES below), evaluates the 17 claims (perchlink.reporting.claims) on each candidate
-and keeps the best (score: failed claims plus distances to the numeric bands).
+The paper gives span (~2 m) and weight (~40 N) only; everything else in the first-guess ARES-C
+(sim/aircraft/ares_c_v1.toml, the template edited here) is a designer's guess. This script varies those
+guesses within ranges a designer of a 2 m, 40 N aircraft would accept (RANGES below), evaluates the 17
+claims (perchlink.reporting.claims) on each candidate and keeps the best (score: failed claims plus
+distances to the numeric bands).
 
 The aerodynamic database depends on the geometry only (airfoils, twist, tail size, boom length,
 flaperon chord): it is built once per geometry with the claims' reduced axes (a few seconds). The mass
@@ -14,8 +15,9 @@ where the short period splits into real roots at alpha -2 deg (Fig. 10's small s
 
     python scripts/calibrate_ares_c.py --place-cg --geometries 10 --inner 8 --refine 30 --out DIR
 
-writes DIR/best.toml (the best aircraft file, with its provenance header, as shipped in
-sim/aircraft/ares_c_calibrated.toml), DIR/log.jsonl (every candidate) and prints the claims of
+writes DIR/best.toml (the best aircraft file, with its provenance header: the shipped default
+sim/aircraft/ares_c.toml is such a file, its comments' cg-dependent numbers, e.g. the legs' lead on the
+cg, then updated by hand), DIR/log.jsonl (every candidate) and prints the claims of
 the best set. Reproducible: --seed.
 """
 
@@ -32,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-TEMPLATE = ROOT / "sim" / "aircraft" / "ares_c.toml"
+TEMPLATE = ROOT / "sim" / "aircraft" / "ares_c_v1.toml"
 AIRFOILS = ROOT / "sim" / "airfoils"
 
 #: Unknowns and the range a designer of a 2 m, 40 N aircraft would accept.
@@ -104,11 +106,14 @@ def aircraft_text(p: dict, template: str | None = None, airfoil_dir: str | None 
 
 
 def shipped_text(p: dict, score_line: str = "") -> str:
-    """``aircraft_text`` with the provenance header of sim/aircraft/ares_c_calibrated.toml."""
+    """``aircraft_text`` with the provenance header of sim/aircraft/ares_c.toml (the shipped default)."""
     t = aircraft_text(p)
     head = t[:t.index("schema = 1")]
     vals = "\n".join(f"#    {k} = {v:.4g}" if isinstance(v, float) else f"#    {k} = {v}" for k, v in p.items())
-    new_head = f"""# ARES-C, calibrated against the paper's stated results (issue 14): the landed ares_c.toml with its
+    new_head = f"""\
+# ARES-C: the morphing, perching derivative of the ARES Mars scout (paper: "Longitudinal Dynamics of a
+# Perching Aircraft"), perchlink's default aircraft. Span ~2 m and weight ~40 N are the paper's; the rest
+# is the first-guess airframe (ares_c_v1.toml: its "where the numbers come from") with its
 # unknowns (cg and mass layout, inertia, tail size, boom length, incidences, airfoils, flaperon chord,
 # parasite drag, propulsion line) searched by scripts/calibrate_ares_c.py within a designer's ranges for
 # a 2 m, 40 N aircraft (RANGES there) against the claims of perchlink.reporting.claims.
@@ -119,20 +124,19 @@ def shipped_text(p: dict, score_line: str = "") -> str:
 # below; prop: the thrust line; twist: centre body (tip = root + washout):
 {vals}
 # The decisive one is the cg: the battery sits in the centre body so that the static margin is ~5-10 %
-# of c_bar (the landed file: ~25-28 %), where the short period splits into real roots below alpha
-# -2 deg (Fig. 10). Everything else (structure, contact points, perch grasp, actuators, database
-# axes) is the landed file's; comments below that quote the landed cg (e.g. the legs' lead on the cg)
-# refer to it, not to this cg.
+# of c_bar (v1: ~25-28 %), where the short period splits into real roots below alpha -2 deg (Fig. 10).
+# Everything else (structure, contact points, perch grasp, actuators, database axes) is v1's; comments
+# below that quote v1's cg (e.g. the legs' lead on the cg) refer to it until edited.
 """
     t = new_head + "\n" + t[len(head):]
-    t = _sub(t, r'^name = "ARES-C"$', 'name = "ARES-C calibrated"')
+    t = _sub(t, r'^name = "ARES-C v1"$', 'name = "ARES-C"')
     t = _sub(t, r"         # nose pod ahead of the centre-body leading edge$",
              "         # calibrated: in the centre body")
     return t
 
 
 def landed() -> dict:
-    """The landed ares_c.toml's values of the parameters."""
+    """The first-guess ares_c_v1.toml's values of the parameters."""
     return {"airfoils": "s8036/sd7062/sd7062/sd7037", "root_twist_deg": 0.0, "washout_deg": -2.0, "tail_scale": 1.0,
             "boom_m": 0.40, "flaperon_chord": 0.25,
             "battery_x_m": -0.06, "structure_iyy": 0.02, "parasite_m2": 0.006, "prop_z_m": 0.0,

@@ -27,3 +27,13 @@ def model(_private_cache):
     from perchlink.dynamics import load_model
 
     return load_model()
+
+
+@pytest.fixture(scope="session")
+def model_v1(_private_cache):
+    """The first-guess ARES-C (``sim/aircraft/ares_c_v1.toml``, static margin 25-28 %, short period zeta
+    ~0.65) with its full database (built once per session, ~4 s): for the tests that are about a property
+    of it the calibrated default does not have (each says which)."""
+    from perchlink.dynamics import load_model
+
+    return load_model("ares_c_v1")

@@ -188,30 +188,36 @@ def maneuvers(model, tmp_path_factory):
     return {k: perch_flight(model, d, kind=k, speedup=SPEEDUP) for k in ("perch", "pitch_up")}
 
 
-def test_perch_under_arduplane_keeps_the_cruise_ruddervator(maneuvers):
-    """The paper's point under a real autopilot: morphed along the perch path by DO_SET_SERVO through
-    ArduPlane (AUTO, altitude held, airspeed target = the path's trim), the aircraft slows to the
-    perch trim with its ruddervator where it was in cruise; nothing departs."""
+def test_perch_under_arduplane_reaches_the_path_trim(maneuvers):
+    """The perch under a real autopilot: morphed along the perch path by DO_SET_SERVO through ArduPlane (AUTO,
+    altitude held, airspeed target = the path's trim), the aircraft slows to the perch trim, ArduPlane's
+    integrator finds perchlink's end-trim ruddervator, nothing departs. (The paper's "the perch keeps the
+    cruise ruddervator" is claim 11, which the shipped aircraft cannot meet: its perch end trim is +1.0 deg off
+    the cruise one; ares_c_v1.toml met it here, -1.68 -> -1.54 deg. tests/test_paper_claims.py covers it.)"""
     p = maneuvers["perch"]
     print(p["summary"])
     assert p["halted"] is None and p["bad_packets"] == 0
     assert p["morph_end_deg"] == {"iota": pytest.approx(-5.0, abs=0.2), "theta_b": pytest.approx(-60.0, abs=0.2),
                                   "theta_t": pytest.approx(-68.0, abs=0.2)}
-    assert p["V_before"] - p["V_after"] > 4.0 and abs(p["V_after"] - p["V_trim_end"]) < 0.5
-    assert abs(p["delta_e_after_deg"] - p["delta_e_before_deg"]) < 0.5
+    # slowed by most of the way to the path's end trim, and arrived there
+    assert p["V_before"] - p["V_after"] > 0.8 * (p["V_before"] - p["V_trim_end"]) > 1.0
+    assert abs(p["V_after"] - p["V_trim_end"]) < 0.5
     assert abs(p["delta_e_after_deg"] - p["delta_e_trim_end_deg"]) < 0.3
     assert p["altitude_dev_max"] < 2.0 and p["alpha_max_deg"] < 8.0 and p["q_max_deg_s"] < 15.0
     assert p["dataflash"] and Path(p["dataflash"]).stat().st_size > 10000
 
 
-def test_pitch_up_contrast_needs_the_elevator(maneuvers):
+def test_pitch_up_under_arduplane_slows_more(maneuvers):
+    """The pitch-up without morphing (airspeed target only, along its own path): slowed to its own path trim,
+    further than the perch (claim 10), with perchlink's end-trim ruddervator. (The contrast of claim 11, the
+    pitch-up needing much more ruddervator than the perch, held on ares_c_v1.toml; on the shipped aircraft
+    both move it about 1 deg: tests/test_paper_claims.py.)"""
     p, u = maneuvers["perch"], maneuvers["pitch_up"]
     print(u["summary"])
     assert u["halted"] is None and u["altitude_dev_max"] < 3.0
-    assert u["V_before"] - u["V_after"] > 8.0  # slowed toward its own path trim (14.2 m/s)
-    change_u = abs(u["delta_e_after_deg"] - u["delta_e_before_deg"])
-    change_p = abs(p["delta_e_after_deg"] - p["delta_e_before_deg"])
-    assert change_u > 2.0 and change_u > 5 * change_p
+    assert u["V_before"] - u["V_after"] > 0.8 * (u["V_before"] - u["V_trim_end"]) > 1.0
+    assert abs(u["V_after"] - u["V_trim_end"]) < 0.5 and u["V_after"] < p["V_after"] - 1.0
+    assert abs(u["delta_e_after_deg"] - u["delta_e_trim_end_deg"]) < 0.3
 
 
 def test_perch_dataflash_log_closes_the_loop(maneuvers, model, tmp_path, capsys):

@@ -59,9 +59,9 @@ def nominal(model, logs):
     return compare_log(logs["full"], model)
 
 
-def aft_cg_aircraft(tmp_path: Path) -> Path:
-    """ares_c.toml with every body-frame mass item 5 % of the mean chord (0.0165 m) further aft."""
-    text = (ROOT / "sim" / "aircraft" / "ares_c.toml").read_text()
+def aft_cg_aircraft(tmp_path: Path, source: str = "ares_c.toml") -> Path:
+    """A shipped ARES-C file with every body-frame mass item 5 % of the mean chord (0.0165 m) further aft."""
+    text = (ROOT / "sim" / "aircraft" / source).read_text()
     parts = text.split("[[mass]]")
     out = [parts[0].replace('airfoil_dirs = ["../airfoils"]',
                             f'airfoil_dirs = [{str(ROOT / "sim" / "airfoils")!r}]'.replace("'", '"'))]
@@ -76,6 +76,16 @@ def aft_cg_aircraft(tmp_path: Path) -> Path:
     return path
 
 
+#: The shipped ARES-C's short period is heavily damped (zeta 0.88 at the doublet's trim: a step overshoots by
+#: 0.3 %, ares_c_v1.toml's zeta 0.65 by 7 %), so one doublet's fit leaves wn and zeta correlated. Measured over
+#: 12 noise seeds of the doublet scenario, the first window's errors scatter by sigma 4.7 % in wn and 0.032 in
+#: zeta (v1: 1.9 %, 0.020) and compare's own allowed wn band is 0.13-0.18 there, up to 0.21 on the 0.5-deg
+#: step windows (less signal; v1: <= 0.09). Bounds: the band below 0.25; the doublet window within ~2.5 sigma,
+#: 12 % and 0.08 (v1's were 3 % and 0.05).
+ALLOWED_WN_MAX = 0.25
+DOUBLET_WN_REL, DOUBLET_ZETA_ABS = 0.12, 0.08
+
+
 def test_doublet_modes_and_trim_consistent(model, nominal):
     from perchlink.dynamics.modes import linear_modes
     from perchlink.dynamics.trim import trim
@@ -85,7 +95,7 @@ def test_doublet_modes_and_trim_consistent(model, nominal):
     identified = [m for m in c.modes if m["verdict"] != "not identified"]
     assert {"short_period", "phugoid"} <= {m["name"] for m in identified}
     for m in c.modes:
-        if m["verdict"] == "not identified":  # e.g. the 1 deg steps: said so, not held against the model
+        if m["verdict"] == "not identified":  # e.g. the 0.5 deg steps: said so, not held against the model
             assert m["note"] and "wn_rel_error" not in m
     for m in identified:
         # the prediction is linear_modes at the trim for the segment's alpha and configuration
@@ -94,7 +104,7 @@ def test_doublet_modes_and_trim_consistent(model, nominal):
         p = {x.name: x for x in linear_modes(model, tp)[0]}[m["name"]]
         assert m["predicted"]["wn_rad_s"] == pytest.approx(p.wn, rel=1e-6)
         ident = m["identified"]
-        assert abs(ident["wn_rad_s"] - p.wn) / p.wn <= m["allowed"]["wn_rel"] < 0.15, m
+        assert abs(ident["wn_rad_s"] - p.wn) / p.wn <= m["allowed"]["wn_rel"] < ALLOWED_WN_MAX, m
         assert abs(ident["zeta"] - p.zeta) <= m["allowed"]["zeta_abs"], m
         assert ident["wn_sigma"] > 0
     assert c.trims, "no quasi-steady segment found"
@@ -233,11 +243,28 @@ def test_noisy_doublet_consistent_for_other_seeds(model, tmp_path, seed):
     ident = [m for m in c.modes if m["verdict"] == "consistent"]
     assert {m["name"] for m in ident} == {"short_period", "phugoid"}
     for m in ident:  # within the model tolerance plus twice the identification's and prediction's sigma
-        assert abs(m["wn_rel_error"]) <= m["allowed"]["wn_rel"] < 0.15
+        assert abs(m["wn_rel_error"]) <= m["allowed"]["wn_rel"] < ALLOWED_WN_MAX
         assert abs(m["zeta_abs_error"]) <= m["allowed"]["zeta_abs"]
-    # the doublet's short period (the first window) is within 3 % in wn and 0.05 in zeta
+    # the doublet's short period (the first window): within the seed-to-seed scatter (ALLOWED_WN_MAX's note)
     sp = next(m for m in c.modes if m["name"] == "short_period")
-    assert sp["t0_s"] < 2.0 and abs(sp["wn_rel_error"]) < 0.03 and abs(sp["zeta_abs_error"]) < 0.05, sp
+    assert sp["t0_s"] < 2.0 and abs(sp["wn_rel_error"]) < DOUBLET_WN_REL, sp
+    assert abs(sp["zeta_abs_error"]) < DOUBLET_ZETA_ABS, sp
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "known limitation on the shipped aircraft: a held ruddervator step moves its trim a long way (static margin "
+    "5-10 %: d delta_e / d alpha -0.31, 0.5 deg -> ~1.6 deg of alpha, the short period ~8 % slower there), while "
+    "compare predicts each edge's short period at the condition before it: on 1 of 10 seeds (4) the 10-s step's "
+    "window reads wn 14 % low against an allowed 12-14 %"))
+def test_step_window_short_period_on_the_shipped_aircraft(model, tmp_path):
+    from perchlink.analysis.compare import compare_log
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.workflows import simulate_to_log
+
+    out = tmp_path / "d4.mcap"
+    simulate_to_log(model, load_scenario(resolve_scenario("doublet")), out, noise=True, seed=4)
+    c = compare_log(out, model)
+    assert c.verdict == "consistent", c.disagreements
 
 
 @pytest.mark.parametrize("amplitude_deg, seed", [(4.0, 0), (4.0, 1), (1.0, 0)])

@@ -29,6 +29,15 @@ SEED = 1
 
 
 @pytest.fixture(scope="module")
+def model(model_v1):
+    """Pinned to ares_c_v1.toml: this is about wind and compare, and needs phugoid steps whose short-period
+    windows the linear prediction at the pre-step condition describes. On the shipped aircraft a held step moves
+    the trim far (static margin 5-10 %; test_compare.test_step_window_short_period_on_the_shipped_aircraft,
+    a strict xfail): head5's 22-s step window reads wn 14 % low against an allowed 12.5 %."""
+    return model_v1
+
+
+@pytest.fixture(scope="module")
 def scenario():
     from perchlink.simulation.scenario import load_scenario, resolve_scenario
 
@@ -42,7 +51,8 @@ def aft(model, tmp_path_factory):
     from perchlink.dynamics.model import FlightModel
     from perchlink.geometry.aircraft import load_aircraft
 
-    return FlightModel(load_aircraft(aft_cg_aircraft(tmp_path_factory.mktemp("aft"))), model.db, model.env)
+    return FlightModel(load_aircraft(aft_cg_aircraft(tmp_path_factory.mktemp("aft"), "ares_c_v1.toml")), model.db,
+                       model.env)
 
 
 def _fly(m, sc, env_name, out):

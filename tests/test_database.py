@@ -174,7 +174,15 @@ def test_full_ares_c_database(ares):
     """The shipped grid, in the session's private cache (the dynamics tests reuse it)."""
     db = load_or_build(ares, progress=False)
     assert db.combinations == 75600 and db.values.shape[-1] == len(CHANNELS)
-    assert db.meta["converged_fraction"] > 0.98
+    # The lifting line's DeYoung-Harper iteration on airfoil data has no unique solution past the sections'
+    # stall (negative lift slope): what does not converge sits at the table's alpha edges (alpha 14-16
+    # and -6 deg: ~90 % of the ~3 % unconverged cases of the shipped aircraft), which the post-stall blend
+    # takes over from. Where the trims and maneuvers fly (alpha -4..12 deg) nearly every case converges.
+    assert db.meta["converged_fraction"] > 0.95
+    alphas = np.degrees(db.axes["alpha"])
+    by_alpha = np.array(db.meta["converged_fraction_by_alpha"])
+    flown = (alphas >= -4.0 - 1e-9) & (alphas <= 12.0 + 1e-9)
+    assert by_alpha[flown].min() > 0.98 and by_alpha[flown].mean() > 0.99, dict(zip(alphas, by_alpha))
     assert np.all(np.isfinite(db.values))
     i = CHANNELS.index
     # Cruise point (all zero): lift up, tail trimming load small, downwash positive.

@@ -56,13 +56,23 @@ def trims(model):
 
 
 def test_trim_satisfies_equations_of_motion(model, trims):
-    """At a trim point the nonlinear right-hand side vanishes (Eqs. 11-13)."""
+    """At a trim point the nonlinear right-hand side vanishes (Eqs. 11-13).
+
+    The residual is judged on the aircraft's own load scale: the unbalanced forces m (du/dt, dw/dt)
+    against the weight W and the unbalanced moment I_y dq/dt against W c_bar (40 N, 12.6 N m), each below
+    a millionth. A wrong or missing term (a sign, the thrust moment) leaves 1e-3 or more; what the solver
+    leaves is its own convergence: brentq's 1e-10 rad on the ruddervator and four passes of the
+    speed/thrust sequence, whose thrust moment (a line 6 cm off the cg) is lagged a pass (~2e-8 W c_bar)."""
     for tp in trims.values():
         assert tp.trimmable, tp.status
         y = trim_state(tp)
         act = np.array([tp.config[n] for n in ACTUATORS])
         dy, _ = model.derivatives(0.0, y, act, np.zeros(6))
-        assert np.max(np.abs(dy[:3])) < 1e-6
+        m, _, _, iy = model.mass(tp.config)
+        W = m * model.env.g
+        force = m * np.abs(dy[:2]) / W
+        moment = iy * abs(dy[2]) / (W * model.c)
+        assert np.max(force) < 1e-6 and moment < 1e-6, (math.degrees(tp.alpha), force, moment)
 
 
 def test_trim_trends_fig9(model, trims):
@@ -109,11 +119,18 @@ def test_eq17_matches_numerical_jacobian(model, alpha_deg):
 def test_phugoid_and_short_period_approximations(model, trims):
     """Eq. (17)'s modes against the classical approximations.
 
-    Short period: Nelson 4.3, within 5 %. Phugoid: within 5 % of the approximation that also holds
-    alpha quasi-static by the pitch balance, and longer than Lanchester's pi sqrt(2) V / g (the pitch
-    coupling Z_alpha M_q / M_alpha only stretches it). Lanchester's value itself is not a requirement:
-    on a light aircraft with a small static margin the phugoid runs well beyond it (REFERENCES.md,
-    "Lesson: Lanchester is an approximation"; issue 14).
+    Short period: Nelson 4.3, within 5 %. Phugoid: the approximation that holds alpha quasi-static by
+    the pitch balance (M_u u + M_alpha alpha + M_q q = 0) neglects the pitch inertia and alpha-dot,
+    terms of first order in lambda / lambda_sp: on a lightly damped phugoid they move its frequency at
+    second order in the separation r = wn_ph / wn_sp. Measured against these exact roots on both ARES-C
+    airframes (ares_c.toml, ares_c_v1.toml), seven battery positions (cg 0.13..0.23 m) and alpha
+    0..8 deg: |error| <= 0.25 r^2 while the short period is a pair (r 0.04..0.16). The tolerance is
+    0.5 r^2 (0.2..1.3 % here). M_u matters on this aircraft: its thrust line sits 6 cm off the cg, so
+    the aerodynamic Cm0 balancing it grows as V^2 against a fixed thrust moment; without it the
+    approximation ran 6-12 % low. The phugoid is also longer than Lanchester's pi sqrt(2) V / g (the pitch
+    coupling Z_alpha M_q / M_alpha stretches it). Lanchester's value itself is not a requirement: on a
+    light aircraft with a small static margin the phugoid runs well beyond it (REFERENCES.md, "Lesson:
+    Lanchester is an approximation"; issue 14).
     """
     for a in (0, 2, 4, 6, 8):
         tp = trims[a]
@@ -122,11 +139,12 @@ def test_phugoid_and_short_period_approximations(model, trims):
         sp = [m for m in modes if m.name == "short_period"]
         assert ph and sp, modes
         _, _, s = plant_matrix(model, tp)
-        assert abs(phugoid_approx(s)[0]) == pytest.approx(ph[0].wn, rel=0.05)
-        assert ph[0].period > lanchester_period(tp.V)  # the coupling only ever stretches it
-        r = short_period_approx(s)
-        assert abs(r[0]) == pytest.approx(sp[0].wn, rel=0.05)
-        assert -r[0].real / abs(r[0]) == pytest.approx(sp[0].zeta, rel=0.05)
+        r = ph[0].wn / sp[0].wn
+        assert abs(phugoid_approx(s)[0]) == pytest.approx(ph[0].wn, rel=0.5 * r * r), (a, r)
+        assert ph[0].period > lanchester_period(tp.V)  # the pitch coupling stretches it
+        rs = short_period_approx(s)
+        assert abs(rs[0]) == pytest.approx(sp[0].wn, rel=0.05)
+        assert -rs[0].real / abs(rs[0]) == pytest.approx(sp[0].zeta, rel=0.05)
 
 
 def _scenario(name):
@@ -206,8 +224,11 @@ def test_fixed_step_core_matches_batch(model):
 
 
 def test_perch_vs_pitch_up_trends(model):
-    """Figs. 12, 14-16: both maneuvers reduce trim velocity and thrust, pitch-up more; pitch-up needs a
-    much larger steady ruddervator; alpha peaks above 5 deg and settles near 5 deg in both."""
+    """Figs. 12, 14-16, simulated: both maneuvers reduce trim velocity and thrust, pitch-up more; alpha
+    peaks above 5 deg and settles near 5 deg in both. The paper's "pitch-up needs a much larger steady
+    ruddervator" is claim 11, which the shipped aircraft cannot meet (its small static margin makes the
+    pitch-up cheap in ruddervator): a strict xfail with the reason in tests/test_paper_claims.py, and a
+    test there that the first-guess ares_c_v1.toml meets it."""
     out = {}
     for name in ("perch", "pitch_up"):
         r = simulate(model, _scenario(name))
@@ -220,8 +241,6 @@ def test_perch_vs_pitch_up_trends(model):
         assert math.degrees(a.max()) > 5.0
     dV = {n: r.column("V")[0] - r.column("V")[-1] for n, r in out.items()}
     assert dV["pitch_up"] > dV["perch"]
-    de = {n: abs(r.column("delta_e")[-1] - r.column("delta_e")[0]) for n, r in out.items()}
-    assert de["pitch_up"] > 2 * de["perch"]
     peak = {n: math.degrees(r.column("alpha").max()) for n, r in out.items()}
     assert peak["pitch_up"] > peak["perch"]
 
@@ -240,7 +259,9 @@ def test_scenario_steps_and_doublets_are_steps(model):
     assert de(2.0) == pytest.approx(v0 + amp)
     assert de(2.5) == pytest.approx(v0 - amp)
     assert de(9.99) == pytest.approx(v0)
-    assert de(10.0) == pytest.approx(v0 - D(1.0))
+    pulse = next(c.delta for c in sc.commands if c.kind == "step")
+    assert pulse < 0
+    assert de(10.0) == pytest.approx(v0 + pulse)
     assert de(13.0) == pytest.approx(v0)
     sc.duration = 3.0
     res = simulate(model, sc, output_rate=1000.0)

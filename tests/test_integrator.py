@@ -37,7 +37,15 @@ def test_dopri_without_t_eval_returns_steps():
 
 @pytest.mark.parametrize("name", ["perch", "doublet"])
 def test_simulate_matches_solve_ivp(model, name):
-    """Same scenario, same right-hand side: the two integrators fly the same trajectory."""
+    """Same scenario, same right-hand side: the two integrators fly the same trajectory, each as close
+    to the true one (a 1e-10 run) as RK45 at rtol = atol = 1e-6 gets.
+
+    Both step the same way until an actuator corner (a kink in the right-hand side) where a step's
+    accept/reject sits at the tolerance: there roundoff can flip the decision and the step sequences part
+    (on the shipped ARES-C's doublet after the 10-s pulse: 1663 vs 1687 evaluations). From there they
+    differ by up to their own global error, which on a 20-s run with a lightly damped phugoid (errors
+    do not decay) is a few hundred times the per-step tolerance: measured 430 x atol in q on the doublet
+    (ares_c_v1.toml: 190 x). Bound: 1000 x atol per state, against the reference and between the two."""
     from perchlink.simulation.scenario import load_scenario, resolve_scenario
     from perchlink.simulation.simulator import simulate
 
@@ -45,9 +53,12 @@ def test_simulate_matches_solve_ivp(model, name):
     sc.duration = 20.0
     a = simulate(model, sc)
     b = simulate(model, sc, integrator="scipy")
+    ref = simulate(model, sc, rtol=1e-10, atol=1e-10)
     np.testing.assert_array_equal(a.t, b.t)
     scale = np.array([10.0, 10.0, 1.0, 0.1, 1000.0, 1000.0]) * 1e-6  # ATOL_SCALE * atol
-    assert np.all(np.max(np.abs(a.y - b.y), axis=0) < 100 * scale)
+    for x, y in ((a, ref), (b, ref), (a, b)):
+        worst = np.max(np.abs(x.y - y.y), axis=0) / scale
+        assert np.all(worst < 1000), worst
 
 
 def test_lookup_list_equals_lookup_and_counts_the_same(model):

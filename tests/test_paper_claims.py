@@ -1,24 +1,21 @@
-"""The paper's stated results (issue 14's 17 claims) as tests of the calibrated ARES-C
-(``sim/aircraft/ares_c_calibrated.toml``, found by ``scripts/calibrate_ares_c.py``).
+"""The paper's stated results (issue 14's 17 claims) as tests of the shipped ARES-C
+(``sim/aircraft/ares_c.toml``, calibrated by ``scripts/calibrate_ares_c.py``).
 
 Each claim's number and tolerance is in ``perchlink.reporting.claims`` (its ``criterion``). The claims
-the calibrated aircraft cannot meet are expected failures with the physical reason (strict: a change
-that suddenly meets one is noticed). One reduced claims database per session (its nodes are the full
-grid's, so the numbers are those of the full table).
+the shipped aircraft cannot meet are expected failures with the physical reason (strict: a change
+that suddenly meets one is noticed). One reduced claims database per aircraft and session (its nodes
+are the full grid's, so the numbers are those of the full table).
 """
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import pytest
 
 from perchlink.reporting.claims import claims_markdown, claims_model, evaluate, measure
 
-AIRCRAFT = Path(__file__).resolve().parents[1] / "sim" / "aircraft" / "ares_c_calibrated.toml"
-
-#: Claims the calibrated aircraft does not meet, and why (the physics that conflicts).
+#: Claims the shipped aircraft does not meet, and why (the physics that conflicts).
 XFAIL: dict[int, str] = {
     3: "T/W = CD0/CL + k CL with the lifting line's k ~0.050 (e A ~6.4): the fast corner of Fig. 9 (alpha -2, "
        "flaperon 0, CL ~0.27) runs ~0.18 once CD0 is high enough for L/D <= 15 at the slow end; lifting the fast "
@@ -27,8 +24,8 @@ XFAIL: dict[int, str] = {
        "minimum at ~4 deg (claim 4) the flaperon-0 power minimum sits at ~10 deg; 7-9 deg for every flaperon needs "
        "CL* ~0.5, i.e. CD0 ~ k CL*^2 ~ 0.013 and L/D max ~19, which breaks claim 3 (T/W ~ 1/10)",
     11: "the small static margin claims 8/9 need (5-10 % c) makes the pitch-up to 5 deg cost only ~1.4 deg of "
-        "ruddervator (the landed 27 % margin: 3.5 deg), and the shipped perch's end tail angle (-68 deg, tuned to "
-        "the landed aircraft) moves this aircraft's trim ruddervator by +1.0 deg (about -66.7 deg would hold it)",
+        "ruddervator (ares_c_v1.toml's 27 % margin: 3.5 deg), and the shipped perch's end tail angle (-68 deg, "
+        "tuned to v1) moves this aircraft's trim ruddervator by +1.0 deg (about -66.7 deg would hold it)",
     13: "the 60-deg boom rotation shortens the tail arm (pitch damping ~ l_t^2): near critical damping (the small "
         "margin of claims 8/9) the perch's short-period zeta falls 0.96 -> 0.68, claim 14's fall, too much for "
         "'constant damping'",
@@ -42,9 +39,15 @@ ALL = list(range(1, 18))
 
 @pytest.fixture(scope="session")
 def calibrated(_private_cache):
-    model = claims_model(AIRCRAFT)
+    model = claims_model()  # the shipped default
     meas = measure(model)
     return model, meas, {c.number: c for c in evaluate(meas)}
+
+
+def test_the_default_is_the_calibrated_aircraft(calibrated):
+    from perchlink.geometry.aircraft import default_aircraft_path
+
+    assert calibrated[0].aircraft.source == str(default_aircraft_path())
 
 
 def _params():
@@ -112,3 +115,13 @@ def test_claims_page(calibrated, tmp_path):
         assert r.startswith(f"| {c.number} |") and c.figure in r and c.value in r
         assert r.endswith("| pass |") == c.passed and r.endswith("| **FAIL** |") == (not c.passed)
     assert f"{sum(c.passed for c in claims.values())} of 17 hold" in page
+
+
+def test_v1_meets_claim_11():
+    """Claim 11 (Fig. 12: the pitch-up needs much more ruddervator, the perch keeps it) on the first-guess
+    ares_c_v1.toml, whose large static margin (25-28 %) makes the pitch-up to 5 deg expensive in
+    ruddervator and whose trim the perch's end tail angle (-68 deg) was tuned to. Pinned to v1 because
+    the shipped aircraft cannot meet it (XFAIL[11]); this keeps the criterion honest on an aircraft that
+    does, and the trend of the perch/pitch-up trims it needs (no simulation: trims along the paths)."""
+    c = {x.number: x for x in evaluate(measure(claims_model("ares_c_v1"), simulate_maneuvers=False))}
+    assert c[11].passed, c[11].value
