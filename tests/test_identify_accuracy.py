@@ -87,5 +87,12 @@ def test_smaller_tail_inconsistent_with_the_nominal_model(model, table, variants
     p_nom = table.own_prediction(model, log, sp["t0_s"])
     expected = p_small.wn / p_nom.wn - 1.0
     assert expected < -0.04 and abs(sp["wn_rel_error"] - expected) < 0.03, (sp["wn_rel_error"], expected)
-    assert any(d.startswith("trim delta_e") for d in c.disagreements)
+    # the trim ruddervator tells the smaller tail only where the tail carries a trim load: ares_c_v1.toml (-3.90
+    # deg at alpha 3, the small tail's -4.44); the calibrated default trims with its tail nearly unloaded (-0.13
+    # deg, the small tail's -0.22), a difference under compare's trim tolerance
+    from perchlink.dynamics.trim import trim
+
+    d_trim = trim(small, math.radians(3.0), {}).delta_e - trim(model, math.radians(3.0), {}).delta_e
+    if abs(d_trim) > math.radians(0.3):
+        assert any(d.startswith("trim delta_e") for d in c.disagreements)
     assert math.isfinite(sp["identified"]["zeta"])
