@@ -111,3 +111,127 @@ def test_written_schedule_reflies_to_the_optimum(coarse, model):
     rs = rec["results"]["morphing"]["resimulated"]
     assert rs["t_end_s"] == pytest.approx(r.T)
     assert abs(rs["speed_error_m_s"]) < 0.2 and rs["position_error_m"] < 0.5
+
+
+# ------------------------------------------------------------------ the perch with the post-stall blend
+
+def test_casadi_post_stall_rhs_equals_the_simulators(model):
+    """Beyond the table's alpha range (up to 89 deg nose up, -60 deg down) the CasADi form with the
+    post-stall blend is FlightModel.rhs (whose look-ups there go through the blend: counted)."""
+    from perchlink.optimize.ares_rhs import casadi_rhs
+
+    f = casadi_rhs(model, post_stall=True)
+    lo, hi = (float(model.table.axes["alpha"][i]) for i in (0, -1))
+    rng = np.random.default_rng(11)
+    calls0 = model.post_stall_calls
+    worst, n_out = 0.0, 0
+    for k, (y, act, rate) in enumerate(_random_points(model, 80, 13)):
+        V = math.hypot(y[0], y[1])
+        a = rng.uniform(math.radians(-60), lo) if k % 3 == 0 else rng.uniform(hi, math.radians(89))
+        y[0], y[1] = V * math.cos(a), V * math.sin(a)
+        n_out += 1
+        ref = np.array(model.rhs(0.0, y, act, rate))
+        got = np.asarray(f(y, act, rate)).ravel()
+        worst = max(worst, float(np.max(np.abs(got - ref) / (1.0 + np.abs(ref)))))
+    assert model.post_stall_calls - calls0 >= n_out  # the simulator answered from the blend
+    assert worst < 1e-9
+    # inside the table the blend's corrections vanish: the same as without it
+    g = casadi_rhs(model)
+    for y, act, rate in _random_points(model, 10, 17):
+        np.testing.assert_allclose(np.asarray(f(y, act, rate)).ravel(), np.asarray(g(y, act, rate)).ravel(),
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_claw_state_matches_the_contact_model(model):
+    """The optimizer's claw position and velocity (any trig) are the contact model's."""
+    from perchlink.dynamics.contact import Contact
+    from perchlink.optimize.ares import claw_point, claw_state
+    from perchlink.optimize.ares_rhs import model_constants
+
+    k, claw = model_constants(model), claw_point(model)
+    c = Contact(model.aircraft, ground=None)
+    for y, act, _ in _random_points(model, 5, 19):
+        _, ref = c.states(y, act)
+        got = claw_state(k, claw, y, act[1], act[2], math.cos, math.sin)
+        np.testing.assert_allclose(got, (ref.x, ref.z, ref.vx, ref.vz), rtol=1e-12, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def perch_aircraft(model):
+    """The aircraft the shipped perches were optimized for: the default ARES-C, which is the calibrated
+    one (while its file is still beside the default as ares_c_calibrated.toml, that file)."""
+    from perchlink import SIM_DIR
+    from perchlink.dynamics import load_model
+
+    calibrated = SIM_DIR / "aircraft" / "ares_c_calibrated.toml"
+    return load_model(calibrated) if calibrated.is_file() else model
+
+
+def _coarse_perch():
+    """The shipped perch problem on a coarse mesh (8 intervals)."""
+    from perchlink import SIM_DIR
+    from perchlink.optimize.ares import load_ares_problem
+
+    p = load_ares_problem(SIM_DIR / "optimize" / "ares_perch.toml")
+    p.intervals, p.coarse_intervals = 8, None
+    return p
+
+
+@pytest.fixture(scope="module")
+def coarse_perch(perch_aircraft):
+    """The coarse perch (frozen), started from the shipped frozen schedule re-flown on the coarse knots."""
+    from perchlink import SIM_DIR
+    from perchlink.optimize.ares import solve_continued, warm_from_scenario
+
+    p = _coarse_perch()
+    warm = warm_from_scenario(perch_aircraft, SIM_DIR / "scenarios" / "ares_perch_frozen.toml", p.intervals)
+    res, _ = solve_continued(perch_aircraft, p, fixed_config=True, smoothing=(0.01,), warm=warm, polish=False)
+    return p, res
+
+
+def test_coarse_perch_reaches_the_perch(perch_aircraft, coarse_perch):
+    """On the exact table with the blend: defects < 1e-6, the claw at the perch at T under its speed
+    limit (checked with the contact model's claw, not the optimizer's), alpha beyond the table's edge."""
+    from perchlink.dynamics.contact import Contact
+
+    p, r = coarse_perch
+    assert r.defect_max < 1e-6, (r.status, r.stats["stages"])
+    _, claw = Contact(perch_aircraft.aircraft, ground=None).states(r.x[-1], r.act[-1])
+    px, pz = r.x[0, 4] + p.perch_dx, -(r.altitude0 + p.perch_dh)
+    assert math.hypot(claw.x - px, claw.z - pz) < 0.05
+    assert math.hypot(claw.vx, claw.vz) <= p.claw_speed_max + 0.05
+    assert max(r.alpha_knots.max(), r.alpha_mid.max()) > float(perch_aircraft.table.axes["alpha"][-1])  # past stall
+    assert np.allclose(r.act[:, :3], r.act[0, :3])  # frozen
+
+
+def test_stall_distance_cost_shortens_the_post_stall_flight(perch_aircraft, coarse_perch):
+    """The stall-distance optimum (warm-started from the speed optimum) flies a shorter distance past
+    stall than the speed optimum, and arrives no slower (the speed optimum is the slowest arrival)."""
+    from dataclasses import replace
+
+    from perchlink.optimize.ares import solve_ares_perch
+
+    p, r_speed_s = coarse_perch
+    r_stall = solve_ares_perch(perch_aircraft, replace(p, cost="stall-distance"), warm=r_speed_s, fixed_config=True,
+                               smooth_eps=0.01, max_iter=300, tol=1e-8)
+    assert r_stall.success
+    d_speed, d_stall = r_speed_s.stats["stall_distance_m"], r_stall.stats["stall_distance_m"]
+    assert d_stall < 0.95 * d_speed, (d_stall, d_speed)
+    assert r_stall.stats["arrival_speed_m_s"] >= r_speed_s.stats["arrival_speed_m_s"] - 1e-6
+
+
+@pytest.mark.parametrize("name", ["ares_perch", "ares_perch_frozen"])
+def test_shipped_perch_scenarios_end_on_the_perch(perch_aircraft, name):
+    """The shipped optimized perches, flown by simulate (the scenario's ground and perch): a perch
+    capture event, the aircraft held on the perch at the end."""
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.simulation.simulator import simulate
+
+    sc = load_scenario(resolve_scenario(name))
+    assert sc.perch is not None
+    r = simulate(perch_aircraft, sc)
+    kinds = [e["kind"] for e in r.contact_events]
+    assert "perch" in kinds and "crash" not in kinds and "perch_miss" not in kinds, kinds
+    s = r.contact_summary()["perch"]
+    assert s["captured"]
+    assert r.monitor.state == "perched"
