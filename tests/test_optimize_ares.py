@@ -158,13 +158,8 @@ def test_claw_state_matches_the_contact_model(model):
 
 @pytest.fixture(scope="module")
 def perch_aircraft(model):
-    """The aircraft the shipped perches were optimized for: the default ARES-C, which is the calibrated
-    one (while its file is still beside the default as ares_c_calibrated.toml, that file)."""
-    from perchlink import SIM_DIR
-    from perchlink.dynamics import load_model
-
-    calibrated = SIM_DIR / "aircraft" / "ares_c_calibrated.toml"
-    return load_model(calibrated) if calibrated.is_file() else model
+    """The aircraft the shipped perches were optimized for: the default ARES-C (sim/aircraft/ares_c.toml)."""
+    return model
 
 
 def _coarse_perch():
