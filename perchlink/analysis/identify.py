@@ -21,9 +21,10 @@ percent when it was left out (measured on ARES-C variants; docs/compare.md):
 
 The actuator messages come at ~10 Hz while a ruddervator edge lasts a few ms, so the time of each edge
 inside its sample interval is a fitted parameter too (the edge is a ramp at the actuator's rate
-limit). The model is discretized exactly (matrix exponential) with each step's inputs taken at the
-step's midpoint: held from its start instead, every input lags half a step, which biased zeta by
-+0.015 on the exact response of a linear model.
+limit). The model is discretized exactly (matrix exponential), each step's inputs held from its start
+(a half-step lag: +0.015 in zeta on the exact response of a linear model when fitted to q and alpha
+alone; taking them at the midpoint broke the fits to ArduPilot's SITL plane, whose servo reaches its
+physics later than logged).
 
 From a doublet flown open loop, the accelerometers are a third output: the normal specific force
 ``a_n = a_z cos(alpha0) - a_x sin(alpha0)`` changes by ``V0 (Z_a alpha + (A_aq - 1) q + Z_d u + Z_u u/V)``
@@ -32,8 +33,9 @@ the seed-to-seed spread of wn (sd 0.9-1.4 % against 0.8-2.0 %) and removes the +
 on the calibrated ARES-C, whose heavily damped short period (zeta ~0.9) the q and alpha fit could not
 pin down (sd 3.4-7.7 % in wn), it cuts the spread to 0.9-1.4 % (docs/compare.md). With it the
 airspeed input's slow error (the filter's airspeed drifts: a quadratic over the window) is fitted too.
-Not from a step (it moves the aircraft to a new trim, beyond the linear model) and not in closed
-loop (the elevator moves between its logged samples).
+Not from a step (it moves the aircraft to a new trim, beyond the linear model), not in closed
+loop (the elevator moves between its logged samples), and not when they do not fit (the fit is redone
+without them when it leaves more than ``ACCEL_MAX_RESIDUAL`` x the gyro noise in q).
 
 Several starting points (natural frequency 3/8/20 rad/s, damping 0.3/0.8) are tried; the best
 fit wins. wn and zeta are those of the eigenvalues of the fitted matrix; their 1-sigma (and that of
@@ -142,6 +144,9 @@ SP_PARAMS = ("Z_alpha", "M_alpha", "M_q", "Z_de", "M_de", "q_offset", "alpha_off
 #: Whether the short-period fit uses the accelerometers when given (``accel``); off: the q and alpha fit alone
 #: (scripts/identify_accuracy_table.py --no-accel compares the two).
 USE_ACCEL = True
+#: Pitch-rate residual (x the gyro noise), or a_n residual (x the accelerometers' noise), above which a fit with
+#: the accelerometers is redone without them.
+ACCEL_MAX_RESIDUAL = 1.25
 #: Whether the airspeed input's slow error (a quadratic over the window) is fitted along with the accelerometers.
 DRIFT = True
 #: Smallest share of the input's peak a doublet's other side must reach before its own effectiveness
@@ -178,6 +183,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     mq = (t_q >= a) & (t_q <= b) & np.isfinite(q)
     if mq.sum() < 20 or not edges:
         return None
+    edges_given = edges
     tq, yq = t_q[mq], q[mq]
     use_a = t_a is not None and alpha is not None
     if use_a:
@@ -185,14 +191,13 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         ta, ya = t_a[ma], alpha[ma]
         use_a = len(ta) >= 10
     tg = np.arange(a, b + dt, dt)
-    # The inputs are held over each step of the discrete model (x_{k+1} = Ad x_k + Bd u_k), so u_k is the
-    # input at the middle of the step: held at its start, a ramp or a doublet would lag by dt / 2 (1 ms),
-    # which the fitted edge times cannot absorb when the edge sits at the first sample of its interval,
-    # and which biased zeta by +0.015 on the exact response of a linear model (docs/compare.md).
-    # Not in closed loop: there the input between samples is a reconstruction (a ramp, its own step, then a
-    # straight line to the next sample), and the half step moved a pitch hold's wn from within 6 % to -8 %
-    # (tests/test_compare_closed_loop.py): a closed-loop fit is that sensitive to its input model.
-    tu = tg + (0.0 if closed_loop else 0.5 * dt)
+    # The inputs are held over each step of the discrete model (x_{k+1} = Ad x_k + Bd u_k) from the step's start,
+    # i.e. they lag by half a step (1 ms). Taken at the step's midpoint instead, the fit to the exact response of
+    # a linear model lost its +0.015 zeta bias, but on ArduPilot's SITL plane (whose servo output reaches its
+    # physics later than RCOU logs it) every doublet's fit then left 1.5-2 x the gyro noise unexplained against
+    # 1.0 (tests/test_arduplane_plane.py), and a closed-loop fit moved by 3 % (tests/test_compare_closed_loop.py):
+    # kept at the start. The accelerometers' output (below) removed that zeta bias anyway.
+    tu = tg
     # Input: linear interpolation of the logged samples, except on the fast edges, which are ramps at
     # the rate limit starting at a fitted time inside their sample interval. In open loop an edge whose
     # motion the samples resolve (logged values inside it: a fast log, or an actuator slower than its rate
@@ -417,11 +422,25 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     # fitted): the range of deflections it was measured over goes with it.
     u_side = (0.0, float(np.max(u_mid))) if two_sided or np.max(u_mid) >= -np.min(u_mid) \
         else (float(np.min(u_mid)), 0.0)
+    rn = rms / sigma_q if sigma_q > 0 else math.nan
+    rn_n = (float(np.sqrt(np.mean((np.interp(tn, tg, normal_accel(p, X)) + p[13] - an) ** 2))) / sig_n
+            if an is not None else math.nan)
+    if an is not None and (rn > ACCEL_MAX_RESIDUAL or rn_n > ACCEL_MAX_RESIDUAL):
+        # The accelerometers do not fit the model (an IMU away from the cg, vibration, filtering; ArduPilot's
+        # SITL plane left up to 3.7 x the gyro noise with them, cause not investigated): without them, if that
+        # explains the pitch rate better, and always when a_n itself is not explained.
+        r0 = fit_short_period(t_q, q, t_a, alpha, edges_given, de_samples, de0, rate, window, dt=dt, sigma_q=sigma_q,
+                              sigma_a=sigma_a, airspeed=airspeed, g=g, closed_loop=closed_loop)
+        if r0 is not None and (rn_n > ACCEL_MAX_RESIDUAL or r0.rms < 0.9 * rms):
+            why = (f"accelerometers left out: with them the fit left {rn:.1f} x the gyro noise in the pitch rate and "
+                   f"{rn_n:.1f} x the accelerometers' in a_n (they do not fit the short-period model)")
+            r0.note = "; ".join(x for x in (r0.note, why) if x)
+            return r0
     return Identified("short_period", wn, zeta, ws, zs, a, b, method, rms, "; ".join(notes), (lam, lam.conjugate()),
                       {"t": tq, "measured": yq, "fitted": np.interp(tq, tg, X[:, 1]) + p[5], "signal": "q",
                        "parameters": params, "M_de_sigma": ms, "M_de_range": u_side, "de0": de0, "two_sided": two_sided,
                        "V0": V0, "residual_to_noise": rms / sigma_q if sigma_q > 0 else math.nan,
-                       "accelerometers": an is not None})
+                       "accelerometers": an is not None, "accel_residual_to_noise": rn_n})
 
 
 def fit_phugoid(series: list[tuple[str, np.ndarray, np.ndarray, float]], window: tuple[float, float]
