@@ -29,7 +29,8 @@ physics later than logged).
 From a doublet flown open loop, the accelerometers are a third output: the normal specific force
 ``a_n = a_z cos(alpha0) - a_x sin(alpha0)`` changes by ``V0 (Z_a alpha + (A_aq - 1) q + Z_d u + Z_u u/V)``
 in level flight, the alpha row's lift measured at the IMU's rate. On the ARES-C variants it narrows
-the seed-to-seed spread of wn (sd 0.9-1.4 % against 0.8-2.0 %) and removes the +0.01-0.02 zeta bias;
+the seed-to-seed spread of wn (sd 0.9-1.4 % against 0.8-2.0 %) and removes the +0.01-0.02 zeta bias
+(but wn comes out +1.5..+2.5 % high there, +0.2..+1.1 % noise-free);
 on the calibrated ARES-C, whose heavily damped short period (zeta ~0.9) the q and alpha fit could not
 pin down (sd 3.4-7.7 % in wn), it cuts the spread to 0.9-1.4 % (docs/compare.md). With it the
 airspeed input's slow error (the filter's airspeed drifts: a quadratic over the window) is fitted too.
