@@ -60,9 +60,10 @@ def test_trim_satisfies_equations_of_motion(model, trims):
 
     The residual is judged on the aircraft's own load scale: the unbalanced forces m (du/dt, dw/dt)
     against the weight W and the unbalanced moment I_y dq/dt against W c_bar (40 N, 12.6 N m), each below
-    a millionth. A wrong or missing term (a sign, the thrust moment) leaves 1e-3 or more; what the solver
-    leaves is its own convergence: brentq's 1e-10 rad on the ruddervator and four passes of the
-    speed/thrust sequence, whose thrust moment (a line 6 cm off the cg) is lagged a pass (~2e-8 W c_bar)."""
+    1e-10. A wrong or missing term (a sign, the thrust moment) leaves 1e-3 or more. Trim solves Eqs. 14-16
+    as one root (the level balance is linear in qS and T), so all it leaves is brentq's 1e-12 rad on the
+    ruddervator (~1e-14 here); the fixed-point passes it replaced left the thrust line's moment (6 cm off
+    the cg) lagged by a pass, 2e-8 W c_bar."""
     for tp in trims.values():
         assert tp.trimmable, tp.status
         y = trim_state(tp)
@@ -72,7 +73,7 @@ def test_trim_satisfies_equations_of_motion(model, trims):
         W = m * model.env.g
         force = m * np.abs(dy[:2]) / W
         moment = iy * abs(dy[2]) / (W * model.c)
-        assert np.max(force) < 1e-6 and moment < 1e-6, (math.degrees(tp.alpha), force, moment)
+        assert np.max(force) < 1e-10 and moment < 1e-10, (math.degrees(tp.alpha), force, moment)
 
 
 def test_trim_trends_fig9(model, trims):

@@ -2,13 +2,18 @@
 
 Given the angle of attack, the flaperon and the morph configuration: M = 0 gives the ruddervator
 (Eq. 14), the z-balance the airspeed (Eq. 15), the x-balance the thrust (Eq. 16). A thrust line that
-misses the cg or is inclined couples them weakly; a few passes of the same sequence settle that.
+misses the cg or is inclined couples the moment to the thrust. For a given ruddervator, Eqs. (15)-(16)
+are linear in the dynamic pressure and the thrust, so the thrust's moment coefficient is a function of
+the ruddervator alone (:func:`thrust_cm_factor`), and one root of the total Cm settles all three
+exactly (no fixed-point passes).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+
+import numpy as np
 
 from .brent import brentq  # scipy.optimize.brentq, without importing scipy.optimize
 from .envelope import describe, envelope_status, point_envelope
@@ -73,8 +78,21 @@ class TrimPoint:
         return asdict(self)
 
 
-def trim(model: FlightModel, alpha: float, config: dict[str, float], gamma: float = 0.0,
-         passes: int = 4) -> TrimPoint:
+def level_balance(CL, CD, alpha, theta, eps_t):
+    """Eqs. (15)-(16) solved for the dynamic pressure times area and the thrust, per newton of weight.
+
+    0 = -D sin(a) - L cos(a) + W cos(theta) - T sin(eps_t) and 0 = -D cos(a) + L sin(a) - W sin(theta)
+    + T cos(eps_t) are linear in qS and T: qS/W = cos(theta + eps_t)/det, T/W = (a1 sin(theta) +
+    b1 cos(theta))/det, with a1 = CL cos(a) + CD sin(a), b1 = CD cos(a) - CL sin(a),
+    det = a1 cos(eps_t) + b1 sin(eps_t). Works on floats and numpy arrays alike."""
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    a1 = CL * ca + CD * sa
+    b1 = CD * ca - CL * sa
+    det = a1 * math.cos(eps_t) + b1 * math.sin(eps_t)
+    return np.cos(theta + eps_t) / det, (a1 * np.sin(theta) + b1 * np.cos(theta)) / det
+
+
+def trim(model: FlightModel, alpha: float, config: dict[str, float], gamma: float = 0.0) -> TrimPoint:
     """Trim at angle of attack ``alpha`` (rad), flight-path angle ``gamma`` and the given morph and
     flaperon settings. ``config['delta_e']`` and ``config['throttle']`` are outputs (ignored on input).
 
@@ -95,37 +113,34 @@ def trim(model: FlightModel, alpha: float, config: dict[str, float], gamma: floa
     # Thrust moment arm about the cg (body axes): M = r_z T_x - r_x T_z per newton of thrust.
     rpx, rpz = -(xp - x_cg), -(zp - z_cg)
     arm = rpz * math.cos(eps_t) + rpx * math.sin(eps_t)
-    T, V = 0.0, math.nan
+    T, V = math.nan, math.nan
     delta_e = math.nan
     status = "ok"
     CL = CD = math.nan
     d: dict[str, float] = {}
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    for _ in range(passes):
-        thrust_cm = 0.0 if not math.isfinite(V) else T * arm / (0.5 * rho * V * V * S * c)
 
-        def cm(de: float, thrust_cm: float = thrust_cm) -> float:
-            cfg["delta_e"] = de
-            return model.coefficients(alpha, cfg, mass=mp)[2] + thrust_cm
+    def cm(de: float) -> float:
+        """Eq. (14) with the thrust's moment at the level balance this ruddervator gives."""
+        cfg["delta_e"] = de
+        CL, CD, cm_aero, _ = model.coefficients(alpha, cfg, mass=mp)
+        qs_w, t_w = level_balance(CL, CD, alpha, theta, eps_t)
+        # no level balance (lift cannot carry the weight): the thrust's moment is left out; no_lift follows
+        return cm_aero + (t_w / qs_w * arm / c if qs_w > 0 else 0.0)
 
-        f_lo, f_hi = cm(de_lo), cm(de_hi)
-        if f_lo * f_hi > 0:  # Eq. (14) has no root within the limits
-            status = "elevator_limit"
-            delta_e = de_lo if abs(f_lo) < abs(f_hi) else de_hi
-            break
-        delta_e = brentq(cm, de_lo, de_hi, xtol=1e-10)
+    f_lo, f_hi = cm(de_lo), cm(de_hi)
+    if f_lo * f_hi > 0:  # Eq. (14) has no root within the limits
+        status = "elevator_limit"
+        delta_e = de_lo if abs(f_lo) < abs(f_hi) else de_hi
+    else:
+        delta_e = brentq(cm, de_lo, de_hi, xtol=1e-12)
         cfg["delta_e"] = delta_e
         CL, CD, _, d = model.coefficients(alpha, cfg, mass=mp)
-        # Eq. (15): 0 = -D sin(a) - L cos(a) + W cos(theta) - T sin(eps_t)
-        lift_term = CL * ca + CD * sa
-        need = W * math.cos(theta) - T * math.sin(eps_t)
-        if lift_term <= 0 or need <= 0:
+        qs_w, t_w = level_balance(CL, CD, alpha, theta, eps_t)
+        if not qs_w > 0:  # Eq. (15): lift cannot carry the weight here
             status = "no_lift"
-            break
-        V = math.sqrt(2.0 * need / (rho * S * lift_term))
-        qs = 0.5 * rho * V * V * S
-        # Eq. (16): 0 = -D cos(a) + L sin(a) - W sin(theta) + T cos(eps_t)
-        T = (qs * (CD * ca - CL * sa) + W * math.sin(theta)) / math.cos(eps_t)
+        else:
+            V = math.sqrt(2.0 * qs_w * W / (rho * S))
+            T = t_w * W
     if status == "ok":
         if T < 0:
             status = "negative_thrust"

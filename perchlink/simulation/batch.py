@@ -39,7 +39,7 @@ import numpy as np
 from ..dynamics.actuators import ActuatorPaths, PiecewiseLinear, rate_limited_path
 from ..dynamics.environment import Environment, Gust, Turbulence
 from ..dynamics.model import ACTUATORS, FlightModel, air_relative
-from ..dynamics.trim import TrimPoint, trim
+from ..dynamics.trim import TrimPoint, level_balance, trim
 from ..dynamics.turbulence import Dryden
 from ..errors import InputError
 from ..geometry.aircraft import MassItem, _MassModel, mass_properties
@@ -231,7 +231,7 @@ def _finish(rs: RunSetup, tp, nom: Nominal) -> RunSetup:
 
 def trim_many(model: FlightModel, setups: list[RunSetup], table: "BatchTable | None" = None) -> list:
     """Initial trims of many runs at once: :func:`perchlink.dynamics.trim.trim`'s sequence (Eq. 14 for the
-    ruddervator, Eq. 15 the airspeed, Eq. 16 the thrust, 4 passes) over arrays of runs.
+    ruddervator, Eqs. 15-16 the airspeed and thrust at that ruddervator's level balance) over arrays of runs.
 
     At a fixed angle of attack and shape, the static Cm about the cg is piecewise linear in delta_e
     (multilinear table, linear cg transfer), so Eq. 14's root is found exactly on the bracketing grid
@@ -289,29 +289,26 @@ def trim_many(model: FlightModel, setups: list[RunSetup], table: "BatchTable | N
         cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
         return CL, CD, v[2] + dz * cx - dx * cz
 
-    F0 = np.array([coeffs(np.full(n, g))[2] for g in grid])  # (grid, n): static Cm about the cg per delta_e
-    T = np.zeros(n)
-    V = np.full(n, np.nan)
-    de = np.full(n, np.nan)
-    CL = CD = np.full(n, np.nan)
+    def cm_total(de):
+        """trim's Eq. (14): the static Cm about the cg plus the thrust's at the level balance (Eqs. 15-16)."""
+        CL, CD, cm = coeffs(de)
+        qs_w, t_w = level_balance(CL, CD, alpha, theta, eps_t)
+        return cm + np.where(qs_w > 0, t_w / np.where(qs_w > 0, qs_w, 1.0) * arm / c, 0.0)
+
+    # linear in delta_e on each grid segment (CL, CD and Cm are, and the thrust term is linear in CL, CD)
+    F = np.array([cm_total(np.full(n, g)) for g in grid])  # (grid, n)
     cols = np.arange(n)
-    for _ in range(4):
-        thrust_cm = np.where(np.isfinite(V), T * arm / (0.5 * rho * np.where(np.isfinite(V), V, 1.0) ** 2 * S * c),
-                             0.0)
-        F = F0 + thrust_cm
-        sgn = F[:-1] * F[1:] <= 0
-        ok &= sgn.sum(axis=0) == 1
-        j = np.argmax(sgn, axis=0)
-        fj, fk = F[j, cols], F[j + 1, cols]
-        ok &= fj != fk
-        de = grid[j] - fj * (grid[j + 1] - grid[j]) / np.where(fj != fk, fk - fj, 1.0)
-        CL, CD, _ = coeffs(de)
-        lift_term = CL * ca + CD * sa
-        need = W * np.cos(theta) - T * math.sin(eps_t)
-        ok &= (lift_term > 0) & (need > 0)
-        V = np.sqrt(2.0 * np.where(ok, need, 1.0) / (rho * S * np.where(ok, lift_term, 1.0)))
-        qs = 0.5 * rho * V * V * S
-        T = (qs * (CD * ca - CL * sa) + W * np.sin(theta)) / math.cos(eps_t)
+    sgn = F[:-1] * F[1:] <= 0
+    ok &= sgn.sum(axis=0) == 1
+    j = np.argmax(sgn, axis=0)
+    fj, fk = F[j, cols], F[j + 1, cols]
+    ok &= fj != fk
+    de = grid[j] - fj * (grid[j + 1] - grid[j]) / np.where(fj != fk, fk - fj, 1.0)
+    CL, CD, _ = coeffs(de)
+    qs_w, t_w = level_balance(CL, CD, alpha, theta, eps_t)
+    ok &= qs_w > 0
+    V = np.sqrt(2.0 * np.where(ok, qs_w, 1.0) * W / (rho * S))
+    T = t_w * W
     ok &= (T >= 0) & (T <= tmax * (1 + 1e-9))
     cm_res = coeffs(de)[2]
     for i in np.flatnonzero(ok):
