@@ -40,8 +40,9 @@ from ..geometry.aircraft import Aircraft, surface_placement
 AXES = ("alpha", "iota", "theta_b", "tail_incidence", "delta_a", "delta_e")
 CHANNELS = ("wing_body.CL", "wing_body.CD", "wing_body.CDi", "wing_body.Cm",
             "tail.CL", "tail.CD", "tail.CDi", "tail.Cm", "eps")
-#: Version of the .npz layout written by :meth:`AeroDatabase.save`; load refuses any other.
-FORMAT_VERSION = 1
+#: Version of the .npz layout written by :meth:`AeroDatabase.save`; load refuses any other (a cache of
+#: another version is rebuilt). 2: meta carries converged_fraction_by_alpha.
+FORMAT_VERSION = 2
 DEFAULT_PANELS = 40
 #: Cases per executor task (REFERENCES: >= ~50 per task amortizes the dispatch; larger chunks keep
 #: the batched solve efficient, smaller ones balance 2 workers and move the progress bar).
