@@ -174,12 +174,18 @@ def _coarse_perch():
 
 @pytest.fixture(scope="module")
 def coarse_perch(perch_aircraft):
-    """The coarse perch (frozen), started from the shipped frozen schedule re-flown on the coarse knots."""
-    from perchlink import SIM_DIR
+    """The coarse perch (frozen), started from a coarse optimum's schedule re-flown on the coarse knots.
+
+    tests/data/ares_perch_frozen_8.toml is this problem's 8-interval frozen optimum as ``write_schedule_toml``
+    writes it (solved from the shipped 25-interval frozen schedule, 328 iterations, 53 s). Re-flown, its states
+    are the exact table's, not the smoothed one's, so IPOPT still works its way back (~130 iterations, ~20 s):
+    what is checked is where it ends, from a start that is not the smoothed problem's optimum."""
+    from pathlib import Path
+
     from perchlink.optimize.ares import solve_continued, warm_from_scenario
 
     p = _coarse_perch()
-    warm = warm_from_scenario(perch_aircraft, SIM_DIR / "scenarios" / "ares_perch_frozen.toml", p.intervals)
+    warm = warm_from_scenario(perch_aircraft, Path(__file__).parent / "data" / "ares_perch_frozen_8.toml", p.intervals)
     res, _ = solve_continued(perch_aircraft, p, fixed_config=True, smoothing=(0.01,), warm=warm, polish=False)
     return p, res
 
