@@ -86,10 +86,11 @@ def test_aero_coeffs_of_the_coefficient_aircraft_name_the_regime(capsys):
     assert "post_stall" in out and "lift only" in out
 
 
-SCENARIO = """
+# a tail swung past the table, then a pull past stall (the SITL tests fly it too)
+STALL_PULL = """
 name = "stall_pull"
-duration_s = 4.0
-output_rate_hz = 50.0
+duration_s = {duration}
+output_rate_hz = {rate}
 [initial]
 alpha_deg = 8.0
 altitude_m = 100.0
@@ -104,6 +105,7 @@ kind = "step"
 t_s = 0.5
 value_deg = -30.0
 """
+SCENARIO = STALL_PULL.format(duration=4.0, rate=50.0)
 
 
 def test_simulate_summary_and_log_events(model, capsys, tmp_path):

@@ -14,6 +14,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
+from test_out_of_table import STALL_PULL  # noqa: E402
 
 from perchlink.recording import read_log  # noqa: E402
 from perchlink.sitl import SitlServer  # noqa: E402
@@ -62,24 +63,7 @@ def test_log_holds_every_message_sent(model, tmp_path):
 
 # ------------------------------------------------------------------ the aerodynamic table's excursions
 
-STALL = """
-name = "stall_pull"
-duration_s = 3.0
-output_rate_hz = 250.0
-[initial]
-alpha_deg = 8.0
-altitude_m = 100.0
-[[command]]
-actuator = "delta_e"
-kind = "step"
-t_s = 1.0
-delta_deg = -12.0
-[[command]]
-actuator = "theta_t"
-kind = "step"
-t_s = 0.5
-value_deg = -30.0
-"""
+STALL = STALL_PULL.format(duration=3.0, rate=250.0)
 
 
 def _receiver():
