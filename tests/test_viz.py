@@ -499,3 +499,26 @@ def test_shipped_recordings_overlay_in_one_view(tmp_path):
     ents, _ = read_rrd(out)
     for r in s["runs"]:
         assert ents[f"/{r['run']}/plot/alpha/measured"]["rows"] == r["topics"]["/sim/state"]
+
+
+def test_the_perch_stands_where_the_scenario_puts_it(model, logs, perch_rrd, tmp_path):
+    """A scenario's perch is drawn: in the close-up (under the cg's frame, placed per sample so that cg +
+    offset is the perch's earth position at every row) and in the altitude-vs-distance view; a run without
+    a perch has none."""
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.viz.entities import SIDE_EXAGGERATION
+    from perchlink.viz.view import log_to_rerun
+
+    sc = load_scenario(resolve_scenario("ares_perch"))
+    out = _short(model, "ares_perch", tmp_path / "ap.mcap")
+    log_to_rerun([out], save=tmp_path / "ap.rrd", predict=False, quiet=True)
+    ents, _ = read_rrd(tmp_path / "ap.rrd")
+    run = next(k.split("/")[1] for k in ents if k.endswith("/world/pos/perch"))
+    pos = np.array(ents[f"/{run}/world/pos"]["cols"]["Transform3D:translation"])[:, 0]
+    rel = np.array(ents[f"/{run}/world/pos/perch"]["cols"]["Transform3D:translation"])[:, 0]
+    assert len(rel) == len(pos) == read_log(out).topics["/sim/state"]
+    p = sc.perch
+    np.testing.assert_allclose(pos + rel, np.tile([p.x, 0.0, -p.altitude], (len(pos), 1)), atol=1e-4)  # float32
+    side = ents[f"/{run}/side/perch"]["static"]["Points2D:positions"][0]
+    np.testing.assert_allclose(side, [[p.x, -SIDE_EXAGGERATION * p.altitude]], rtol=1e-6)
+    assert not any(k.endswith("/perch") for k in read_rrd(perch_rrd)[0])  # the paper's perch has no perch target

@@ -9,6 +9,8 @@ name ``RUN`` (so several runs share one recording and one view):
 ``/RUN/world/path/NNNN``                    the flight path, one line strip per second of flight
 ``/RUN/world/pos``                          translation (x, 0, z) of the cg, and the display scale
 ``/RUN/world/pos/aircraft``                 pitch attitude theta (rotation about y)
+``/RUN/world/pos/perch``                    the scenario's perch (a bar or a point on a post, its capture
+                                            radius), placed where it is relative to the cg; ``/RUN/side/perch``
 ``/RUN/world/pos/aircraft/velocity``        velocity arrow (body axes, ``VELOCITY_SCALE`` m per m/s)
 ``/RUN/world/pos/aircraft/lift``            lift arrow (``LIFT_SCALE`` m per N)
 ``/RUN/world/pos/aircraft/geometry``        geometry frame to body axes about the cg
@@ -156,6 +158,7 @@ class RunLogger:
     predictor: object = None  # perchlink.viz.predict.Predictor or None
     scale: float = 10.0  # display scale of the aircraft in the flight-path view
     label: str = ""  # the run's name as shown (legend)
+    perch: object = None  # perchlink.dynamics.contact.Perch of the run's scenario (None: no perch drawn)
     _mesh_last: np.ndarray | None = None
     _mesh_t: float = -math.inf
     _mesh_parts: tuple[str, ...] = ()
@@ -236,7 +239,32 @@ class RunLogger:
                                                                           labels=["L"]), static=True)
         rec.log(self.p("side/aircraft"), rr.Points2D.from_fields(colors=[col], radii=[-5.0], show_labels=True),
                 static=True)
+        if self.perch is not None:
+            self._perch_static()
         log_pole_axes(rec)
+
+    def _perch_static(self) -> None:
+        """The scenario's perch: in the altitude-vs-distance view where it stands, and in the 3-D view a post
+        (point perch) or a bar at true size, placed each sample (:meth:`log_state`) so it stays put in the earth
+        frame while the camera follows the cg."""
+        pc, rec = self.perch, self.rec
+        col = (240, 200, 40, 255)
+        k = -SIDE_EXAGGERATION
+        if pc.kind == "bar":
+            ends = [(pc.x, k * pc.altitude), (pc.x + pc.length, k * pc.altitude)]
+            rec.log(self.p("side/perch"), rr.LineStrips2D([ends], colors=[col], radii=[-3.0], labels=["perch"],
+                                                          show_labels=True), static=True)
+            bar = [[(0.0, y, 0.0), (pc.length, y, 0.0)] for y in (-0.02, 0.02)]
+        else:
+            rec.log(self.p("side/perch"), rr.Points2D([(pc.x, k * pc.altitude)], colors=[col], radii=[-6.0],
+                                                      labels=["perch"], show_labels=True), static=True)
+            bar = [[(0.0, -0.15, 0.0), (0.0, 0.15, 0.0)]]  # a short rod across, at the perch point
+        # a post from the perch down 1 m, so that it reads as a perch, and its capture radius
+        post = [[(0.0, 0.0, 0.0), (0.0, 0.0, 1.0)]]
+        rec.log(self.p("world/pos/perch"), rr.LineStrips3D(bar + post, colors=[col], radii=[0.012],
+                                                           labels=["perch"] + [""] * len(bar)), static=True)
+        rec.log(self.p("world/pos/perch/capture"), rr.Points3D([(0.0, 0.0, 0.0)], radii=[pc.capture_radius],
+                                                               colors=[(240, 200, 40, 60)]), static=True)
 
     # ------------------------------------------------------------ /sim/state
 
@@ -256,6 +284,13 @@ class RunLogger:
             rec.send_columns(self.p("world/pos"), indexes=idx,
                              columns=rr.Transform3D.columns(translation=pos, scale=np.full((n, 3), self.scale)))
             self._count(self.p("world/pos"), n)
+            if self.perch is not None:
+                # under world/pos (the close-up's frame, the aircraft at true size): the perch where it is
+                # relative to the cg, in metres, so it stands still on the earth as the camera follows
+                rel = np.column_stack([self.perch.x - x, np.zeros(n), -self.perch.altitude - z])
+                rec.send_columns(self.p("world/pos/perch"), indexes=idx,
+                                 columns=rr.Transform3D.columns(translation=rel))
+                self._count(self.p("world/pos/perch"), n)
             self._path(t, pos)
         if theta is not None:
             rec.send_columns(self.p("world/pos/aircraft"), indexes=idx,

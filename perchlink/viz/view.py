@@ -119,23 +119,32 @@ def _resolve_aircraft(aircraft):
 def model_for_log(log, aircraft, notes: list[str]):
     """The flight model (aircraft + aero database + the scenario's environment) for predictions."""
     from ..dynamics import load_model
-    from ..simulation.scenario import load_scenario
 
-    env = None
-    text = log.attachments.get("scenario.toml")
-    if text is not None:
-        with tempfile.TemporaryDirectory(prefix="perchlink-view-") as d:
-            f = Path(d) / "scenario.toml"
-            f.write_bytes(text)
-            try:
-                env = load_scenario(f).environment
-            except Exception as e:  # noqa: BLE001 - predictions are optional
-                notes.append(f"scenario attachment unreadable ({e}); default environment for predictions")
+    sc, err = log_scenario(log)
+    if err:
+        notes.append(f"scenario attachment unreadable ({err}); default environment for predictions")
+    env = sc.environment if sc is not None else None
     try:
         return load_model(aircraft.source or None, env=env, progress=True)
     except Exception as e:  # noqa: BLE001 - predictions are optional
         notes.append(f"no predictions: the flight model did not load ({type(e).__name__}: {e})")
         return None
+
+
+def log_scenario(log):
+    """(the log's scenario attachment as a Scenario, None) or (None, why not: None when it has none)."""
+    from ..simulation.scenario import load_scenario
+
+    text = log.attachments.get("scenario.toml")
+    if text is None:
+        return None, None
+    with tempfile.TemporaryDirectory(prefix="perchlink-view-") as d:
+        f = Path(d) / "scenario.toml"
+        f.write_bytes(text)
+        try:
+            return load_scenario(f), None
+        except Exception as e:  # noqa: BLE001 - the caller says what it does without it
+            return None, str(e)
 
 
 def run_names(logs, paths) -> list[str]:
@@ -285,7 +294,8 @@ def log_run(rec: rr.RecordingStream, log, run: str, *, aircraft=None, index: int
             scale: float = 10.0, notes: Sequence[str] = ()) -> RunLogger:
     """Every topic of one read log into ``rec`` under ``/run`` (and, for a flight log perchlink did not
     make, its mapped flight channels: :func:`log_flight_channels`)."""
-    lg = RunLogger(rec, run, aircraft, index, predictor, scale)
+    sc, _ = log_scenario(log)
+    lg = RunLogger(rec, run, aircraft, index, predictor, scale, perch=sc.perch if sc is not None else None)
     lg.log_static()
     notes = notes if isinstance(notes, list) else list(notes)
     modes = log_flight_channels(lg, log, notes, aircraft) if is_flight_log(log) else []
