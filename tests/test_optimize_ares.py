@@ -236,3 +236,21 @@ def test_shipped_perch_scenarios_end_on_the_perch(perch_aircraft, name):
     s = r.contact_summary()["perch"]
     assert s["captured"]
     assert r.monitor.state == "perched"
+
+
+def test_tracker_pulls_a_perturbed_start_back_toward_the_perch(perch_aircraft, coarse_perch):
+    """The TVLQR tracker along the coarse frozen optimum (exact table): from a start 0.3 m/s fast and 5 cm
+    low, open loop misses the perch by ~24 cm; the tracker brings the claw at least 3x closer (measured:
+    7.4 cm; from the nominal start it also ends 7.4 cm off, with the ruddervator at its limit at the end,
+    so it does not yet meet the 5 cm a capture needs)."""
+    from perchlink.optimize.ares_tracking import AresTracker
+
+    _, r = coarse_perch
+    trk = AresTracker(perch_aircraft, r, samples=151)
+    y0 = np.array(r.x[0], float)
+    y0[0] += 0.3
+    y0[5] += 0.05  # earth z down: 5 cm low
+    ol, cl = trk.fly(y0, closed_loop=False), trk.fly(y0)
+    assert ol["claw_miss_m"] > 0.15, ol
+    assert cl["claw_miss_m"] < ol["claw_miss_m"] / 3.0, (ol, cl)
+    assert cl["claw_speed_m_s"] < 2.0, cl
