@@ -13,8 +13,6 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
-import numpy as np
-
 from .brent import brentq  # scipy.optimize.brentq, without importing scipy.optimize
 from .envelope import describe, envelope_status, point_envelope
 from .model import FlightModel
@@ -78,18 +76,19 @@ class TrimPoint:
         return asdict(self)
 
 
-def level_balance(CL, CD, alpha, theta, eps_t):
+def level_balance(CL, CD, ca, sa, cth, sth, ce, se):
     """Eqs. (15)-(16) solved for the dynamic pressure times area and the thrust, per newton of weight.
 
     0 = -D sin(a) - L cos(a) + W cos(theta) - T sin(eps_t) and 0 = -D cos(a) + L sin(a) - W sin(theta)
     + T cos(eps_t) are linear in qS and T: qS/W = cos(theta + eps_t)/det, T/W = (a1 sin(theta) +
     b1 cos(theta))/det, with a1 = CL cos(a) + CD sin(a), b1 = CD cos(a) - CL sin(a),
-    det = a1 cos(eps_t) + b1 sin(eps_t). Works on floats and numpy arrays alike."""
-    ca, sa = np.cos(alpha), np.sin(alpha)
+    det = a1 cos(eps_t) + b1 sin(eps_t). The cosines and sines of alpha, theta and eps_t (``ca, sa, cth,
+    sth, ce, se``) are the caller's: they stay fixed while a root search varies the ruddervator. Floats
+    and numpy arrays alike."""
     a1 = CL * ca + CD * sa
     b1 = CD * ca - CL * sa
-    det = a1 * math.cos(eps_t) + b1 * math.sin(eps_t)
-    return np.cos(theta + eps_t) / det, (a1 * np.sin(theta) + b1 * np.cos(theta)) / det
+    det = a1 * ce + b1 * se
+    return (cth * ce - sth * se) / det, (a1 * sth + b1 * cth) / det
 
 
 def trim(model: FlightModel, alpha: float, config: dict[str, float], gamma: float = 0.0) -> TrimPoint:
@@ -118,12 +117,13 @@ def trim(model: FlightModel, alpha: float, config: dict[str, float], gamma: floa
     status = "ok"
     CL = CD = math.nan
     d: dict[str, float] = {}
+    trig = (math.cos(alpha), math.sin(alpha), math.cos(theta), math.sin(theta), math.cos(eps_t), math.sin(eps_t))
 
     def cm(de: float) -> float:
         """Eq. (14) with the thrust's moment at the level balance this ruddervator gives."""
         cfg["delta_e"] = de
         CL, CD, cm_aero, _ = model.coefficients(alpha, cfg, mass=mp)
-        qs_w, t_w = level_balance(CL, CD, alpha, theta, eps_t)
+        qs_w, t_w = level_balance(CL, CD, *trig)
         # no level balance (lift cannot carry the weight): the thrust's moment is left out; no_lift follows
         return cm_aero + (t_w / qs_w * arm / c if qs_w > 0 else 0.0)
 
@@ -135,7 +135,7 @@ def trim(model: FlightModel, alpha: float, config: dict[str, float], gamma: floa
         delta_e = brentq(cm, de_lo, de_hi, xtol=1e-12)
         cfg["delta_e"] = delta_e
         CL, CD, _, d = model.coefficients(alpha, cfg, mass=mp)
-        qs_w, t_w = level_balance(CL, CD, alpha, theta, eps_t)
+        qs_w, t_w = level_balance(CL, CD, *trig)
         if not qs_w > 0:  # Eq. (15): lift cannot carry the weight here
             status = "no_lift"
         else:

@@ -289,10 +289,12 @@ def trim_many(model: FlightModel, setups: list[RunSetup], table: "BatchTable | N
         cx, cz = CL * sa - CD * ca, -CL * ca - CD * sa
         return CL, CD, v[2] + dz * cx - dx * cz
 
+    trig = (ca, sa, np.cos(theta), np.sin(theta), math.cos(eps_t), math.sin(eps_t))
+
     def cm_total(de):
         """trim's Eq. (14): the static Cm about the cg plus the thrust's at the level balance (Eqs. 15-16)."""
         CL, CD, cm = coeffs(de)
-        qs_w, t_w = level_balance(CL, CD, alpha, theta, eps_t)
+        qs_w, t_w = level_balance(CL, CD, *trig)
         return cm + np.where(qs_w > 0, t_w / np.where(qs_w > 0, qs_w, 1.0) * arm / c, 0.0)
 
     # linear in delta_e on each grid segment (CL, CD and Cm are, and the thrust term is linear in CL, CD)
@@ -305,7 +307,7 @@ def trim_many(model: FlightModel, setups: list[RunSetup], table: "BatchTable | N
     ok &= fj != fk
     de = grid[j] - fj * (grid[j + 1] - grid[j]) / np.where(fj != fk, fk - fj, 1.0)
     CL, CD, _ = coeffs(de)
-    qs_w, t_w = level_balance(CL, CD, alpha, theta, eps_t)
+    qs_w, t_w = level_balance(CL, CD, *trig)
     ok &= qs_w > 0
     V = np.sqrt(2.0 * np.where(ok, qs_w, 1.0) * W / (rho * S))
     T = t_w * W
