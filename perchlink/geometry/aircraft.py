@@ -239,6 +239,28 @@ def surface_placement(aircraft: Aircraft, surface: Surface, config: dict[str, fl
     return px, pz, tail_incidence(config)
 
 
+def carried_mass(hx, hz, length, boom_s, tail_s, fixed, total, own, theta_b, theta_t, cos, sin):
+    """Mass, cg (x, z), I_y about the cg and the tail pivot's x of a configuration, from :class:`_MassModel`'s
+    per-frame sums (``fixed``: body and outer wings; ``boom_s``, ``tail_s``: the carried frames), the boom
+    hinge (hx, hz) and length, over any ``cos``/``sin`` (math's in the right-hand side, CasADi's in the
+    optimizer's). ``_MassModel._rot`` and ``_carried`` written out (same operations, same order): this runs in
+    the ODE right-hand side."""
+    cb, sb = cos(theta_b), sin(theta_b)
+    px, pz = hx + length * cb, hz + length * sb  # _rot(length, 0, theta_b): dz * s and dz * c vanish
+    s = boom_s
+    mx, mz = s[1] * cb - s[2] * sb, s[1] * sb + s[2] * cb
+    bx, bz, b2 = s[0] * hx + mx, s[0] * hz + mz, s[0] * (hx * hx + hz * hz) + 2.0 * (hx * mx + hz * mz) + s[3]
+    phi = theta_b - theta_t
+    c, sn = cos(phi), sin(phi)
+    s = tail_s
+    mx, mz = s[1] * c - s[2] * sn, s[1] * sn + s[2] * c
+    tx, tz, t2 = s[0] * px + mx, s[0] * pz + mz, s[0] * (px * px + pz * pz) + 2.0 * (px * mx + pz * mz) + s[3]
+    f = fixed
+    xc, zc = (f[1] + bx + tx) / total, (f[2] + bz + tz) / total
+    iy = own + f[3] + b2 + t2 - total * (xc * xc + zc * zc)
+    return total, xc, zc, iy, px
+
+
 class _MassModel:
     """Per-frame mass sums of an aircraft, so cg and I_y of any configuration cost a few trig ops.
 
@@ -268,23 +290,9 @@ class _MassModel:
         return s[0] * hx + mx, s[0] * hz + mz, s[0] * (hx * hx + hz * hz) + 2.0 * (hx * mx + hz * mz) + s[3]
 
     def at(self, theta_b: float, theta_t: float) -> tuple[float, float, float, float]:
-        # _rot and _carried written out (same operations, same order): this runs in the ODE right-hand side.
         b = self.boom
-        hx, hz = b.hinge_x, b.hinge_z
-        cb, sb = math.cos(theta_b), math.sin(theta_b)
-        px, pz = hx + b.length * cb, hz + b.length * sb  # _rot(length, 0, theta_b): dz * s and dz * c vanish
-        s = self.boom_s
-        mx, mz = s[1] * cb - s[2] * sb, s[1] * sb + s[2] * cb
-        bx, bz, b2 = s[0] * hx + mx, s[0] * hz + mz, s[0] * (hx * hx + hz * hz) + 2.0 * (hx * mx + hz * mz) + s[3]
-        phi = theta_b - theta_t
-        c, sn = math.cos(phi), math.sin(phi)
-        s = self.tail_s
-        mx, mz = s[1] * c - s[2] * sn, s[1] * sn + s[2] * c
-        tx, tz, t2 = s[0] * px + mx, s[0] * pz + mz, s[0] * (px * px + pz * pz) + 2.0 * (px * mx + pz * mz) + s[3]
-        f = self.fixed
-        m = self.total
-        xc, zc = (f[1] + bx + tx) / m, (f[2] + bz + tz) / m
-        iy = self.own + f[3] + b2 + t2 - m * (xc * xc + zc * zc)
+        m, xc, zc, iy, _ = carried_mass(b.hinge_x, b.hinge_z, b.length, self.boom_s, self.tail_s, self.fixed,
+                                        self.total, self.own, theta_b, theta_t, math.cos, math.sin)
         return m, xc, zc, iy
 
 

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..dynamics.model import FlightModel
-from ..geometry.aircraft import mass_properties
+from ..geometry.aircraft import carried_mass, mass_properties
 from . import require_casadi
 
 #: Table channels the right-hand side reads, in this order.
@@ -203,23 +203,9 @@ def smooth_table(model: FlightModel, eps: float, delta_a: float = 0.0):
 
 
 def _mass(k: ModelConstants, tb, tt, cos, sin):
-    """_MassModel.at over any trig (same operations, same order)."""
-    hx, hz = k.hinge_x, k.hinge_z
-    cb, sb = cos(tb), sin(tb)
-    px, pz = hx + k.boom_length * cb, hz + k.boom_length * sb
-    s = k.boom_s
-    mx, mz = s[1] * cb - s[2] * sb, s[1] * sb + s[2] * cb
-    bx, bz, b2 = s[0] * hx + mx, s[0] * hz + mz, s[0] * (hx * hx + hz * hz) + 2.0 * (hx * mx + hz * mz) + s[3]
-    phi = tb - tt
-    c, sn = cos(phi), sin(phi)
-    s = k.tail_s
-    mx, mz = s[1] * c - s[2] * sn, s[1] * sn + s[2] * c
-    tx, tz, t2 = s[0] * px + mx, s[0] * pz + mz, s[0] * (px * px + pz * pz) + 2.0 * (px * mx + pz * mz) + s[3]
-    f = k.fixed
-    m = k.total_mass
-    xc, zc = (f[1] + bx + tx) / m, (f[2] + bz + tz) / m
-    iy = k.own_iyy + f[3] + b2 + t2 - m * (xc * xc + zc * zc)
-    return m, xc, zc, iy, px
+    """_MassModel.at over any trig: :func:`perchlink.geometry.aircraft.carried_mass` (m, x_cg, z_cg, I_y, px)."""
+    return carried_mass(k.hinge_x, k.hinge_z, k.boom_length, k.boom_s, k.tail_s, k.fixed, k.total_mass, k.own_iyy,
+                        tb, tt, cos, sin)
 
 
 def _softplus(ca, z):
