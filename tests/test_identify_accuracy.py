@@ -21,11 +21,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-OTHER = next((n for n in ("ares_c_calibrated", "ares_c_v1") if (ROOT / "sim" / "aircraft" / f"{n}.toml").is_file()),
-             None)
 CASES = [("ares_c", v, s) for v in ("tail80", "mass80", "mix2") for s in (1, 2)]
-if OTHER:
-    CASES += [(OTHER, v, 1) for v in ("mass80", "mix2")]
+CASES += [("ares_c_v1", v, 1) for v in ("mass80", "mix2")]  # the first-guess ARES-C (static margin 25-28 %)
 
 
 @pytest.fixture(scope="module")
