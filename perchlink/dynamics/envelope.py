@@ -68,6 +68,10 @@ class EnvelopeWatch:
         self.env: dict[str, dict] = {}
         self.changes: list[tuple[str, bool]] = []
 
+    def clock_back(self) -> None:
+        """The run's clock went back (a SITL peer restarted at t = 0): the time outside is not carried across."""
+        self._pending = None
+
     @property
     def outside(self) -> bool:
         """Whether an axis was outside the table at the last sample judged."""

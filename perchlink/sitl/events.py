@@ -77,7 +77,7 @@ class PhysicsEvents:
         w = self.watch
         if core.t < self._t_last:  # the clock went back (ArduPilot restarted: a new run from t = 0)
             self._next_text_t.clear()
-            w._pending = None
+            w.clock_back()
         self._t_last = core.t
         act, alpha = core.act_list, loads.alpha
         lo, hi = self._alpha_in
