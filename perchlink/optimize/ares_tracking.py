@@ -20,7 +20,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from ..dynamics.model import ACTUATORS, FlightModel
-from .tracking import tvlqr_gains
+from .tracking import gain_at, tvlqr_gains
 
 #: Default weights: state (u, w, q, theta, x, z) and the actuator positions; rates over their limits.
 Q_STATE = (1.0, 1.0, 1.0, 10.0, 100.0, 100.0)
@@ -99,7 +99,7 @@ class AresTracker:
     def control(self, t: float, z: np.ndarray) -> np.ndarray:
         y, a, r = self.nominal(t)
         zn = np.concatenate([y, a[self.idx]])
-        K = np.array([[np.interp(t, self.t, self.K[:, i, j]) for j in range(self.n)] for i in range(len(self.idx))])
+        K = gain_at(self.t, self.K, t)
         v = np.clip(r[self.idx] - K @ (z - zn), -self.rate_max, self.rate_max)
         pos = z[6:]
         return np.where(((pos >= self.hi) & (v > 0)) | ((pos <= self.lo) & (v < 0)), 0.0, v)

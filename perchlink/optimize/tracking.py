@@ -95,6 +95,14 @@ def tvlqr_gains(jacobians, T: float, Q: np.ndarray, R: np.ndarray, Qf: np.ndarra
     return ts, K, int(sol.nfev)
 
 
+def gain_at(ts: np.ndarray, K: np.ndarray, t: float) -> np.ndarray:
+    """K(t) linear between the sample times ``ts`` (held beyond them, as ``np.interp``), for a gain array of
+    any shape (samples, ...): one search for the whole matrix."""
+    i = min(max(int(np.searchsorted(ts, t, side="right")) - 1, 0), len(ts) - 2)
+    s = min(max((t - ts[i]) / (ts[i + 1] - ts[i]), 0.0), 1.0)
+    return K[i] + s * (K[i + 1] - K[i])
+
+
 class TVLQR:
     """Time-varying LQR gains along a collocation optimum (the glider; :func:`tvlqr_gains` is the
     tracker itself, shared with the ARES-C's, :mod:`perchlink.optimize.ares_tracking`)."""
@@ -111,7 +119,7 @@ class TVLQR:
 
     def gain(self, t) -> np.ndarray:
         """K(t): (7,) for a scalar t (linear between samples)."""
-        return np.array([np.interp(t, self.t, self.K[:, j]) for j in range(7)])
+        return gain_at(self.t, self.K, t)
 
     def control(self, t: float, x):
         """The tracker's input at (t, x); x may be (7,) or (7, n)."""
