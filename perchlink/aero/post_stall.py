@@ -69,16 +69,18 @@ def viterna_cd_max(aspect: float) -> float:
     return 1.11 + 0.018 * aspect
 
 
-def plate(alpha: float, cd_max: float, cd_min: float) -> tuple[float, float]:
-    """Flat-plate (CL, CD) on the plate's own area: CDmax sin a cos a, CDmin + (CDmax - CDmin) sin^2 a."""
-    s, c = math.sin(alpha), math.cos(alpha)
+def plate(alpha: float, cd_max: float, cd_min: float, sin=math.sin, cos=math.cos) -> tuple[float, float]:
+    """Flat-plate (CL, CD) on the plate's own area: CDmax sin a cos a, CDmin + (CDmax - CDmin) sin^2 a
+    (over any ``sin``/``cos``: math's here, CasADi's in the optimizer's right-hand side)."""
+    s, c = sin(alpha), cos(alpha)
     return cd_max * s * c, cd_min + (cd_max - cd_min) * s * s
 
 
-def force_moment(CL: float, CD: float, alpha: float, rx: float, rz: float) -> float:
+def force_moment(CL: float, CD: float, alpha: float, rx: float, rz: float, sin=math.sin, cos=math.cos) -> float:
     """Moment coefficient (nose-up +, per unit chord) of the force (CL, CD) applied at (rx, rz) from the
-    moment point (geometry frame: x aft, z up; lengths already divided by the reference chord)."""
-    s, c = math.sin(alpha), math.cos(alpha)
+    moment point (geometry frame: x aft, z up; lengths already divided by the reference chord), over any
+    ``sin``/``cos``."""
+    s, c = sin(alpha), cos(alpha)
     fx = -CL * s + CD * c  # aft
     fz = CL * c + CD * s  # up
     return rz * fx - rx * fz

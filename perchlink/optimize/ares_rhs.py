@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..aero.post_stall import force_moment, plate
 from ..dynamics.model import FlightModel
 from ..geometry.aircraft import carried_mass, mass_properties
 from . import require_casadi
@@ -213,32 +214,20 @@ def _softplus(ca, z):
     return ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z)))
 
 
-def _plate(ca, a, cd_max: float, cd_min: float):
-    """perchlink.aero.post_stall.plate over casadi's trig."""
-    s, c = ca.sin(a), ca.cos(a)
-    return cd_max * s * c, cd_min + (cd_max - cd_min) * s * s
-
-
-def _force_moment(ca, CL, CD, a, rx, rz):
-    """perchlink.aero.post_stall.force_moment over casadi's trig."""
-    s, c = ca.sin(a), ca.cos(a)
-    return rz * (-CL * s + CD * c) - rx * (CL * c + CD * s)
-
-
 def _plates(ca, k: ModelConstants, a, ti, px, pz):
     """((CL, CD, Cm) of the wing-body plate, (CL, CD, Cm) of the tail plate) at alpha ``a``, tail incidence
     ``ti``, tail pivot (px, pz): FullEnvelope.plate_wing_body and plate_tail, the same operations."""
     ps = k.post_stall
     c = k.c
-    CL, CD = _plate(ca, a, ps.cdmax_wb, ps.cdmin)
+    CL, CD = plate(a, ps.cdmax_wb, ps.cdmin, ca.sin, ca.cos)
     rx = (ps.wb_qc + ps.cpt * c * (1.0 - ca.cos(a)) - k.x_ref) / c
-    wb = (CL, CD, _force_moment(ca, CL, CD, a, rx, 0.0 - k.z_ref / c))
+    wb = (CL, CD, force_moment(CL, CD, a, rx, 0.0 - k.z_ref / c, ca.sin, ca.cos))
     at = a + ti
-    tl, td = _plate(ca, at, ps.cdmax_t, ps.cdmin)
+    tl, td = plate(at, ps.cdmax_t, ps.cdmin, ca.sin, ca.cos)
     tl, td = tl * ps.tail_ratio, td * ps.tail_ratio
     x = px + ps.tail_qc_x + ps.cpt * ps.tail_chord * (1.0 - ca.cos(at))
     z = pz + ps.tail_qc_z
-    return wb, (tl, td, _force_moment(ca, tl, td, a, (x - k.x_ref) / c, (z - k.z_ref) / c))
+    return wb, (tl, td, force_moment(tl, td, a, (x - k.x_ref) / c, (z - k.z_ref) / c, ca.sin, ca.cos))
 
 
 def _post_stall_terms(ca, k: ModelConstants, v, alpha, ti, px, pz, smooth_rad: float):
