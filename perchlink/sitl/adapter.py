@@ -7,11 +7,14 @@ documented limit/rate arrays. The loop that steps the physics is :mod:`perchlink
 Wire: MAVLink 2, ardupilotmega dialect, system 1 component 1 (what ground stations expect).
 Every received datagram is split into frames (one datagram never leaves a partial frame behind for
 the next one), each frame is checked (framing, CRC, signature, replay) and counted; only then is it
-decoded by pymavlink and dispatched. See docs/sitl.md for the mapping of commands and parameters.
+decoded (HIL_ACTUATOR_CONTROLS by :mod:`.codec`, the rest by pymavlink) and dispatched. Everything
+sent is framed by :mod:`.codec` (pymavlink's bytes in fewer steps). See docs/sitl.md for the mapping
+of commands and parameters.
 
 One module per concern; this one receives, dispatches and sends, and composes the rest:
 
 - :mod:`.links`: UDP links and their peers, framing, counters;
+- :mod:`.codec`: the MAVLink 2 framing of what is sent, the direct parse of the lockstep frame;
 - :mod:`.signing`: the signing key and the check of received signatures;
 - :mod:`.params`: the parameters and PARAM_SET;
 - :mod:`.commands`: COMMAND_LONG/COMMAND_INT, actuator commands, lockstep frames;
@@ -28,6 +31,7 @@ from collections import deque
 from collections.abc import Callable
 
 from ..errors import InputError
+from .codec import BadFrame, parse_hil_actuator_controls
 from .commands import INT32_MAX, CommandsMixin
 from .links import (
     COUNTERS,
@@ -231,7 +235,12 @@ class MavlinkAdapter(ParamsMixin, CommandsMixin, RcMixin, StreamsMixin, ModesMix
             c.inc("malformed")
             return False
         try:
-            msg = self._decoder.decode(bytearray(frame))
+            msg = parse_hil_actuator_controls(frame)  # the lockstep frame, read directly
+            if msg is None:
+                msg = self._decoder.decode(bytearray(frame))
+        except BadFrame:
+            c.inc("bad_crc")
+            return False
         except mavlink.MAVError as e:
             c.inc("bad_crc" if "CRC" in str(e) else "malformed")
             return False

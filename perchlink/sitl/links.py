@@ -13,8 +13,9 @@ import struct
 from dataclasses import dataclass, field
 
 from ..errors import InputError
+from .codec import Channel
 from .streams import GCS_STREAMS, OFFBOARD_STREAMS
-from .telemetry import COMPONENT_ID, SYSTEM_ID, mavlink
+from .telemetry import COMPONENT_ID, SYSTEM_ID
 
 #: Limits on the work one poll may do: datagrams read per link, frames queued.
 MAX_DATAGRAMS_PER_POLL = 64
@@ -169,7 +170,7 @@ class Link:
             self.sock.close()
             raise InputError(f"link '{spec}': cannot bind: {e.strerror}") from None
         self.local = self.sock.getsockname()
-        self.mav = mavlink.MAVLink(_Writer(self), srcSystem=system_id, srcComponent=COMPONENT_ID)
+        self.mav = Channel(_Writer(self), srcSystem=system_id, srcComponent=COMPONENT_ID)  # the SITL's framing
         self.mav.signing.link_id = link_id
         defaults = OFFBOARD_STREAMS if kind == "offboard" else GCS_STREAMS
         self.default_hz = dict(defaults)

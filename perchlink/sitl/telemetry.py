@@ -153,6 +153,8 @@ def batch_telemetry(recorder, model, *, seed: int = 0, levels=None, rates: dict[
     sensors = SensorModel(levels or SensorLevels.typical(), seed, field_elevation=model.env.altitude_m)
     acts = model.aircraft.actuators
     enc = TelemetryEncoder(lambda n: (acts[n].min, acts[n].max), home=home, field_elevation=model.env.altitude_m)
+    from .codec import frame
+
     packer = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
     sched = {n: [1.0 / hz, 0.0] for n, hz in (rates or BATCH_RATES).items() if hz > 0}
     last_t = [None]
@@ -167,7 +169,7 @@ def batch_telemetry(recorder, model, *, seed: int = 0, levels=None, rates: dict[
                 continue
             st[1] = next_due(t, st[0], half)
             msg = enc.encode(name, t, record, m)
-            msg.pack(packer)
+            frame(packer, msg)  # the SITL's framing (perchlink.sitl.codec)
             packer.seq = (packer.seq + 1) % 256
             recorder.mavlink(t, msg, "out")
 
