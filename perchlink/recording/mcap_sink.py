@@ -106,6 +106,9 @@ class McapSink:
         self._t_last = 0
         self._closed = False
         self._flush_ns = None if flush_interval_s is None else int(flush_interval_s * 1e9)
+        self._chunk_size = int(chunk_size)
+        self._rows: list[tuple] = []  # messages not yet in a chunk: (channel id, sequence, log ns, publish ns, data)
+        self._rows_size = 0
         self._pending = False
         self._last_flush_log = 0
         self._last_flush_wall = time.monotonic_ns()
@@ -227,6 +230,7 @@ class McapSink:
             # without a flush interval (no crash safety asked for) the chunks are left compressing on
             # worker threads while the caller goes on; they are written by the next chunk or the close
             crash_safe = self._flush_ns is not None
+            self._commit()  # the messages written before these, first
             self._w.add_messages(ids[which], seqs, log_ns, log_ns, datas, wait=crash_safe)
             t0, t1 = int(log_ns.min()), int(log_ns.max())
             if self._t_first is None:
@@ -246,7 +250,11 @@ class McapSink:
         if seq is None:
             seq = ch.count
         ch.count += 1
-        self._w.add_message(ch.id, log_time=ns, data=data, publish_time=wall, sequence=seq)
+        # the message waits in the block (one tuple); the block is encoded at once (ChunkWriter.add_messages:
+        # record headers packed with numpy, one join and one compression per chunk) when it reaches a chunk's
+        # size or at the flush interval: the same chunks, and the same crash safety, as message by message
+        self._rows.append((ch.id, seq, ns, wall, data))
+        self._rows_size += 31 + len(data)
         if self._t_first is None:
             self._t_first = ns
             self._last_flush_log = ns
@@ -257,8 +265,21 @@ class McapSink:
         if f is not None and (ns - self._last_flush_log >= f
                               or time.monotonic_ns() - self._last_flush_wall >= f):
             self._flush_locked(ns)
+        elif self._rows_size >= self._chunk_size:
+            self._commit()
+
+    def _commit(self) -> None:
+        """The block of messages waiting (:meth:`_add`) into the file as chunk(s)."""
+        rows = self._rows
+        if not rows:
+            return
+        self._rows, self._rows_size = [], 0
+        cid, seq, lt, pt, datas = zip(*rows)
+        self._w.add_messages(np.array(cid, np.uint16), np.array(seq, np.uint32), np.array(lt, np.uint64),
+                             np.array(pt, np.uint64), datas)
 
     def _flush_locked(self, ns: int | None = None) -> None:
+        self._commit()
         self._w.flush()
         self._pending = False
         self._last_flush_wall = time.monotonic_ns()
@@ -320,6 +341,7 @@ class McapSink:
             }
             try:
                 self._w.add_metadata("perchlink.summary", summary)
+                self._commit()  # (after the summary record, where the open chunk always went)
                 self._w.finish()
             finally:
                 self._closed = True
