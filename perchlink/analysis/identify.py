@@ -153,6 +153,13 @@ DRIFT = True
 #: Smallest share of the input's peak a doublet's other side must reach before its own effectiveness
 #: (``k_neg``) is fitted: a one-sided step says nothing about the other side.
 TWO_SIDED_MIN = 0.3
+#: How far (in model steps ``dt``) a fitted ruddervator edge may start before the logged sample that still shows
+#: the old value. The discrete model holds each step's input from the step's start, so a ramp that begins at the
+#: sample time ``t0`` is best represented by the held values of a ramp starting half a step earlier (the held
+#: value then equals the ramp's mean over the step). With the edge bounded at ``t0`` a doublet commanded on a
+#: logged sample (as the simulator's and most scripted inputs are) pinned the edge at the bound and left the
+#: half-step lag in the fit: +0.5..+0.9 % in wn on ares_c_v1's 1 deg doublet (docs/compare.md).
+EDGE_LEAD = 0.5
 
 
 def _sp_matrix(p) -> np.ndarray:
@@ -197,7 +204,9 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     # a linear model lost its +0.015 zeta bias, but on ArduPilot's SITL plane (whose servo output reaches its
     # physics later than RCOU logs it) every doublet's fit then left 1.5-2 x the gyro noise unexplained against
     # 1.0 (tests/test_arduplane_plane.py), and a closed-loop fit moved by 3 % (tests/test_compare_closed_loop.py):
-    # kept at the start. The accelerometers' output (below) removed that zeta bias anyway.
+    # kept at the start. The accelerometers' output (below) removed that zeta bias anyway. What the hold's lag
+    # left on an edge logged right at its start (the edge's time pinned at its earliest) is undone by letting
+    # the fitted edge start up to half a step before that sample (``EDGE_LEAD``).
     tu = tg
     # Input: linear interpolation of the logged samples, except on the fast edges, which are ramps at
     # the rate limit starting at a fitted time inside their sample interval. In open loop an edge whose
@@ -222,7 +231,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         base = np.interp(tu, ts, vs_lin) - de0
     ne = len(edges)
     steps = np.array([e.v1 - e.v0 for e in edges])
-    lo_t = np.array([e.t0 for e in edges])
+    lo_t = np.array([e.t0 - EDGE_LEAD * dt for e in edges])
     hi_t = np.array([max(e.t1 - abs(e.v1 - e.v0) / rate, e.t0 + 1e-4) for e in edges])
     n_fixed = len(SP_PARAMS)
 
