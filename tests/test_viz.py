@@ -355,7 +355,7 @@ def test_view_readout_and_side_view(logs, perch_rrd):
     the altitude-vs-distance marker at the aircraft's place."""
     from perchlink.viz.entities import READOUT_HZ, SIDE_EXAGGERATION
 
-    ents, _ = read_rrd(perch_rrd)
+    ents, bp = read_rrd(perch_rrd)
     st = read_log(logs["perch"]).arrays("/sim/state")
     ro = ents["/perch/readout"]
     assert READOUT_HZ * DURATION <= ro["rows"] <= READOUT_HZ * DURATION + 2
@@ -363,11 +363,15 @@ def test_view_readout_and_side_view(logs, perch_rrd):
     last = last[0] if isinstance(last, list) else last
     for key, v in (("theta_b", math.degrees(st["theta_b"][-1])), ("iota", math.degrees(st["iota"][-1])),
                    ("alpha", math.degrees(st["alpha"][-1])), ("V m/s", st["V"][-1])):
-        assert f"{key:<7}{v:6.1f}" in last, (key, last)
+        assert f"{key:<7}{round(v, 1) + 0.0:6.1f}" in last, (key, last)  # no "-0.0"
     assert min(math.degrees(v) for v in st["theta_b"]) < -59  # the morph is in the window
     side = ents["/perch/side/aircraft"]
     p = side["cols"]["Points2D:positions"][-1][0]
-    np.testing.assert_allclose(p, [st["x"][-1], st["z"][-1] * SIDE_EXAGGERATION], rtol=1e-5)
+    # drawn with the exaggeration the view's title names
+    title = next(n for n in bp_strings(bp, "ViewBlueprint:display_name") if n.startswith("altitude vs distance"))
+    e = float(title.split("(altitude x")[1].rstrip(")"))
+    assert 1 < e <= SIDE_EXAGGERATION
+    np.testing.assert_allclose(p, [st["x"][-1], st["z"][-1] * e], rtol=1e-5)
 
 
 def test_hold_short_inputs():
@@ -501,24 +505,149 @@ def test_shipped_recordings_overlay_in_one_view(tmp_path):
         assert ents[f"/{r['run']}/plot/alpha/measured"]["rows"] == r["topics"]["/sim/state"]
 
 
-def test_the_perch_stands_where_the_scenario_puts_it(model, logs, perch_rrd, tmp_path):
+@pytest.fixture(scope="module")
+def ares_perch(model, tmp_path_factory):
+    """The optimized ARES-C perch, DURATION s: the capture at ~3.5 s and then at rest on the perch."""
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.viz.view import log_to_rerun
+    from perchlink.workflows import simulate_to_log
+
+    d = tmp_path_factory.mktemp("ares_perch")
+    sc = load_scenario(resolve_scenario("ares_perch"))
+    sc.duration = DURATION
+    summary = simulate_to_log(model, sc, d / "ap.mcap")
+    view = log_to_rerun([d / "ap.mcap"], save=d / "ap.rrd", predict=False, quiet=True)
+    ents, bp = read_rrd(d / "ap.rrd")
+    return {"scenario": sc, "summary": summary, "view": view, "ents": ents, "bp": bp,
+            "run": view["runs"][0]["run"], "st": read_log(d / "ap.mcap").arrays("/sim/state")}
+
+
+def test_the_perch_stands_where_the_scenario_puts_it(ares_perch, perch_rrd):
     """A scenario's perch is drawn: in the close-up (under the cg's frame, placed per sample so that cg +
     offset is the perch's earth position at every row) and in the altitude-vs-distance view; a run without
     a perch has none."""
-    from perchlink.simulation.scenario import load_scenario, resolve_scenario
-    from perchlink.viz.entities import SIDE_EXAGGERATION
-    from perchlink.viz.view import log_to_rerun
-
-    sc = load_scenario(resolve_scenario("ares_perch"))
-    out = _short(model, "ares_perch", tmp_path / "ap.mcap")
-    log_to_rerun([out], save=tmp_path / "ap.rrd", predict=False, quiet=True)
-    ents, _ = read_rrd(tmp_path / "ap.rrd")
-    run = next(k.split("/")[1] for k in ents if k.endswith("/world/pos/perch"))
+    ents, run, sc = ares_perch["ents"], ares_perch["run"], ares_perch["scenario"]
     pos = np.array(ents[f"/{run}/world/pos"]["cols"]["Transform3D:translation"])[:, 0]
     rel = np.array(ents[f"/{run}/world/pos/perch"]["cols"]["Transform3D:translation"])[:, 0]
-    assert len(rel) == len(pos) == read_log(out).topics["/sim/state"]
+    assert len(rel) == len(pos) == len(ares_perch["st"]["t"])
     p = sc.perch
     np.testing.assert_allclose(pos + rel, np.tile([p.x, 0.0, -p.altitude], (len(pos), 1)), atol=1e-4)  # float32
     side = ents[f"/{run}/side/perch"]["static"]["Points2D:positions"][0]
-    np.testing.assert_allclose(side, [[p.x, -SIDE_EXAGGERATION * p.altitude]], rtol=1e-6)
+    e = ares_perch["view"]["side_exaggeration"]
+    np.testing.assert_allclose(side, [[p.x, -e * p.altitude]], rtol=1e-6)
     assert not any(k.endswith("/perch") for k in read_rrd(perch_rrd)[0])  # the paper's perch has no perch target
+
+
+def test_the_ground_stands_where_the_scenario_puts_it(model, tmp_path):
+    """The scenario's ground in the close-up: a patch under the cg's frame whose offset puts it at the ground's
+    altitude at every row and its grid lines at fixed earth x (cg x + offset a multiple of the step, at most
+    half a step away); in the altitude-vs-distance view a line at the ground across the flight (here the
+    glide ends near it) with the exaggeration the title names, which fits the flight's box."""
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.viz.entities import GROUND_STEP, SIDE_ASPECT, SIDE_FACTORS
+    from perchlink.viz.view import log_to_rerun
+    from perchlink.workflows import simulate_to_log
+
+    ground = 0.4  # not the default 0: the offset must come from the scenario (the log's attachment)
+    text = resolve_scenario("landing").read_text()
+    assert "[ground]\naltitude_m = 0.0" in text
+    f = tmp_path / "landing.toml"
+    f.write_text(text.replace("[ground]\naltitude_m = 0.0", f"[ground]\naltitude_m = {ground}"))
+    sc = load_scenario(f)
+    assert sc.ground == ground
+    sc.duration = DURATION
+    out = tmp_path / "l.mcap"
+    simulate_to_log(model, sc, out)
+    view = log_to_rerun([out], save=tmp_path / "l.rrd", predict=False, quiet=True)
+    ents, bp = read_rrd(tmp_path / "l.rrd")
+    st = read_log(out).arrays("/sim/state")
+    run = view["runs"][0]["run"]
+    pos = np.array(ents[f"/{run}/world/pos"]["cols"]["Transform3D:translation"])[:, 0]
+    rel = np.array(ents[f"/{run}/world/pos/ground"]["cols"]["Transform3D:translation"])[:, 0]
+    assert len(rel) == len(pos) == len(st["t"])
+    np.testing.assert_allclose(pos[:, 2] + rel[:, 2], -ground, atol=1e-4)  # float32
+    earth_x = pos[:, 0] + rel[:, 0]
+    np.testing.assert_allclose(earth_x / GROUND_STEP, np.round(earth_x / GROUND_STEP), atol=1e-3)
+    assert np.all(np.abs(rel[:, 0]) <= 0.5 * GROUND_STEP + 1e-4)
+    assert len(np.unique(np.round(earth_x / GROUND_STEP))) > 10  # the patch does follow the flight (~50 m)
+    # the patch: a grid and a surface at z = 0 of its frame (0.003 m below, under the lines)
+    lines = ents[f"/{run}/world/pos/ground"]["static"]["LineStrips3D:strips"][0]
+    assert all(abs(pt[2]) < 1e-9 for strip in lines for pt in strip)
+    # the side view: the flight's box reaches down to the ground; the exaggeration is the largest factor that
+    # draws it no taller than 1 : SIDE_ASPECT
+    h = -st["z"]
+    dx, dh = np.ptp(st["x"]), max(h.max(), ground) - min(h.min(), ground)
+    e = max([f for f in SIDE_FACTORS if f * dh * SIDE_ASPECT <= dx] or [1.0])
+    assert view["side_exaggeration"] == e and e < 25
+    assert f"altitude vs distance [m] (altitude x{e:g})" in bp_strings(bp, "ViewBlueprint:display_name")
+    g = np.array(ents[f"/{run}/side/ground"]["static"]["LineStrips2D:strips"][0][0])
+    np.testing.assert_allclose(g[:, 1], -e * ground, rtol=1e-6)
+    assert g[0, 0] <= st["x"].min() and g[1, 0] >= st["x"].max()
+    path = np.concatenate([np.array(ents[k]["cols"]["LineStrips2D:strips"][0][0])
+                           for k in sorted(ents) if k.startswith(f"/{run}/side/path/")])
+    np.testing.assert_allclose(path[:, 1], e * np.interp(path[:, 0], st["x"], st["z"]), rtol=1e-4)
+
+
+def test_ground_far_below_is_named_not_drawn(ares_perch):
+    """The optimized perch at 100 m: its ground 87 m below would squash the side view; a label says where it
+    is, and the close-up still has the patch at the ground's altitude."""
+    ents, run, st = ares_perch["ents"], ares_perch["run"], ares_perch["st"]
+    note = ents[f"/{run}/side/ground"]["static"]
+    assert "Points2D:labels" in note and "LineStrips2D:strips" not in note
+    below = (-st["z"]).min() - ares_perch["scenario"].ground
+    assert note["Points2D:labels"][0][0].startswith(f"ground {below:.0f} m below")
+    assert ares_perch["view"]["side_exaggeration"] == 1.0  # a 40 m perch that dives 13 m: true scale
+    rel = np.array(ents[f"/{run}/world/pos/ground"]["cols"]["Transform3D:translation"])[:, 0]
+    np.testing.assert_allclose(rel[:, 2] + st["z"], -ares_perch["scenario"].ground, atol=1e-4)
+
+
+def test_alpha_is_a_gap_at_rest_with_the_reason_shown(ares_perch):
+    """After the capture the airspeed falls below V_AERO_MIN: there alpha (atan2 of a creep) is a gap in the
+    plot, a dash in the readout and a note in the events; everywhere else it is the log's. The simulate
+    summary skips the same rows: its alpha peak is the plot's, its final alpha is undefined."""
+    from perchlink.dynamics.envelope import V_AERO_MIN
+
+    ents, run, st = ares_perch["ents"], ares_perch["run"], ares_perch["st"]
+    a = np.array([v[0] for v in ents[f"/{run}/plot/alpha/measured"]["cols"]["Scalars:scalars"]])
+    rest = st["V"] < V_AERO_MIN
+    assert rest.sum() > 100 and (~rest).sum() > 100 and rest[-1]
+    assert np.all(np.isnan(a[rest]))
+    np.testing.assert_allclose(a[~rest], np.degrees(st["alpha"][~rest]), rtol=1e-13)
+    s = ares_perch["summary"]
+    assert s["alpha_peak_deg"] == pytest.approx(np.nanmax(a), rel=1e-12)
+    assert math.isnan(s["alpha_final_deg"])
+    assert np.ptp(np.degrees(st["alpha"][rest])) > 90  # what was plotted before: noise over +-180 deg
+    # the reason, at the first row at rest
+    notes = ents[f"/{run}/notes"]
+    first = int(np.flatnonzero(rest)[0])
+    texts = dict(zip(notes["t"], notes["cols"]["TextLog:text"]))
+    t0 = int(round(st["t"][first] * 1e9))
+    assert t0 in texts and f"airspeed below {V_AERO_MIN:g} m/s: alpha undefined" in str(texts[t0])
+    # the readout: a dash at rest, the number in flight
+    ro = ents[f"/{run}/readout"]
+    texts = [t[0] if isinstance(t, list) else t for t in ro["cols"]["TextDocument:text"]]
+    ro_t = np.array(ro["t"]) * 1e-9
+    at = np.interp(ro_t, st["t"], st["V"]) < V_AERO_MIN
+    assert at.any() and (~at).any()
+    assert all(("alpha       —" in x) == r for x, r in zip(texts, at))
+
+
+def test_lift_arrow_is_aerodynamic_lift(ares_perch, logs):
+    """The lift arrow is CL q S: in free flight equal to the lift resolved from the logged forces; at rest
+    on the perch (the forces hold the perch's reaction, ~ the weight) about zero."""
+    from perchlink.dynamics.environment import Environment
+    from perchlink.geometry.aircraft import load_aircraft, resolve_aircraft
+    from perchlink.viz.entities import lift_vectors
+
+    ac = load_aircraft(resolve_aircraft(None))
+    st = read_log(logs["perch"]).arrays("/sim/state")
+    aero = lift_vectors(st, ac, Environment())
+    forces = lift_vectors({k: v for k, v in st.items() if k != "CL"}, ac)
+    np.testing.assert_allclose(aero, forces, rtol=0, atol=2e-3 * np.abs(forces).max())  # the alpha-dot lift
+    st = ares_perch["st"]
+    rest = st["V"] < 0.1
+    L = np.linalg.norm(lift_vectors(st, ac, ares_perch["scenario"].environment)[rest], axis=1)
+    weight = st["mass"][0] * 9.81
+    assert rest.sum() > 100 and L.max() < 0.01 * weight  # measured 0.03 N of ~40 N
+    F = np.linalg.norm(lift_vectors({k: v for k, v in st.items() if k != "CL"}, ac)[rest], axis=1)
+    assert np.median(F) > 0.1 * weight  # what the arrow showed before: part of the perch's reaction (median 8.6 N)

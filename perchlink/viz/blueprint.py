@@ -50,9 +50,13 @@ def closeup_view(run: str) -> rrb.Spatial3DView:
         line_grid=rrb.LineGrid3D(visible=False))
 
 
-def default_blueprint(runs: Sequence[str], *, scale: float = 10.0) -> rrb.Blueprint:
+def default_blueprint(runs: Sequence[str], *, scale: float = 10.0, side_exaggeration: float = SIDE_EXAGGERATION,
+                      max_thrust: float | None = None) -> rrb.Blueprint:
     """The layout for one or several runs (run names as given to the loggers). ``scale`` is kept for
-    callers of the earlier layout (the flight-path view is the altitude-vs-distance view now)."""
+    callers of the earlier layout (the flight-path view is the altitude-vs-distance view now);
+    ``side_exaggeration`` is the one the runs' loggers draw that view with (its title says it). The throttle
+    plot spans 0..1 and, given the aircraft's ``max_thrust`` (N), the thrust plot 0..max_thrust: a held
+    throttle is a flat line, not its last digits' noise zoomed to fill the plot."""
     runs = [entity_name(r) for r in runs] or ["run"]
 
     def each(*subs: str) -> list[str]:
@@ -60,7 +64,11 @@ def default_blueprint(runs: Sequence[str], *, scale: float = 10.0) -> rrb.Bluepr
 
     legend = rrb.PlotLegend(corner="LeftBottom")  # one entry per run (measured and trim share the name)
     hidden = rrb.PlotLegend(visible=False)  # plots of several quantities per run: the title names the shades
-    plots = [rrb.TimeSeriesView(name=title, origin="/", contents=each(f"plot/{key}/**"), plot_legend=legend)
+    fixed = {"thrust": (0.0, 1.05 * max_thrust)} if max_thrust else {}
+    top = rrb.PlotLegend(corner="RightTop")  # plots drawn from 0: their lines run low, the legend goes up
+    plots = [rrb.TimeSeriesView(name=title, origin="/", contents=each(f"plot/{key}/**"),
+                                plot_legend=top if key in fixed else legend,
+                                axis_y=rrb.ScalarAxis(range=fixed[key]) if key in fixed else None)
              for key, title in PLOTS]
     plots += [
         rrb.TimeSeriesView(name="morph [deg]: iota, theta_b dark, theta_t light", origin="/", plot_legend=hidden,
@@ -68,7 +76,8 @@ def default_blueprint(runs: Sequence[str], *, scale: float = 10.0) -> rrb.Bluepr
         rrb.TimeSeriesView(name="controls [deg]: delta_e, delta_a light", origin="/", plot_legend=hidden,
                            contents=each(*(f"plot/actuators/{a}/**" for a in ("delta_e", "delta_a")),
                                          "command/delta_e", "command/delta_a")),
-        rrb.TimeSeriesView(name="throttle [0..1]", origin="/", plot_legend=legend,
+        rrb.TimeSeriesView(name="throttle [0..1]", origin="/", plot_legend=top,
+                           axis_y=rrb.ScalarAxis(range=(0.0, 1.05)),
                            contents=each("plot/actuators/throttle/**", "command/throttle")),
     ]
     def readout(r: str) -> rrb.TextDocumentView:
@@ -81,7 +90,8 @@ def default_blueprint(runs: Sequence[str], *, scale: float = 10.0) -> rrb.Bluepr
         aircraft = [rrb.Horizontal(closeup_view(r), readout(r), column_shares=[3, 2], name=f"{r}: aircraft")
                     for r in runs]
     closeups = rrb.Vertical(*aircraft) if len(aircraft) <= 2 else rrb.Tabs(*aircraft, name="aircraft")
-    side = rrb.Spatial2DView(name=f"altitude vs distance (x{SIDE_EXAGGERATION:g} up)", origin="/",
+    up = "true scale" if side_exaggeration == 1 else f"altitude x{side_exaggeration:g}"
+    side = rrb.Spatial2DView(name=f"altitude vs distance [m] ({up})", origin="/",
                              contents=each("side/**"))
     poles = rrb.Spatial2DView(name="poles [1/s, rad/s]", origin="/",
                               contents=each("poles/**") + ["/poles/axes", "/poles/wide/**"],

@@ -11,13 +11,17 @@ name ``RUN`` (so several runs share one recording and one view):
 ``/RUN/world/pos/aircraft``                 pitch attitude theta (rotation about y)
 ``/RUN/world/pos/perch``                    the scenario's perch (a bar or a point on a post, its capture
                                             radius), placed where it is relative to the cg; ``/RUN/side/perch``
+``/RUN/world/pos/ground``                   the scenario's ground: a patch with a 1 m grid (``.../surface``),
+                                            placed each sample at the ground's altitude under the cg, its lines
+                                            at fixed earth x; ``/RUN/side/ground`` (a line, or a label when far)
 ``/RUN/world/pos/aircraft/velocity``        velocity arrow (body axes, ``VELOCITY_SCALE`` m per m/s)
-``/RUN/world/pos/aircraft/lift``            lift arrow (``LIFT_SCALE`` m per N)
+``/RUN/world/pos/aircraft/lift``            aerodynamic lift arrow, CL q S (``LIFT_SCALE`` m per N)
 ``/RUN/world/pos/aircraft/geometry``        geometry frame to body axes about the cg
 ``/RUN/world/pos/aircraft/geometry/PART``   meshes (``center_body``, ``outer_wing``, ``tail``,
                                             ``outer_wing_delta_a``, ``tail_delta_e``) and ``boom``
 ``/RUN/plot/alpha/measured`` ``.../trim``   scalars (deg); likewise ``V`` (m/s), ``q`` (deg/s),
-                                            ``theta`` (deg), ``altitude`` (m), ``thrust`` (N)
+                                            ``theta`` (deg), ``altitude`` (m), ``thrust`` (N); alpha is NaN (a gap)
+                                            below ``V_AERO_MIN`` (1 m/s, at rest), with a note in ``notes``
 ``/RUN/plot/actuators/NAME/cmd|actual``     each actuator commanded and actual (deg; throttle 0..1)
 ``/RUN/plot/actuators/throttle/trim``       trim throttle
 ``/RUN/plot/modes/MODE/wn|zeta``            predicted natural frequency (rad/s) and damping
@@ -29,8 +33,8 @@ name ``RUN`` (so several runs share one recording and one view):
 ``/RUN/poles/identified/MODE``              identified poles, one entity per mode (compare tool)
 ``/RUN/plot/modes/MODE/wn_identified`` ...  identified wn, zeta (``..._identified``, ``..._sigma``)
 ``/RUN/readout``                            iota, theta_b, theta_t, alpha, theta, V, altitude (text)
-``/RUN/side/...``                           altitude vs distance (path, marker, grid; altitude
-                                            x ``SIDE_EXAGGERATION``, stored as -z)
+``/RUN/side/...``                           altitude vs distance (path, marker, grid; altitude x the
+                                            recording's exaggeration, :func:`side_exaggeration`, stored as -z)
 ``/poles/axes``, ``/poles/{wide,zoom}``     the complex plane: axes, grids, tick labels, units
 ``/RUN/topics/TOPIC/FIELD``                 numeric fields of every other JSON topic
 ==========================================  =====================================================
@@ -58,9 +62,26 @@ MESH_HZ = 25.0  # most mesh updates per second of log time
 MESH_TOL = 1e-4  # rad: configuration change that re-sends the meshes
 READOUT_HZ = 10.0  # rows per second of log time of the readout, the side-view marker and the trail
 PATH_SEGMENT_S = 1.0
-#: Vertical exaggeration of the altitude-vs-distance view (a 20 m climb over 1.2 km must be readable).
+#: Largest vertical exaggeration of the altitude-vs-distance view (a 20 m climb over 1.2 km must be readable);
+#: a recording takes the largest of SIDE_FACTORS that keeps its flight's box no taller than 1 : SIDE_ASPECT
+#: (:func:`side_exaggeration`: a 40 m perch that dives 13 m is drawn x1, not a x25 sliver).
 SIDE_EXAGGERATION = 25.0
+SIDE_FACTORS = (1.0, 2.0, 5.0, 10.0, 25.0)
+SIDE_ASPECT = 2.0
+#: The ground is drawn in the altitude-vs-distance view when it is at most this far below the flight's
+#: lowest point (or the flight's own height range, if larger); further down it would squash the view, and
+#: a label says where it is instead.
+GROUND_NEAR_M = 5.0
+#: The ground in the close-up: a patch of GROUND_HALF (x, y half extents, m) with lines every GROUND_STEP,
+#: its lines fixed in the earth (the patch moves under the cg in whole steps).
+GROUND_STEP = 1.0
+GROUND_HALF = (25.0, 15.0)
+GROUND_COLOR = (120, 95, 60, 255)
 ACTUATORS = ("iota", "theta_b", "theta_t", "delta_e", "delta_a", "throttle")
+#: Measured series that mean nothing below V_AERO_MIN (:mod:`perchlink.dynamics.envelope`): gaps in the plot
+#: and a dash in the readout there, with a note in the events (at most REST_NOTES).
+UNDEFINED_AT_REST = ("alpha",)
+REST_NOTES = 10
 ANGLES = ("alpha", "theta", "gamma", "iota", "theta_b", "theta_t", "delta_e", "delta_a")
 #: (state key, plot name, to display units) of the measured time series.
 SERIES = (("alpha", "alpha", math.degrees), ("V", "V", None), ("q", "q", math.degrees),
@@ -116,10 +137,43 @@ def nice_step(span: float, lines: int = 5) -> float:
     return next(m * p for m in (1.0, 2.0, 5.0, 10.0) if m * p >= raw)
 
 
+def side_box(x: np.ndarray, h: np.ndarray, ground: float | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(lo, hi, ground shown) of the altitude-vs-distance view: the flight's range of distance ``x`` and
+    altitude ``h`` (m), extended down to the ground when it is near (:data:`GROUND_NEAR_M`)."""
+    ok = np.isfinite(x) & np.isfinite(h)
+    lo = np.array([x[ok].min(), h[ok].min()])
+    hi = np.array([x[ok].max(), h[ok].max()])
+    near = ground is not None and ground >= lo[1] - max(GROUND_NEAR_M, hi[1] - lo[1])
+    if near:
+        lo[1], hi[1] = min(lo[1], ground), max(hi[1], ground)
+    return lo, hi, near
+
+
+def side_exaggeration(boxes) -> float:
+    """The vertical exaggeration for runs whose side-view boxes are ``boxes`` ((lo, hi) pairs, see
+    :func:`side_box`): the largest of SIDE_FACTORS with the union box's height x factor at most its
+    width / SIDE_ASPECT (at least 1)."""
+    boxes = list(boxes)
+    if not boxes:
+        return SIDE_EXAGGERATION
+    lo = np.min([b[0] for b in boxes], axis=0)
+    hi = np.max([b[1] for b in boxes], axis=0)
+    dx, dh = hi - lo
+    if not dh > 0:
+        return SIDE_EXAGGERATION
+    fit = [f for f in SIDE_FACTORS if f * dh * SIDE_ASPECT <= dx]
+    return max(fit) if fit else SIDE_FACTORS[0]
+
+
 def entity_name(name: str) -> str:
     """A run name usable as one entity-path part (letters, digits, '_', '-', '.')."""
     out = "".join(c if (c.isalnum() or c in "_-.") else "_" for c in str(name)).strip("_")
     return out or "run"
+
+
+def _tenths(v: float) -> float:
+    """``v`` rounded to 0.1, without a negative zero (a readout of -0.0 looks like a reading)."""
+    return round(float(v), 1) + 0.0
 
 
 def _deg(a: np.ndarray) -> np.ndarray:
@@ -159,6 +213,9 @@ class RunLogger:
     scale: float = 10.0  # display scale of the aircraft in the flight-path view
     label: str = ""  # the run's name as shown (legend)
     perch: object = None  # perchlink.dynamics.contact.Perch of the run's scenario (None: no perch drawn)
+    ground: float | None = None  # the scenario's ground altitude, m (the frame of altitude: -z); None: no ground
+    environment: object = None  # perchlink.dynamics.environment.Environment (air density for the lift arrow)
+    side_exaggeration: float = SIDE_EXAGGERATION  # vertical exaggeration of the altitude-vs-distance view
     _mesh_last: np.ndarray | None = None
     _mesh_t: float = -math.inf
     _mesh_parts: tuple[str, ...] = ()
@@ -169,6 +226,8 @@ class RunLogger:
     _readout_t: float | None = None
     _side_range: tuple | None = None
     _trail: dict = field(default_factory=dict)  # mode -> [list of upper poles so far]
+    _at_rest: bool = False  # the last sample's airspeed was below V_AERO_MIN (alpha not shown)
+    _rest_notes: int = 0
     _static_done: bool = False
     _builder: object = None
     rows: dict = field(default_factory=dict)  # entity path -> rows sent
@@ -241,7 +300,32 @@ class RunLogger:
                 static=True)
         if self.perch is not None:
             self._perch_static()
+        if self.ground is not None:
+            self._ground_static()
         log_pole_axes(rec)
+
+    def _ground_static(self) -> None:
+        """The ground in the close-up: a patch with a grid of GROUND_STEP lines, in its own frame at the
+        ground (placed each sample by :meth:`log_state`: under the cg, in whole grid steps)."""
+        gx, gy = GROUND_HALF
+        xs = np.arange(-gx, gx + 1e-9, GROUND_STEP)
+        ys = np.arange(-gy, gy + 1e-9, GROUND_STEP)
+        lines = [[(v, -gy, 0.0), (v, gy, 0.0)] for v in xs] + [[(-gx, v, 0.0), (gx, v, 0.0)] for v in ys]
+        path = self.p("world/pos/ground")
+        self.rec.log(path, rr.LineStrips3D(lines, colors=[(*(min(255, c + 60) for c in GROUND_COLOR[:3]), 255)],
+                                           radii=[0.006]), static=True)
+        quad = np.array([(-gx, -gy, 0.003), (gx, -gy, 0.003), (gx, gy, 0.003), (-gx, gy, 0.003)])  # just below
+        self.rec.log(f"{path}/surface", rr.Mesh3D(vertex_positions=quad, triangle_indices=[(0, 1, 2), (0, 2, 3)],
+                                                  vertex_normals=np.tile((0.0, 0.0, -1.0), (4, 1)),
+                                                  albedo_factor=GROUND_COLOR), static=True)
+
+    def ground_offsets(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Translation of the close-up's ground patch from the cg at earth (x, z): down to the ground, and
+        along x to the grid line nearest the cg, so every line stays at a fixed earth x (a multiple of
+        GROUND_STEP)."""
+        x, z = np.asarray(x, float), np.asarray(z, float)
+        snap = np.round(x / GROUND_STEP) * GROUND_STEP
+        return np.column_stack([snap - x, np.zeros(len(x)), -self.ground - z])
 
     def _perch_static(self) -> None:
         """The scenario's perch: in the altitude-vs-distance view where it stands, and in the 3-D view a post
@@ -249,7 +333,7 @@ class RunLogger:
         frame while the camera follows the cg."""
         pc, rec = self.perch, self.rec
         col = (240, 200, 40, 255)
-        k = -SIDE_EXAGGERATION
+        k = -self.side_exaggeration
         if pc.kind == "bar":
             ends = [(pc.x, k * pc.altitude), (pc.x + pc.length, k * pc.altitude)]
             rec.log(self.p("side/perch"), rr.LineStrips2D([ends], colors=[col], radii=[-3.0], labels=["perch"],
@@ -291,6 +375,10 @@ class RunLogger:
                 rec.send_columns(self.p("world/pos/perch"), indexes=idx,
                                  columns=rr.Transform3D.columns(translation=rel))
                 self._count(self.p("world/pos/perch"), n)
+            if self.ground is not None:
+                rec.send_columns(self.p("world/pos/ground"), indexes=idx,
+                                 columns=rr.Transform3D.columns(translation=self.ground_offsets(x, z)))
+                self._count(self.p("world/pos/ground"), n)
             self._path(t, pos)
         if theta is not None:
             rec.send_columns(self.p("world/pos/aircraft"), indexes=idx,
@@ -301,14 +389,17 @@ class RunLogger:
             rec.send_columns(self.p("world/pos/aircraft/velocity"), indexes=idx,
                              columns=rr.Arrows3D.columns(vectors=vel, origins=np.zeros((n, 3))))
             self._count(self.p("world/pos/aircraft/velocity"), n)
-        lift = lift_vectors(cols, self.aircraft)
+        lift = lift_vectors(cols, self.aircraft, self.environment)
         if lift is not None:
             rec.send_columns(self.p("world/pos/aircraft/lift"), indexes=idx,
                              columns=rr.Arrows3D.columns(vectors=lift * LIFT_SCALE, origins=np.zeros((n, 3))))
             self._count(self.p("world/pos/aircraft/lift"), n)
+        rest = self._rest_spans(t, cols)
         for key, _, conv in SERIES:
             if key in cols:
                 v = np.asarray(cols[key], float)
+                if key in UNDEFINED_AT_REST and rest is not None:
+                    v = np.where(rest, np.nan, v)  # a gap: the reason is in the events (see _rest_spans)
                 path = self.p(f"plot/{key}/measured")
                 _scalars(rec, path, t, _deg(v) if conv is math.degrees else v)
                 self._count(path, n)
@@ -324,6 +415,28 @@ class RunLogger:
         self._readout(t, cols)
         if self.predictor is not None:
             self._predictions(cols)
+
+    def _rest_spans(self, t: np.ndarray, cols: dict[str, np.ndarray]) -> np.ndarray | None:
+        """Rows whose airspeed is below V_AERO_MIN (at rest on the ground or the perch, or nearly), where
+        the angle of attack is undefined (atan2 of a creep; the simulate summary and the aero-table watch
+        skip them too). A note in the events marks each start and end of such a span (at most
+        REST_NOTES, then one saying so)."""
+        from ..dynamics.envelope import V_AERO_MIN
+
+        if "V" not in cols:
+            return None
+        rest = ~(np.asarray(cols["V"], float) >= V_AERO_MIN)
+        prev = np.r_[self._at_rest, rest[:-1]]
+        for i in np.flatnonzero(rest != prev):
+            if self._rest_notes == REST_NOTES:
+                self.log_note(t[i], f"airspeed crosses {V_AERO_MIN:g} m/s again; not noted further")
+            if self._rest_notes < REST_NOTES:
+                self.log_note(t[i], f"airspeed below {V_AERO_MIN:g} m/s: alpha undefined, not plotted (a gap)"
+                              if rest[i] else f"airspeed above {V_AERO_MIN:g} m/s: alpha plotted again")
+            self._rest_notes += 1
+        if len(rest):
+            self._at_rest = bool(rest[-1])
+        return rest
 
     def _readout(self, t: np.ndarray, cols: dict[str, np.ndarray]) -> None:
         """The numbers beside the 3-D view (iota, theta_b, theta_t, alpha, theta, V, altitude) and the
@@ -341,10 +454,14 @@ class RunLogger:
                 ("alpha", "alpha", True), ("theta", "theta", True), ("V", "V m/s", False), ("altitude", "h m", False)]
         have = [r for r in rows if r[0] in cols]
         if have:
+            from ..dynamics.envelope import V_AERO_MIN
+
             vals = {k: np.asarray(cols[k], float)[sel] for k, _, _ in have}
+            rest = ~(vals["V"] >= V_AERO_MIN) if "V" in vals else np.zeros(len(sel), bool)
             texts = []
             for j, i in enumerate(sel):
-                lines = [f"{key:<7}{(math.degrees(vals[k][j]) if deg else vals[k][j]):6.1f}{'°' if deg else ''}"
+                lines = [f"{key:<7}{'—':>6} (V < {V_AERO_MIN:g} m/s)" if k in UNDEFINED_AT_REST and rest[j] else
+                         f"{key:<7}{_tenths(math.degrees(vals[k][j]) if deg else vals[k][j]):6.1f}{'°' if deg else ''}"
                          for k, key, deg in have]
                 texts.append(f"**{self.label}** {t[i]:.1f} s\n\n```\n" + "\n".join(lines) + "\n```")
             self.rec.send_columns(self.p("readout"), indexes=[time_column(t[sel])],
@@ -352,7 +469,7 @@ class RunLogger:
             self._count(self.p("readout"), len(sel))
         if "x" in cols and "z" in cols:
             x, z = np.asarray(cols["x"], float), np.asarray(cols["z"], float)
-            pos = np.column_stack([x[sel], z[sel] * SIDE_EXAGGERATION])
+            pos = np.column_stack([x[sel], z[sel] * self.side_exaggeration])
             labels = [f"{self.label} {-zz:.1f} m" for zz in z[sel]]
             self.rec.send_columns(self.p("side/aircraft"), indexes=[time_column(t[sel])],
                                   columns=rr.Points2D.columns(positions=pos, labels=labels))
@@ -360,29 +477,46 @@ class RunLogger:
             self._side_grid(x, -z)
 
     def _side_grid(self, x: np.ndarray, h: np.ndarray) -> None:
-        """Grid lines and their labels (distance, altitude in m) under the altitude-vs-distance view,
+        """Grid lines and their labels (distance, altitude in m) under the altitude-vs-distance view, and
+        the ground (a line where it is near, else a label saying how far below it is: :func:`side_box`),
         re-sent (static) when the flight leaves the range drawn so far."""
         ok = np.isfinite(x) & np.isfinite(h)
         if not ok.any():
             return
-        lo = np.array([x[ok].min(), h[ok].min()])
-        hi = np.array([x[ok].max(), h[ok].max()])
+        lo, hi, _ = side_box(x[ok], h[ok])
         if self._side_range is not None:
             lo, hi = np.minimum(lo, self._side_range[0]), np.maximum(hi, self._side_range[1])
             if np.array_equal(lo, self._side_range[0]) and np.array_equal(hi, self._side_range[1]):
                 return
         self._side_range = (lo, hi)
-        sx, sh = nice_step(hi[0] - lo[0]), nice_step(hi[1] - lo[1])
+        lo, hi, ground_near = side_box(np.array([lo[0], hi[0]]), np.array([lo[1], hi[1]]), self.ground)
+        # about 5 altitude lines, and as many distance lines as the box's drawn width allows their labels
+        e, dx, dh = self.side_exaggeration, hi[0] - lo[0], hi[1] - lo[1]
+        aspect = dx / (e * dh) if dh > 0 else 10.0
+        sx, sh = nice_step(dx, int(np.clip(round(2.5 * aspect), 2, 6))), nice_step(dh)
         xs = np.arange(math.floor(lo[0] / sx), math.ceil(hi[0] / sx) + 1) * sx
         hs = np.arange(math.floor(lo[1] / sh), math.ceil(hi[1] / sh) + 1) * sh
-        k = -SIDE_EXAGGERATION
+        k = -e
         strips = [[(xs[0], k * v), (xs[-1], k * v)] for v in hs] + [[(v, k * hs[0]), (v, k * hs[-1])] for v in xs]
         self.rec.log(self.p("side/grid"), rr.LineStrips2D(strips, colors=[(90, 90, 90, 255)], radii=[-0.5]),
                      static=True)
-        pts = [(xs[0], k * v) for v in hs] + [(v, k * hs[0]) for v in xs]
+        # labels are drawn centred below their point: the altitudes left of the grid, the distances under it
+        w, hgt = xs[-1] - xs[0], -k * (hs[-1] - hs[0])
+        pts = [(xs[0] - 0.06 * w, k * v - 0.08 * hgt) for v in hs] + [(v, k * hs[0] + 0.02 * hgt) for v in xs]
         labels = [f"{v:g} m" for v in hs] + [f"{v:g} m" for v in xs]
         self.rec.log(self.p("side/ticks"), rr.Points2D(pts, labels=labels, radii=[-1.0], colors=[(150, 150, 150, 255)],
                                                        show_labels=True), static=True)
+        if self.ground is None:
+            return
+        if ground_near:
+            g = [[(xs[0], k * self.ground), (xs[-1], k * self.ground)]]
+            self.rec.log(self.p("side/ground"), rr.LineStrips2D(g, colors=[GROUND_COLOR], radii=[-2.5]), static=True)
+        else:  # a line hundreds of metres below would squash the flight: say where it is
+            below = float(lo[1] - self.ground)
+            self.rec.log(self.p("side/ground"), rr.Points2D(
+                [(0.5 * (xs[0] + xs[-1]), k * hs[0] + 0.3 * hgt)], radii=[-1.0], colors=[GROUND_COLOR],
+                labels=[f"ground {below:.0f} m below (altitude {self.ground:g} m), off scale"], show_labels=True),
+                static=True)
 
     def _path(self, t: np.ndarray, pos: np.ndarray) -> None:
         """Line strips of PATH_SEGMENT_S seconds, each logged at its last sample: the path grows with
@@ -406,7 +540,7 @@ class RunLogger:
         self.rec.log(self.p(f"world/path/{self._path_k:04d}"),
                      rr.LineStrips3D([pos], colors=[run_color(self.index)], radii=[0.25]))
         self.rec.log(self.p(f"side/path/{self._path_k:04d}"),
-                     rr.LineStrips2D([pos[:, [0, 2]] * (1.0, SIDE_EXAGGERATION)], colors=[run_color(self.index)],
+                     rr.LineStrips2D([pos[:, [0, 2]] * (1.0, self.side_exaggeration)], colors=[run_color(self.index)],
                                      radii=[-1.5]))
         self._path_k += 1
 
@@ -579,17 +713,31 @@ class RunLogger:
 _LEVELS = {"phase": "INFO", "command": "DEBUG", "error": "ERROR", "warning": "WARN", "fault": "WARN"}
 
 
-def lift_vectors(cols: dict[str, np.ndarray], aircraft=None) -> np.ndarray | None:
-    """Lift in body axes (x forward, z down), N, from the logged loads: the aerodynamic force
-    (fx, fz less the thrust along its line) resolved normal to the air velocity (alpha)."""
-    if not all(k in cols for k in ("fx", "fz", "alpha")):
+def lift_vectors(cols: dict[str, np.ndarray], aircraft=None, environment=None) -> np.ndarray | None:
+    """Lift in body axes (x forward, z down), N, normal to the air velocity (alpha). With the aircraft
+    and the logged CL and V: CL q S (the density of ``environment``, else of the default one), the
+    aerodynamic lift alone: on the gear or the perch the logged forces ``fx, fz`` also hold the contact's,
+    which is not lift. Else from ``fx, fz`` less the thrust along its line (flight without contact)."""
+    if "alpha" not in cols:
         return None
     a = np.asarray(cols["alpha"], float)
-    T = np.asarray(cols.get("thrust", np.zeros(len(a))), float)
-    eps = aircraft.propulsion.angle if aircraft is not None else 0.0
-    ax = np.asarray(cols["fx"], float) - T * math.cos(eps)
-    az = np.asarray(cols["fz"], float) + T * math.sin(eps)
-    L = ax * np.sin(a) - az * np.cos(a)
+    if aircraft is not None and "CL" in cols and "V" in cols:
+        from ..dynamics.environment import Environment
+
+        env = environment if environment is not None else Environment()
+        z = np.asarray(cols.get("z", np.zeros(len(a))), float)
+        rho = (np.full(len(a), env.density(0.0)) if env.constant_density
+               else np.array([env.density(float(v)) for v in z]))
+        V = np.asarray(cols["V"], float)
+        L = np.asarray(cols["CL"], float) * 0.5 * rho * V * V * aircraft.reference.area
+    elif all(k in cols for k in ("fx", "fz")):
+        T = np.asarray(cols.get("thrust", np.zeros(len(a))), float)
+        eps = aircraft.propulsion.angle if aircraft is not None else 0.0
+        ax = np.asarray(cols["fx"], float) - T * math.cos(eps)
+        az = np.asarray(cols["fz"], float) + T * math.sin(eps)
+        L = ax * np.sin(a) - az * np.cos(a)
+    else:
+        return None
     return np.column_stack([L * np.sin(a), np.zeros(len(a)), -L * np.cos(a)])
 
 

@@ -5,7 +5,7 @@
     from perchlink.recording import Recorder
     from perchlink.viz.rerun_sink import RerunSink
 
-    sink = RerunSink.live(model.aircraft, name="perch", model=model)   # viewer, or a .rrd if no display
+    sink = RerunSink.live(model.aircraft, name="perch", model=model, scenario=sc)   # viewer, or a .rrd if no display
     with Recorder.mcap("perch.mcap", extra_sinks=[sink]) as rec:
         ...
 
@@ -14,7 +14,8 @@ microsecond); every ``batch_rows`` messages, or ``batch_seconds`` of wall time, 
 to a sender thread that converts it column-wise through the same code as ``perchlink view``
 (:class:`perchlink.viz.entities.RunLogger`) and sends it with ``send_columns``, so a live recording
 and a converted log hold the same entities. ``threaded=False`` sends on the caller's thread.
-Predicted trims and poles need ``model=`` (a FlightModel); without it they are left out.
+Predicted trims and poles need ``model=`` (a FlightModel); without it they are left out. ``scenario=``
+(a Scenario) adds its perch and ground and gives the air density of the lift arrow.
 """
 
 from __future__ import annotations
@@ -69,13 +70,15 @@ class RerunSink:
 
     def __init__(self, rec: rr.RecordingStream, aircraft=None, *, name: str = "run", model=None,
                  predict_hz: float = 2.0, batch_rows: int = 250, batch_seconds: float = 0.2, scale: float = 10.0,
-                 target: str = "", threaded: bool = True):
+                 target: str = "", threaded: bool = True, scenario=None):
         from .predict import Predictor
 
         self.rec = rec
         self.target = target
+        sc = scenario  # perchlink.simulation.scenario.Scenario: its perch, ground and air are drawn
         self.run_logger = RunLogger(rec, name, aircraft, 0, Predictor(model, predict_hz) if model is not None
-                                    else None, scale)
+                                    else None, scale, perch=getattr(sc, "perch", None),
+                                    ground=getattr(sc, "ground", None), environment=getattr(sc, "environment", None))
         self.batch_rows = int(batch_rows)
         self.batch_seconds = float(batch_seconds)
         self._buf: dict[str, list[dict]] = {}
@@ -107,7 +110,9 @@ class RerunSink:
         name = name or path.stem
         rec = cls._stream(name)
         path.parent.mkdir(parents=True, exist_ok=True)
-        rec.save(str(path), default_blueprint=default_blueprint([name], scale=kw.get("scale", 10.0)))
+        rec.save(str(path), default_blueprint=default_blueprint(
+            [name], scale=kw.get("scale", 10.0),
+            max_thrust=aircraft.propulsion.max_thrust if aircraft is not None else None))
         rec.send_recording_name(name)
         return cls(rec, aircraft, name=name, target=str(path), **kw)
 
@@ -120,7 +125,9 @@ class RerunSink:
         if save_to is None and viewer_available() and not os.environ.get("PERCHLINK_RERUN_SAVE"):
             rec = cls._stream(name)
             try:
-                rec.spawn(default_blueprint=default_blueprint([name], scale=kw.get("scale", 10.0)))
+                rec.spawn(default_blueprint=default_blueprint(
+                    [name], scale=kw.get("scale", 10.0),
+                    max_thrust=aircraft.propulsion.max_thrust if aircraft is not None else None))
                 rec.send_recording_name(name)
                 if not quiet:
                     print(f"rerun: streaming '{name}' to a viewer", file=sys.stderr)

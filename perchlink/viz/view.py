@@ -52,7 +52,7 @@ import rerun as rr
 from ..recording import schemas as S
 from ..recording.reader import read_log
 from .blueprint import default_blueprint
-from .entities import RunLogger, _scalars, entity_name, run_color
+from .entities import SIDE_EXAGGERATION, RunLogger, _scalars, entity_name, run_color, side_box, side_exaggeration
 
 APPLICATION_ID = "perchlink"
 
@@ -290,12 +290,30 @@ def flight_blueprint(runs: Sequence[str]):
                          rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="paused"))
 
 
-def log_run(rec: rr.RecordingStream, log, run: str, *, aircraft=None, index: int = 0, predictor=None,
-            scale: float = 10.0, notes: Sequence[str] = ()) -> RunLogger:
-    """Every topic of one read log into ``rec`` under ``/run`` (and, for a flight log perchlink did not
-    make, its mapped flight channels: :func:`log_flight_channels`)."""
+def log_side_box(log):
+    """The log's box in the altitude-vs-distance view (:func:`~perchlink.viz.entities.side_box`: its flight
+    and, when near, its scenario's ground), or None (no positions)."""
+    if S.STATE_TOPIC not in log.topics:
+        return None
+    cols = log.arrays(S.STATE_TOPIC)
+    if "x" not in cols or "z" not in cols or not len(cols["x"]):
+        return None
     sc, _ = log_scenario(log)
-    lg = RunLogger(rec, run, aircraft, index, predictor, scale, perch=sc.perch if sc is not None else None)
+    lo, hi, _ = side_box(np.asarray(cols["x"], float), -np.asarray(cols["z"], float),
+                         sc.ground if sc is not None else None)
+    return lo, hi
+
+
+def log_run(rec: rr.RecordingStream, log, run: str, *, aircraft=None, index: int = 0, predictor=None,
+            scale: float = 10.0, notes: Sequence[str] = (), side_exaggeration: float = SIDE_EXAGGERATION
+            ) -> RunLogger:
+    """Every topic of one read log into ``rec`` under ``/run`` (and, for a flight log perchlink did not
+    make, its mapped flight channels: :func:`log_flight_channels`). The log's scenario attachment gives
+    the perch, the ground and the air density drawn with it."""
+    sc, _ = log_scenario(log)
+    lg = RunLogger(rec, run, aircraft, index, predictor, scale, perch=sc.perch if sc is not None else None,
+                   ground=sc.ground if sc is not None else None, environment=sc.environment if sc is not None else None,
+                   side_exaggeration=side_exaggeration)
     lg.log_static()
     notes = notes if isinstance(notes, list) else list(notes)
     modes = log_flight_channels(lg, log, notes, aircraft) if is_flight_log(log) else []
@@ -358,37 +376,47 @@ def log_to_rerun(paths: str | os.PathLike | Sequence[str | os.PathLike], aircraf
                       f"(open it with: rerun {save})", file=sys.stderr)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=str(uuid.uuid4()))
     flights = [is_flight_log(lg) for lg in logs]
-    bp = flight_blueprint(names) if all(flights) and ac_given is None else default_blueprint(names, scale=scale)
-    if target == "viewer":
-        rec.spawn(default_blueprint=bp)
-    else:
-        Path(save).parent.mkdir(parents=True, exist_ok=True)
-        rec.save(str(save), default_blueprint=bp)
-    rec.send_recording_name(" vs ".join(names))
-    runs = []
-    t_read = time.perf_counter() - t_start
-    models: dict[str, object] = {}
     workdir = tempfile.TemporaryDirectory(prefix="perchlink-view-")
     try:
-        _log_runs(rec, logs, paths, names, runs, models, workdir.name, ac_given, predict, model, predict_hz, scale)
+        notes: list[list[str]] = [[] for _ in logs]
+        acs = []
+        for log, n in zip(logs, notes):  # before the layout: it needs their thrust
+            flight = is_flight_log(log) and ac_given is None
+            if flight:
+                n.append("a flight log perchlink did not simulate: shown without an aircraft or predictions "
+                         "(give --aircraft for them)")
+            acs.append(ac_given or (None if flight else aircraft_from_log(log, n, workdir.name)))
+        boxes = [b for b in map(log_side_box, logs) if b is not None]
+        exaggeration = side_exaggeration(boxes)  # one for all runs: they overlay in one view
+        thrust = [a.propulsion.max_thrust for a in acs if a is not None]
+        bp = (flight_blueprint(names) if all(flights) and ac_given is None
+              else default_blueprint(names, scale=scale, side_exaggeration=exaggeration,
+                                     max_thrust=max(thrust) if thrust else None))
+        if target == "viewer":
+            rec.spawn(default_blueprint=bp)
+        else:
+            Path(save).parent.mkdir(parents=True, exist_ok=True)
+            rec.save(str(save), default_blueprint=bp)
+        rec.send_recording_name(" vs ".join(names))
+        runs = []
+        t_read = time.perf_counter() - t_start
+        _log_runs(rec, logs, paths, names, runs, acs, notes, predict, model, predict_hz, scale, exaggeration)
     finally:
         workdir.cleanup()
     rec.flush()
     rec.disconnect()
     return {"out": str(save) if target == "file" else "viewer", "runs": runs, "read_s": t_read,
+            "side_exaggeration": exaggeration,
             "wall_s": time.perf_counter() - t_start}
 
 
-def _log_runs(rec, logs, paths, names, runs, models, workdir, ac_given, predict, model, predict_hz, scale):
+def _log_runs(rec, logs, paths, names, runs, acs, notes_per_log, predict, model, predict_hz, scale,
+              exaggeration=SIDE_EXAGGERATION):
     from .predict import Predictor
 
-    for i, (log, p, name) in enumerate(zip(logs, paths, names)):
-        notes: list[str] = []
-        flight = is_flight_log(log) and ac_given is None
-        if flight:
-            notes.append("a flight log perchlink did not simulate: shown without an aircraft or predictions "
-                         "(give --aircraft for them)")
-        ac = ac_given or (None if flight else aircraft_from_log(log, notes, workdir))
+    models: dict[str, object] = {}
+    for i, (log, p, name, ac, notes) in enumerate(zip(logs, paths, names, acs, notes_per_log)):
+        flight = ac is None
         predictor = None
         if predict and not flight:
             m = model
@@ -400,7 +428,8 @@ def _log_runs(rec, logs, paths, names, runs, models, workdir, ac_given, predict,
             if m is not None:
                 predictor = Predictor(m, predict_hz)
         t1 = time.perf_counter()
-        lg = log_run(rec, log, name, aircraft=ac, index=i, predictor=predictor, scale=scale, notes=notes)
+        lg = log_run(rec, log, name, aircraft=ac, index=i, predictor=predictor, scale=scale, notes=notes,
+                     side_exaggeration=exaggeration)
         runs.append({"log": str(p), "run": name, "aircraft": ac.name if ac is not None else None,
                      "topics": dict(log.topics),
                      "entities": dict(lg.rows), "convert_s": time.perf_counter() - t1,
