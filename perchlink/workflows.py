@@ -20,7 +20,8 @@ def summarize(result) -> dict:
     return {"scenario": result.scenario.name if result.scenario else "", "duration_s": float(result.t[-1]),
             "samples": len(result.t),
             "alpha_peak_deg": math.degrees(float(a[flying].max())) if flying.any() else math.nan,
-            "alpha_final_deg": math.degrees(float(a[-1])), "V_initial_m_s": float(V[0]), "V_final_m_s": float(V[-1]),
+            "alpha_final_deg": math.degrees(float(a[-1])) if flying[-1] else math.nan,  # at rest: undefined
+            "V_initial_m_s": float(V[0]), "V_final_m_s": float(V[-1]),
             "altitude_change_m": float(-(z[-1] - z[0])), "x_final_m": float(result.y[-1, 4]),
             "delta_e_final_deg": math.degrees(float(result.column("delta_e")[-1])),
             "thrust_final_N": float(result.column("thrust")[-1]), "rhs_evaluations": result.nfev,
@@ -45,7 +46,7 @@ def simulate_to_log(model, scenario, out, *, noise: bool = False, seed: int = 0,
     if rerun:
         from .viz.rerun_sink import RerunSink
 
-        sinks.append(RerunSink.live(model.aircraft, name=scenario.name, model=model))
+        sinks.append(RerunSink.live(model.aircraft, name=scenario.name, model=model, scenario=scenario))
     telemetry = None
     with Recorder.mcap(out, metadata=meta, attachments=att, extra_sinks=sinks, aircraft=model.aircraft,
                        foxglove=foxglove) as rec:

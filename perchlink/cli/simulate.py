@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 from ._common import add_aircraft_arg, add_foxglove_arg, add_json_arg, check_output, foxglove_arg, number, print_json
@@ -45,7 +46,11 @@ def run(args) -> int:
     else:
         print(f"{sc.name}: {summary['duration_s']:.1f} s simulated in {summary['sim_wall_s']:.3f} s "
               f"({summary['realtime_factor']:.0f}x real time), {summary['messages']} messages -> {out}")
-        print(f"  alpha peak {summary['alpha_peak_deg']:.2f} deg, final alpha {summary['alpha_final_deg']:.2f} deg,"
+        from ..dynamics.envelope import V_AERO_MIN
+
+        a_end = summary["alpha_final_deg"]
+        a_end = f"{a_end:.2f} deg" if math.isfinite(a_end) else f"undefined (at rest, V < {V_AERO_MIN:g} m/s)"
+        print(f"  alpha peak {summary['alpha_peak_deg']:.2f} deg, final alpha {a_end},"
               f" V {summary['V_initial_m_s']:.2f} -> {summary['V_final_m_s']:.2f} m/s, altitude change "
               f"{summary['altitude_change_m']:+.2f} m")
         for e in summary.get("contact_events", []):  # touchdown, perch, crash, rest (perchlink.dynamics.contact)
