@@ -204,6 +204,24 @@ class McapSink:
                 ch = self._raw_channel(topic, encoding, metadata)
             self._add(ch, t, bytes(data), None, publish_ns)
 
+    def write_mavlink(self, topic: str, t: float, payload: dict, schema_name: str | None, raw_topic: str,
+                      raw: bytes) -> None:
+        """One MAVLink message as the Recorder writes it: its decoded JSON on ``topic`` and its wire frame on
+        ``raw_topic``, one after the other (as :meth:`write` then :meth:`write_raw`, under one lock, one
+        publish time)."""
+        data = S.dumps(payload)
+        with self._lock:
+            chans = self._chans
+            ch = chans.get(topic)
+            if ch is None:
+                ch = self._json_channel(topic, schema_name, payload)
+            rch = chans.get(raw_topic)
+            if rch is None:
+                rch = self._raw_channel(raw_topic, S.RAW_ENCODING, None)
+            wall = time.time_ns()
+            self._add(ch, t, data, payload.get("_seq"), wall)
+            self._add(rch, t, raw, None, wall)
+
     def write_encoded(self, channels: list[tuple[str, str]], which: np.ndarray, seqs: np.ndarray,
                       log_ns: np.ndarray, datas: list[bytes]) -> None:
         """Many already JSON-encoded messages at once (a bulk import), written in the order given:

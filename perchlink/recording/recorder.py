@@ -62,7 +62,7 @@ class Recorder:
         self.sinks: list[Sink] = list(sinks)
         self._seq: dict[str, int] = {}
         self._mav: dict[type, S.MavlinkType] = {}
-        self._mav_topics: dict[tuple[type, int, int], str] = {}
+        self._mav_topics: dict[tuple[type, int, int], tuple] = {}  # (class, system, component) -> (type, topic)
         self._lock = threading.Lock()
         self.events: list[dict] = []
         #: MAVLink messages not recorded as decoded topics (unknown ids, bad data), by name.
@@ -171,9 +171,14 @@ class Recorder:
                 raise ValueError(f"{msg.get_type()}: message was never packed; pack it or pass raw=")
         raw = bytes(raw)
         cls = type(msg)
-        info = self._mav.get(cls)
-        if info is None and cls not in self._mav:
-            info = self._mav[cls] = S.mavlink_type(cls)
+        key = (cls, msg.get_srcSystem(), msg.get_srcComponent())
+        got = self._mav_topics.get(key)
+        if got is None:
+            info = self._mav.get(cls)
+            if info is None and cls not in self._mav:
+                info = self._mav[cls] = S.mavlink_type(cls)
+            got = self._mav_topics[key] = (info, None if info is None else f"/mavlink/{key[1]}/{key[2]}/{info.name}")
+        info, topic = got
         raw_topic = S.RAW_TOPICS[direction]
         with self._lock:
             self._t_last = t
@@ -185,16 +190,16 @@ class Recorder:
                 for s in self.sinks:
                     s.write_raw(raw_topic, t, raw)
                 return
-            key = (cls, msg.get_srcSystem(), msg.get_srcComponent())
-            topic = self._mav_topics.get(key)
-            if topic is None:
-                topic = self._mav_topics[key] = f"/mavlink/{key[1]}/{key[2]}/{info.name}"
             p = info.payload(msg)
             p["_seq"] = self._next(topic)
             p["_dir"] = direction
             for s in self.sinks:
-                s.write(topic, t, p, info.schema_name)
-                s.write_raw(raw_topic, t, raw)
+                both = getattr(s, "write_mavlink", None)  # the decoded message and its frame in one call (MCAP)
+                if both is not None:
+                    both(topic, t, p, info.schema_name, raw_topic, raw)
+                else:
+                    s.write(topic, t, p, info.schema_name)
+                    s.write_raw(raw_topic, t, raw)
 
     def mavlink_send_hook(self, clock: Callable[[], float]) -> Callable[..., None]:
         """A callback for ``MAVLink.set_send_callback`` that records every message sent, stamped
