@@ -1,7 +1,8 @@
 """The coupled pair's speed: a real ArduPlane SITL flying perchlink's physics through the JSON backend.
 
-    python benchmarks/bench_ardupilot.py [--rate 200] [--speedups 1,10,1000] [--baseline REF] [--rounds 2]
-                                         [--placements free,split,same] [--instructions N] [--legacy] [--json]
+    python benchmarks/bench_ardupilot.py [--rate 200] [--physics-hz 200] [--speedups 1,10,1000] [--baseline REF]
+                                         [--rounds 2] [--placements free,split,same] [--instructions N] [--legacy]
+                                         [--json]
 
 The physics runs in its own process as ``perchlink sitl --ardupilot`` runs it (this process is the ground
 station, streams at 2 Hz), air-started in FBWA, switched to AUTO on a straight track and measured over a
@@ -276,7 +277,7 @@ class SocketProbe:
 
 
 port, smap, log, cap, probe = int(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4], sys.argv[5] == "1"
-be = JsonBackend(load_model(), port=port, servo_map=smap, log=log)
+be = JsonBackend(load_model(), port=port, servo_map=smap, log=log, min_physics_hz=float(sys.argv[6]))
 if probe:
     be.sock = SocketProbe(be.sock, be)
 captured, handle = [], be.handle
@@ -328,15 +329,17 @@ PLACEMENTS = {"free": None, "split": ({0}, {1}), "same": ({0}, {0})}
 
 
 def pair(plane_parm: Path, rate: int, speedup: float, window_s: float, workdir: Path, *, tree: str | None = None,
-         placement: str = "free", probe: bool = True, tag: str = "") -> dict:
-    """One coupled run. ``tree``: the landed tree for the physics process (None: this one)."""
+         placement: str = "free", probe: bool = True, tag: str = "", physics_hz: float = 200.0) -> dict:
+    """One coupled run. ``tree``: the landed tree for the physics process (None: this one); ``physics_hz``: the
+    backend's lowest physics rate (``min_physics_hz``: steps per frame = ceil(physics_hz / rate))."""
     inst = free_instance(1)
     rate_parm = workdir / f"rate{rate}.parm"
     rate_parm.write_text(f"SIM_RATE_HZ {rate}\n")
     name = f"{rate}_{speedup:g}_{placement}_{'landed' if tree else 'current'}{tag}"
     cap = workdir / f"packets_{name}.pkl"
     child = subprocess.Popen([sys.executable, "-c", CHILD, str(9002 + 10 * inst), str(MAP),
-                              str(workdir / f"pair_{name}.mcap"), str(cap), "1" if probe else "0"],
+                              str(workdir / f"pair_{name}.mcap"), str(cap), "1" if probe else "0",
+                              str(physics_hz)],
                              stdout=subprocess.PIPE, text=True, cwd=tree or ROOT, env=env_for(tree))
     try:
         line = child.stdout.readline().strip()
@@ -442,7 +445,7 @@ def _print_alone(tag: str, b: dict) -> None:
 
 
 #: The physics alone in a tree (this one or the landed one): the captured packets through handle(defer=True)
-#: + after_reply(), as the loop runs them, CPU per frame, best of N. Argv: packets pickle, servo map, N.
+#: + after_reply(), as the loop runs them, CPU per frame, best of N. Argv: packets pickle, servo map, N, physics Hz.
 REPLAY = r'''
 import pickle, sys, tempfile, time
 from perchlink.dynamics import load_model
@@ -451,7 +454,8 @@ packets = pickle.load(open(sys.argv[1], "rb"))
 m, best, pc = load_model(), (float("inf"),) * 3, time.perf_counter
 with tempfile.TemporaryDirectory() as d:
     for k in range(int(sys.argv[3])):
-        be = JsonBackend(m, port=0, servo_map=sys.argv[2], start_free=True, log=f"{d}/r{k}.mcap")
+        be = JsonBackend(m, port=0, servo_map=sys.argv[2], start_free=True, log=f"{d}/r{k}.mcap",
+                         min_physics_hz=float(sys.argv[4]))
         be.handle(packets[0])
         h, a, tp = be.handle, be.after_reply, 0.0
         c0 = time.process_time()
@@ -467,16 +471,19 @@ print(*(1e6 * v / (len(packets) - 1) for v in best))
 '''
 
 
-def replay_in(tree: str | None, packets_file: Path, repeat: int = 3) -> tuple[float, float, float]:
+def replay_in(tree: str | None, packets_file: Path, repeat: int = 3, physics_hz: float = 200.0
+              ) -> tuple[float, float, float]:
     """(CPU us per frame, of it the reply path (handle, wall), the rest (after_reply)), best of ``repeat``."""
-    p = subprocess.run([sys.executable, "-c", REPLAY, str(packets_file), str(MAP), str(repeat)], env=env_for(tree),
+    p = subprocess.run([sys.executable, "-c", REPLAY, str(packets_file), str(MAP), str(repeat), str(physics_hz)],
+                       env=env_for(tree),
                        cwd=tree or ROOT, capture_output=True, text=True)
     if p.returncode != 0:
         raise SystemExit(f"replay failed ({'landed' if tree else 'current'} tree):\n{p.stderr}")
     return tuple(float(v) for v in p.stdout.split()[-3:])
 
 
-#: The replay as one pass over the first N packets (N = argv[3]; 0 = start-up only), for an instruction count.
+#: The replay as one pass over the first N packets (N = argv[3]; 0 = start-up only; argv[4] the physics Hz), for an
+#: instruction count.
 REPLAY_ONCE = r'''
 import pickle, sys, tempfile
 from perchlink.dynamics import load_model
@@ -484,7 +491,8 @@ from perchlink.sitl.ardupilot import JsonBackend
 packets = pickle.load(open(sys.argv[1], "rb"))[: int(sys.argv[3]) + 1]
 m = load_model()
 with tempfile.TemporaryDirectory() as d:
-    be = JsonBackend(m, port=0, servo_map=sys.argv[2], start_free=True, log=f"{d}/r.mcap")
+    be = JsonBackend(m, port=0, servo_map=sys.argv[2], start_free=True, log=f"{d}/r.mcap",
+                     min_physics_hz=float(sys.argv[4]))
     be.handle(packets[0])
     for p in packets[1:]:
         be.handle(p, defer=True)
@@ -493,7 +501,8 @@ with tempfile.TemporaryDirectory() as d:
 '''
 
 
-def instructions_per_frame(tree: str | None, packets_file: Path, frames: int, workdir: Path) -> float | None:
+def instructions_per_frame(tree: str | None, packets_file: Path, frames: int, workdir: Path,
+                           physics_hz: float = 200.0) -> float | None:
     """Instructions per frame of the replay under callgrind (the difference of ``frames`` packets and none):
     a count the machine's load does not change. None without valgrind."""
     if shutil.which("valgrind") is None:
@@ -502,8 +511,8 @@ def instructions_per_frame(tree: str | None, packets_file: Path, frames: int, wo
     for n in (0, frames):
         out = workdir / f"cg_{'landed' if tree else 'current'}_{n}.out"
         p = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, "-c",
-                            REPLAY_ONCE, str(packets_file), str(MAP), str(n)], env=env_for(tree), cwd=tree or ROOT,
-                           capture_output=True, text=True)
+                            REPLAY_ONCE, str(packets_file), str(MAP), str(n), str(physics_hz)], env=env_for(tree),
+                           cwd=tree or ROOT, capture_output=True, text=True)
         tot = [ln for ln in p.stderr.splitlines() if "Collected :" in ln]
         if p.returncode != 0 or not tot:
             raise SystemExit(f"callgrind failed ({'landed' if tree else 'current'} tree):\n{p.stderr[-2000:]}")
@@ -549,6 +558,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rate", type=int, default=200, help="ArduPlane's SIM_RATE_HZ (default 200)")
     ap.add_argument("--speedups", default="1,10,1000")
+    ap.add_argument("--physics-hz", type=float, default=200.0,
+                    help="the backend's lowest physics rate (min_physics_hz, default 200: one 5-ms step per frame at "
+                         "SIM_RATE_HZ 200, four at 50; 50 at --rate 50: one 20-ms step per frame)")
     ap.add_argument("--baseline", default=BASELINE, help=f"git ref of the landed version (default {BASELINE})")
     ap.add_argument("--rounds", type=int, default=2, help="flat-out rounds of current and landed, alternating")
     ap.add_argument("--placements", default="free,split,same", help="flat-out placements to run (current code)")
@@ -572,7 +584,8 @@ def main() -> int:
     from perchlink.sitl.server import initial_point
 
     tp0, alt0, _ = initial_point(model, None)
-    print(f"SIM_RATE_HZ {rate}, aircraft: {model.aircraft.name} (start trim V {tp0.V:.2f} m/s at {alt0:g} m); "
+    print(f"SIM_RATE_HZ {rate}, physics at least {args.physics_hz:g} Hz, aircraft: {model.aircraft.name} (start trim "
+          f"V {tp0.V:.2f} m/s at {alt0:g} m); "
           f"load average {' '.join(f'{x:.1f}' for x in os.getloadavg())}; landed version {args.baseline}", flush=True)
     with tempfile.TemporaryDirectory(prefix="bench_ap_") as d:
         d = Path(d)
@@ -585,14 +598,14 @@ def main() -> int:
         for sp in sorted(float(s) for s in args.speedups.split(",")):
             if sp >= flat:
                 continue
-            r = pair(plane_parm, rate, sp, 5.0 if sp <= 1 else 30.0, d)
+            r = pair(plane_parm, rate, sp, 5.0 if sp <= 1 else 30.0, d, physics_hz=args.physics_hz)
             r.pop("packets")
             rows.append(r)
             _print_pair(r, f"--speedup {sp:g}")
         cur, old, captured = [], [], None
         for k in range(args.rounds):
             for t in (None, tree) if k % 2 == 0 else (tree, None):
-                r = pair(plane_parm, rate, flat, 60.0, d, tree=t, tag=str(k))
+                r = pair(plane_parm, rate, flat, 60.0, d, tree=t, tag=str(k), physics_hz=args.physics_hz)
                 pk = r.pop("packets")
                 if t is None and len(pk) > 100:
                     captured = pk
@@ -604,7 +617,7 @@ def main() -> int:
             if not can_pin:
                 print(f"  placement {pl}: skipped (no sched_setaffinity or fewer than 2 CPUs)")
                 continue
-            r = pair(plane_parm, rate, flat, 60.0, d, placement=pl)
+            r = pair(plane_parm, rate, flat, 60.0, d, placement=pl, physics_hz=args.physics_hz)
             r.pop("packets")
             rows.append(r)
             where = PLACEMENTS[pl]
@@ -630,7 +643,7 @@ def main() -> int:
         new_t, old_t = [], []
         for k in range(3):
             for t in (None, tree) if k % 2 == 0 else (tree, None):
-                (old_t if t else new_t).append(replay_in(t, pkfile))
+                (old_t if t else new_t).append(replay_in(t, pkfile, physics_hz=args.physics_hz))
         nb, ob = min(new_t), min(old_t)
         print(f"  physics alone ({len(packets) - 1} of ArduPlane's packets, handle + after_reply as the loop calls "
               f"them, logging on, best of 9): CPU {nb[0]:.1f} us per frame vs landed {ob[0]:.1f} (ratio "
@@ -638,8 +651,8 @@ def main() -> int:
               f"{min(x[1] for x in old_t):.1f} us (ratio {min(x[1] for x in old_t) / min(x[1] for x in new_t):.2f})")
         if args.instructions:
             n = min(args.instructions, len(packets) - 1)
-            ic = instructions_per_frame(None, pkfile, n, d)
-            il = instructions_per_frame(tree, pkfile, n, d)
+            ic = instructions_per_frame(None, pkfile, n, d, args.physics_hz)
+            il = instructions_per_frame(tree, pkfile, n, d, args.physics_hz)
             if ic is None:
                 print("  instructions: valgrind not found")
             else:

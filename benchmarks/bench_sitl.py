@@ -1,6 +1,7 @@
 """SITL loop benchmark: how fast the real-time loop can go with telemetry and logging on.
 
-    python benchmarks/bench_sitl.py [--seconds 2] [--json]
+    python benchmarks/bench_sitl.py [--seconds 2] [--lockstep-only] [--baseline REF] [--rounds 2]
+                                    [--instructions N] [--json]
 
 1. Highest physics rate sustained in real time (speedup 1): the loop runs at each rate for a few
    wall seconds with the default ground-station streams going out over UDP and every step logged to
@@ -8,7 +9,12 @@
    1 % of the steps started late.
 2. Flat-out speedup at 250 Hz (simulated s per wall s), telemetry and logging on.
 3. Lockstep: an offboard client in another process sends HIL_ACTUATOR_CONTROLS and waits for each
-   HIGHRES_IMU frame; simulated s per wall s for 1 and 5 physics steps per frame.
+   HIGHRES_IMU frame; simulated s per wall s for 1 and 5 physics steps per frame, the server in its own
+   process, with the pymavlink client and with a lean one (struct and fastcrc: a test harness that costs
+   the frame less, to measure the server), this tree and the landed one (``--baseline``, code from
+   ``benchmarks/landed.py``) in alternating rounds (``--rounds``), medians and ratios; the floor (the
+   pymavlink client against a pymavlink echo); with ``--instructions N`` the server's instructions per
+   frame under callgrind in both trees (the frame driven in one process: a count the load does not move).
 4. Live rerun streaming (``--rerun``): the loop's step cost without and with a RerunSink among the
    recorder's sinks (saving a .rrd, as without a display; a viewer costs the loop the same, the
    sink only buffers and hands batches to its sender thread): wall time per physics step flat out
@@ -22,7 +28,9 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -34,6 +42,13 @@ os.environ.setdefault("MAVLINK20", "1")
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+
+from landed import env_for, landed_tree  # noqa: E402
+
+#: The landed version the lockstep ratios are taken against: the last landing before the lockstep codec and
+#: the block-encoded MCAP log.
+BASELINE = "e07a3e2"
 
 CLIENT = r"""
 import math, os, sys, time
@@ -59,6 +74,98 @@ for k in range(frames):
     t_us = m.time_usec
     c.mav.hil_actuator_controls_send(t_us, nan, 0, 0)
 print(time.perf_counter() - t0, time.process_time() - c0, flush=True)
+"""
+
+#: The same client without pymavlink (a test harness, to measure the server): HIL_ACTUATOR_CONTROLS framed with
+#: struct and fastcrc (MAVLink 2, CRC_EXTRA 47, all controls NaN: no command), HIGHRES_IMU (id 105) found by its
+#: message id and its time_usec read from the payload's first 8 bytes.
+LEAN_CLIENT = r"""
+import socket, struct, sys, time
+from fastcrc.crc16 import mcrf4xx
+port, frames, dt_us = int(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.connect(("127.0.0.1", port))
+s.settimeout(2)
+body = struct.Struct("<BBBBBBBHB")
+payload = struct.Struct("<QQ16fB")
+nan = [float("nan")] * 16
+seq = 0
+def send(t_us):
+    global seq
+    pl = payload.pack(t_us, 0, *nan, 0).rstrip(b"\0") or b"\0"
+    b = body.pack(0xFD, len(pl), 0, 0, seq, 2, 1, 93, 0) + pl
+    s.send(b + struct.pack("<H", mcrf4xx(b[1:] + b"\x2f", 0xFFFF)))
+    seq = (seq + 1) & 255
+send(0)
+t0, t_us = None, 0
+for k in range(frames):
+    want = (k + 1) * dt_us
+    while True:
+        try:
+            d = s.recv(2048)
+        except socket.timeout:
+            send(t_us)
+            continue
+        if d[0] == 0xFD and d[7] == 105 and d[8] == 0 and d[9] == 0:
+            t = struct.unpack_from("<Q", (d[10:10 + d[1]] + bytes(8))[:8])[0]
+            if t == want:
+                break
+    if t0 is None:
+        t0, c0 = time.perf_counter(), time.process_time()
+    t_us = t
+    send(t_us)
+print(time.perf_counter() - t0, time.process_time() - c0, flush=True)
+"""
+
+#: The lockstep server in its own process (this tree, or the landed one first on PYTHONPATH), as run_lockstep
+#: builds it; prints its offboard port, then its CPU seconds. Argv: lock_steps, frames, log path.
+SERVER = r"""
+import os, resource, socket, sys
+from perchlink.dynamics import load_model
+from perchlink.sitl import SitlServer
+n, frames, log = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+sink.bind(("127.0.0.1", 0))
+srv = SitlServer(load_model(), gcs=f"udpout:127.0.0.1:{sink.getsockname()[1]}", offboard="udpin:127.0.0.1:0",
+                 lockstep=True, lock_steps=n, log=log)
+print(srv.addresses["offboard"][1], round(srv.core.dt * n * 1e6), flush=True)
+r0 = resource.getrusage(resource.RUSAGE_SELF)
+srv.run(duration=frames * n * srv.core.dt, wall_timeout=300)
+r1 = resource.getrusage(resource.RUSAGE_SELF)
+print(r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime, flush=True)
+"""
+
+#: The server's frame driven in one process for an instruction count: a raw socket sends HIL_ACTUATOR_CONTROLS
+#: (time_usec 0: always accepted), the server polls, steps, sends its frame (HIGHRES_IMU) and telemetry, logs;
+#: the socket drains. Argv: frames (0: start-up only).
+HARNESS = r"""
+import os, socket, sys, tempfile, time
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as mv
+from perchlink.dynamics import load_model
+from perchlink.sitl import SitlServer
+n = int(sys.argv[1])
+sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+sink.bind(("127.0.0.1", 0))
+with tempfile.TemporaryDirectory() as d:
+    srv = SitlServer(load_model(), gcs=f"udpout:127.0.0.1:{sink.getsockname()[1]}", offboard="udpin:127.0.0.1:0",
+                     lockstep=True, log=os.path.join(d, "h.mcap"))
+    cl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    off = ("127.0.0.1", srv.addresses["offboard"][1])
+    pkt = bytes(mv.MAVLink_hil_actuator_controls_message(0, [float("nan")] * 16, 0, 0).pack(mv.MAVLink(None, 2, 1)))
+    a = srv.adapter
+    srv._init_timers(time.perf_counter())
+    srv._record()
+    a.emit_streams()
+    for _ in range(n):
+        cl.sendto(pkt, off)
+        while not a.poll(time.perf_counter() + 0.05, stop_on_frame=True):
+            pass
+        a.pending_frames = 0
+        srv._step()
+        a.send_frame()
+        cl.recv(512)
+    srv._close()
 """
 
 #: The floor of the lockstep transport: a server that only parses each HIL_ACTUATOR_CONTROLS (pymavlink)
@@ -170,33 +277,47 @@ def rerun_comparison(model, seconds: float, tmp: str, repeats: int = 2) -> dict:
     return out
 
 
-def run_lockstep(model, lock_steps: int, sim_seconds: float, tmp: str) -> dict:
-    from perchlink.sitl import SitlServer
-
-    s, port = sink_socket()
-    srv = SitlServer(model, gcs=f"udpout:127.0.0.1:{port}", offboard="udpin:127.0.0.1:0", lockstep=True,
-                     lock_steps=lock_steps, log=os.path.join(tmp, f"lock_{lock_steps}.mcap"))
-    off = srv.addresses["offboard"][1]
-    frames = int(round(sim_seconds / (srv.core.dt * lock_steps)))
-    dt_us = int(round(srv.core.dt * lock_steps * 1e6))
-    env = dict(os.environ, PYTHONPATH=ROOT)
-    proc = subprocess.Popen([sys.executable, "-c", CLIENT, str(off), str(frames), str(dt_us)],
-                            stdout=subprocess.PIPE, text=True, env=env)
+def run_lockstep(lock_steps: int, sim_seconds: float, tmp: str, *, tree: str | None = None, lean: bool = False,
+                 tag: str = "") -> dict:
+    """One lockstep run: the server (:data:`SERVER`, this tree or the landed ``tree``) and a client process
+    (:data:`CLIENT` with pymavlink, or :data:`LEAN_CLIENT`), simulated s per wall s over ``sim_seconds``."""
+    frames = int(round(sim_seconds * 250 / lock_steps))
+    log = os.path.join(tmp, f"lock_{lock_steps}_{'landed' if tree else 'current'}_{int(lean)}{tag}.mcap")
+    srv = subprocess.Popen([sys.executable, "-c", SERVER, str(lock_steps), str(frames), log], stdout=subprocess.PIPE,
+                           text=True, env=env_for(tree), cwd=tree or ROOT)
     try:
-        c0 = _cpu()
-        st = srv.run(duration=frames * lock_steps * srv.core.dt, wall_timeout=120)
-        server_cpu = _cpu() - c0
-        out, _ = proc.communicate(timeout=30)
+        port, dt_us = (int(x) for x in srv.stdout.readline().split())
+        out = subprocess.run([sys.executable, "-c", LEAN_CLIENT if lean else CLIENT, str(port), str(frames),
+                              str(dt_us)], capture_output=True, text=True, env=env_for(None), timeout=300).stdout
+        server_cpu = float(srv.communicate(timeout=60)[0].strip().splitlines()[-1])
     finally:
-        s.close()
-        if proc.poll() is None:
-            proc.kill()
+        if srv.poll() is None:
+            srv.kill()
+            srv.wait()
     last = out.strip().splitlines()[-1].split() if out.strip() else ["nan", "nan"]
     client_wall, client_cpu = float(last[0]), float(last[1])
-    sim = frames * lock_steps * srv.core.dt
-    return {"lock_steps": lock_steps, "frames": frames, "sim_s": sim, "server_wall_s": st.wall_time,
+    sim = frames * dt_us * 1e-6
+    return {"lock_steps": lock_steps, "code": "landed" if tree else "current",
+            "client": "lean" if lean else "pymavlink", "frames": frames, "sim_s": sim,
             "sim_s_per_wall_s": sim / client_wall, "frames_per_s": frames / client_wall,
             "server_cpu_us_per_frame": server_cpu / frames * 1e6, "client_cpu_us_per_frame": client_cpu / frames * 1e6}
+
+
+def instructions_per_frame(tree: str | None, frames: int, workdir: str) -> float | None:
+    """The server's instructions per lockstep frame under callgrind (:data:`HARNESS`, ``frames`` frames less
+    none): a count the machine's load does not move. None without valgrind."""
+    if shutil.which("valgrind") is None:
+        return None
+    counts = []
+    for n in (0, frames):
+        out = os.path.join(workdir, f"cg_{'landed' if tree else 'current'}_{n}.out")
+        p = subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable, "-c",
+                            HARNESS, str(n)], env=env_for(tree), cwd=tree or ROOT, capture_output=True, text=True)
+        tot = [ln for ln in p.stderr.splitlines() if "Collected :" in ln]
+        if p.returncode != 0 or not tot:
+            raise SystemExit(f"callgrind failed ({'landed' if tree else 'current'} tree):\n{p.stderr[-2000:]}")
+        counts.append(int(tot[-1].split(":")[-1]))
+    return (counts[1] - counts[0]) / frames
 
 
 def _cpu() -> float:
@@ -223,21 +344,59 @@ def run_echo_floor(frames: int = 4000, dt_us: int = 4000) -> dict:
             "echo_cpu_us_per_frame": echo_cpu / frames * 1e6, "client_cpu_us_per_frame": client_cpu / frames * 1e6}
 
 
-def lockstep_part(model, tmp: str, out: dict, quiet: bool) -> None:
+def lockstep_part(tmp: str, out: dict, quiet: bool, *, baseline: str | None = BASELINE, rounds: int = 2,
+                  instructions: int = 0) -> None:
+    """Part 3: the echo floor, then lockstep at 1 and 5 steps per frame with the pymavlink and the lean client,
+    this tree and the landed one (``baseline``; None: this tree only) in alternating rounds; medians and ratios."""
     out["lockstep_floor"] = floor = run_echo_floor()
     if not quiet:
-        print(f"lockstep floor (the same client against a pymavlink echo: no physics, telemetry or log): "
+        print(f"lockstep floor (the pymavlink client against a pymavlink echo: no physics, telemetry or log): "
               f"{floor['sim_s_per_wall_s']:.1f} simulated s per wall s ({floor['frames_per_s']:.0f} frames/s; CPU per "
               f"frame: echo {floor['echo_cpu_us_per_frame']:.0f} us, client {floor['client_cpu_us_per_frame']:.0f} us)",
               flush=True)
-    out["lockstep"] = []
+    tree = landed_tree(baseline, tmp) if baseline else None
+    rows = out["lockstep"] = []
+    for k in range(rounds):
+        for n in (1, 5):
+            for lean in (True, False):
+                for t in ((None, tree) if k % 2 == 0 else (tree, None)) if tree else (None,):
+                    r = run_lockstep(n, 4.0 if n == 1 else 10.0, tmp, tree=t, lean=lean, tag=str(k))
+                    rows.append(r)
+                    if not quiet:
+                        print(f"lockstep, {n} step(s) per frame, {r['client']} client, "
+                              f"{'landed ' + baseline if t else 'current'}, round {k + 1}: "
+                              f"{r['sim_s_per_wall_s']:.2f} simulated s per wall s ({r['frames_per_s']:.0f} frames/s; "
+                              f"CPU per frame: server {r['server_cpu_us_per_frame']:.0f} us, client "
+                              f"{r['client_cpu_us_per_frame']:.0f} us)", flush=True)
+    summary = out["lockstep_summary"] = []
     for n in (1, 5):
-        res = run_lockstep(model, n, 4.0 if n == 1 else 10.0, tmp)
-        out["lockstep"].append(res)
+        for client in ("lean", "pymavlink"):
+            def med(code, key, n=n, client=client):
+                v = [r[key] for r in rows if r["lock_steps"] == n and r["client"] == client and r["code"] == code]
+                return statistics.median(v) if v else float("nan")
+            row = {"lock_steps": n, "client": client, **{f"{key}_{code}": med(code, key)
+                                                          for code in ("current", "landed")
+                                                          for key in ("sim_s_per_wall_s", "server_cpu_us_per_frame")}}
+            summary.append(row)
+            if not quiet:
+                c, o = row["sim_s_per_wall_s_current"], row["sim_s_per_wall_s_landed"]
+                sc, so = row["server_cpu_us_per_frame_current"], row["server_cpu_us_per_frame_landed"]
+                print(f"lockstep at 250 Hz, {n} step(s) per frame, {client} client (medians of {rounds}): "
+                      f"{c:.2f}x real time" + (f" vs landed {o:.2f}x (ratio {c / o:.2f}); server CPU {sc:.0f} vs "
+                                               f"{so:.0f} us per frame (ratio landed/current {so / sc:.2f})"
+                                               if tree else "")
+                      + (f"; goal 50x: {'met' if c >= 50 else 'NOT met'}" if n == 1 else ""), flush=True)
+    if instructions:
+        ic = instructions_per_frame(None, instructions, tmp)
+        il = instructions_per_frame(tree, instructions, tmp) if tree else None
+        out["instructions_per_frame"] = {"current": ic, "landed": il}
         if not quiet:
-            print(f"lockstep, {n} step(s) per frame: {res['sim_s_per_wall_s']:.2f} simulated s per wall s "
-                  f"({res['frames_per_s']:.0f} frames/s; CPU per frame: server {res['server_cpu_us_per_frame']:.0f} "
-                  f"us, client {res['client_cpu_us_per_frame']:.0f} us)", flush=True)
+            if ic is None:
+                print("instructions: valgrind not found")
+            else:
+                print(f"lockstep server, instructions per frame (callgrind, {instructions} frames, 1 step per frame, "
+                      f"telemetry and log on): {ic / 1e3:.0f} k" + (f" vs landed {il / 1e3:.0f} k (ratio "
+                                                                   f"{il / ic:.2f})" if il else ""), flush=True)
 
 
 def main(argv=None) -> int:
@@ -247,14 +406,20 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--rerun-only", action="store_true", help="only the --rerun step-cost comparison")
     ap.add_argument("--lockstep-only", action="store_true", help="only the lockstep part (3) and its floor")
+    ap.add_argument("--baseline", default=BASELINE, help=f"git ref of the landed version for part 3 (default "
+                    f"{BASELINE}; 'none': this tree only)")
+    ap.add_argument("--rounds", type=int, default=2, help="lockstep rounds of current and landed, alternating")
+    ap.add_argument("--instructions", type=int, default=0, metavar="N",
+                    help="also the lockstep server's instructions per frame over N frames under callgrind, both trees")
     args = ap.parse_args(argv)
     from perchlink.dynamics import load_model
 
     model = load_model()
+    base = None if args.baseline in ("", "none") else args.baseline
     out: dict = {"cpu_count": os.cpu_count(), "load_avg": os.getloadavg()}
     with tempfile.TemporaryDirectory() as tmp:
         if args.lockstep_only:
-            lockstep_part(model, tmp, out, args.json)
+            lockstep_part(tmp, out, args.json, baseline=base, rounds=args.rounds, instructions=args.instructions)
             if args.json:
                 json.dump(out, sys.stdout, indent=2)
                 print()
@@ -312,7 +477,7 @@ def main(argv=None) -> int:
                   f"keeping up on average (>= 99 % of real time): {out['max_rate_keeping_up_hz']} Hz")
             print(f"flat out at 250 Hz (speedup limit): {fast['realtime_factor']:.2f} simulated s per wall s "
                   f"({fast['realtime_factor'] * 250:.0f} steps/s)", flush=True)
-        lockstep_part(model, tmp, out, args.json)
+        lockstep_part(tmp, out, args.json, baseline=base, rounds=args.rounds, instructions=args.instructions)
     if args.json:
         json.dump(out, sys.stdout, indent=2)
         print()
