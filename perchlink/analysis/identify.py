@@ -171,6 +171,16 @@ def _sp_eig(p) -> complex:
     return complex(lam[np.argmax(lam.imag)])
 
 
+def _sp_wz(p) -> tuple[float, float]:
+    """wn = sqrt(det A) and zeta = -trace A / (2 wn) of the fitted matrix: for complex roots the same as
+    ``_wz`` of the eigenvalue, and smooth through zeta = 1, where a heavily damped mode's fit may fall with
+    noise (the roots then real, zeta > 1: the equivalent damping ratio of the two real roots)."""
+    A = _sp_matrix(p)
+    det = float(np.linalg.det(A))
+    wn = math.sqrt(abs(det))  # det < 0: a saddle (one root unstable), wn as reported, no damping ratio
+    return wn, (-float(np.trace(A)) / (2.0 * wn) if det > 0 else math.nan)
+
+
 def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alpha: np.ndarray | None,
                      edges, de_samples: tuple[np.ndarray, np.ndarray], de0: float, rate: float,
                      window: tuple[float, float], *, dt: float = 0.002,
@@ -420,7 +430,10 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         nb = [len(tq), len(ta) if use_a else 0, len(tn)]
         cuts = np.cumsum([0, *nb])
         blocks = [slice(int(cuts[i]), int(cuts[i + 1])) for i in range(3) if nb[i]]
-    ws, zs, ms = _cov_sigma(best, lambda xx: (*_wz(_sp_eig(full(xx))), full(xx)[4]), best.x, blocks)
+    # through the trace and determinant (``_sp_wz``): the same as through the eigenvalue for complex roots, and
+    # defined for real ones (the equivalent damping ratio, fit["zeta_equivalent"])
+    ws, zs, ms = _cov_sigma(best, lambda xx: (*_sp_wz(full(xx)), full(xx)[4]), best.x, blocks)
+    z_eq = _sp_wz(p)[1]
     X = simulate(p)
     rms = float(np.sqrt(np.mean((np.interp(tq, tg, X[:, 1]) + p[5] - yq) ** 2)))
     method = "output-error fit, 2-state short-period model (alpha, q"
@@ -450,7 +463,8 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
                       {"t": tq, "measured": yq, "fitted": np.interp(tq, tg, X[:, 1]) + p[5], "signal": "q",
                        "parameters": params, "M_de_sigma": ms, "M_de_range": u_side, "de0": de0, "two_sided": two_sided,
                        "V0": V0, "residual_to_noise": rms / sigma_q if sigma_q > 0 else math.nan,
-                       "accelerometers": an is not None, "accel_residual_to_noise": rn_n})
+                       "accelerometers": an is not None, "accel_residual_to_noise": rn_n,
+                       "zeta_equivalent": z_eq, "zeta_equivalent_sigma": zs})
 
 
 def fit_phugoid(series: list[tuple[str, np.ndarray, np.ndarray, float]], window: tuple[float, float]
