@@ -1,7 +1,7 @@
 """Import speed: ``perchlink log import`` against the source readers alone, on the same files, and against
 the landed import in the same run.
 
-    python benchmarks/bench_import.py [--repeat N] [--rounds R] [--clock wall|cpu] [--landed REF|none]
+    python benchmarks/bench_import.py [--repeat N] [--rounds R] [--landed REF|none] [--instructions]
                                       [--logs DIR] [FILE ...]
 
 For each log (default: the DataFlash and ULog files in ``../shared/logs`` or ``$PERCHLINK_SHARED_LOGS``;
@@ -15,17 +15,21 @@ a DataFlash text log is made from the last binary log, as the tests do) prints m
   ``benchmarks/landed.py``) on the same file, run in a child process (two versions of a package cannot
   share one); rounds alternate between the two trees so that both see the same machine load;
 
-and the ratios import / reader (goal <= 1.5) and this import / landed import. Every time is the best of
-``--repeat`` runs per round, then the best over ``--rounds`` rounds. ``--clock cpu`` times the CPU the
-process spends (all threads: the chunk compression and the file hash run on worker threads) instead of
-wall time: steadier on a loaded machine, and the ratio then counts the compression the wall clock hides
-on a second core.
+each timed two ways in the same runs: wall time (what the issue's messages/s are) and CPU time of the
+process, its threads (chunk compression, the file hash) and its child processes (the ULog import's
+second encoder), and the ratios import / reader (goal <= 1.5) for both. Every time is the best of
+``--repeat`` runs per round, then the best over ``--rounds`` rounds; the load average is printed before
+and after (the machine may be shared: wall time is then noisy, CPU time less so).
+``--instructions`` also counts the instructions (valgrind's callgrind, all threads and processes) of
+one warm run of the reader and of the import (a process doing it twice minus one doing it once: the
+imports' start-up and first-call costs cancel); slow (minutes).
 
-The last columns say where the ULog import's time goes (this tree, best of ``--repeat``): ``read`` =
-:func:`perchlink.recording.ulog.read_ulog` (pyulog for the definitions, numpy for the data section);
-``encode`` = the JSON encoding of every topic (``ulog.encode_rows``); ``writer`` = perchlink's MCAP
-writer (``mcap_bulk.ChunkWriter.add_messages``, zstd level 1) writing those encoded messages again;
-``floor`` = (read + encode + writer) / reader: what the import cannot beat with these JSON messages.
+The last columns say where the ULog import's CPU time goes (this tree, best of ``--repeat``):
+``read`` = :func:`perchlink.recording.ulog.read_ulog` (pyulog for the definitions, numpy for the data
+section); ``encode`` = the JSON encoding of every topic in this process alone
+(``ulog.encode_topics(parallel=False)``); ``writer`` = perchlink's MCAP writer
+(``mcap_bulk.ChunkWriter.add_messages``, zstd level 1) writing those encoded messages again;
+``floor`` = (read + encode + writer) / reader: what one core cannot beat with these JSON messages.
 For DataFlash the reader is pymavlink itself and the encoding is interleaved with it (not timed apart).
 """
 
@@ -34,6 +38,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
+import resource
+import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -50,27 +58,92 @@ from perchlink.recording.formats import detect_format  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 #: The landed import the ratio is taken against: the last commit before the issue-11 import speed work.
 LANDED = "9ae6e5e"
-CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
 
-#: The import timed in a tree (run with that tree first on the path): best of ``repeat`` per file, as JSON.
+
+def cpu_clock() -> float:
+    """CPU seconds of this process (all its threads) and of its waited-for child processes."""
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
+
+
+#: The import timed in a tree (run with that tree first on the path): best wall and CPU of ``repeat``
+#: per file, as JSON.
 CHILD = r"""
-import json, os, sys, time
+import json, os, resource, sys, time
 from perchlink.recording import convert
-clock = {"wall": time.perf_counter, "cpu": time.process_time}[sys.argv[1]]
-repeat, out_dir, files = int(sys.argv[2]), sys.argv[3], sys.argv[4:]
+def cpu():
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + ch.ru_utime + ch.ru_stime
+repeat, out_dir, files = int(sys.argv[1]), sys.argv[2], sys.argv[3:]
 res = {}
 for f in files:
     out = os.path.join(out_dir, "landed.mcap")
-    best = float("inf")
+    wall = cpu_s = float("inf")
     for _ in range(repeat):
         if os.path.exists(out):
             os.unlink(out)
-        t0 = clock()
+        t0, c0 = time.perf_counter(), cpu()
         convert.import_log(f, out)
-        best = min(best, clock() - t0)
-    res[f] = best
+        wall, cpu_s = min(wall, time.perf_counter() - t0), min(cpu_s, cpu() - c0)
+    res[f] = [wall, cpu_s]
 print(json.dumps(res))
 """
+
+#: One process of an instruction count: the reader or the import of one file, ``k`` times.
+COUNT = r"""
+import os, sys
+what, fmt, path, out, k = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5])
+sys.path.insert(0, sys.argv[6])
+import bench_import as B
+from pathlib import Path
+from perchlink.recording import convert
+for _ in range(k):
+    if what == "reader":
+        B.read_ulog(Path(path)) if fmt == "ulog" else B.read_dataflash(Path(path), fmt == "dataflash_text")
+    else:
+        if os.path.exists(out):
+            os.unlink(out)
+        convert.import_log(path, out)
+"""
+
+
+def instructions(what: str, fmt: str, path: Path, tmp: Path) -> dict | None:
+    """Instructions of one warm run of the reader or the import, from callgrind: a process doing it
+    twice minus one doing it once. ``total``: all threads, the import in one process
+    (``PERCHLINK_ULOG_PARALLEL=0``: the forked encoder's work is the same work, and callgrind's count of
+    a forked child would include its parent's); ``main``: the main thread alone, the import as it runs
+    (with its second encoder, for a ULog). None without valgrind."""
+    vg = shutil.which("valgrind")
+    if vg is None:
+        return None
+    got: dict = {"total": [], "main": []}
+    for kind in ("total", "main") if what == "import" else ("total",):
+        for k in (1, 2):
+            env = dict(os.environ, PYTHONHASHSEED="0")
+            if kind == "total":
+                env["PERCHLINK_ULOG_PARALLEL"] = "0"
+            out = tmp / f"cg-{what}-{kind}-{k}"
+            shutil.rmtree(out, ignore_errors=True)
+            out.mkdir()
+            p = subprocess.run([vg, "--tool=callgrind", "--separate-threads=yes",
+                                f"--callgrind-out-file={out}/cg.%p", sys.executable, "-c", COUNT, what, fmt,
+                                str(path), str(tmp / "count.mcap"), str(k), str(Path(__file__).parent)],
+                               capture_output=True, text=True, env=env, cwd=str(ROOT))
+            if p.returncode != 0:
+                print(p.stderr[-2000:], file=sys.stderr)
+                return None
+            per = {}  # (pid, thread) -> instructions
+            for f in out.iterdir():
+                m = re.match(r"cg\.(\d+)(?:-(\d+))?$", f.name)
+                if m:
+                    text = f.read_text(errors="replace")
+                    t = re.search(r"^(?:totals|summary): (\d+)", text, re.M)
+                    per[(int(m.group(1)), int(m.group(2) or 1))] = int(t.group(1)) if t else 0
+            first = min(pid for pid, _t in per)
+            got[kind].append(sum(per.values()) if kind == "total" else per.get((first, 1), 0))
+    res = {k: v[1] - v[0] for k, v in got.items() if v}
+    res.setdefault("main", res["total"])
+    return res
 
 
 def read_dataflash(path: Path, text: bool) -> int:
@@ -100,15 +173,17 @@ def read_ulog_own(path: Path) -> int:
     return sum(len(d.data["timestamp"]) for d in u.data_list)
 
 
-def best(fn, repeat: int, clock, before=None) -> tuple[float, object]:
-    t_best, out = float("inf"), None
+def best(fn, repeat: int, before=None) -> tuple[float, float, object]:
+    """Best wall and best CPU seconds of ``repeat`` runs of ``fn``, and its result."""
+    wall = cpu = float("inf")
+    out = None
     for _ in range(repeat):
         if before is not None:
             before()
-        t0 = clock()
+        t0, c0 = time.perf_counter(), cpu_clock()
         out = fn()
-        t_best = min(t_best, clock() - t0)
-    return t_best, out
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, cpu_clock() - c0)
+    return wall, cpu, out
 
 
 def write_only(mcap_path: Path, clock) -> float:
@@ -140,14 +215,14 @@ def write_only(mcap_path: Path, clock) -> float:
 
 
 def encode_ulog(path: Path, clock) -> float:
-    """Seconds the ULog import's JSON encoding alone takes (every topic of the arrays read)."""
-    from perchlink.recording.ulog import encode_rows, read_ulog
+    """Seconds the ULog import's JSON encoding alone takes in one process (every topic of the arrays read)."""
+    from perchlink.recording.ulog import encode_topics, read_ulog
 
     u = read_ulog(path.read_bytes())
+    blocks = [([f.field_name for f in d.field_data], [d.data[f.field_name] for f in d.field_data])
+              for d in u.data_list]
     t0 = clock()
-    for d in u.data_list:
-        names = [f.field_name for f in d.field_data]
-        encode_rows(names, [d.data[k] for k in names])
+    encode_topics(blocks, parallel=False)
     return clock() - t0
 
 
@@ -169,13 +244,12 @@ def main() -> int:
     ap.add_argument("files", nargs="*", type=Path)
     ap.add_argument("--repeat", type=int, default=5, help="runs per round (the best is kept)")
     ap.add_argument("--rounds", type=int, default=2, help="rounds, alternating this tree and the landed one")
-    ap.add_argument("--clock", choices=tuple(CLOCKS), default="wall",
-                    help="wall time (default) or the process's CPU time (all threads)")
     ap.add_argument("--landed", default=LANDED, help=f"git ref of the landed import (default {LANDED}; 'none': skip)")
+    ap.add_argument("--instructions", action="store_true",
+                    help="also count instructions with valgrind (callgrind; minutes)")
     ap.add_argument("--logs", type=Path, default=Path(os.environ.get("PERCHLINK_SHARED_LOGS")
                                                       or ROOT.parent / "shared" / "logs"))
     a = ap.parse_args()
-    clock = CLOCKS[a.clock]
     tmp = Path(tempfile.mkdtemp(prefix="bench-import-"))
     files = [p.resolve() for p in a.files]
     if not files:
@@ -191,14 +265,14 @@ def main() -> int:
     fmts = {p: detect_format(p) for p in files}
     files = [p for p in files if fmts[p] in ("ulog", "dataflash_bin", "dataflash_text")]
     tree = None if a.landed.lower() == "none" else landed_tree(a.landed, str(tmp))
-    load = " ".join(f"{x:.1f}" for x in os.getloadavg())
-    print(f"clock: {a.clock}; best of {a.repeat} runs x {a.rounds} rounds; load average {load}; "
-          f"landed import: {a.landed}")
+    load0 = " ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(f"best of {a.repeat} runs x {a.rounds} rounds; {os.cpu_count()} cores; load average (1, 5, 15 min) "
+          f"before: {load0}; landed import: {a.landed}")
 
-    reader: dict[Path, float] = {}
+    reader: dict[Path, list[float]] = {}
     count: dict[Path, int] = {}
-    mine: dict[Path, float] = {}
-    landed: dict[Path, float] = {}
+    mine: dict[Path, list[float]] = {}
+    landed: dict[Path, list[float]] = {}
     res_of: dict[Path, dict] = {}
     out = tmp / "import.mcap"
 
@@ -206,52 +280,69 @@ def main() -> int:
         if out.exists():
             out.unlink()
 
+    def keep(d: dict, p: Path, wall: float, cpu: float) -> None:
+        old = d.get(p, [float("inf"), float("inf")])
+        d[p] = [min(old[0], wall), min(old[1], cpu)]
+
     for _r in range(a.rounds):
         if tree is not None:
-            got = json.loads(run_in(tree, CHILD, [a.clock, str(a.repeat), str(tmp), *map(str, files)]))
+            got = json.loads(run_in(tree, CHILD, [str(a.repeat), str(tmp), *map(str, files)]))
             for p in files:
-                landed[p] = min(landed.get(p, float("inf")), got[str(p)])
+                keep(landed, p, *got[str(p)])
         for p in files:
             fmt = fmts[p]
             if fmt == "ulog":
-                t_r, n = best(lambda p=p: read_ulog(p), a.repeat, clock)
+                w, c, n = best(lambda p=p: read_ulog(p), a.repeat)
             else:
-                t_r, n = best(lambda p=p, f=fmt: read_dataflash(p, f == "dataflash_text"), a.repeat, clock)
-            reader[p] = min(reader.get(p, float("inf")), t_r)
+                w, c, n = best(lambda p=p, f=fmt: read_dataflash(p, f == "dataflash_text"), a.repeat)
+            keep(reader, p, w, c)
             count[p] = n
-            t_i, res = best(lambda p=p: convert.import_log(p, out), a.repeat, clock, before=fresh)
-            mine[p] = min(mine.get(p, float("inf")), t_i)
+            w, c, res = best(lambda p=p: convert.import_log(p, out), a.repeat, before=fresh)
+            keep(mine, p, w, c)
             res_of[p] = res
 
-    print(f"{'file':36s} {'format':14s} {'messages':>8s} {'reader s':>8s} {'reader msg/s':>12s} {'import s':>8s} "
-          f"{'import msg/s':>12s} {'ratio':>5s} {'landed s':>8s} {'vs landed':>9s} | {'read s':>7s} "
-          f"{'encode s':>8s} {'writer s':>8s} {'floor':>5s}")
-    worst = 0.0
+    print(f"{'file':34s} {'format':14s} {'messages':>8s} | {'reader s':>8s} {'msg/s':>7s} {'import s':>8s} "
+          f"{'msg/s':>7s} {'ratio':>5s} | {'reader':>6s} {'import':>6s} {'ratio':>5s} | {'landed':>6s} "
+          f"{'/landed':>7s} | {'read':>5s} {'encode':>6s} {'writer':>6s} {'floor':>5s}")
+    print(f"{'':34s} {'':14s} {'':8s} | {'wall time':^40s} | {'CPU s (all threads, children)':^20s} | "
+          f"{'wall':^14s} | {'CPU s, this tree':^26s}")
+    worst = [0.0, 0.0]
+    counts = {}
     for p in files:
         fmt = fmts[p]
-        t_r, n, t_i, res = reader[p], count[p], mine[p], res_of[p]
+        (rw, rc), n, (iw, ic), res = reader[p], count[p], mine[p], res_of[p]
         if res["messages"] != n:
             print(f"{p.name}: the import has {res['messages']} messages, the reader {n}", file=sys.stderr)
             return 1
-        ratio = t_i / t_r
-        worst = max(worst, ratio)
-        t_l = landed.get(p)
-        lcols = f"{t_l:8.3f} {t_i / t_l:9.2f}" if t_l else f"{'-':>8s} {'-':>9s}"
+        worst = [max(worst[0], iw / rw), max(worst[1], ic / rc)]
+        lw = landed.get(p)
+        lcols = f"{lw[0]:6.3f} {iw / lw[0]:7.2f}" if lw else f"{'-':>6s} {'-':>7s}"
         if fmt == "ulog":
-            t_own, n_own = best(lambda p=p: read_ulog_own(p), a.repeat, clock)
+            _w, t_own, n_own = best(lambda p=p: read_ulog_own(p), a.repeat)
             if n_own != n:
                 print(f"{p.name}: perchlink's ULog read has {n_own} messages, pyulog {n}", file=sys.stderr)
                 return 1
             fresh()
             convert.import_log(p, out)
-            t_e = min(encode_ulog(p, clock) for _ in range(a.repeat))
-            t_w = min(write_only(out, clock) for _ in range(a.repeat))
-            floor = f"{t_own:7.3f} {t_e:8.3f} {t_w:8.3f} {(t_own + t_e + t_w) / t_r:5.2f}"
+            t_e = min(encode_ulog(p, cpu_clock) for _ in range(a.repeat))
+            t_w = min(write_only(out, cpu_clock) for _ in range(a.repeat))
+            floor = f"{t_own:5.3f} {t_e:6.3f} {t_w:6.3f} {(t_own + t_e + t_w) / rc:5.2f}"
         else:
-            floor = f"{'-':>7s} {'-':>8s} {'-':>8s} {'-':>5s}"
-        print(f"{p.name[:36]:36s} {fmt:14s} {n:8d} {t_r:8.3f} {n / t_r:12.0f} {t_i:8.3f} "
-              f"{res['messages'] / t_i:12.0f} {ratio:5.2f} {lcols} | {floor}")
-    print(f"\nworst ratio import / reader: {worst:.2f} (goal <= 1.5; clock: {a.clock})")
+            floor = f"{'-':>5s} {'-':>6s} {'-':>6s} {'-':>5s}"
+        print(f"{p.name[:34]:34s} {fmt:14s} {n:8d} | {rw:8.3f} {n / rw:7.0f} {iw:8.3f} {n / iw:7.0f} "
+              f"{iw / rw:5.2f} | {rc:6.3f} {ic:6.3f} {ic / rc:5.2f} | {lcols} | {floor}")
+        if a.instructions:
+            counts[p] = (instructions("reader", fmt, p, tmp), instructions("import", fmt, p, tmp))
+    load1 = " ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(f"\nworst ratio import / reader: wall {worst[0]:.2f}, CPU {worst[1]:.2f} (goal <= 1.5); "
+          f"load average after: {load1}")
+    for p, (r, i) in counts.items():
+        if r and i:
+            print(f"instructions, one warm run: {p.name}: reader {r['total'] / 1e6:.0f} M; import "
+                  f"{i['total'] / 1e6:.0f} M in all (ratio {i['total'] / r['total']:.2f}), "
+                  f"{i['main'] / 1e6:.0f} M on its main thread (ratio {i['main'] / r['total']:.2f})")
+        else:
+            print(f"instructions: {p.name}: not counted (valgrind missing or failed)")
     return 0
 
 

@@ -38,7 +38,9 @@ import hashlib
 import io
 import json
 import os
+import pickle
 import struct
+import sys
 import threading
 import time
 from itertools import chain, repeat
@@ -174,7 +176,7 @@ def _encode(names: list[str], cols: list[np.ndarray]) -> tuple[list[bytes], list
                 nulls.append(i)
             continue
         text = _column_json(c)
-        if c.dtype.kind == "f" and b"null" in text:
+        if c.dtype.kind == "f" and b"n" in text:  # (only "null" has an n; one memchr)
             nulls.append(i)
         pieces.append(repeat(b"".join(fixed), n))
         pieces.append(text[1:-1].split(b","))
@@ -189,6 +191,88 @@ def _encode(names: list[str], cols: list[np.ndarray]) -> tuple[list[bytes], list
     fixed.append(b"}")
     pieces.append(repeat(b"".join(fixed), n))
     return list(map(b"".join, zip(*pieces))), nulls
+
+
+#: Fewer values than this (rows x fields) are encoded in the importing process alone: below it a
+#: second process costs more than it saves.
+PARALLEL_MIN_VALUES = 40_000
+
+
+def _second_core() -> bool:
+    """Whether a forked helper process can run beside this one (Linux, two or more cores usable)."""
+    if not sys.platform.startswith("linux") or not hasattr(os, "fork"):
+        return False
+    try:
+        return len(os.sched_getaffinity(0)) > 1
+    except (AttributeError, OSError):
+        return (os.cpu_count() or 1) > 1
+
+
+def encode_topics(blocks: list[tuple[list[str], list[np.ndarray]]], *, parallel: bool | None = None
+                  ) -> list[tuple[list[bytes], list[int]]]:
+    """:func:`_encode` of every ``(names, columns)`` block, in order. The JSON text is made by the
+    Python interpreter (orjson per column, a ``bytes.join`` per row), which holds its lock, so threads
+    cannot share it: with ``parallel`` (None: when a second core is usable and there are at least
+    :data:`PARALLEL_MIN_VALUES` values) about half of the blocks are encoded by a forked child process
+    at the same time, which hands back each block's rows as one ``bytes`` and their lengths through a
+    pipe (``PERCHLINK_ULOG_PARALLEL=0`` in the environment: never). The same bytes either way; if the
+    child fails, this process encodes its blocks too."""
+    cost = [len(c[0]) * (len(c) + 1) if c else 0 for _n, c in blocks]
+    if parallel is None:
+        parallel = (sum(cost) >= PARALLEL_MIN_VALUES and os.environ.get("PERCHLINK_ULOG_PARALLEL", "1") != "0"
+                    and _second_core())
+    if not parallel or len(blocks) < 2:
+        return [_encode(nm, c) for nm, c in blocks]
+    mine: list[int] = []
+    theirs: list[int] = []
+    load = [0, 0]
+    for i in sorted(range(len(blocks)), key=cost.__getitem__, reverse=True):  # largest first, to the lighter
+        k = 0 if load[0] + 2000 <= load[1] else 1  # (this process also forks and unpacks: a little less)
+        (mine if k == 0 else theirs).append(i)
+        load[k] += cost[i] + 2000
+    r, w = os.pipe()
+    try:
+        pid = os.fork()
+    except OSError:
+        os.close(r)
+        os.close(w)
+        return [_encode(nm, c) for nm, c in blocks]
+    if pid == 0:  # the child: encode its blocks, send them, and end here whatever happens
+        code = 1
+        try:
+            os.close(r)
+            out = []
+            for i in theirs:
+                rows, nulls = _encode(*blocks[i])
+                out.append((b"".join(rows), np.fromiter(map(len, rows), np.int64, len(rows)), nulls))
+            with os.fdopen(w, "wb") as f:
+                pickle.dump(out, f, protocol=pickle.HIGHEST_PROTOCOL)
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(w)
+    res: list = [None] * len(blocks)
+    try:
+        for i in mine:
+            res[i] = _encode(*blocks[i])
+    finally:
+        with os.fdopen(r, "rb") as f:
+            payload = f.read()
+        _pid, status = os.waitpid(pid, 0)
+    got = None
+    if status == 0:
+        try:
+            got = pickle.loads(payload)
+        except Exception:  # noqa: BLE001 - then encoded here
+            got = None
+    if got is None or len(got) != len(theirs):
+        for i in theirs:
+            res[i] = _encode(*blocks[i])
+        return res
+    for i, (blob, lens, nulls) in zip(theirs, got):
+        ends = np.cumsum(lens).tolist()
+        res[i] = (list(map(blob.__getitem__, map(slice, [0, *ends[:-1]], ends))), nulls)
+    return res
 
 
 def walk_framing(data: bytes) -> dict:
@@ -292,6 +376,14 @@ def _read(data: bytes) -> tuple[Any, dict | None]:
     return u, frame
 
 
+def _at(data: bytes, dtype: str) -> np.ndarray:
+    """The item of ``dtype`` that starts at every byte of ``data`` (a read-only view: item ``i`` is
+    ``data[i:i + itemsize]``), so that one fancy index reads items at any offsets: payloads (``V<size>``)
+    copied whole, unaligned integers."""
+    dt = np.dtype(dtype)
+    return np.ndarray((max(len(data) - dt.itemsize + 1, 0),), dt, data, 0, (1,))
+
+
 def _read_data_section(u: Any, data: bytes, start: int) -> dict | None:
     """Fill ``u`` (a header-only :class:`pyulog.ULog`) with the data section from byte ``start``.
     Returns where the framing ends and why (as :func:`walk_framing`) if nothing in the section was
@@ -391,8 +483,7 @@ def _read_data_section(u: Any, data: bytes, start: int) -> dict | None:
         reason = f"file ends inside a message at byte {p} ({n - p} of {size + 3} bytes)"
 
     # the data messages: per msg_id, each subscription's payloads in one gather
-    buf = np.frombuffer(data, np.uint8)
-    offs = np.asarray(doffs, np.int64)
+    offs = np.fromiter(doffs, np.int64, len(doffs))
     nd = len(offs)
     stamps = np.zeros(nd, np.uint64)  # each data message's timestamp (0: not read), for last_timestamp
     subs: dict[int, list[tuple[int, Any]]] = {}
@@ -402,9 +493,10 @@ def _read_data_section(u: Any, data: bytes, start: int) -> dict | None:
     for _k, a in adds:
         final[a.msg_id] = a
     if nd:
-        sizes = (buf[offs] | buf[offs + 1].astype(np.int64) << 8) - 2
-        mids = buf[offs + 3] | buf[offs + 4].astype(np.int64) << 8
-        order = np.argsort(mids, kind="stable")
+        u16 = _at(data, "<u2")
+        sizes = u16[offs].astype(np.int64) - 2
+        mids = u16[offs + 3]
+        order = np.argsort(mids, kind="stable")  # (a radix sort: uint16)
         ms = mids[order]
         cuts = [0, *(np.flatnonzero(ms[1:] != ms[:-1]) + 1).tolist(), nd]
         for a_, b_, mid in zip(cuts[:-1], cuts[1:], ms[cuts[:-1]].tolist()):
@@ -436,13 +528,10 @@ def _read_data_section(u: Any, data: bytes, start: int) -> dict | None:
                     rows = rows[(sz >= isz) & (sz <= a.max_data_size)]
                 start5 = offs[rows] + 5
                 if a is final[mid]:
-                    # (a memoryview: pyulog's Data is then a structured array over it, as in pyulog)
-                    got = buf[start5[:, None] + np.arange(isz)]
-                    a.buffer = memoryview(got.reshape(-1))
-                    stamps[rows] = got[:, a.timestamp_offset:a.timestamp_offset + 8].copy().view("<u8")[:, 0]
-                else:
-                    tix = start5[:, None] + (a.timestamp_offset + np.arange(8))
-                    stamps[rows] = buf[tix].view("<u8")[:, 0]
+                    # every payload copied whole (an item of isz bytes); a memoryview: pyulog's Data is
+                    # then a structured array over it, as in pyulog
+                    a.buffer = memoryview(_at(data, f"V{isz}")[start5].view(np.uint8))
+                stamps[rows] = _at(data, "<u8")[start5 + a.timestamp_offset]
     last = np.maximum.accumulate(np.concatenate([[np.uint64(u._start_timestamp)], stamps]))
     for k, kind, obj in stamped:
         ts = int(last[k])
@@ -538,7 +627,7 @@ def _import_ulog(src: Path, dst: Path, on_close) -> dict:
     times: list[np.ndarray] = []
     infinite: dict[str, int] = {}
     schemas: dict[str, dict] = {}
-    encoded: list[list[bytes]] = []  # every topic's messages, JSON-encoded (one orjson pass per column)
+    blocks: list[tuple[list[str], list[np.ndarray]]] = []
     for d in sorted(u.data_list, key=lambda d: (d.name, d.multi_id)):
         names = [f.field_name for f in d.field_data]
         types = [(f.field_name, f.type_str) for f in d.field_data]
@@ -548,14 +637,16 @@ def _import_ulog(src: Path, dst: Path, on_close) -> dict:
         S.register(sname, schema)
         schemas[sname] = schema
         cols = [d.data[k] for k in names]
-        rows, nulls = _encode(names, cols)
+        blocks.append((names, cols))
+        topics.append((f"{TOPIC_PREFIX}{d.name}/{d.multi_id}", sname, names, cols))
+        times.append(ts)
+    encoded: list[list[bytes]] = []  # every topic's messages, JSON-encoded (one orjson pass per column)
+    for (tp, _s, names, cols), (rows, nulls) in zip(topics, encode_topics(blocks)):
         for i in nulls:  # a column with a null: NaN or an infinity (counted)
             ninf = int(np.isinf(cols[i]).sum())
             if ninf:
-                infinite[f"{TOPIC_PREFIX}{d.name}/{d.multi_id}.{names[i]}"] = ninf
+                infinite[f"{tp}.{names[i]}"] = ninf
         encoded.append(rows)
-        topics.append((f"{TOPIC_PREFIX}{d.name}/{d.multi_id}", sname, names, cols))
-        times.append(ts)
     n_all = sum(len(t) for t in times)
     meta = {"perchlink": {"source": "ulog import", "source_file": src.name}}
     sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False, level=_ZSTD_LEVEL,
