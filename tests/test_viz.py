@@ -241,6 +241,16 @@ def test_view_several_runs_in_one_recording(logs):
         assert ents[f"/{run}/plot/alpha/measured"]["rows"] == n
         assert ents[f"/{run}/world/pos"]["rows"] == n
     assert "/perch/poles/predicted" not in ents  # predict=False
+    # one grid in the altitude-vs-distance view they share: each run's covers both flights (the same lines and
+    # labels), not two grids whose labels print over each other
+    grids = {r: ents[f"/{r}/side/{k}"]["static"] for r in ("perch", "pitch_up") for k in ("grid",)}
+    ticks = {r: ents[f"/{r}/side/ticks"]["static"] for r in ("perch", "pitch_up")}
+    assert grids["perch"]["LineStrips2D:strips"][-1] == grids["pitch_up"]["LineStrips2D:strips"][-1]
+    assert ticks["perch"]["Points2D:labels"][-1] == ticks["pitch_up"]["Points2D:labels"][-1]
+    assert ticks["perch"]["Points2D:positions"][-1] == ticks["pitch_up"]["Points2D:positions"][-1]
+    xs = [read_log(f).arrays("/sim/state")["x"] for f in (logs["perch"], logs["pitch_up"])]
+    xg = [pt[0] for strip in grids["perch"]["LineStrips2D:strips"][-1] for pt in strip]
+    assert min(xg) <= min(x.min() for x in xs) and max(xg) >= max(x.max() for x in xs)
     queries = bp_strings(bp, "ViewContents:query")
     assert any(q.startswith("/pitch_up/plot/alpha") for q in queries)
     assert any(q.startswith("/perch/plot/alpha") for q in queries)
@@ -630,6 +640,7 @@ def test_alpha_is_a_gap_at_rest_with_the_reason_shown(ares_perch):
     at = np.interp(ro_t, st["t"], st["V"]) < V_AERO_MIN
     assert at.any() and (~at).any()
     assert all(("alpha       —" in x) == r for x, r in zip(texts, at))
+    assert all((f"undefined: airspeed under {V_AERO_MIN:g} m/s" in x) == r for x, r in zip(texts, at))
 
 
 def test_lift_arrow_is_aerodynamic_lift(ares_perch, logs):

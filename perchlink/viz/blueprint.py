@@ -65,7 +65,7 @@ def default_blueprint(runs: Sequence[str], *, scale: float = 10.0, side_exaggera
     legend = rrb.PlotLegend(corner="LeftBottom")  # one entry per run (measured and trim share the name)
     hidden = rrb.PlotLegend(visible=False)  # plots of several quantities per run: the title names the shades
     fixed = {"thrust": (0.0, 1.05 * max_thrust)} if max_thrust else {}
-    top = rrb.PlotLegend(corner="RightTop")  # plots drawn from 0: their lines run low, the legend goes up
+    top = rrb.PlotLegend(corner="LeftTop")  # plots drawn from 0: their lines start low, the legend goes up
     plots = [rrb.TimeSeriesView(name=title, origin="/", contents=each(f"plot/{key}/**"),
                                 plot_legend=top if key in fixed else legend,
                                 axis_y=rrb.ScalarAxis(range=fixed[key]) if key in fixed else None)

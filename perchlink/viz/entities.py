@@ -216,6 +216,7 @@ class RunLogger:
     ground: float | None = None  # the scenario's ground altitude, m (the frame of altitude: -z); None: no ground
     environment: object = None  # perchlink.dynamics.environment.Environment (air density for the lift arrow)
     side_exaggeration: float = SIDE_EXAGGERATION  # vertical exaggeration of the altitude-vs-distance view
+    side_extent: tuple | None = None  # (lo, hi) the side view's grid covers from the start (all runs': one grid)
     _mesh_last: np.ndarray | None = None
     _mesh_t: float = -math.inf
     _mesh_parts: tuple[str, ...] = ()
@@ -460,10 +461,11 @@ class RunLogger:
             rest = ~(vals["V"] >= V_AERO_MIN) if "V" in vals else np.zeros(len(sel), bool)
             texts = []
             for j, i in enumerate(sel):
-                lines = [f"{key:<7}{'—':>6} (V < {V_AERO_MIN:g} m/s)" if k in UNDEFINED_AT_REST and rest[j] else
+                lines = [f"{key:<7}{'—':>6}" if k in UNDEFINED_AT_REST and rest[j] else
                          f"{key:<7}{_tenths(math.degrees(vals[k][j]) if deg else vals[k][j]):6.1f}{'°' if deg else ''}"
                          for k, key, deg in have]
-                texts.append(f"**{self.label}** {t[i]:.1f} s\n\n```\n" + "\n".join(lines) + "\n```")
+                why = f"\n\n— undefined: airspeed under {V_AERO_MIN:g} m/s" if rest[j] else ""
+                texts.append(f"**{self.label}** {t[i]:.1f} s\n\n```\n" + "\n".join(lines) + "\n```" + why)
             self.rec.send_columns(self.p("readout"), indexes=[time_column(t[sel])],
                                   columns=rr.TextDocument.columns(text=texts))
             self._count(self.p("readout"), len(sel))
@@ -484,16 +486,18 @@ class RunLogger:
         if not ok.any():
             return
         lo, hi, _ = side_box(x[ok], h[ok])
-        if self._side_range is not None:
-            lo, hi = np.minimum(lo, self._side_range[0]), np.maximum(hi, self._side_range[1])
-            if np.array_equal(lo, self._side_range[0]) and np.array_equal(hi, self._side_range[1]):
+        prev = self._side_range if self._side_range is not None else self.side_extent
+        if prev is not None:
+            lo, hi = np.minimum(lo, prev[0]), np.maximum(hi, prev[1])
+            if self._side_range is not None and np.array_equal(lo, prev[0]) and np.array_equal(hi, prev[1]):
                 return
         self._side_range = (lo, hi)
         lo, hi, ground_near = side_box(np.array([lo[0], hi[0]]), np.array([lo[1], hi[1]]), self.ground)
-        # about 5 altitude lines, and as many distance lines as the box's drawn width allows their labels
+        # as many distance and altitude lines as the box's drawn width and height leave room for their labels
         e, dx, dh = self.side_exaggeration, hi[0] - lo[0], hi[1] - lo[1]
         aspect = dx / (e * dh) if dh > 0 else 10.0
-        sx, sh = nice_step(dx, int(np.clip(round(2.5 * aspect), 2, 6))), nice_step(dh)
+        sx = nice_step(dx, int(np.clip(round(2.5 * aspect), 2, 6)))
+        sh = nice_step(dh, int(np.clip(round(5 * SIDE_ASPECT / max(aspect, SIDE_ASPECT)), 2, 5)))  # a wide box is low
         xs = np.arange(math.floor(lo[0] / sx), math.ceil(hi[0] / sx) + 1) * sx
         hs = np.arange(math.floor(lo[1] / sh), math.ceil(hi[1] / sh) + 1) * sh
         k = -e
@@ -502,7 +506,7 @@ class RunLogger:
                      static=True)
         # labels are drawn centred below their point: the altitudes left of the grid, the distances under it
         w, hgt = xs[-1] - xs[0], -k * (hs[-1] - hs[0])
-        pts = [(xs[0] - 0.06 * w, k * v - 0.08 * hgt) for v in hs] + [(v, k * hs[0] + 0.02 * hgt) for v in xs]
+        pts = [(xs[0] - 0.1 * w, k * v - 0.08 * hgt) for v in hs] + [(v, k * hs[0] + 0.02 * hgt) for v in xs]
         labels = [f"{v:g} m" for v in hs] + [f"{v:g} m" for v in xs]
         self.rec.log(self.p("side/ticks"), rr.Points2D(pts, labels=labels, radii=[-1.0], colors=[(150, 150, 150, 255)],
                                                        show_labels=True), static=True)
@@ -513,9 +517,10 @@ class RunLogger:
             self.rec.log(self.p("side/ground"), rr.LineStrips2D(g, colors=[GROUND_COLOR], radii=[-2.5]), static=True)
         else:  # a line hundreds of metres below would squash the flight: say where it is
             below = float(lo[1] - self.ground)
-            self.rec.log(self.p("side/ground"), rr.Points2D(
-                [(0.5 * (xs[0] + xs[-1]), k * hs[0] + 0.3 * hgt)], radii=[-1.0], colors=[GROUND_COLOR],
-                labels=[f"ground {below:.0f} m below (altitude {self.ground:g} m), off scale"], show_labels=True),
+            xm, y = 0.5 * (xs[0] + xs[-1]), k * hs[0] + 0.3 * hgt
+            self.rec.log(self.p("side/ground"), rr.Points2D(  # and a clear point under it: the view fits points,
+                [(xm, y), (xm, y + 0.15 * hgt)], radii=[-1.0], colors=[GROUND_COLOR, (0, 0, 0, 0)],  # not labels
+                labels=[f"ground {below:.0f} m below (altitude {self.ground:g} m), off scale", ""], show_labels=True),
                 static=True)
 
     def _path(self, t: np.ndarray, pos: np.ndarray) -> None:

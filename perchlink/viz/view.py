@@ -305,15 +305,16 @@ def log_side_box(log):
 
 
 def log_run(rec: rr.RecordingStream, log, run: str, *, aircraft=None, index: int = 0, predictor=None,
-            scale: float = 10.0, notes: Sequence[str] = (), side_exaggeration: float = SIDE_EXAGGERATION
-            ) -> RunLogger:
+            scale: float = 10.0, notes: Sequence[str] = (), side_exaggeration: float = SIDE_EXAGGERATION,
+            side_extent=None) -> RunLogger:
     """Every topic of one read log into ``rec`` under ``/run`` (and, for a flight log perchlink did not
     make, its mapped flight channels: :func:`log_flight_channels`). The log's scenario attachment gives
-    the perch, the ground and the air density drawn with it."""
+    the perch, the ground and the air density drawn with it; ``side_exaggeration`` and ``side_extent``
+    (lo, hi) draw the altitude-vs-distance view as the other runs of the recording do (one grid)."""
     sc, _ = log_scenario(log)
     lg = RunLogger(rec, run, aircraft, index, predictor, scale, perch=sc.perch if sc is not None else None,
                    ground=sc.ground if sc is not None else None, environment=sc.environment if sc is not None else None,
-                   side_exaggeration=side_exaggeration)
+                   side_exaggeration=side_exaggeration, side_extent=side_extent)
     lg.log_static()
     notes = notes if isinstance(notes, list) else list(notes)
     modes = log_flight_channels(lg, log, notes, aircraft) if is_flight_log(log) else []
@@ -387,7 +388,8 @@ def log_to_rerun(paths: str | os.PathLike | Sequence[str | os.PathLike], aircraf
                          "(give --aircraft for them)")
             acs.append(ac_given or (None if flight else aircraft_from_log(log, n, workdir.name)))
         boxes = [b for b in map(log_side_box, logs) if b is not None]
-        exaggeration = side_exaggeration(boxes)  # one for all runs: they overlay in one view
+        exaggeration = side_exaggeration(boxes)  # one for all runs: they overlay in one view, on one grid
+        extent = (np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)) if boxes else None
         thrust = [a.propulsion.max_thrust for a in acs if a is not None]
         bp = (flight_blueprint(names) if all(flights) and ac_given is None
               else default_blueprint(names, scale=scale, side_exaggeration=exaggeration,
@@ -400,7 +402,7 @@ def log_to_rerun(paths: str | os.PathLike | Sequence[str | os.PathLike], aircraf
         rec.send_recording_name(" vs ".join(names))
         runs = []
         t_read = time.perf_counter() - t_start
-        _log_runs(rec, logs, paths, names, runs, acs, notes, predict, model, predict_hz, scale, exaggeration)
+        _log_runs(rec, logs, paths, names, runs, acs, notes, predict, model, predict_hz, scale, exaggeration, extent)
     finally:
         workdir.cleanup()
     rec.flush()
@@ -411,7 +413,7 @@ def log_to_rerun(paths: str | os.PathLike | Sequence[str | os.PathLike], aircraf
 
 
 def _log_runs(rec, logs, paths, names, runs, acs, notes_per_log, predict, model, predict_hz, scale,
-              exaggeration=SIDE_EXAGGERATION):
+              exaggeration=SIDE_EXAGGERATION, extent=None):
     from .predict import Predictor
 
     models: dict[str, object] = {}
@@ -429,7 +431,7 @@ def _log_runs(rec, logs, paths, names, runs, acs, notes_per_log, predict, model,
                 predictor = Predictor(m, predict_hz)
         t1 = time.perf_counter()
         lg = log_run(rec, log, name, aircraft=ac, index=i, predictor=predictor, scale=scale, notes=notes,
-                     side_exaggeration=exaggeration)
+                     side_exaggeration=exaggeration, side_extent=extent)
         runs.append({"log": str(p), "run": name, "aircraft": ac.name if ac is not None else None,
                      "topics": dict(log.topics),
                      "entities": dict(lg.rows), "convert_s": time.perf_counter() - t1,
