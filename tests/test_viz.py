@@ -662,3 +662,31 @@ def test_lift_arrow_is_aerodynamic_lift(ares_perch, logs):
     assert rest.sum() > 100 and L.max() < 0.01 * weight  # measured 0.03 N of ~40 N
     F = np.linalg.norm(lift_vectors({k: v for k, v in st.items() if k != "CL"}, ac)[rest], axis=1)
     assert np.median(F) > 0.1 * weight  # what the arrow showed before: part of the perch's reaction (median 8.6 N)
+
+
+def test_no_trim_prediction_at_rest(model, tmp_path):
+    """A landing to rest: the predicted level-flight trim (and its poles, wn, zeta) is drawn while flying and
+    is a gap at rest (below V_AERO_MIN), where it is not where the aircraft goes; the poles are cleared."""
+    from perchlink.dynamics.envelope import V_AERO_MIN
+    from perchlink.simulation.scenario import load_scenario, resolve_scenario
+    from perchlink.viz.view import log_to_rerun
+    from perchlink.workflows import simulate_to_log
+
+    sc = load_scenario(resolve_scenario("landing"))
+    sc.duration = 18.0  # at rest from 15.5 s
+    simulate_to_log(model, sc, tmp_path / "l.mcap")
+    log_to_rerun([tmp_path / "l.mcap"], save=tmp_path / "l.rrd", model=model, quiet=True)
+    ents, _ = read_rrd(tmp_path / "l.rrd")
+    st = read_log(tmp_path / "l.mcap").arrays("/sim/state")
+    for key in ("V", "alpha", "thrust"):
+        e = ents[f"/landing/plot/{key}/trim"]
+        t = np.array(e["t"]) * 1e-9
+        v = np.array([x[0] for x in e["cols"]["Scalars:scalars"]])
+        rest = np.interp(t, st["t"], st["V"]) < V_AERO_MIN
+        assert rest.sum() >= 4 and (~rest).sum() >= 20, key
+        assert np.all(np.isnan(v[rest])) and np.all(np.isfinite(v[~rest])), key
+    wn = ents["/landing/plot/modes/short_period/wn"]
+    assert max(wn["t"]) * 1e-9 < st["t"][np.flatnonzero(st["V"] < V_AERO_MIN)[0]] + 0.5 + 1e-9
+    poles = ents["/landing/poles/predicted"]
+    assert poles["cols"]["Clear:is_recursive"] == [[True]]  # cleared once, on coming to rest
+    assert len(poles["cols"]["Points2D:positions"]) == (~rest).sum()  # poles only while flying

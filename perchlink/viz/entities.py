@@ -228,6 +228,7 @@ class RunLogger:
     _side_range: tuple | None = None
     _trail: dict = field(default_factory=dict)  # mode -> [list of upper poles so far]
     _at_rest: bool = False  # the last sample's airspeed was below V_AERO_MIN (alpha not shown)
+    _pred_rest: bool = False  # likewise at the last prediction (no trim, no poles)
     _rest_notes: int = 0
     _static_done: bool = False
     _builder: object = None
@@ -432,8 +433,9 @@ class RunLogger:
             if self._rest_notes == REST_NOTES:
                 self.log_note(t[i], f"airspeed crosses {V_AERO_MIN:g} m/s again; not noted further")
             if self._rest_notes < REST_NOTES:
-                self.log_note(t[i], f"airspeed below {V_AERO_MIN:g} m/s: alpha undefined, not plotted (a gap)"
-                              if rest[i] else f"airspeed above {V_AERO_MIN:g} m/s: alpha plotted again")
+                self.log_note(t[i], f"airspeed below {V_AERO_MIN:g} m/s: alpha undefined, not plotted (a gap), "
+                              "nor the level-flight trim and poles" if rest[i] else
+                              f"airspeed above {V_AERO_MIN:g} m/s: alpha (and the trim) plotted again")
             self._rest_notes += 1
         if len(rest):
             self._at_rest = bool(rest[-1])
@@ -627,12 +629,23 @@ class RunLogger:
         if not ok:
             return
         t = np.array([pr.t for pr in ok])
+        # at rest (below V_AERO_MIN, see _rest_spans) a level-flight trim is not where the aircraft goes: gaps
+        # in the trim lines, no poles (cleared), as for alpha
+        from ..dynamics.envelope import V_AERO_MIN
+
+        rest = (np.interp(t, cols["t"], cols["V"]) < V_AERO_MIN) if "V" in cols else np.zeros(len(t), bool)
         for key, conv in (("alpha", True), ("V", False), ("theta", True), ("thrust", False)):
-            v = np.array([getattr(pr, key) for pr in ok])
+            v = np.where(rest, np.nan, [getattr(pr, key) for pr in ok])
             _scalars(self.rec, self.p(f"plot/{key}/trim"), t, _deg(v) if conv else v)
             self._count(self.p(f"plot/{key}/trim"), len(t))
-        _scalars(self.rec, self.p("plot/actuators/throttle/trim"), t, np.array([pr.throttle for pr in ok]))
+        thr = np.where(rest, np.nan, [pr.throttle for pr in ok])
+        _scalars(self.rec, self.p("plot/actuators/throttle/trim"), t, thr)
         self._count(self.p("plot/actuators/throttle/trim"), len(t))
+        for i in np.flatnonzero(rest & ~np.r_[self._pred_rest, rest[:-1]]):
+            self.rec.set_time(TIMELINE, duration=np.timedelta64(int(round(t[i] * 1e9)), "ns"))
+            self.rec.log(self.p("poles/predicted"), rr.Clear(recursive=True))
+        self._pred_rest = bool(rest[-1])
+        ok = [pr for pr, r in zip(ok, rest) if not r]
         with_modes = [pr for pr in ok if pr.modes]
         if with_modes:
             log_poles(self.rec, self.p("poles/predicted"), [pr.t for pr in with_modes],
