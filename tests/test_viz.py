@@ -456,7 +456,12 @@ def test_simulate_rerun_without_display_saves_a_file(model, tmp_path, monkeypatc
     assert (tmp_path / "cruise.rrd").is_file()
     verify(tmp_path / "cruise.rrd")
     ents, _ = read_rrd(tmp_path / "cruise.rrd")
-    assert ents["/cruise/plot/alpha/measured"]["rows"] == read_log(tmp_path / "c.mcap").topics["/sim/state"]
+    n = read_log(tmp_path / "c.mcap").topics["/sim/state"]
+    assert ents["/cruise/plot/alpha/measured"]["rows"] == n
+    # the live sink has the scenario: its ground (100 m under the cruise) placed at every row
+    rel = np.array(ents["/cruise/world/pos/ground"]["cols"]["Transform3D:translation"])[:, 0]
+    assert len(rel) == n
+    np.testing.assert_allclose(rel[:, 2], 100.0, atol=1e-3)
 
 
 def test_view_without_display_saves_next_to_the_log(logs, monkeypatch, capsys):
