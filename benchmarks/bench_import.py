@@ -16,20 +16,19 @@ a DataFlash text log is made from the last binary log, as the tests do) prints m
   share one); rounds alternate between the two trees so that both see the same machine load;
 
 each timed two ways in the same runs: wall time (what the issue's messages/s are) and CPU time of the
-process, its threads (chunk compression, the file hash) and its child processes (the ULog import's
-second encoder), and the ratios import / reader (goal <= 1.5) for both. Every time is the best of
-``--repeat`` runs per round, then the best over ``--rounds`` rounds; the load average is printed before
-and after (the machine may be shared: wall time is then noisy, CPU time less so).
-``--instructions`` also counts the instructions (valgrind's callgrind, all threads and processes) of
-one warm run of the reader and of the import (a process doing it twice minus one doing it once: the
-imports' start-up and first-call costs cancel); slow (minutes).
+process, its threads (chunk compression, the file hash) and any child processes, and the ratios
+import / reader (goal <= 1.5) for both. Every time is the best of ``--repeat`` runs per round, then
+the best over ``--rounds`` rounds; the load average is printed before and after (the machine may be
+shared: wall time is then noisy, CPU time less so).
+``--instructions`` also counts the instructions (valgrind's callgrind) of one warm run of the reader
+and of the import, all threads and the main thread alone (a process doing it twice minus one doing it
+once: the imports' start-up and first-call costs cancel); slow (minutes).
 
 The last columns say where the ULog import's CPU time goes (this tree, best of ``--repeat``):
 ``read`` = :func:`perchlink.recording.ulog.read_ulog` (pyulog for the definitions, numpy for the data
-section); ``encode`` = the JSON encoding of every topic in this process alone
-(``ulog.encode_topics(parallel=False)``); ``writer`` = perchlink's MCAP writer
+section); ``encode`` = the JSON encoding of every topic (``ulog.encode_rows``); ``writer`` = perchlink's MCAP writer
 (``mcap_bulk.ChunkWriter.add_messages``, zstd level 1) writing those encoded messages again;
-``floor`` = (read + encode + writer) / reader: what one core cannot beat with these JSON messages.
+``floor`` = (read + encode + writer) / reader: what the import cannot beat with these JSON messages.
 For DataFlash the reader is pymavlink itself and the encoding is interleaved with it (not timed apart).
 """
 
@@ -109,41 +108,32 @@ for _ in range(k):
 
 def instructions(what: str, fmt: str, path: Path, tmp: Path) -> dict | None:
     """Instructions of one warm run of the reader or the import, from callgrind: a process doing it
-    twice minus one doing it once. ``total``: all threads, the import in one process
-    (``PERCHLINK_ULOG_PARALLEL=0``: the forked encoder's work is the same work, and callgrind's count of
-    a forked child would include its parent's); ``main``: the main thread alone, the import as it runs
-    (with its second encoder, for a ULog). None without valgrind."""
+    twice minus one doing it once; ``total``: all threads (and processes), ``main``: the main thread
+    alone (the chunk compression and the file hash run on others). None without valgrind."""
     vg = shutil.which("valgrind")
     if vg is None:
         return None
     got: dict = {"total": [], "main": []}
-    for kind in ("total", "main") if what == "import" else ("total",):
-        for k in (1, 2):
-            env = dict(os.environ, PYTHONHASHSEED="0")
-            if kind == "total":
-                env["PERCHLINK_ULOG_PARALLEL"] = "0"
-            out = tmp / f"cg-{what}-{kind}-{k}"
-            shutil.rmtree(out, ignore_errors=True)
-            out.mkdir()
-            p = subprocess.run([vg, "--tool=callgrind", "--separate-threads=yes",
-                                f"--callgrind-out-file={out}/cg.%p", sys.executable, "-c", COUNT, what, fmt,
-                                str(path), str(tmp / "count.mcap"), str(k), str(Path(__file__).parent)],
-                               capture_output=True, text=True, env=env, cwd=str(ROOT))
-            if p.returncode != 0:
-                print(p.stderr[-2000:], file=sys.stderr)
-                return None
-            per = {}  # (pid, thread) -> instructions
-            for f in out.iterdir():
-                m = re.match(r"cg\.(\d+)(?:-(\d+))?$", f.name)
-                if m:
-                    text = f.read_text(errors="replace")
-                    t = re.search(r"^(?:totals|summary): (\d+)", text, re.M)
-                    per[(int(m.group(1)), int(m.group(2) or 1))] = int(t.group(1)) if t else 0
-            first = min(pid for pid, _t in per)
-            got[kind].append(sum(per.values()) if kind == "total" else per.get((first, 1), 0))
-    res = {k: v[1] - v[0] for k, v in got.items() if v}
-    res.setdefault("main", res["total"])
-    return res
+    for k in (1, 2):
+        out = tmp / f"cg-{what}-{k}"
+        shutil.rmtree(out, ignore_errors=True)
+        out.mkdir()
+        p = subprocess.run([vg, "--tool=callgrind", "--separate-threads=yes", f"--callgrind-out-file={out}/cg.%p",
+                            sys.executable, "-c", COUNT, what, fmt, str(path), str(tmp / "count.mcap"), str(k),
+                            str(Path(__file__).parent)],
+                           capture_output=True, text=True, env=dict(os.environ, PYTHONHASHSEED="0"), cwd=str(ROOT))
+        if p.returncode != 0:
+            print(p.stderr[-2000:], file=sys.stderr)
+            return None
+        per = {}  # (pid, thread) -> instructions
+        for f in out.iterdir():
+            m = re.match(r"cg\.(\d+)(?:-(\d+))?$", f.name)
+            if m:
+                t = re.search(r"^(?:totals|summary): (\d+)", f.read_text(errors="replace"), re.M)
+                per[(int(m.group(1)), int(m.group(2) or 1))] = int(t.group(1)) if t else 0
+        got["total"].append(sum(per.values()))
+        got["main"].append(per.get((min(pid for pid, _t in per), 1), 0))
+    return {kk: v[1] - v[0] for kk, v in got.items()}
 
 
 def read_dataflash(path: Path, text: bool) -> int:
@@ -215,14 +205,14 @@ def write_only(mcap_path: Path, clock) -> float:
 
 
 def encode_ulog(path: Path, clock) -> float:
-    """Seconds the ULog import's JSON encoding alone takes in one process (every topic of the arrays read)."""
-    from perchlink.recording.ulog import encode_topics, read_ulog
+    """Seconds the ULog import's JSON encoding alone takes (every topic of the arrays read)."""
+    from perchlink.recording.ulog import encode_rows, read_ulog
 
     u = read_ulog(path.read_bytes())
-    blocks = [([f.field_name for f in d.field_data], [d.data[f.field_name] for f in d.field_data])
-              for d in u.data_list]
     t0 = clock()
-    encode_topics(blocks, parallel=False)
+    for d in u.data_list:
+        names = [f.field_name for f in d.field_data]
+        encode_rows(names, [d.data[k] for k in names])
     return clock() - t0
 
 

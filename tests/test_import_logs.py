@@ -816,56 +816,6 @@ def test_ulog_encoding_of_constant_columns_is_the_per_message_encoding(n):
         assert math.copysign(1.0, json.loads(want[1])["zero"]) == -1.0
 
 
-def _blocks(rng, sizes):
-    """Topic-like blocks (field views of one structured array each, as pyulog's): timestamps, float32
-    with NaN/inf, -0.0, a constant flag, big uint64, float64."""
-    dt = np.dtype([("timestamp", "<u8"), ("x[0]", "<f4"), ("x[1]", "<f4"), ("flag", "u1"), ("big", "<u8"),
-                   ("y", "<f8"), ("id", "<i2")])
-    out = []
-    for n in sizes:
-        a = np.zeros(n, dt)
-        a["timestamp"] = 10**6 + np.cumsum(rng.integers(1, 5000, n))
-        a["x[0]"] = rng.normal(size=n)
-        a["x[1]"][::3] = -0.0
-        a["x[0]"][rng.integers(0, n, max(n // 7, 1))] = np.nan
-        a["x[1]"][rng.integers(0, n, max(n // 11, 1))] = np.inf
-        a["flag"] = 1
-        a["big"] = 2**64 - 1 - rng.integers(0, 2, n).astype(np.uint64)
-        a["y"] = rng.normal(size=n) * 10.0 ** rng.integers(-30, 30, n)
-        a["id"] = rng.integers(-3, 3, n)
-        out.append((list(dt.names), [a[k] for k in dt.names]))
-    return out
-
-
-def test_ulog_encoding_in_two_processes_is_the_encoding_in_one(monkeypatch):
-    """encode_topics with a forked second encoder: every block's rows are the bytes of the
-    one-process encoding (and of S.dumps per row), in the blocks' order, nulls reported alike; a child
-    that fails (here: made to raise) leaves the work to the parent, with the same result."""
-    import os
-
-    from perchlink.recording import schemas as S
-    from perchlink.recording import ulog
-
-    if not hasattr(os, "fork"):
-        pytest.skip("no fork on this platform")
-    blocks = _blocks(np.random.default_rng(5), [1, 2, 900, 3, 1500, 40, 7, 600])
-    serial = ulog.encode_topics(blocks, parallel=False)
-    assert ulog.encode_topics(blocks, parallel=True) == serial
-    for (names, cols), (rows, _nulls) in zip(blocks, serial):
-        want = [S.dumps({**dict(zip(names, row)), "_seq": i}) for i, row in enumerate(zip(*[c.tolist() for c in cols]))]
-        assert rows == want
-    parent = os.getpid()
-    real = ulog._encode
-
-    def failing_in_child(names, cols):
-        if os.getpid() != parent:
-            raise RuntimeError("child fails")
-        return real(names, cols)
-
-    monkeypatch.setattr(ulog, "_encode", failing_in_child)
-    assert ulog.encode_topics(blocks, parallel=True) == serial
-
-
 @pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
 def test_chunk_writer_is_standard_mcap(tmp_path, compression):
     """ChunkWriter: messages one by one and in bulk, metadata and attachments, read back by the mcap

@@ -38,9 +38,7 @@ import hashlib
 import io
 import json
 import os
-import pickle
 import struct
-import sys
 import threading
 import time
 from itertools import chain, repeat
@@ -191,88 +189,6 @@ def _encode(names: list[str], cols: list[np.ndarray]) -> tuple[list[bytes], list
     fixed.append(b"}")
     pieces.append(repeat(b"".join(fixed), n))
     return list(map(b"".join, zip(*pieces))), nulls
-
-
-#: Fewer values than this (rows x fields) are encoded in the importing process alone: below it a
-#: second process costs more than it saves.
-PARALLEL_MIN_VALUES = 40_000
-
-
-def _second_core() -> bool:
-    """Whether a forked helper process can run beside this one (Linux, two or more cores usable)."""
-    if not sys.platform.startswith("linux") or not hasattr(os, "fork"):
-        return False
-    try:
-        return len(os.sched_getaffinity(0)) > 1
-    except (AttributeError, OSError):
-        return (os.cpu_count() or 1) > 1
-
-
-def encode_topics(blocks: list[tuple[list[str], list[np.ndarray]]], *, parallel: bool | None = None
-                  ) -> list[tuple[list[bytes], list[int]]]:
-    """:func:`_encode` of every ``(names, columns)`` block, in order. The JSON text is made by the
-    Python interpreter (orjson per column, a ``bytes.join`` per row), which holds its lock, so threads
-    cannot share it: with ``parallel`` (None: when a second core is usable and there are at least
-    :data:`PARALLEL_MIN_VALUES` values) about half of the blocks are encoded by a forked child process
-    at the same time, which hands back each block's rows as one ``bytes`` and their lengths through a
-    pipe (``PERCHLINK_ULOG_PARALLEL=0`` in the environment: never). The same bytes either way; if the
-    child fails, this process encodes its blocks too."""
-    cost = [len(c[0]) * (len(c) + 1) if c else 0 for _n, c in blocks]
-    if parallel is None:
-        parallel = (sum(cost) >= PARALLEL_MIN_VALUES and os.environ.get("PERCHLINK_ULOG_PARALLEL", "1") != "0"
-                    and _second_core())
-    if not parallel or len(blocks) < 2:
-        return [_encode(nm, c) for nm, c in blocks]
-    mine: list[int] = []
-    theirs: list[int] = []
-    load = [0, 0]
-    for i in sorted(range(len(blocks)), key=cost.__getitem__, reverse=True):  # largest first, to the lighter
-        k = 0 if load[0] + 2000 <= load[1] else 1  # (this process also forks and unpacks: a little less)
-        (mine if k == 0 else theirs).append(i)
-        load[k] += cost[i] + 2000
-    r, w = os.pipe()
-    try:
-        pid = os.fork()
-    except OSError:
-        os.close(r)
-        os.close(w)
-        return [_encode(nm, c) for nm, c in blocks]
-    if pid == 0:  # the child: encode its blocks, send them, and end here whatever happens
-        code = 1
-        try:
-            os.close(r)
-            out = []
-            for i in theirs:
-                rows, nulls = _encode(*blocks[i])
-                out.append((b"".join(rows), np.fromiter(map(len, rows), np.int64, len(rows)), nulls))
-            with os.fdopen(w, "wb") as f:
-                pickle.dump(out, f, protocol=pickle.HIGHEST_PROTOCOL)
-            code = 0
-        finally:
-            os._exit(code)
-    os.close(w)
-    res: list = [None] * len(blocks)
-    try:
-        for i in mine:
-            res[i] = _encode(*blocks[i])
-    finally:
-        with os.fdopen(r, "rb") as f:
-            payload = f.read()
-        _pid, status = os.waitpid(pid, 0)
-    got = None
-    if status == 0:
-        try:
-            got = pickle.loads(payload)
-        except Exception:  # noqa: BLE001 - then encoded here
-            got = None
-    if got is None or len(got) != len(theirs):
-        for i in theirs:
-            res[i] = _encode(*blocks[i])
-        return res
-    for i, (blob, lens, nulls) in zip(theirs, got):
-        ends = np.cumsum(lens).tolist()
-        res[i] = (list(map(blob.__getitem__, map(slice, [0, *ends[:-1]], ends))), nulls)
-    return res
 
 
 def walk_framing(data: bytes) -> dict:
@@ -627,7 +543,7 @@ def _import_ulog(src: Path, dst: Path, on_close) -> dict:
     times: list[np.ndarray] = []
     infinite: dict[str, int] = {}
     schemas: dict[str, dict] = {}
-    blocks: list[tuple[list[str], list[np.ndarray]]] = []
+    encoded: list[list[bytes]] = []  # every topic's messages, JSON-encoded (one orjson pass per column)
     for d in sorted(u.data_list, key=lambda d: (d.name, d.multi_id)):
         names = [f.field_name for f in d.field_data]
         types = [(f.field_name, f.type_str) for f in d.field_data]
@@ -637,16 +553,14 @@ def _import_ulog(src: Path, dst: Path, on_close) -> dict:
         S.register(sname, schema)
         schemas[sname] = schema
         cols = [d.data[k] for k in names]
-        blocks.append((names, cols))
-        topics.append((f"{TOPIC_PREFIX}{d.name}/{d.multi_id}", sname, names, cols))
-        times.append(ts)
-    encoded: list[list[bytes]] = []  # every topic's messages, JSON-encoded (one orjson pass per column)
-    for (tp, _s, names, cols), (rows, nulls) in zip(topics, encode_topics(blocks)):
+        rows, nulls = _encode(names, cols)
         for i in nulls:  # a column with a null: NaN or an infinity (counted)
             ninf = int(np.isinf(cols[i]).sum())
             if ninf:
-                infinite[f"{tp}.{names[i]}"] = ninf
+                infinite[f"{TOPIC_PREFIX}{d.name}/{d.multi_id}.{names[i]}"] = ninf
         encoded.append(rows)
+        topics.append((f"{TOPIC_PREFIX}{d.name}/{d.multi_id}", sname, names, cols))
+        times.append(ts)
     n_all = sum(len(t) for t in times)
     meta = {"perchlink": {"source": "ulog import", "source_file": src.name}}
     sink = McapSink(dst, metadata=meta, flush_interval_s=None, flush_thread=False, level=_ZSTD_LEVEL,
