@@ -771,7 +771,7 @@ def _grid_2d(rec: rr.RecordingStream, path: str, bounds, step: float, label_ever
     tx = [v for v, j in zip(xs, k) if j % label_every == 0]
     k = np.round(ys / step).astype(int)
     ty = [v for v, j in zip(ys, k) if j % label_every == 0 and abs(v) > 1e-12]
-    ix, iy = x0 + 0.03 * (x1 - x0), y0 + 0.04 * (y1 - y0)  # labels just inside the bounds
+    ix, iy = x0 + 0.03 * (x1 - x0), y0 + 0.13 * (y1 - y0)  # labels inside the bounds (drawn under their point)
     pts = [(v, -iy) for v in tx] + [(ix, -v) for v in ty]
     pts += [(x1 - 0.08 * (x1 - x0), 0.0), (0.0, -(y1 - 0.03 * (y1 - y0)))]
     labels = [f"{v:g}" for v in tx] + [f"{v:g}j" for v in ty] + ["Re [1/s]", "Im [rad/s]"]
@@ -786,7 +786,7 @@ def log_pole_axes(rec: rr.RecordingStream) -> None:
     rec.log("/poles/axes", rr.LineStrips2D([[(x0, 0.0), (x1, 0.0)], [(0.0, -y0), (0.0, -y1)]],
                                            colors=[(170, 170, 170, 255)], radii=[-1.0]), static=True)
     _grid_2d(rec, "/poles/wide", POLES_BOUNDS, POLES_GRID, 2)
-    _grid_2d(rec, "/poles/zoom", PHUGOID_BOUNDS, PHUGOID_GRID, 2)
+    _grid_2d(rec, "/poles/zoom", PHUGOID_BOUNDS, PHUGOID_GRID, 4)  # 0.4 apart: 0.2 printed over each other
 
 
 def _mode_items(modes) -> list[tuple[str, np.ndarray, dict]]:
