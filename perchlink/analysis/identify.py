@@ -158,7 +158,10 @@ TWO_SIDED_MIN = 0.3
 #: sample time ``t0`` is best represented by the held values of a ramp starting half a step earlier (the held
 #: value then equals the ramp's mean over the step). With the edge bounded at ``t0`` a doublet commanded on a
 #: logged sample (as the simulator's and most scripted inputs are) pinned the edge at the bound and left the
-#: half-step lag in the fit: +0.5..+0.9 % in wn on ares_c_v1's 1 deg doublet (docs/compare.md).
+#: half-step lag in the fit: +0.5..+0.9 % in wn on ares_c_v1's 1 deg doublet (docs/compare.md). Open loop only:
+#: under a pitch hold (tests/test_compare_closed_loop.py) the fit, which reads the airframe's wn low there (within
+#: the test's 6 %: the feedback leaves little independent excitation), went to -8.5 % with it; in closed loop the
+#: edge keeps its bound at the sample.
 EDGE_LEAD = 0.5
 
 
@@ -241,7 +244,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         base = np.interp(tu, ts, vs_lin) - de0
     ne = len(edges)
     steps = np.array([e.v1 - e.v0 for e in edges])
-    lo_t = np.array([e.t0 - EDGE_LEAD * dt for e in edges])
+    lo_t = np.array([e.t0 - (0.0 if closed_loop else EDGE_LEAD) * dt for e in edges])
     hi_t = np.array([max(e.t1 - abs(e.v1 - e.v0) / rate, e.t0 + 1e-4) for e in edges])
     n_fixed = len(SP_PARAMS)
 
