@@ -24,7 +24,8 @@ inside its sample interval is a fitted parameter too (the edge is a ramp at the 
 limit). The model is discretized exactly (matrix exponential), each step's inputs held from its start
 (a half-step lag: +0.015 in zeta on the exact response of a linear model when fitted to q and alpha
 alone; taking them at the midpoint broke the fits to ArduPilot's SITL plane, whose servo reaches its
-physics later than logged).
+physics later than logged); in open loop a fitted edge may start half a step before the sample that
+still shows the old value (``EDGE_LEAD``), which is where the held inputs need a ramp that starts on it.
 
 From a doublet flown open loop, the accelerometers are a third output: the normal specific force
 ``a_n = a_z cos(alpha0) - a_x sin(alpha0)`` changes by ``V0 (Z_a alpha + (A_aq - 1) q + Z_d u + Z_u u/V)``
@@ -39,9 +40,10 @@ loop (the elevator moves between its logged samples), and not when they do not f
 without them when it leaves more than ``ACCEL_MAX_RESIDUAL`` x the gyro noise in q).
 
 Several starting points (natural frequency 3/8/20 rad/s, damping 0.3/0.8) are tried; the best
-fit wins. wn and zeta are those of the eigenvalues of the fitted matrix; their 1-sigma (and that of
-``M_d``) comes from the parameter covariance ``s^2 (J^T J)^-1`` propagated by finite differences (with the
-accelerometers, each signal with its own scatter and correlation: ``_cov_sigma``).
+fit wins. wn and zeta are those of the fitted matrix (sqrt(det) and -trace / (2 sqrt(det)): its eigenvalues'
+for complex roots; real roots are no oscillatory mode, their equivalent damping ratio in the fit); their
+1-sigma (and that of ``M_d``) comes from the parameter covariance ``s^2 (J^T J)^-1`` propagated by finite
+differences (with the accelerometers, each signal with its own scatter and correlation: ``_cov_sigma``).
 
 **Phugoid** — the free response after the input ends: a damped sinusoid with a common decay rate
 sigma and frequency omega_d, fitted jointly to the measured airspeed and pitch angle (each with its own
