@@ -67,6 +67,8 @@ class AresPerchProblem:
     rate_weight: float = 1e-3
     intervals: int = 60
     coarse_intervals: int | None = None  # first smoothed stage on this coarser mesh (coarse to fine)
+    objective_scale: float = 1.0  # IPOPT's obj_scaling_factor (a [solver] table): the cost brought to O(1)
+    smoothing: tuple[float, ...] | None = None  # the continuation's eps ([solver] smoothing; None: SMOOTHING)
     source: str = ""
     # --- the perch (a [perch] table): the claw point at (start x + perch_dx, start altitude + perch_dh) at T
     perch_dx: float | None = None  # None: no perch (the old problem: slowest arrival in the corridor)
@@ -129,6 +131,14 @@ def load_ares_problem(path: str | Path) -> AresPerchProblem:
     if c.has("stall_alpha_deg"):
         p.stall_alpha = math.radians(c.num("stall_alpha_deg"))
     p.stall_width = math.radians(c.num("stall_width_deg", math.degrees(p.stall_width), positive=True))
+    sv = top.table("solver", required=False)
+    p.objective_scale = sv.num("objective_scale", p.objective_scale, positive=True)
+    if sv.has("smoothing"):
+        sm = sv.d["smoothing"]
+        if not isinstance(sm, list) or not sm or not all(isinstance(e, (int, float)) and 0 < e < 1 for e in sm):
+            raise InputError("must be a list of eps in (0, 1) (cells), coarse to fine", file=path,
+                             field="solver.smoothing")
+        p.smoothing = tuple(float(e) for e in sm)
     m = top.table("mesh", required=False)
     n = m.num("intervals", p.intervals, positive=True)
     if n != int(n) or n < 2:
@@ -363,16 +373,18 @@ def solve_ares_perch(model: FlightModel, problem: AresPerchProblem, *, fixed_con
     opti.set_initial(U, Ug)
     opti.set_initial(T, Tg)
     wopts = {"mu_init": 1e-4, "bound_push": 1e-8, "bound_frac": 1e-8} if warm is not None else {}
+    if anchor is None and problem.objective_scale != 1.0:
+        wopts["obj_scaling_factor"] = problem.objective_scale
     opti.solver("ipopt", {**{f"ipopt.{k}": v for k, v in wopts.items()}, "print_time": False,
                           "ipopt.print_level": print_level, "ipopt.sb": "yes",
                           "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10, "ipopt.max_iter": max_iter,
                           **{f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()}})
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         val = opti.solve().value
     except RuntimeError:
         val = opti.debug.value
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     st = opti.stats()
     Tv = float(val(T))
     xv = np.asarray(val(X)).reshape(6, N + 1).T.copy()
@@ -388,7 +400,7 @@ def solve_ares_perch(model: FlightModel, problem: AresPerchProblem, *, fixed_con
         alpha_mid=np.asarray(val(alc)).ravel(),
         V=np.hypot(xv[:, 0], xv[:, 1]), fixed_config=fixed_config, intervals=N, altitude0=h0, trim=tp0,
         stats={"solver": "ipopt", "return_status": status, "iterations": int(st.get("iter_count", -1)),
-               "wall_s": wall, "final_speed_m_s": float(np.hypot(xv[-1, 0], xv[-1, 1])),
+               "wall_s": wall, "cpu_s": cpu, "final_speed_m_s": float(np.hypot(xv[-1, 0], xv[-1, 1])),
                "arrival_speed_m_s": float(val(speed)), "stall_distance_m": float(val(stall_dist)),
                "cost_kind": problem.cost, "main_cost": mainv, "rate_regularization": regv,
                "method": "hermite-simpson, first-order-hold actuator positions", "intervals": N,
@@ -535,6 +547,42 @@ def warm_from_scenario(model: FlightModel, scenario_path: str | Path, intervals:
                       trim=tp0, stats={"source": str(scenario_path)})
 
 
+def write_knots(path: str | Path, res: AresResult) -> Path:
+    """The collocation's knots of ``res`` (T, states, actuator positions, full precision) and its headline
+    numbers as JSON: a stored optimum to start from later (:func:`read_knots`), states included (a written
+    schedule re-flown gives the exact table's states, not the smoothed problem's)."""
+    import json
+
+    path = Path(path)
+    d = {"intervals": res.intervals, "fixed_config": res.fixed_config, "T_s": res.T, "cost": res.cost,
+         "status": res.status, "table": res.stats.get("table"), "altitude0_m": res.altitude0,
+         "arrival_speed_m_s": res.stats.get("arrival_speed_m_s"),
+         "rate_regularization": res.stats.get("rate_regularization"), "perch": res.stats.get("perch"),
+         "stall": res.stats.get("stall"), "cost_kind": res.stats.get("cost_kind"),
+         "x": res.x.tolist(), "act": res.act.tolist()}
+    path.write_text(json.dumps(d, indent=None) + "\n")
+    return path
+
+
+def read_knots(path: str | Path) -> AresResult:
+    """A stored optimum (:func:`write_knots`) as an AresResult to warm-start from or to project onto the exact
+    table (:func:`project_exact`); ``stats['stored']``: the file's headline numbers."""
+    import json
+
+    d = json.loads(Path(path).read_text())
+    x, act = np.asarray(d["x"], float), np.asarray(d["act"], float)
+    N, T = int(d["intervals"]), float(d["T_s"])
+    al = np.arctan2(x[:, 1], x[:, 0])
+    return AresResult(status=f"stored ({d['status']})", success=False, cost=float(d["cost"]), T=T,
+                      t=np.linspace(0.0, T, N + 1), x=x, act=act, defect_max=math.nan, alpha_knots=al,
+                      alpha_mid=0.5 * (al[:-1] + al[1:]), V=np.hypot(x[:, 0], x[:, 1]),
+                      fixed_config=bool(d["fixed_config"]), intervals=N, altitude0=float(d["altitude0_m"]),
+                      stats={"source": str(path), "stored": {k: v for k, v in d.items() if k not in ("x", "act")},
+                             "perch": None if d["perch"] is None else tuple(d["perch"]), "stall": tuple(d["stall"]),
+                             "cost_kind": d["cost_kind"], "rate_regularization": d["rate_regularization"],
+                             "table": d["table"]})
+
+
 def dense(res: AresResult) -> dict:
     """The knots as series for figures (degrees for angles)."""
     return {"t": res.t, "x": res.x[:, 4], "altitude": -res.x[:, 5], "V": res.V,
@@ -544,7 +592,8 @@ def dense(res: AresResult) -> dict:
 
 
 __all__ = ["AresPerchProblem", "AresResult", "CONTROLS", "dense", "is_ares_problem", "load_ares_problem",
-           "resimulate", "schedule_toml", "solve_ares_perch", "solve_both", "write_schedule_toml"]
+           "read_knots", "resimulate", "schedule_toml", "solve_ares_perch", "solve_both", "write_knots",
+           "write_schedule_toml"]
 
 
 # ------------------------------------------------------------------ the pipeline
@@ -647,14 +696,15 @@ def solve_continued(model: FlightModel, problem: AresPerchProblem, *, fixed_conf
         res = solve_ares_perch(model, problem, fixed_config=fixed_config, intervals=intervals, warm=res,
                                smooth_eps=e, max_iter=max_iter, tol=1e-8)
         stages.append({"table": res.stats["table"], "status": res.status, "iterations": res.stats["iterations"],
-                       "cost": res.cost, "wall_s": res.stats["wall_s"]})
+                       "cost": res.cost, "wall_s": res.stats["wall_s"], "cpu_s": res.stats["cpu_s"]})
     ex = None
     if problem.perch_dx is not None and polish:
         pol = solve_ares_perch(model, problem, fixed_config=fixed_config, intervals=intervals, warm=res,
                                anchor=res, max_iter=60, tol=1e-10)
         pol.defect_max = exact_defect(model, pol, problem.post_stall)
         stages.append({"table": "exact (polish)", "status": pol.status, "iterations": pol.stats["iterations"],
-                       "cost": pol.cost, "wall_s": pol.stats["wall_s"], "defect_max": pol.defect_max})
+                       "cost": pol.cost, "wall_s": pol.stats["wall_s"], "cpu_s": pol.stats["cpu_s"],
+                       "defect_max": pol.defect_max})
         if pol.success or pol.defect_max < 1e-8:
             pol.status, pol.success = res.status, res.success and (pol.success or pol.defect_max < 1e-8)
             pol.stats.update({"table": f"exact (multilinear{', post-stall blend' if problem.post_stall else ''}): "
@@ -673,7 +723,7 @@ def solve_continued(model: FlightModel, problem: AresPerchProblem, *, fixed_conf
 
 
 def optimize_ares(model: FlightModel, problem: AresPerchProblem, *, intervals: int | None = None,
-                  fixed_only: bool = False, out: str | Path | None = None, smoothing=SMOOTHING,
+                  fixed_only: bool = False, out: str | Path | None = None, smoothing=None,
                   resim: bool = True, polish: bool = True, tracker: bool = True) -> tuple[dict, dict]:
     """``perchlink optimize perch ares``: the frozen configuration's perch, then (unless ``fixed_only``)
     the morphing perch warm-started from it; each written as a scenario (``out``: the morphing one, or
@@ -683,6 +733,7 @@ def optimize_ares(model: FlightModel, problem: AresPerchProblem, *, intervals: i
 
     from ..simulation.scenario import load_scenario, resolve_scenario
 
+    smoothing = smoothing or problem.smoothing or SMOOTHING
     sc = load_scenario(resolve_scenario(problem.start_scenario))
     rec = {"problem": problem.name, "method": "direct collocation (Hermite-Simpson, first-order-hold actuator "
            "positions), CasADi + IPOPT over the simulator's right-hand side; continuation on the table's "

@@ -169,13 +169,27 @@ def _ramp(ca, t, eps: float):
     return eps * (sp(t / eps) - sp((t - 1.0) / eps))
 
 
-def _axis_weights(ca, x, grid: np.ndarray, eps: float):
+def _axis_weights(ca, x, grid: np.ndarray, eps: float, clamp: bool = True):
     """Interpolation weights over one uniform axis: the hat functions of linear interpolation written as
     differences of a ramp, w_i = r(s - i + 1) - r(s - i) (first: 1 - r(s), last: r(s - n + 2)), with the
-    ramp's corners rounded over ``eps`` cells. They sum to 1 exactly; with eps -> 0 they are the hats."""
+    ramp's corners rounded over ``eps`` cells. They sum to 1 exactly; with eps -> 0 they are the hats.
+    ``clamp``: held at the edge values beyond the axis (the table's clamping, with its corners at the two
+    edges rounded too); else linear on through the edges (the first ramp without its lower corner, the last
+    without its upper one): for the axes that constraints keep inside the table, where the optimum often
+    sits ON an edge (a morph or control limit), which a rounded corner would put inside a region of
+    curvature ~1 / (eps cell) (IPOPT's Hessian there is indefinite and huge)."""
     n = len(grid)
     s = (x - float(grid[0])) / float(grid[1] - grid[0])
     r = [_ramp(ca, s - i, eps) for i in range(n - 1)]
+    if not clamp:
+        def sp(z):
+            return ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z)))
+
+        if n == 2:
+            r[0] = s
+        else:
+            r[0] = s - eps * sp((s - 1.0) / eps)  # min(s, 1), rounded at 1
+            r[n - 2] = eps * sp((s - (n - 2)) / eps)  # max(s - n + 2, 0), rounded at n - 2
     return ca.vertcat(1 - r[0], *[r[i - 1] - r[i] for i in range(1, n - 1)], r[n - 2])
 
 
@@ -183,7 +197,9 @@ def smooth_table(model: FlightModel, eps: float, delta_a: float = 0.0):
     """A smooth stand-in for the table look-up at a FIXED ``delta_a`` (the table's own linear
     interpolation along delta_a, exactly): ``f(alpha, iota, theta_b, tail incidence, delta_e) ->
     CHANNELS``, the multilinear interpolation with every axis's hat functions rounded over ``eps`` cells
-    (:func:`_axis_weights`). Equal to the table at eps -> 0; used to get IPOPT going where the table's
+    (:func:`_axis_weights`): alpha held at the edge rows beyond its range (the table's clamping; the
+    post-stall blend adds to that), the other axes (kept inside by constraints) linear through their edges,
+    with no rounded corner there. Equal to the table inside it at eps -> 0; used to get IPOPT going where the table's
     kinks stall it (the result is then polished on the exact table, see :mod:`perchlink.optimize.ares`)."""
     ca = require_casadi()
     grid, vals = table_arrays(model)
@@ -196,7 +212,7 @@ def smooth_table(model: FlightModel, eps: float, delta_a: float = 0.0):
     M = ca.DM(v5.reshape(len(g5[0]), -1, order="F"))
     acc = M
     for k, g in enumerate(g5):
-        w = _axis_weights(ca, x[k], g, eps)
+        w = _axis_weights(ca, x[k], g, eps, clamp=(k == 0))  # alpha clamped (the blend goes on past it)
         acc = ca.mtimes(w.T, acc)  # (1, rest)
         if k < len(g5) - 1:
             acc = ca.reshape(acc, len(g5[k + 1]), -1)
