@@ -163,12 +163,15 @@ def perch_aircraft(model):
 
 
 def _coarse_perch():
-    """The shipped perch problem on a coarse mesh (8 intervals)."""
+    """The shipped perch problem on a coarse mesh (8 intervals), with the solver settings its stored start
+    was made with (rate weight 1e-3, the objective unscaled: tests/data/ares_perch_frozen_8.toml; from that
+    start the shipped settings' solve took 258 s instead of ~25 s)."""
     from perchlink import SIM_DIR
     from perchlink.optimize.ares import load_ares_problem
 
     p = load_ares_problem(SIM_DIR / "optimize" / "ares_perch.toml")
     p.intervals, p.coarse_intervals = 8, None
+    p.rate_weight, p.objective_scale = 1e-3, 1.0
     return p
 
 
@@ -254,3 +257,34 @@ def test_tracker_pulls_a_perturbed_start_back_toward_the_perch(perch_aircraft, c
     assert ol["claw_miss_m"] > 0.15, ol
     assert cl["claw_miss_m"] < ol["claw_miss_m"] / 3.0, (ol, cl)
     assert cl["claw_speed_m_s"] < 2.0, cl
+
+
+@pytest.mark.parametrize("mesh", [25])
+def test_fine_mesh_optima_on_the_exact_table(perch_aircraft, mesh):
+    """The stored fine-mesh optima (tests/data/ares_perch_knots_<N>.json, frozen and morphing: the shipped
+    schedules' knots, from scripts/ares_perch_mesh.py) projected onto the exact table (their schedules held,
+    the states re-solved by Newton steps; no smoothed table, so seconds): defects < 1e-6, the claw of the
+    contact model within 5 cm of the perch under its speed limit, frozen held and morphing moving. (Morphing
+    no worse than frozen holds on the optimization's own, smoothed cost, as scripts/ares_perch_mesh.py
+    reports; the claw speed recomputed after the projection scatters by ~0.005 m/s with the 0.3-0.9 cm the
+    projection leaves the claw off the perch, more than the two optima differ: not compared here.)"""
+    from pathlib import Path
+
+    from perchlink.dynamics.contact import Contact
+    from perchlink.optimize.ares import project_exact, read_knots
+
+    data = Path(__file__).parent / "data"
+    out = {}
+    for name in ("frozen", "morphing"):
+        stored = read_knots(data / f"ares_perch_knots_{name}_{mesh}.json")
+        assert stored.intervals == mesh and stored.fixed_config == (name == "frozen")
+        r = project_exact(perch_aircraft, stored, post_stall=True)
+        assert r.defect_max < 1e-6, (name, r.defect_max)
+        _, claw = Contact(perch_aircraft.aircraft, ground=None).states(r.x[-1], r.act[-1])
+        px, pz = r.stats["perch"]
+        assert math.hypot(claw.x - px, claw.z - pz) < 0.05, name
+        assert math.hypot(claw.vx, claw.vz) == pytest.approx(r.stats["arrival_speed_m_s"], rel=1e-9)
+        assert r.stats["arrival_speed_m_s"] <= 1.5
+        out[name] = r
+    assert np.allclose(out["frozen"].act[:, :3], out["frozen"].act[0, :3])
+    assert not np.allclose(out["morphing"].act[:, :3], out["morphing"].act[0, :3])  # it morphs
