@@ -40,7 +40,7 @@ loop (the elevator moves between its logged samples), and not when they do not f
 without them when it leaves more than ``ACCEL_MAX_RESIDUAL`` x the gyro noise in q).
 
 Several starting points (natural frequency 3/8/20 rad/s, damping 0.3/0.8) are tried; the best
-fit wins. wn and zeta are those of the fitted matrix (sqrt(det) and -trace / (2 sqrt(det)): its eigenvalues'
+fit wins. wn and zeta are those of the fitted matrix (sqrt(det) and -trace / (2 sqrt(det)): the eigenvalue's
 for complex roots; real roots are no oscillatory mode, their equivalent damping ratio in the fit); their
 1-sigma (and that of ``M_d``) comes from the parameter covariance ``s^2 (J^T J)^-1`` propagated by finite
 differences (with the accelerometers, each signal with its own scatter and correlation: ``_cov_sigma``).
