@@ -165,7 +165,7 @@ def perch_aircraft(model):
 def _coarse_perch():
     """The shipped perch problem on a coarse mesh (8 intervals), with the solver settings its stored start
     was made with (rate weight 1e-3, the objective unscaled: tests/data/ares_perch_frozen_8.toml; from that
-    start the shipped settings' solve took 258 s instead of ~25 s)."""
+    start the shipped settings' solve took 258 s wall against 128 s with these, at load ~8)."""
     from perchlink import SIM_DIR
     from perchlink.optimize.ares import load_ares_problem
 
@@ -181,7 +181,7 @@ def coarse_perch(perch_aircraft):
 
     tests/data/ares_perch_frozen_8.toml is this problem's 8-interval frozen optimum as ``write_schedule_toml``
     writes it (solved from the shipped 25-interval frozen schedule, 328 iterations, 53 s). Re-flown, its states
-    are the exact table's, not the smoothed one's, so IPOPT still works its way back (~130 iterations, ~20 s):
+    are the exact table's, not the smoothed one's, so IPOPT still works its way back (116 iterations, 47 s CPU):
     what is checked is where it ends, from a start that is not the smoothed problem's optimum."""
     from pathlib import Path
 
