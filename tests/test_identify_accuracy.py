@@ -3,13 +3,13 @@ the flying aircraft's own linear prediction, with an honest 1-sigma, and a 20 % 
 inconsistent against the unchanged aircraft.
 
 A reduced set of scripts/identify_accuracy_table.py (which makes the variants and writes the full table of
-docs/compare.md, every variant on seeds 0-5): on the default ARES-C (sim/aircraft/ares_c.toml) the tail x0.8
-(its own aero database), the mass x0.8 (the variant that missed before) and a combination (tail x1.1, cg 8 mm
-forward, mass x0.9, I_y x1.2), two noise seeds each; on the other shipped ARES-C (the calibrated one, or the
-first-guess v1 once the calibrated is the default) the last two, one seed. Each flies the first 9 s of the
-``doublet`` scenario (the 1 deg doublet at 2 s) with the typical sensor noise; the reference is the variant's
-own ``linear_modes`` at the trim for the true angle of attack before the doublet (``/sim/state``), not
-compare's own estimate of the flight condition.
+docs/compare.md, every variant on seeds 0-5): on the default ARES-C (sim/aircraft/ares_c.toml) and the
+first-guess ares_c_v1.toml, the cases in ``CASES`` (the tail x0.8 with its own aero database, the runs that
+missed before, combinations, variants added after the input design was chosen). Each flies the first 9 s of the
+``doublet`` scenario with the accuracy flights' input (the script's ``DESIGN``: three 1 deg doublets of 0.2 s
+half period from 2 s) and the typical sensor noise; the reference is the variant's own ``linear_modes`` at the
+trim for the true angle of attack before the input (``/sim/state``), not compare's own estimate of the flight
+condition.
 """
 
 from __future__ import annotations
@@ -21,8 +21,13 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-CASES = [("ares_c", v, s) for v in ("tail80", "mass80", "mix2") for s in (1, 2)]
-CASES += [("ares_c_v1", v, 1) for v in ("mass80", "mix2")]  # the first-guess ARES-C (static margin 25-28 %)
+# the default (static margin 5-10 %): the small tail on two seeds, the run that missed with the single 0.4 s
+# doublet (mass x1.2, seed 5: -3.17 %), a combination, and one of the variants added after the input was chosen
+CASES = [("ares_c", "tail80", 1), ("ares_c", "tail80", 2), ("ares_c", "mass120", 5), ("ares_c", "mix2", 1),
+         ("ares_c", "new_cgfwd_iyy120", 1)]
+# the first-guess ARES-C (static margin 25-28 %): the seed that missed on every variant before (3), a
+# combination, a variant added after
+CASES += [("ares_c_v1", "nominal", 3), ("ares_c_v1", "mix2", 1), ("ares_c_v1", "new_mass90_iyy60", 2)]
 
 
 @pytest.fixture(scope="module")
@@ -93,3 +98,21 @@ def test_smaller_tail_inconsistent_with_the_nominal_model(model, table, variants
     if abs(d_trim) > math.radians(0.3):
         assert any(d.startswith("trim delta_e") for d in c.disagreements)
     assert math.isfinite(sp["identified"]["zeta"])
+
+
+def test_damping_ratio_through_trace_and_determinant():
+    """wn and zeta from the fitted matrix's trace and determinant: the eigenvalue's for complex roots, and for
+    real roots the equivalent damping ratio (lambda1 + lambda2) / (-2 sqrt(lambda1 lambda2)) > 1."""
+    import numpy as np
+
+    from perchlink.analysis import identify
+
+    p = np.zeros(len(identify.SP_PARAMS))
+    p[[0, 1, 2, 9]] = [-3.0, -120.0, -6.0, 0.9]  # Z_a, M_a, M_q, A_aq: complex roots
+    assert identify._sp_wz(p) == pytest.approx(identify._wz(identify._sp_eig(p)), rel=1e-12)
+    p[[0, 1, 2, 9]] = [-12.0, -10.0, -3.0, 0.9]  # real roots
+    lam = np.linalg.eigvals(identify._sp_matrix(p))
+    assert np.all(np.abs(lam.imag) < 1e-12) and np.all(lam.real < 0)
+    wn, zeta = identify._sp_wz(p)
+    assert wn == pytest.approx(math.sqrt(lam[0].real * lam[1].real), rel=1e-12)
+    assert zeta == pytest.approx(-(lam[0].real + lam[1].real) / (2 * wn), rel=1e-12) and zeta > 1
