@@ -108,7 +108,7 @@ for _ in range(k):
 
 def instructions(what: str, fmt: str, path: Path, tmp: Path) -> dict | None:
     """Instructions of one warm run of the reader or the import, from callgrind: a process doing it
-    twice minus one doing it once; ``total``: all threads (and processes), ``main``: the main thread
+    twice minus one doing it once; ``total``: all threads, ``main``: the main thread
     alone (the chunk compression and the file hash run on others). None without valgrind."""
     vg = shutil.which("valgrind")
     if vg is None:
@@ -118,21 +118,23 @@ def instructions(what: str, fmt: str, path: Path, tmp: Path) -> dict | None:
         out = tmp / f"cg-{what}-{k}"
         shutil.rmtree(out, ignore_errors=True)
         out.mkdir()
-        p = subprocess.run([vg, "--tool=callgrind", "--separate-threads=yes", f"--callgrind-out-file={out}/cg.%p",
-                            sys.executable, "-c", COUNT, what, fmt, str(path), str(tmp / "count.mcap"), str(k),
-                            str(Path(__file__).parent)],
-                           capture_output=True, text=True, env=dict(os.environ, PYTHONHASHSEED="0"), cwd=str(ROOT))
+        p = subprocess.Popen([vg, "--tool=callgrind", "--separate-threads=yes", f"--callgrind-out-file={out}/cg.%p",
+                              sys.executable, "-c", COUNT, what, fmt, str(path), str(tmp / "count.mcap"), str(k),
+                              str(Path(__file__).parent)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                             env=dict(os.environ, PYTHONHASHSEED="0"), cwd=str(ROOT))
+        _o, err = p.communicate()
         if p.returncode != 0:
-            print(p.stderr[-2000:], file=sys.stderr)
+            print(err[-2000:], file=sys.stderr)
             return None
-        per = {}  # (pid, thread) -> instructions
+        per = {}  # thread -> instructions, of this process only (a library's fork before an exec writes its own)
         for f in out.iterdir():
-            m = re.match(r"cg\.(\d+)(?:-(\d+))?$", f.name)
+            m = re.fullmatch(rf"cg\.{p.pid}-(\d+)", f.name)
             if m:
                 t = re.search(r"^(?:totals|summary): (\d+)", f.read_text(errors="replace"), re.M)
-                per[(int(m.group(1)), int(m.group(2) or 1))] = int(t.group(1)) if t else 0
+                per[int(m.group(1))] = int(t.group(1)) if t else 0
         got["total"].append(sum(per.values()))
-        got["main"].append(per.get((min(pid for pid, _t in per), 1), 0))
+        got["main"].append(per.get(1, 0))
     return {kk: v[1] - v[0] for kk, v in got.items()}
 
 
