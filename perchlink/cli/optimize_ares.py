@@ -85,8 +85,11 @@ def _print(rec: dict) -> None:
             print(f"    schedule: {r['schedule_file']}  (perchlink simulate {r['schedule_file']})")
     cmp_ = rec.get("comparison")
     if cmp_:
-        print(f"  morphing vs frozen: cost {cmp_['morphing_cost']:.4f} vs {cmp_['frozen_cost']:.4f} "
-              f"({'no worse' if cmp_['morphing_no_worse'] else 'WORSE: the solve did not find the frozen optimum'})")
+        print(f"  morphing vs frozen: cost {cmp_['morphing_cost']:.6f} vs {cmp_['frozen_cost']:.6f} on the "
+              f"{cmp_.get('cost_table', 'same')} table "
+              f"({'no worse' if cmp_['morphing_no_worse'] else 'WORSE: the solve did not find the frozen optimum'})"
+              + (f"; on the exact table {cmp_['morphing_cost_exact']:.6f} vs {cmp_['frozen_cost_exact']:.6f} "
+                 "(after a polish or a projection each)" if "morphing_cost_exact" in cmp_ else ""))
     if rec.get("perch"):
         pp = rec["perch"]
         print(f"  perch: {pp['dx_m']:g} m ahead, {pp['dh_m']:+g} m; the claw under {pp['claw_speed_max_m_s']:g} m/s; "

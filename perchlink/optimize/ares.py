@@ -811,7 +811,14 @@ def optimize_ares(model: FlightModel, problem: AresPerchProblem, *, intervals: i
         rec["results"][name] = d
     if "morphing" in results:
         mc, fc = results["morphing"].cost, results["frozen"].cost
-        rec["comparison"] = {"morphing_cost": mc, "frozen_cost": fc, "morphing_no_worse": bool(mc <= fc + 1e-9),
+        # the claim "no worse" is about the problem IPOPT solved (the smoothed table's: the frozen optimum is
+        # feasible there); the exact-table costs come from a polish or a projection, which move the final state
+        # by more than the optima differ when the cost is flat (docs/optimize.md), so they are reported beside
+        ms, fs = (results[k].stats.get("smoothed_cost", results[k].cost) for k in ("morphing", "frozen"))
+        rec["comparison"] = {"morphing_cost": ms, "frozen_cost": fs, "morphing_no_worse": bool(ms <= fs + 1e-9),
+                             "cost_table": "smoothed (the optimization's own)",
+                             "morphing_cost_exact": mc, "frozen_cost_exact": fc,
+                             "exact_how": {k: results[k].stats.get("table") for k in ("morphing", "frozen")},
                              "gain_m_s": results["frozen"].final_speed - results["morphing"].final_speed,
                              "arrival_gain_m_s": (rec["results"]["frozen"]["arrival_speed_m_s"]
                                                   - rec["results"]["morphing"]["arrival_speed_m_s"])}
