@@ -171,6 +171,14 @@ def test_sitl_identify(capsys):
     assert r["short_period"] and all(f["closed_loop"] for f in r["short_period"])
     ok = [f for f in r["short_period"] if f.get("identified")]
     assert ok and all(f["wn_sigma"] > 0 and 0.5 < f["wn_rad_s"] < 40 for f in ok)
+    # the TAKEOFF window (71.9 s) and a GUIDED one are both determined (an edge allowed to start before its
+    # sample in closed loop made the TAKEOFF fit 13.4 +- 2.7 rad/s, rejected as undetermined by its window);
+    # when the two disagree beyond their sigmas the summary says so instead of quietly averaging them
+    assert len(ok) >= 2, [(f["t0_s"], f.get("why")) for f in r["short_period"]]
+    a, b = ok[0], ok[-1]
+    chi2 = (a["wn_rad_s"] - b["wn_rad_s"]) ** 2 / (a["wn_sigma"] ** 2 + b["wn_sigma"] ** 2)
+    s = r["summary"]["short_period"]
+    assert (chi2 >= 4.0) == ("warning" in s) == (s["fits_agree"] is False), (a, b, s)
     assert all("closed loop" in f["note"] for f in ok)
     assert r["summary"]["short_period"]["closed_loop"] is True
     assert all(not f.get("identified") or f.get("why") is None for f in r["short_period"])

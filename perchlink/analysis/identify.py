@@ -192,8 +192,8 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
                      sigma_q: float = 1.0, sigma_a: float = 1.0,
                      airspeed: tuple[np.ndarray, np.ndarray] | None = None, g: float = 9.80665,
                      closed_loop: bool = False,
-                     accel: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, sigma_acc: float = 0.05
-                     ) -> Identified | None:
+                     accel: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, sigma_acc: float = 0.05,
+                     edge_lead: float | None = None) -> Identified | None:
     """Output-error short-period fit (module docstring); ``edges`` are ruddervator edges.
 
     ``airspeed`` (t, V): the measured (estimated) airspeed, whose relative change u/V drives the model
@@ -201,8 +201,11 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     and the note says so. ``closed_loop``: an autopilot's feedback moves the ruddervator back within
     the sample interval of each edge, so the logged change across the interval is less than the step
     the edge made: each edge's own amplitude is fitted too (its ramp, then a straight line to the
-    next logged sample)."""
+    next logged sample). ``edge_lead``: how far (in model steps) a fitted edge may start before its
+    sample; default ``EDGE_LEAD`` in open loop, 0 in closed loop."""
     a, b = window
+    if edge_lead is None:
+        edge_lead = 0.0 if closed_loop else EDGE_LEAD
     mq = (t_q >= a) & (t_q <= b) & np.isfinite(q)
     if mq.sum() < 20 or not edges:
         return None
@@ -246,7 +249,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         base = np.interp(tu, ts, vs_lin) - de0
     ne = len(edges)
     steps = np.array([e.v1 - e.v0 for e in edges])
-    lo_t = np.array([e.t0 - (0.0 if closed_loop else EDGE_LEAD) * dt for e in edges])
+    lo_t = np.array([e.t0 - edge_lead * dt for e in edges])
     hi_t = np.array([max(e.t1 - abs(e.v1 - e.v0) / rate, e.t0 + 1e-4) for e in edges])
     n_fixed = len(SP_PARAMS)
 

@@ -429,12 +429,13 @@ def _short_periods(tel, est, t, flying, e, de, elevator_rate, elevator_range, la
         edges.sort(key=lambda ed: ed.t0)
         pre = act["t"] < edges[0].t0
         x0 = float(np.median(act["delta_e"][pre])) if pre.any() else float(act["delta_e"][0])
-        def fit(with_alpha: bool, b_end: float, edges=edges, act=act, x0=x0, a=a):
+        def fit(with_alpha: bool, b_end: float, edges=edges, act=act, x0=x0, a=a, rec=rec):
             return identify.fit_short_period(
                 q_t, q_y, est.t if with_alpha else None, est.alpha if with_alpha else None, edges,
                 (act["t"], act["delta_e"]), x0, rate, (a, b_end),
                 sigma_q=max(est.noise.get("gyro", 1e-3), 1e-4),
-                sigma_a=max(est.noise.get("alpha", 0.0), 3 * float(np.median(est.sigma["alpha"])), 1e-4), **sig_kw)
+                sigma_a=max(est.noise.get("alpha", 0.0), 3 * float(np.median(est.sigma["alpha"])), 1e-4),
+                edge_lead=0.0 if rec["closed_loop"] else None, **sig_kw)
 
         try:
             r = fit(has_alpha, b)
