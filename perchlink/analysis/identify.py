@@ -202,9 +202,10 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     the sample interval of each edge, so the logged change across the interval is less than the step
     the edge made: each edge's own amplitude is fitted too (its ramp, then a straight line to the
     next logged sample). ``edge_lead``: how far (in model steps) a fitted edge may start before its
-    sample; default ``EDGE_LEAD`` in open loop, 0 in closed loop."""
+    sample; default ``EDGE_LEAD`` in open loop on a two-sided input, else 0."""
     a, b = window
-    if edge_lead is None:
+    lead_default = edge_lead is None
+    if lead_default:
         edge_lead = 0.0 if closed_loop else EDGE_LEAD
     mq = (t_q >= a) & (t_q <= b) & np.isfinite(q)
     if mq.sum() < 20 or not edges:
@@ -279,6 +280,12 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     u_mid = u_of(0.5 * (lo_t + hi_t))
     u_pk = float(np.max(np.abs(u_mid))) if len(u_mid) else 0.0
     two_sided = u_pk > 0 and min(float(np.max(u_mid)), float(-np.min(u_mid))) >= TWO_SIDED_MIN * u_pk
+    if lead_default and edge_lead and not two_sided:
+        # a one-sided input (a step) has no opposite edge to pin the timing: on ArduPilot's SITL plane
+        # (whose servo reaches the physics after RCOU logs it) the lead moved a step's fit 14.1 -> 19.1 rad/s
+        # (its doublets' fits did not move); the edge keeps its bound at the sample
+        edge_lead = 0.0
+        lo_t = np.array([e.t0 for e in edges])
     uv = None
     V0 = math.nan
     if airspeed is not None:
