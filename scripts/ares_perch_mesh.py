@@ -159,9 +159,14 @@ def main(argv=None) -> int:
                 parts.append(f"{label} {v1 - v0:+.4g}{rel}")
             print(f"  {k}: " + "; ".join(parts))
         for N in a.meshes:
-            f, m = recs[N]["frozen"]["cost"], recs[N]["morphing"]["cost"]
-            print(f"  {N} intervals: morphing {m:.6f} vs frozen {f:.6f}: "
-                  f"{'no worse' if m <= f + 1e-9 else 'WORSE'} ({m - f:+.2e})")
+            # as optimize_ares compares them: on the problem IPOPT solved (the smoothed table's costs, where the
+            # frozen optimum is feasible for the morphing problem), the exact-table costs beside (a projection or
+            # a polish each moves the final state by more than the optima differ on this flat cost)
+            sm = {k: recs[N][k]["solver"].get("smoothed_cost", recs[N][k]["cost"]) for k in ("frozen", "morphing")}
+            f, m = sm["frozen"], sm["morphing"]
+            print(f"  {N} intervals: morphing {m:.6f} vs frozen {f:.6f} on the smoothed table: "
+                  f"{'no worse' if m <= f + 1e-9 else 'WORSE'} ({m - f:+.2e}); on the exact table "
+                  f"{recs[N]['morphing']['cost']:.6f} vs {recs[N]['frozen']['cost']:.6f}")
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps({str(k): v for k, v in recs.items()}, indent=1, default=str))
