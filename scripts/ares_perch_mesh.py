@@ -2,8 +2,9 @@
 
 The shipped problem (``sim/optimize/ares_perch.toml``) solved as ``perchlink optimize perch ares_perch``
 does it on the first mesh (the frozen configuration: a first smoothed stage on the coarse mesh, the rest of
-the continuation on this one, the exact table last; the morphing problem warm-started from the frozen
-optimum), then on each further mesh warm-started from the previous mesh's optimum interpolated onto it
+the continuation on this one, the exact table last: by the projection, or with ``--polish`` by the polish the
+pipeline uses for a perch; the morphing problem warm-started from the frozen optimum), then on each further
+mesh warm-started from the previous mesh's optimum interpolated onto it
 (frozen from frozen, then morphing from that mesh's frozen optimum). Each optimum is written as a scenario,
 re-flown open loop (RK45, rtol 1e-9, free flight to T: the claw's miss and speed) and flown by ``simulate``
 (ground and perch contact: the capture). Prints one table and the changes between the meshes; ``--json``
@@ -23,7 +24,7 @@ import math
 import time
 from pathlib import Path
 
-#: The record's numbers compared between meshes: (key, label, relative?).
+#: The record's numbers compared between meshes: (key, label); each change printed absolute and relative.
 COMPARED = (("cost", "cost (claw speed + regularization)"), ("arrival_speed_m_s", "claw speed at the perch"),
             ("rate_regularization", "rate regularization"), ("T_s", "T"), ("alpha_peak_deg", "alpha peak"),
             ("altitude_change_m", "altitude change"), ("altitude_min_m", "lowest point"),
