@@ -24,8 +24,9 @@ inside its sample interval is a fitted parameter too (the edge is a ramp at the 
 limit). The model is discretized exactly (matrix exponential), each step's inputs held from its start
 (a half-step lag: +0.015 in zeta on the exact response of a linear model when fitted to q and alpha
 alone; taking them at the midpoint broke the fits to ArduPilot's SITL plane, whose servo reaches its
-physics later than logged); in open loop a fitted edge may start half a step before the sample that
-still shows the old value (``EDGE_LEAD``), which is where the held inputs need a ramp that starts on it.
+physics later than logged); in open loop, on an input that goes both ways (a doublet), a fitted edge may
+start half a step before the sample that still shows the old value (``EDGE_LEAD``), which is where the held
+inputs need a ramp that starts on it.
 
 From a doublet flown open loop, the accelerometers are a third output: the normal specific force
 ``a_n = a_z cos(alpha0) - a_x sin(alpha0)`` changes by ``V0 (Z_a alpha + (A_aq - 1) q + Z_d u + Z_u u/V)``
@@ -163,7 +164,8 @@ TWO_SIDED_MIN = 0.3
 #: half-step lag in the fit: +0.5..+0.9 % in wn on ares_c_v1's 1 deg doublet (docs/compare.md). Open loop only:
 #: under a pitch hold (tests/test_compare_closed_loop.py) the fit, which reads the airframe's wn low there (within
 #: the test's 6 %: the feedback leaves little independent excitation), went to -8.5 % with it; in closed loop the
-#: edge keeps its bound at the sample.
+#: edge keeps its bound at the sample. Two-sided inputs only (``TWO_SIDED_MIN``): a step has no opposite edge to
+#: pin its timing, and the lead moved one on ArduPilot's SITL plane by +29 % (fit_short_period).
 EDGE_LEAD = 0.5
 
 
@@ -204,9 +206,6 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     next logged sample). ``edge_lead``: how far (in model steps) a fitted edge may start before its
     sample; default ``EDGE_LEAD`` in open loop on a two-sided input, else 0."""
     a, b = window
-    lead_default = edge_lead is None
-    if lead_default:
-        edge_lead = 0.0 if closed_loop else EDGE_LEAD
     mq = (t_q >= a) & (t_q <= b) & np.isfinite(q)
     if mq.sum() < 20 or not edges:
         return None
@@ -250,14 +249,14 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         base = np.interp(tu, ts, vs_lin) - de0
     ne = len(edges)
     steps = np.array([e.v1 - e.v0 for e in edges])
-    lo_t = np.array([e.t0 - edge_lead * dt for e in edges])
+    t0s = np.array([e.t0 for e in edges])
     hi_t = np.array([max(e.t1 - abs(e.v1 - e.v0) / rate, e.t0 + 1e-4) for e in edges])
     n_fixed = len(SP_PARAMS)
 
     t1s = np.array([e.t1 for e in edges])
     n_amp = ne if closed_loop else 0
-    if closed_loop:
-        hi_t = np.maximum(np.minimum(hi_t, t1s - 3 * np.abs(steps) / rate), lo_t + 1e-4)
+    if closed_loop:  # (the lead is the caller's here, or 0: known before the input's sides are)
+        hi_t = np.maximum(np.minimum(hi_t, t1s - 3 * np.abs(steps) / rate), t0s - (edge_lead or 0.0) * dt + 1e-4)
 
     def u_of(taus, amps=None):
         u = base.copy()
@@ -276,16 +275,17 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         return u
 
     # Which of the optional parameters the data can determine: the speed coupling needs the airspeed,
-    # the second side's effectiveness an input that goes both ways.
-    u_mid = u_of(0.5 * (lo_t + hi_t))
+    # the second side's effectiveness an input that goes both ways (its amplitudes: the input with every edge
+    # inside its sample interval; where in it does not change the levels reached).
+    u_mid = u_of(0.5 * (t0s + hi_t))
     u_pk = float(np.max(np.abs(u_mid))) if len(u_mid) else 0.0
     two_sided = u_pk > 0 and min(float(np.max(u_mid)), float(-np.min(u_mid))) >= TWO_SIDED_MIN * u_pk
-    if lead_default and edge_lead and not two_sided:
-        # a one-sided input (a step) has no opposite edge to pin the timing: on ArduPilot's SITL plane
-        # (whose servo reaches the physics after RCOU logs it) the lead moved a step's fit 14.1 -> 19.1 rad/s
-        # (its doublets' fits did not move); the edge keeps its bound at the sample
-        edge_lead = 0.0
-        lo_t = np.array([e.t0 for e in edges])
+    if edge_lead is None:
+        # open loop on a two-sided input only. A one-sided input (a step) has no opposite edge to pin the timing:
+        # on ArduPilot's SITL plane (whose servo reaches the physics after RCOU logs it) the lead moved a step's
+        # fit 14.1 -> 19.1 rad/s (its doublets' fits did not move); the edge keeps its bound at the sample
+        edge_lead = EDGE_LEAD if two_sided and not closed_loop else 0.0
+    lo_t = t0s - edge_lead * dt
     uv = None
     V0 = math.nan
     if airspeed is not None:
