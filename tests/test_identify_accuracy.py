@@ -116,3 +116,50 @@ def test_damping_ratio_through_trace_and_determinant():
     wn, zeta = identify._sp_wz(p)
     assert wn == pytest.approx(math.sqrt(lam[0].real * lam[1].real), rel=1e-12)
     assert zeta == pytest.approx(-(lam[0].real + lam[1].real) / (2 * wn), rel=1e-12) and zeta > 1
+
+
+def _linear_doublet_flight(seed: int = 0):
+    """A 1 deg ruddervator doublet (edges at 1.0, 1.2, 1.4 s, each starting on a 10 Hz actuator sample) through a
+    known two-state short-period model (wn 10.2 rad/s), integrated at 0.1 ms; q at 100 Hz, alpha at 50 Hz with
+    noise; accelerometers that are noise only (not the model's: the fit must leave them out)."""
+    import numpy as np
+    from scipy.linalg import expm
+
+    from perchlink.analysis import segments
+
+    rng = np.random.default_rng(seed)
+    A, B, rate, amp, h = np.array([[-2.5, 1.0], [-90.0, -6.0]]), np.array([-0.3, -60.0]), 5.0, math.radians(1.0), 1e-4
+
+    def u_at(tt):
+        tt = np.asarray(tt, float)
+        return sum(np.sign(d) * np.clip(rate * (tt - te), 0.0, abs(d))
+                   for te, d in ((1.0, amp), (1.2, -2 * amp), (1.4, amp)))
+
+    t = np.arange(0.0, 2.6 + h / 2, h)
+    u = u_at(t)
+    E = expm(np.block([[A, B[:, None]], [np.zeros((1, 3))]]) * h)
+    x = np.zeros((len(t), 2))
+    for k in range(len(t) - 1):
+        x[k + 1] = E[:2, :2] @ x[k] + E[:2, 2] * 0.5 * (u[k] + u[k + 1])
+    tq, ta, ts = t[::100], t[::200], np.round(np.arange(0.0, 2.6 + 1e-9, 0.1), 10)
+    edges = [segments.Edge("delta_e", te, round(te + 0.1, 10), float(u_at(te)), float(u_at(te + 0.1)))
+             for te in (1.0, 1.2, 1.4)]
+    args = (tq, x[::100, 1] + rng.normal(0, 1e-3, len(tq)), ta, x[::200, 0] + rng.normal(0, 5e-4, len(ta)), edges,
+            (ts, u_at(ts)), 0.0, rate, (0.5, 2.6))
+    kw = {"sigma_q": 1e-3, "sigma_a": 5e-4, "airspeed": (tq, 15.0 + rng.normal(0, 0.01, len(tq)))}
+    accel = (tq, rng.normal(0, 1.0, len(tq)), rng.normal(-9.8, 1.0, len(tq)))
+    return args, kw, accel
+
+
+def test_fit_without_the_accelerometers_keeps_the_callers_settings():
+    """When the accelerometers do not fit, the short-period fit is redone without them with the caller's own
+    settings: an explicit edge_lead of 0 stays 0 (the refit fell back to the open-loop default of half a step)."""
+    from perchlink.analysis import identify
+
+    args, kw, accel = _linear_doublet_flight()
+    r = identify.fit_short_period(*args, **kw, accel=accel, sigma_acc=0.05, edge_lead=0.0)
+    assert not r.fit["accelerometers"] and "accelerometers left out" in r.note
+    ref = identify.fit_short_period(*args, **kw, edge_lead=0.0)
+    lead = identify.fit_short_period(*args, **kw)  # the default: half a step on this doublet
+    assert lead.wn != ref.wn  # the setting matters here (the edges start on their samples)
+    assert r.wn == ref.wn and r.zeta == ref.zeta

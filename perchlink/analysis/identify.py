@@ -468,7 +468,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         # SITL plane left up to 3.7 x the gyro noise with them, cause not investigated): without them, if that
         # explains the pitch rate better, and always when a_n itself is not explained.
         r0 = fit_short_period(t_q, q, t_a, alpha, edges_given, de_samples, de0, rate, window, dt=dt, sigma_q=sigma_q,
-                              sigma_a=sigma_a, airspeed=airspeed, g=g, closed_loop=closed_loop)
+                              sigma_a=sigma_a, airspeed=airspeed, g=g, closed_loop=closed_loop, edge_lead=edge_lead)
         if r0 is not None and (rn_n > ACCEL_MAX_RESIDUAL or r0.rms < 0.9 * rms):
             why = (f"accelerometers left out: with them the fit left {rn:.1f} x the gyro noise in the pitch rate and "
                    f"{rn_n:.1f} x the accelerometers' in a_n (they do not fit the short-period model)")
