@@ -118,17 +118,18 @@ def test_damping_ratio_through_trace_and_determinant():
     assert zeta == pytest.approx(-(lam[0].real + lam[1].real) / (2 * wn), rel=1e-12) and zeta > 1
 
 
-def _linear_doublet_flight(seed: int = 0):
+def _linear_doublet_flight(seed: int = 0, A=((-2.5, 1.0), (-90.0, -6.0))):
     """A 1 deg ruddervator doublet (edges at 1.0, 1.2, 1.4 s, each starting on a 10 Hz actuator sample) through a
-    known two-state short-period model (wn 10.2 rad/s), integrated at 0.1 ms; q at 100 Hz, alpha at 50 Hz with
-    noise; accelerometers that are noise only (not the model's: the fit must leave them out)."""
+    known two-state short-period model (``A``: alpha, q; by default wn 10.2 rad/s), integrated at 0.1 ms; q at
+    100 Hz, alpha at 50 Hz with noise; accelerometers that are noise only (not the model's: the fit must leave
+    them out)."""
     import numpy as np
     from scipy.linalg import expm
 
     from perchlink.analysis import segments
 
     rng = np.random.default_rng(seed)
-    A, B, rate, amp, h = np.array([[-2.5, 1.0], [-90.0, -6.0]]), np.array([-0.3, -60.0]), 5.0, math.radians(1.0), 1e-4
+    A, B, rate, amp, h = np.array(A, float), np.array([-0.3, -60.0]), 5.0, math.radians(1.0), 1e-4
 
     def u_at(tt):
         tt = np.asarray(tt, float)
@@ -163,3 +164,24 @@ def test_fit_without_the_accelerometers_keeps_the_callers_settings():
     lead = identify.fit_short_period(*args, **kw)  # the default: half a step on this doublet
     assert lead.wn != ref.wn  # the setting matters here (the edges start on their samples)
     assert r.wn == ref.wn and r.zeta == ref.zeta
+
+
+def test_real_fitted_roots_are_both_reported():
+    """A short period damped beyond zeta = 1 (real roots -4.7 and -11.3 1/s) fitted: no oscillatory mode (zeta NaN,
+    the note says overdamped), and the eigenvalues are the fitted matrix's two real roots (their sum its trace,
+    their product its determinant), near the model's; they were one root twice."""
+    import numpy as np
+
+    from perchlink.analysis import identify
+
+    A = ((-12.0, 1.0), (-5.0, -4.0))
+    args, kw, _ = _linear_doublet_flight(A=A)
+    r = identify.fit_short_period(*args, **kw)
+    assert math.isnan(r.zeta) and "fitted roots are real (overdamped)" in r.note
+    l1, l2 = r.eigenvalues
+    assert l1.imag == l2.imag == 0.0 and l1.real > l2.real
+    Af = identify._sp_matrix([r.fit["parameters"].get(k, 1.0 if k == "A_alpha_q" else 0.0) for k in identify.SP_PARAMS])
+    assert l1.real + l2.real == pytest.approx(np.trace(Af), rel=1e-9)
+    assert l1.real * l2.real == pytest.approx(np.linalg.det(Af), rel=1e-9)
+    true = sorted(np.linalg.eigvals(np.array(A)).real, reverse=True)
+    assert [l1.real, l2.real] == pytest.approx(true, rel=0.15)

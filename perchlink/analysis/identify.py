@@ -432,10 +432,16 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         return None
     p = full(best.x)
     lam = _sp_eig(p)
+    eig = (lam, lam.conjugate())
     notes = []
     if abs(lam.imag) < 1e-9:
-        wn, zeta = math.sqrt(abs(np.linalg.det(_sp_matrix(p)))), math.nan
-        notes.append("fitted roots are real (overdamped): no oscillatory short period")
+        A = _sp_matrix(p)
+        det = float(np.linalg.det(A))
+        wn, zeta = math.sqrt(abs(det)), math.nan
+        eig = tuple(sorted((complex(v.real, 0.0) for v in np.linalg.eigvals(A)), key=lambda v: -v.real))  # both roots
+        kind = "overdamped" if det > 0 and np.trace(A) < 0 else "unstable: " + (
+            "one positive, a divergence" if det < 0 else "both positive")
+        notes.append(f"fitted roots are real ({kind}): no oscillatory short period")
     else:
         wn, zeta = _wz(lam)
     if uv is None:
@@ -474,7 +480,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
                    f"{rn_n:.1f} x the accelerometers' in a_n (they do not fit the short-period model)")
             r0.note = "; ".join(x for x in (r0.note, why) if x)
             return r0
-    return Identified("short_period", wn, zeta, ws, zs, a, b, method, rms, "; ".join(notes), (lam, lam.conjugate()),
+    return Identified("short_period", wn, zeta, ws, zs, a, b, method, rms, "; ".join(notes), eig,
                       {"t": tq, "measured": yq, "fitted": np.interp(tq, tg, X[:, 1]) + p[5], "signal": "q",
                        "parameters": params, "M_de_sigma": ms, "M_de_range": u_side, "de0": de0, "two_sided": two_sided,
                        "V0": V0, "residual_to_noise": rms / sigma_q if sigma_q > 0 else math.nan,
