@@ -31,7 +31,6 @@ optional (without a range the elevator stays in the autopilot's normalized units
 
 from __future__ import annotations
 
-import inspect
 import math
 from dataclasses import dataclass, field
 
@@ -399,8 +398,7 @@ def _short_periods(tel, est, t, flying, e, de, elevator_rate, elevator_range, la
                                      f"of travel within {SP_STEP_S:g} s)")
         return out, ids
     sig_kw = {}
-    params = inspect.signature(identify.fit_short_period).parameters
-    if "airspeed" in params and np.all(np.isfinite(est.V)):
+    if np.all(np.isfinite(est.V)):
         sig_kw["airspeed"] = (est.t, est.V)
     has_alpha = tel.alpha is not None or tel.kind == "mavlink"
     for t_ex in times[:MAX_SP_FITS]:
