@@ -11,6 +11,18 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # a
 import pytest  # noqa: E402
 
 
+# The suite runs on several cores (pytest-xdist, ``-n auto`` in pyproject.toml). Each test module stays on
+# one worker, so its module fixtures (a flight, an optimization) are computed once; the two modules that fly
+# the real ArduPlane share a worker, so no two ArduPlane flights compete for the cores.
+_SHARED_WORKER = {"test_ardupilot_real": "arduplane", "test_arduplane_plane": "arduplane"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        mod = item.module.__name__ if item.module is not None else item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(_SHARED_WORKER.get(mod, mod)))
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _private_cache(tmp_path_factory):
     """Tests never read or write the user's cache: one fresh database cache per session."""

@@ -601,6 +601,10 @@ def test_cli_survives_hostile_flood_and_exits_cleanly(tmp_path):
         assert c.wait("HEARTBEAT", timeout=5) is not None
         c.collect(0.5)
         st0 = c.wait("SYS_STATUS", timeout=2)
+        # The same 2 s without the flood first: what this machine's load leaves of real time is the
+        # yardstick (a starved core slows the SITL with or without the flood; only the flood's own cost is
+        # this test's business).
+        calm = [(w, m.time_boot_ms / 1000.0) for w, m in c.collect(2.0)["ATTITUDE"]]
         packets = _hostile_packets(6000)
         fuzz = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         fuzz.setblocking(False)
@@ -623,12 +627,18 @@ def test_cli_survives_hostile_flood_and_exits_cleanly(tmp_path):
                     att.append((time.monotonic(), m.time_boot_ms / 1000.0))
         fuzz.close()
         wall = time.monotonic() - t_start
-        # physics and telemetry went on in real time through the flood
-        assert len(att) >= 0.85 * 50 * wall, (len(att), wall)
-        (w0, s0), (w1, s1) = att[0], att[-1]
-        assert abs((s1 - s0) / (w1 - w0) - 1) < 0.1
-        gaps = np.diff([w for w, _ in att])
-        assert gaps.max() < 0.25
+        # physics and telemetry went on through the flood as they did before it: the ATTITUDE rate (50 Hz
+        # nominal) and the simulated seconds per wall second within 15 % / 10 % of the calm ones, at most
+        # 0.25 s between two messages more than the calm stretch's longest gap
+        def pace(samples):
+            (w0, s0), (w1, s1) = samples[0], samples[-1]
+            return len(samples) / (w1 - w0), (s1 - s0) / (w1 - w0), float(np.diff([w for w, _ in samples]).max())
+
+        (r_calm, x_calm, g_calm), (r_att, x_att, g_att) = pace(calm), pace(att)
+        assert r_calm > 0.5 * 50 and x_calm > 0.5, ("the SITL ran far from real time before any flood", r_calm, x_calm)
+        assert r_att >= 0.85 * r_calm, (r_att, r_calm, len(att), wall)
+        assert x_att == pytest.approx(x_calm, rel=0.1), (x_att, x_calm)
+        assert g_att < g_calm + 0.25, (g_att, g_calm)
         # still responsive, and the counters say what happened
         time.sleep(0.3)
         c.collect(0.2)
