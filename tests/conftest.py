@@ -10,7 +10,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # a
 
 import pytest  # noqa: E402
 
-
 # The suite runs on several cores (pytest-xdist, ``-n auto`` in pyproject.toml). Each test module stays on
 # one worker, so its module fixtures (a flight, an optimization) are computed once; the two modules that fly
 # the real ArduPlane share a worker, so no two ArduPlane flights compete for the cores.
