@@ -266,13 +266,28 @@ def test_carbonz_tlog_low_rates_and_engine_failure(capsys):
     assert any("defaults assumed" in x for x in r["notes"])  # no servo parameters in a tlog
 
 
-def test_identify_report_and_errors(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def sitl_with_report(tmp_path_factory):
+    """``identify --json --report DIR`` of the SITL log (once: two tests read it)."""
+    import contextlib
+    import io
+
     from perchlink.cli import main
 
-    r = _identify(_log(SITL), capsys, "--report", str(tmp_path / "rep"))
+    rep = tmp_path_factory.mktemp("identify-report") / "rep"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["identify", str(_log(SITL)), "--json", "--report", str(rep)]) == 0
+    return json.loads(out.getvalue()), rep
+
+
+def test_identify_report_and_errors(tmp_path, capsys, sitl_with_report):
+    from perchlink.cli import main
+
+    r, rep_dir = sitl_with_report
     rep = Path(r["outputs"]["report"]["report"]).read_text()
     assert "closed loop" in rep and "## What the log lacks" in rep
-    assert (tmp_path / "rep" / "fits.png").stat().st_size > 1000
+    assert (rep_dir / "fits.png").stat().st_size > 1000
     bad = tmp_path / "x.bin"
     bad.write_bytes(b"not a log at all" * 10)
     assert main(["identify", str(bad)]) == 2
@@ -280,7 +295,7 @@ def test_identify_report_and_errors(tmp_path, capsys):
     assert main(["identify", str(_log(SITL)), "--elevator-range", "5,10"]) == 2
 
 
-def test_identify_same_through_the_dataflash_text_form(tmp_path, capsys):
+def test_identify_same_through_the_dataflash_text_form(tmp_path, capsys, sitl_with_report):
     """The SITL log written out in DataFlash's text form (as Mission Planner does, through pymavlink's
     DFReader) and identified from that: the same modes, channels and short-period result as from the .bin."""
     from pymavlink import DFReader
@@ -295,7 +310,7 @@ def test_identify_same_through_the_dataflash_text_form(tmp_path, capsys):
             vals = [repr(v) if isinstance(v, float) else str(v) for v in (getattr(m, c) for c in m.fmt.columns)]
             f.write(", ".join([m.get_type(), *vals]) + "\n")
     a = _identify(txt, capsys)
-    b = _identify(_log(SITL), capsys)
+    b = sitl_with_report[0]  # the .bin's, with the same options (--report only adds files)
     assert a["input_format"] == "dataflash_text" and b["input_format"] == "dataflash_bin"
     assert a["flight_modes"] == b["flight_modes"] and a["channels"] == b["channels"]
     sa, sb = a["summary"]["short_period"], b["summary"]["short_period"]
