@@ -695,3 +695,25 @@ def test_no_trim_prediction_at_rest(model, tmp_path):
     poles = ents["/landing/poles/predicted"]
     assert poles["cols"]["Clear:is_recursive"] == [[True]]  # cleared once, on coming to rest
     assert len(poles["cols"]["Points2D:positions"]) == (~rest).sum()  # poles only while flying
+
+
+def test_unreadable_scenario_attachment_is_named_without_predictions(logs, tmp_path, monkeypatch):
+    """A log whose scenario attachment does not parse: the run's notes say its perch and ground are not drawn,
+    with predictions off too (only the predictions' model loading used to say it)."""
+    import perchlink.viz.view as view
+
+    def notes(**kw):
+        s = view.log_to_rerun([logs["pitch_up"]], save=tmp_path / "b.rrd", predict=False, quiet=True, **kw)
+        return [n for n in s["runs"][0]["notes"] if "scenario attachment unreadable" in n]
+
+    assert notes() == []
+    real = view.read_log
+
+    def broken(p):
+        lg = real(p)
+        lg.attachments["scenario.toml"] = b"[ground\naltitude_m = "
+        return lg
+
+    monkeypatch.setattr(view, "read_log", broken)
+    got = notes()
+    assert len(got) == 1 and "not drawn" in got[0], got

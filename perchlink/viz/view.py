@@ -311,12 +311,14 @@ def log_run(rec: rr.RecordingStream, log, run: str, *, aircraft=None, index: int
     make, its mapped flight channels: :func:`log_flight_channels`). The log's scenario attachment gives
     the perch, the ground and the air density drawn with it; ``side_exaggeration`` and ``side_extent``
     (lo, hi) draw the altitude-vs-distance view as the other runs of the recording do (one grid)."""
-    sc, _ = log_scenario(log)
+    sc, err = log_scenario(log)
+    notes = notes if isinstance(notes, list) else list(notes)
+    if err and not any("scenario attachment unreadable" in n for n in notes):  # (predictions may have said it)
+        notes.append(f"scenario attachment unreadable ({err}): its perch and ground are not drawn")
     lg = RunLogger(rec, run, aircraft, index, predictor, scale, perch=sc.perch if sc is not None else None,
                    ground=sc.ground if sc is not None else None, environment=sc.environment if sc is not None else None,
                    side_exaggeration=side_exaggeration, side_extent=side_extent)
     lg.log_static()
-    notes = notes if isinstance(notes, list) else list(notes)
     modes = log_flight_channels(lg, log, notes, aircraft) if is_flight_log(log) else []
     rec.log(lg.p("info"), rr.TextDocument(_text_document(log, run, notes, modes), media_type="text/markdown"),
             static=True)
