@@ -288,3 +288,41 @@ def test_fine_mesh_optima_on_the_exact_table(perch_aircraft, mesh):
         out[name] = r
     assert np.allclose(out["frozen"].act[:, :3], out["frozen"].act[0, :3])
     assert not np.allclose(out["morphing"].act[:, :3], out["morphing"].act[0, :3])  # it morphs
+
+
+def test_bounded_drop_perch_morphing_flies_less_past_stall(perch_aircraft):
+    """The bounded-drop perch (sim/optimize/ares_perch_low.toml: the altitude within +-10 m, the distance
+    past stall as the cost): its stored 25-interval optima (tests/data/ares_perch_low_knots_*_25.json,
+    docs/optimize.md "Where morphing pays") projected onto the exact table (schedules held, Newton steps
+    only): defects < 1e-6, the contact model's claw within 5 cm of the perch under its speed limit, the
+    corridor and the alpha floor held, both past stall (the bounds force it), and the morphing schedule
+    (it moves the morph by more than 5 deg) flies at least 5 % less distance past stall than the frozen one
+    on the exact table."""
+    from pathlib import Path
+
+    from perchlink import SIM_DIR
+    from perchlink.dynamics.contact import Contact
+    from perchlink.optimize.ares import load_ares_problem, project_exact, read_knots
+
+    p = load_ares_problem(SIM_DIR / "optimize" / "ares_perch_low.toml")
+    assert p.cost == "stall-distance" and p.corridor_m is not None
+    data = Path(__file__).parent / "data"
+    out = {}
+    for name in ("frozen", "morphing"):
+        stored = read_knots(data / f"ares_perch_low_knots_{name}_25.json")
+        assert stored.stats["cost_kind"] == p.cost and stored.fixed_config == (name == "frozen")
+        r = project_exact(perch_aircraft, stored, post_stall=True)
+        assert r.defect_max < 1e-6, (name, r.defect_max)
+        _, claw = Contact(perch_aircraft.aircraft, ground=None).states(r.x[-1], r.act[-1])
+        px, pz = r.x[0, 4] + p.perch_dx, -(r.altitude0 + p.perch_dh)
+        assert math.hypot(claw.x - px, claw.z - pz) < 0.05, name
+        assert math.hypot(claw.vx, claw.vz) <= p.claw_speed_max + 0.02, name
+        assert np.all(np.abs(-r.x[:, 5] - r.altitude0) <= p.corridor_m), name
+        assert max(r.alpha_knots.max(), r.alpha_mid.max()) > p.stall_alpha + math.radians(5.0), name
+        assert min(r.alpha_knots.min(), r.alpha_mid.min()) > p.alpha_min - math.radians(0.5), name
+        out[name] = r
+    fz, mo = out["frozen"], out["morphing"]
+    assert np.allclose(fz.act[:, :3], fz.act[0, :3])
+    assert np.ptp(np.degrees(mo.act[:, :3]), axis=0).max() > 5.0  # it morphs (the outer wing's incidence)
+    assert mo.stats["stall_distance_m"] < 0.95 * fz.stats["stall_distance_m"], (
+        mo.stats["stall_distance_m"], fz.stats["stall_distance_m"])
