@@ -224,7 +224,7 @@ def test_stall_distance_cost_shortens_the_post_stall_flight(perch_aircraft, coar
     assert r_stall.stats["arrival_speed_m_s"] >= r_speed_s.stats["arrival_speed_m_s"] - 1e-6
 
 
-@pytest.mark.parametrize("name", ["ares_perch", "ares_perch_frozen"])
+@pytest.mark.parametrize("name", ["ares_perch", "ares_perch_frozen", "ares_perch_low", "ares_perch_low_frozen"])
 def test_shipped_perch_scenarios_end_on_the_perch(perch_aircraft, name):
     """The shipped optimized perches, flown by simulate (the scenario's ground and perch): a perch
     capture event, the aircraft held on the perch at the end."""
