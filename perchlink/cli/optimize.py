@@ -29,7 +29,8 @@ def register(sub) -> None:
         "perch", help="an optimal perch: direct collocation, re-simulation, TVLQR tracker, Monte Carlo",
         description="Solve a perch problem (sim/optimize/*.toml; default glider_perch, Tedrake's perching glider; "
                     "'ares_perch': the ARES-C from its cruise trim to a perch, frozen and morphing; "
-                    "'ares': its slowest arrival in a +-3 m corridor) "
+                    "'ares_perch_low': the same with the drop bounded to +-10 m and the least distance flown past "
+                    "stall, where the morph pays; 'ares': its slowest arrival in a +-3 m corridor) "
                     "by Hermite-Simpson direct collocation in CasADi + IPOPT, re-simulate the optimal schedule "
                     "open loop with scipy's RK45 (rtol 1e-9), build a time-varying LQR tracker along it and fly "
                     "the launch-dispersion Monte Carlo. Docs: docs/optimize.md.")
