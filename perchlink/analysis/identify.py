@@ -258,20 +258,34 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
     if closed_loop:  # (the lead is the caller's here, or 0: known before the input's sides are)
         hi_t = np.maximum(np.minimum(hi_t, t1s - 3 * np.abs(steps) / rate), t0s - (edge_lead or 0.0) * dt + 1e-4)
 
+    def edge_term(k, tau, A=None):
+        """Edge k's part of the input from its fitted time ``tau`` (and, in closed loop, its own step ``A``): its
+        values on the grid from index i0 on, and the level it holds after them (the same at every later point),
+        as (i0, values, level); only the few points of the ramp (and the line to the next sample) are computed."""
+        s = steps[k]
+        if A is None:
+            t_end, level = tau + abs(s) / rate, s
+        else:
+            tp = tau + abs(A) / rate
+            t_end, level = (t1s[k], s) if tp < t1s[k] else (tp, np.sign(A) * abs(A))
+        i0 = max(int(np.searchsorted(tu, tau)) - 1, 0)  # a step either side: the ramp's formula gives 0 before i0
+        i1 = min(max(int(np.searchsorted(tu, t_end)) + 2, i0), len(tu))  # and its level from i1 on
+        tt = tu[i0:i1]
+        if A is None:
+            return i0, np.sign(s) * np.clip(rate * (tt - tau), 0.0, abs(s)), level
+        d = np.sign(A) * np.clip(rate * (tt - tau), 0.0, abs(A))
+        if tp < t1s[k]:  # from the ramp's plateau straight to the next logged sample
+            m = (tt >= tp) & (tt < t1s[k])
+            d[m] = A + (s - A) * (tt[m] - tp) / (t1s[k] - tp)
+            d[tt >= t1s[k]] = s
+        return i0, d, level
+
     def u_of(taus, amps=None):
         u = base.copy()
-        for k, (s, tau) in enumerate(zip(steps, taus)):
-            if amps is None:
-                u += np.sign(s) * np.clip(rate * (tu - tau), 0.0, abs(s))
-                continue
-            A = amps[k]
-            tp = tau + abs(A) / rate
-            d = np.sign(A) * np.clip(rate * (tu - tau), 0.0, abs(A))
-            if tp < t1s[k]:  # from the ramp's plateau straight to the next logged sample
-                m = (tu >= tp) & (tu < t1s[k])
-                d[m] = A + (s - A) * (tu[m] - tp) / (t1s[k] - tp)
-                d[tu >= t1s[k]] = s
-            u += d
+        for k, tau in enumerate(taus):
+            i0, d, level = edge_term(k, tau, None if amps is None else amps[k])
+            u[i0:i0 + len(d)] += d
+            u[i0 + len(d):] += level
         return u
 
     # Which of the optional parameters the data can determine: the speed coupling needs the airspeed,
@@ -346,18 +360,23 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         pp[free] = x
         return pp
 
-    def simulate(pp):
-        Za, Ma, Mq, Zd, Md = pp[:5]
-        M = np.zeros((4, 4))
-        M[:2, :2] = _sp_matrix(pp)
-        M[:2, 2] = [Zd, Md]
-        M[:2, 3] = [pp[10], pp[11]]
-        E = _expm3(M * dt, eye)
-        Ad, Bd = E[:2, :2], E[:2, 2:4]
+    def inputs(pp):  # the drive's input columns at pp; returns the ruddervator input before k_neg
         u = u_of(pp[n_fixed:n_fixed + ne], pp[n_fixed + ne:] if n_amp else None)
         drive[:, 0] = np.where(u >= 0.0, u, pp[12] * u)
         if uv is not None:  # the measured u/V plus its fitted slow error (the filter's airspeed drifts)
             drive[:, 1] = uv + tau * (pp[14] + pp[15] * tau)
+        return u
+
+    def system(pp, B=None):  # exp of the augmented matrix over a step: Ad and Bd (B: the input matrix, else pp's)
+        M = np.zeros((4, 4))
+        M[:2, :2] = _sp_matrix(pp)
+        M[:2, 2:] = [[pp[3], pp[10]], [pp[4], pp[11]]] if B is None else B
+        E = _expm3(M * dt, eye)
+        return E[:2, :2], E[:2, 2:4]
+
+    def respond(pp):
+        """The states on the grid from the drive as it is: X, and what the Jacobian reuses (W, den, Ad, adj, Bx, Cx)."""
+        Ad, Bd = system(pp)
         # x_{k+1} = Ad x_k + Bd u_k: each output is C (zI - A)^-1 B u = (b1 z^-1 + b2 z^-2) / den(z^-1) u;
         # one IIR pass 1/den over the inputs and the impulse, then the two-tap numerators per state.
         den = np.array([1.0, -np.trace(Ad), np.linalg.det(Ad)])
@@ -373,11 +392,13 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
         Cx = -(adj @ Bx)
         X = W1 @ Bx.T + W2 @ Cx.T
         X[0] += [pp[7], pp[8]]
-        return X
+        return X, (W, den, Ad, adj, Bx, Cx)
 
-    def resid(x):
-        pp = full(x)
-        X = simulate(pp)
+    def simulate(pp):
+        inputs(pp)
+        return respond(pp)[0]
+
+    def outputs(pp, X):  # the weighted residuals of the states X (and the drive as it is)
         r = (np.interp(tq, tg, X[:, 1]) + pp[5] - yq) / sigma_q
         if use_a:
             r = np.concatenate([r, (np.interp(ta, tg, X[:, 0]) + pp[6] - ya) / sigma_a])
@@ -385,11 +406,128 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
             r = np.concatenate([r, (np.interp(tn, tg, normal_accel(pp, X)) + pp[13] - an) / sig_n])
         return r
 
+    last = {}  # the latest residual evaluation, which the Jacobian at the same point reuses
+
+    def resid(x):
+        pp = full(x)
+        u = inputs(pp)
+        X, lin = respond(pp)
+        r = outputs(pp, X)
+        last.update(x=x.copy(), pp=pp, u=u, lin=lin, r=r)
+        return r
+
     def normal_accel(pp, X):
         # at the grid points: the held inputs either side averaged (they are the step midpoints' values)
         ue = drive[:, 0].copy()
         ue[1:] = 0.5 * (ue[1:] + drive[:-1, 0])
         return V0 * (pp[0] * X[:, 0] + (pp[9] - 1.0) * X[:, 1] + pp[3] * ue + pp[10] * drive[:, 1])
+
+    def interp_at(t):  # np.interp onto t of every column at once: the grid's indices and weights
+        i = np.clip(np.searchsorted(tg, t, side="right") - 1, 0, len(tg) - 2)
+        return i, ((t - tg[i]) / (tg[i + 1] - tg[i]))[:, None]
+
+    at = [interp_at(tq)] + ([interp_at(ta)] if use_a else []) + ([interp_at(tn)] if an is not None else [])
+    sigmas = [sigma_q] + ([sigma_a] if use_a else []) + ([sig_n] if an is not None else [])
+    col = np.cumsum(free) - 1  # a free parameter's column in the Jacobian
+
+    def jac(x):
+        """d resid / dx for least_squares in place of its '2-point' differences (a residual evaluation per
+        parameter: ~93 % of the fit's evaluations), through the model's structure. Exact where the parameters
+        enter linearly: the output offsets, the initial state, and M_de, Z_de, M_u through the input matrix (the
+        filtered drive reused); k_neg and the airspeed drift through the drive alone, the model being linear in
+        its inputs. The edges (and in closed loop their own steps) as scipy's forward difference finds them (its
+        step sqrt(eps) max(1, |x|), turned where a bound is in the way: the ramps have corners), as the drive's
+        change; these columns go through one filter pass together. Only the system matrix's entries (Z_alpha,
+        M_alpha, M_q, A_alpha_q) are simulated again (with the drive kept), at scipy's steps: their columns are
+        scipy's own, bit for bit. Exact sensitivities there (the filter's rounding noise through a 1e-8 step
+        leaves scipy's ~1e-4 off) moved closed-loop fits on ArduPilot's SITL plane, whose multi-start lands on
+        other minima after changes at the rounding level, to another minimum (tests/test_identify_logs.py's
+        test_sitl_identify failed). tests/test_identify_jacobian.py: against central differences."""
+        if "x" not in last or not np.array_equal(last["x"], x):
+            resid(x)
+        pp, u, r0 = last["pp"], last["u"], last["r"]
+        h = math.sqrt(np.finfo(float).eps) * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0, np.abs(x))
+        lower, upper = x - lo, hi - x
+        fits = np.abs(h) <= np.maximum(lower, upper)
+        h[((x + h < lo) | (x + h > hi)) & fits] *= -1
+        h = np.where(fits, h, np.where(upper >= lower, upper, -lower))
+        xh = x + h
+        dx = xh - x
+        J = np.zeros((len(r0), len(x)))
+        for i in (0, 1, 2, 9):  # the system matrix: simulated again (the drive is that of x)
+            if free[i]:
+                xx = x.copy()
+                xx[col[i]] = xh[col[i]]
+                p1 = full(xx)
+                J[:, col[i]] = (outputs(p1, respond(p1)[0]) - r0) / dx[col[i]]
+        # The rest through the states' linear response. Per column: a series S through 1/den, the two-tap
+        # numerators' coefficients per state (b on z^-1, c on z^-2, as in respond), and what enters a_n directly
+        # (its held-input term e0 before the averaging, its u/V term e1).
+        W, den, Ad, adj, Bx, Cx = last["lin"]
+        n = len(tu)
+        cols, S, bc, cc, e0, e1 = [], [], [], [], [], []
+        G = system(pp, np.eye(2))[1]  # Bd per unit entry of the input matrix
+        for i, ch, g in ((3, 0, G[:, 0]), (4, 0, G[:, 1]), (11, 1, G[:, 1])):
+            if free[i]:
+                cols.append(i), S.append(W[:, ch]), bc.append(g), cc.append(-(adj @ g))
+                e0.append(drive[:, 0] if i == 3 else None), e1.append(None)
+        for i in (7, 8):  # the initial state: the impulse's response through Ad x0, and x0 itself at k = 0
+            if free[i]:
+                cols.append(i), S.append(W[:, 2]), bc.append(Ad[:, i - 7]), cc.append(-(adj @ Ad[:, i - 7]))
+                e0.append(None), e1.append(None)
+        D = []  # the drive's change per unit of each input parameter, and its column (0: ruddervator, 1: u/V)
+        for k in range(ne):  # the edges (and their own steps in closed loop): scipy's forward step, in the input
+            for i in [n_fixed + k] + ([n_fixed + ne + k] if n_amp else []):
+                if not free[i]:
+                    continue
+                A0 = pp[n_fixed + ne + k] if n_amp else None
+                tau1 = xh[col[i]] if i < n_fixed + ne else pp[n_fixed + k]
+                A1 = None if A0 is None else (xh[col[i]] if i >= n_fixed + ne else A0)
+                du = np.zeros(n)
+                for (j0, dv, level), sgn in ((edge_term(k, pp[n_fixed + k], A0), -1.0), (edge_term(k, tau1, A1), 1.0)):
+                    du[j0:j0 + len(dv)] += sgn * dv
+                    du[j0 + len(dv):] += sgn * level
+                v = u + du
+                cols.append(i), D.append((0, (np.where(v >= 0.0, v, pp[12] * v) - drive[:, 0]) / dx[col[i]]))
+        if free[12]:
+            cols.append(12), D.append((0, np.where(u >= 0.0, 0.0, u)))
+        for i, v in ((14, tau), (15, tau * tau)):
+            if free[i]:
+                cols.append(i), D.append((1, v))
+        if D:
+            Sd = lfilter([1.0], den, np.column_stack([v for _, v in D]), axis=0)
+            for j, (ch, v) in enumerate(D):
+                S.append(Sd[:, j]), bc.append(Bx[:, ch]), cc.append(Cx[:, ch])
+                e0.append(pp[3] * v if ch == 0 else None), e1.append(pp[10] * v if ch == 1 else None)
+        if cols:
+            S = np.column_stack(S)
+            bc, cc = np.array(bc).T, np.array(cc).T
+            dX = np.zeros((2, n, len(cols)))
+            for st in range(2):
+                dX[st, 1:] += S[:-1] * bc[st]
+                dX[st, 2:] += S[:-2] * cc[st]
+            for i in (7, 8):
+                if free[i]:
+                    dX[i - 7, 0, cols.index(i)] += 1.0
+            parts = [dX[1]] + ([dX[0]] if use_a else [])
+            if an is not None:
+                E0, E1 = np.zeros((n, len(cols))), np.zeros((n, len(cols)))
+                for j in range(len(cols)):
+                    if e0[j] is not None:
+                        E0[:, j] = e0[j]
+                    if e1[j] is not None:
+                        E1[:, j] = e1[j]
+                E0[1:] = 0.5 * (E0[1:] + E0[:-1])
+                parts.append(V0 * (pp[0] * dX[0] + (pp[9] - 1.0) * dX[1] + E0 + E1))
+            J[:, col[cols]] = np.concatenate([yi[ix] + w * (yi[ix + 1] - yi[ix])
+                                              for yi, (ix, w) in zip(parts, at)], axis=0) / np.repeat(
+                sigmas, [len(ix) for ix, _ in at])[:, None]
+        # the output offsets
+        r0_at = np.cumsum([0] + [len(ix) for ix, _ in at])
+        for blk, i in enumerate([5] + ([6] if use_a else []) + ([13] if an is not None else [])):
+            if free[i]:
+                J[r0_at[blk]:r0_at[blk + 1], col[i]] = 1.0 / sigmas[blk]
+        return J
 
     q0 = float(np.median(yq[tq < t_first])) if np.any(tq < t_first) else 0.0
     a0 = float(np.median(ya[ta < t_first])) if use_a and np.any(ta < t_first) else 0.0
@@ -413,7 +551,8 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
                                  0.5 * (lo_t + hi_t), steps[:n_amp]])[free]
             p0 = np.clip(p0, lo + 1e-9, hi - 1e-9)
             try:
-                trials.append(least_squares(resid, p0, bounds=(lo, hi), x_scale="jac", max_nfev=SCREEN_NFEV))
+                trials.append(least_squares(resid, p0, jac=jac, bounds=(lo, hi), x_scale="jac",
+                                           max_nfev=SCREEN_NFEV))
             except (ValueError, np.linalg.LinAlgError):
                 continue
     best = None
@@ -422,7 +561,7 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
             if best is not None and r0.cost >= best.cost:
                 break  # already worse than the converged best (costs only go down)
             try:
-                r = r0 if r0.status != 0 else least_squares(resid, np.clip(r0.x, lo + 1e-12, hi - 1e-12),
+                r = r0 if r0.status != 0 else least_squares(resid, np.clip(r0.x, lo + 1e-12, hi - 1e-12), jac=jac,
                                                             bounds=(lo, hi), x_scale="jac", max_nfev=300)
             except (ValueError, np.linalg.LinAlgError):
                 continue
