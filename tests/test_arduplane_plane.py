@@ -51,7 +51,7 @@ def _script():
 def flight(tmp_path_factory):
     """(script module, schedule, truth) of one flight of ArduPilot's plane; the log stays in tmp."""
     fly = _script()
-    res = fly.fly(tmp_path_factory.mktemp("arduplane_plane"), speedup=8.0, doublets=5, log=lambda *_: None)
+    res = fly.fly(tmp_path_factory.mktemp("arduplane_plane"), speedup=4.0, doublets=5, log=lambda *_: None)
     assert res["log"] and Path(res["log"]).is_file(), res
     tr = fly.read_truth(res["log"])
     return fly, fly.retime_from_log(res, tr), tr  # the windows from the log, not the lagging stream
