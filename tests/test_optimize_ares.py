@@ -326,3 +326,18 @@ def test_bounded_drop_perch_morphing_flies_less_past_stall(perch_aircraft):
     assert np.ptp(np.degrees(mo.act[:, :3]), axis=0).max() > 5.0  # it morphs (the outer wing's incidence)
     assert mo.stats["stall_distance_m"] < 0.95 * fz.stats["stall_distance_m"], (
         mo.stats["stall_distance_m"], fz.stats["stall_distance_m"])
+
+
+def test_stored_knots_round_trip_without_a_stall_record(tmp_path):
+    """write_knots -> read_knots keeps the knots bit for bit, also for a result without a stall record (a
+    schedule re-flown by warm_from_scenario has none; reading such a file failed on tuple(None))."""
+    from pathlib import Path
+
+    from perchlink.optimize.ares import read_knots, write_knots
+
+    stored = read_knots(Path(__file__).parent / "data" / "ares_perch_knots_frozen_25.json")
+    stored.stats["stall"] = None
+    back = read_knots(write_knots(tmp_path / "k.json", stored))
+    assert back.stats["stall"] is None and back.intervals == stored.intervals and back.T == stored.T
+    np.testing.assert_array_equal(back.x, stored.x)
+    np.testing.assert_array_equal(back.act, stored.act)

@@ -578,7 +578,8 @@ def read_knots(path: str | Path) -> AresResult:
                       alpha_mid=0.5 * (al[:-1] + al[1:]), V=np.hypot(x[:, 0], x[:, 1]),
                       fixed_config=bool(d["fixed_config"]), intervals=N, altitude0=float(d["altitude0_m"]),
                       stats={"source": str(path), "stored": {k: v for k, v in d.items() if k not in ("x", "act")},
-                             "perch": None if d["perch"] is None else tuple(d["perch"]), "stall": tuple(d["stall"]),
+                             "perch": None if d["perch"] is None else tuple(d["perch"]),
+                             "stall": None if d.get("stall") is None else tuple(d["stall"]),  # none from a re-flight
                              "cost_kind": d["cost_kind"], "rate_regularization": d["rate_regularization"],
                              "table": d["table"]})
 
