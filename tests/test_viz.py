@@ -717,3 +717,27 @@ def test_unreadable_scenario_attachment_is_named_without_predictions(logs, tmp_p
     monkeypatch.setattr(view, "read_log", broken)
     got = notes()
     assert len(got) == 1 and "not drawn" in got[0], got
+
+
+def test_trim_prediction_is_a_gap_where_there_is_no_trim(ares_perch, tmp_path):
+    """Along the optimized perch the trim prediction (2 Hz) leaves the table (alpha past 16 deg): every sample
+    time keeps its row, NaN where there is no trim, so the plotted line breaks there instead of running straight
+    from the last trim to the next; where a trim exists its value is drawn."""
+    from perchlink.dynamics.envelope import V_AERO_MIN
+    from perchlink.viz.view import log_to_rerun
+
+    st = ares_perch["st"]
+    log_to_rerun([ares_perch["view"]["runs"][0]["log"]], save=tmp_path / "p.rrd", quiet=True, predict_hz=2.0)
+    ents, _ = read_rrd(tmp_path / "p.rrd")
+    run = ares_perch["run"]
+    v = ents[f"/{run}/plot/V/trim"]
+    t = np.array(v["t"]) * 1e-9
+    y = np.array([x[0] for x in v["cols"]["Scalars:scalars"]])
+    assert len(t) >= 2 * DURATION - 1 and np.all(np.diff(t) < 0.5 + 1e-6)  # no sample dropped
+    alpha = np.degrees(np.interp(t, st["t"], st["alpha"]))
+    flying = np.interp(t, st["t"], st["V"]) >= V_AERO_MIN
+    beyond = flying & (alpha > 17.0)  # well past the table's 16 deg edge: no trim there
+    assert beyond.any() and np.all(np.isnan(y[beyond])), (alpha[beyond], y[beyond])
+    assert np.isfinite(y[0]) and y[0] == pytest.approx(st["V"][0], rel=0.02)  # the start is the cruise trim
+    k = np.flatnonzero(np.isnan(y))
+    assert len(k) and k[0] > 0 and np.isfinite(y[: k[0]]).all()  # a line up to the first gap, then the gap

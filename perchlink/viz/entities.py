@@ -625,27 +625,27 @@ class RunLogger:
                         f"no trim prediction for this configuration ({pr.status})")
                 self.log_note(pr.t, text, level)
                 self._pred_status = pr.status
-        ok = [pr for pr in preds if pr.ok]
-        if not ok:
-            return
-        t = np.array([pr.t for pr in ok])
+        t = np.array([pr.t for pr in preds])
+        good = np.array([pr.ok for pr in preds])
         # at rest (below V_AERO_MIN, see _rest_spans) a level-flight trim is not where the aircraft goes: gaps
-        # in the trim lines, no poles (cleared), as for alpha
+        # in the trim lines, no poles (cleared), as for alpha. Where there is no trim (outside the table, not
+        # trimmable: the note above says why) a gap too, not a line drawn across from the last trim to the next.
         from ..dynamics.envelope import V_AERO_MIN
 
         rest = (np.interp(t, cols["t"], cols["V"]) < V_AERO_MIN) if "V" in cols else np.zeros(len(t), bool)
+        gap = rest | ~good
         for key, conv in (("alpha", True), ("V", False), ("theta", True), ("thrust", False)):
-            v = np.where(rest, np.nan, [getattr(pr, key) for pr in ok])
+            v = np.where(gap, np.nan, [getattr(pr, key) for pr in preds])
             _scalars(self.rec, self.p(f"plot/{key}/trim"), t, _deg(v) if conv else v)
             self._count(self.p(f"plot/{key}/trim"), len(t))
-        thr = np.where(rest, np.nan, [pr.throttle for pr in ok])
+        thr = np.where(gap, np.nan, [pr.throttle for pr in preds])
         _scalars(self.rec, self.p("plot/actuators/throttle/trim"), t, thr)
         self._count(self.p("plot/actuators/throttle/trim"), len(t))
         for i in np.flatnonzero(rest & ~np.r_[self._pred_rest, rest[:-1]]):
             self.rec.set_time(TIMELINE, duration=np.timedelta64(int(round(t[i] * 1e9)), "ns"))
             self.rec.log(self.p("poles/predicted"), rr.Clear(recursive=True))
         self._pred_rest = bool(rest[-1])
-        ok = [pr for pr, r in zip(ok, rest) if not r]
+        ok = [pr for pr, r in zip(preds, rest) if pr.ok and not r]
         with_modes = [pr for pr in ok if pr.modes]
         if with_modes:
             log_poles(self.rec, self.p("poles/predicted"), [pr.t for pr in with_modes],
