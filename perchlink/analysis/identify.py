@@ -280,12 +280,15 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
             d[tt >= t1s[k]] = s
         return i0, d, level
 
+    def add_edge(arr, k, tau, A=None, sign=1.0):  # edge k (edge_term) added into the grid series arr, times sign
+        i0, d, level = edge_term(k, tau, A)
+        arr[i0:i0 + len(d)] += sign * d
+        arr[i0 + len(d):] += sign * level
+
     def u_of(taus, amps=None):
         u = base.copy()
         for k, tau in enumerate(taus):
-            i0, d, level = edge_term(k, tau, None if amps is None else amps[k])
-            u[i0:i0 + len(d)] += d
-            u[i0 + len(d):] += level
+            add_edge(u, k, tau, None if amps is None else amps[k])
         return u
 
     # Which of the optional parameters the data can determine: the speed coupling needs the airspeed,
@@ -484,9 +487,8 @@ def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alp
                 tau1 = xh[col[i]] if i < n_fixed + ne else pp[n_fixed + k]
                 A1 = None if A0 is None else (xh[col[i]] if i >= n_fixed + ne else A0)
                 du = np.zeros(n)
-                for (j0, dv, level), sgn in ((edge_term(k, pp[n_fixed + k], A0), -1.0), (edge_term(k, tau1, A1), 1.0)):
-                    du[j0:j0 + len(dv)] += sgn * dv
-                    du[j0 + len(dv):] += sgn * level
+                add_edge(du, k, pp[n_fixed + k], A0, -1.0)
+                add_edge(du, k, tau1, A1)
                 v = u + du
                 cols.append(i), D.append((0, (np.where(v >= 0.0, v, pp[12] * v) - drive[:, 0]) / dx[col[i]]))
         if free[12]:
