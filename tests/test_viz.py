@@ -690,8 +690,11 @@ def test_no_trim_prediction_at_rest(model, tmp_path):
         rest = np.interp(t, st["t"], st["V"]) < V_AERO_MIN
         assert rest.sum() >= 4 and (~rest).sum() >= 20, key
         assert np.all(np.isnan(v[rest])) and np.all(np.isfinite(v[~rest])), key
-    wn = ents["/landing/plot/modes/short_period/wn"]
-    assert max(wn["t"]) * 1e-9 < st["t"][np.flatnonzero(st["V"] < V_AERO_MIN)[0]] + 0.5 + 1e-9
+    e = ents["/landing/plot/modes/short_period/wn"]  # a row per prediction, NaN at rest (a gap, not a line)
+    t = np.array(e["t"]) * 1e-9
+    wn = np.array([x[0] for x in e["cols"]["Scalars:scalars"]])
+    rest = np.interp(t, st["t"], st["V"]) < V_AERO_MIN
+    assert rest.sum() >= 4 and np.all(np.isnan(wn[rest])) and np.isfinite(wn[~rest]).sum() >= 20
     poles = ents["/landing/poles/predicted"]
     assert poles["cols"]["Clear:is_recursive"] == [[True]]  # cleared once, on coming to rest
     assert len(poles["cols"]["Points2D:positions"]) == (~rest).sum()  # poles only while flying
@@ -741,3 +744,8 @@ def test_trim_prediction_is_a_gap_where_there_is_no_trim(ares_perch, tmp_path):
     assert np.isfinite(y[0]) and y[0] == pytest.approx(st["V"][0], rel=0.02)  # the start is the cruise trim
     k = np.flatnonzero(np.isnan(y))
     assert len(k) and k[0] > 0 and np.isfinite(y[: k[0]]).all()  # a line up to the first gap, then the gap
+    for q in ("wn", "zeta"):  # the predicted modes break with the trim (they were joined across the gap)
+        e = ents[f"/{run}/plot/modes/short_period/{q}"]
+        m = np.array([x[0] for x in e["cols"]["Scalars:scalars"]])
+        assert np.array_equal(np.array(e["t"]) * 1e-9, t), q
+        assert np.all(np.isnan(m[np.isnan(y)])) and np.isfinite(m[: k[0]]).all(), q

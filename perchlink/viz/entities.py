@@ -227,6 +227,7 @@ class RunLogger:
     _readout_t: float | None = None
     _side_range: tuple | None = None
     _trail: dict = field(default_factory=dict)  # mode -> [list of upper poles so far]
+    _mode_seen: dict = field(default_factory=dict)  # mode -> a predicted wn/zeta series was started
     _at_rest: bool = False  # the last sample's airspeed was below V_AERO_MIN (alpha not shown)
     _pred_rest: bool = False  # likewise at the last prediction (no trim, no poles)
     _rest_notes: int = 0
@@ -652,12 +653,18 @@ class RunLogger:
                       [pr.modes for pr in with_modes], run=self.label, index=self.index)
             self._count(self.p("poles/predicted"), len(with_modes))
             self._trails(with_modes)
-            for mname in ("short_period", "phugoid"):
-                rows = [(pr.t, m) for pr in with_modes for m in pr.modes if m.name == mname]
-                if rows:
-                    tt = np.array([r[0] for r in rows])
-                    _scalars(self.rec, self.p(f"plot/modes/{mname}/wn"), tt, np.array([r[1].wn for r in rows]))
-                    _scalars(self.rec, self.p(f"plot/modes/{mname}/zeta"), tt, np.array([r[1].zeta for r in rows]))
+        for mname in ("short_period", "phugoid"):
+            # a row at every prediction sample, NaN where the mode is not predicted (no trim, at rest, or
+            # no such pair of poles), so the line breaks there instead of joining the spans either side
+            found = [None if g else next((m for m in pr.modes if m.name == mname), None)
+                     for pr, g in zip(preds, gap)]
+            if not any(m is not None for m in found) and not self._mode_seen.get(mname):
+                continue
+            self._mode_seen[mname] = True
+            for q in ("wn", "zeta"):
+                v = np.array([math.nan if m is None else getattr(m, q) for m in found])
+                _scalars(self.rec, self.p(f"plot/modes/{mname}/{q}"), t, v)
+                self._count(self.p(f"plot/modes/{mname}/{q}"), len(t))
 
     def _trails(self, preds) -> None:
         """The migration of each predicted mode: a line through every pole so far (upper and lower
