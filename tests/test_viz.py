@@ -701,12 +701,14 @@ def test_no_trim_prediction_at_rest(model, tmp_path):
 
 
 def test_unreadable_scenario_attachment_is_named_without_predictions(logs, tmp_path, monkeypatch):
-    """A log whose scenario attachment does not parse: the run's notes say its perch and ground are not drawn,
-    with predictions off too (only the predictions' model loading used to say it)."""
+    """A log whose scenario attachment does not parse: the run's notes say, once, that its perch and ground are
+    not drawn, with predictions off too (only the predictions' model loading used to say it), and with them on
+    that they use the default environment."""
     import perchlink.viz.view as view
 
-    def notes(**kw):
-        s = view.log_to_rerun([logs["pitch_up"]], save=tmp_path / "b.rrd", predict=False, quiet=True, **kw)
+    def notes(predict=False):
+        s = view.log_to_rerun([logs["pitch_up"]], save=tmp_path / "b.rrd", predict=predict, predict_hz=0.5,
+                              quiet=True)
         return [n for n in s["runs"][0]["notes"] if "scenario attachment unreadable" in n]
 
     assert notes() == []
@@ -719,7 +721,9 @@ def test_unreadable_scenario_attachment_is_named_without_predictions(logs, tmp_p
 
     monkeypatch.setattr(view, "read_log", broken)
     got = notes()
-    assert len(got) == 1 and "not drawn" in got[0], got
+    assert len(got) == 1 and "not drawn" in got[0] and "default environment" not in got[0], got
+    got = notes(predict=True)
+    assert len(got) == 1 and "not drawn" in got[0] and "default environment" in got[0], got
 
 
 def test_trim_prediction_is_a_gap_where_there_is_no_trim(ares_perch, tmp_path):

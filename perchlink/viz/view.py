@@ -36,6 +36,7 @@ and a layout of their own (:func:`flight_blueprint`); every topic is also under 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
@@ -120,9 +121,7 @@ def model_for_log(log, aircraft, notes: list[str]):
     """The flight model (aircraft + aero database + the scenario's environment) for predictions."""
     from ..dynamics import load_model
 
-    sc, err = log_scenario(log)
-    if err:
-        notes.append(f"scenario attachment unreadable ({err}); default environment for predictions")
+    sc, _ = log_scenario(log)  # unreadable: the default environment, as log_run's note says
     env = sc.environment if sc is not None else None
     try:
         return load_model(aircraft.source or None, env=env, progress=True)
@@ -132,12 +131,18 @@ def model_for_log(log, aircraft, notes: list[str]):
 
 
 def log_scenario(log):
-    """(the log's scenario attachment as a Scenario, None) or (None, why not: None when it has none)."""
-    from ..simulation.scenario import load_scenario
-
+    """(the log's scenario attachment as a Scenario, None) or (None, why not: None when it has none).
+    Parsed once per attachment text (the model, the side box and the run all ask); read it, do not change it."""
     text = log.attachments.get("scenario.toml")
     if text is None:
         return None, None
+    return _parse_scenario(bytes(text))
+
+
+@functools.lru_cache(maxsize=16)
+def _parse_scenario(text: bytes):
+    from ..simulation.scenario import load_scenario
+
     with tempfile.TemporaryDirectory(prefix="perchlink-view-") as d:
         f = Path(d) / "scenario.toml"
         f.write_bytes(text)
@@ -313,8 +318,9 @@ def log_run(rec: rr.RecordingStream, log, run: str, *, aircraft=None, index: int
     (lo, hi) draw the altitude-vs-distance view as the other runs of the recording do (one grid)."""
     sc, err = log_scenario(log)
     notes = notes if isinstance(notes, list) else list(notes)
-    if err and not any("scenario attachment unreadable" in n for n in notes):  # (predictions may have said it)
-        notes.append(f"scenario attachment unreadable ({err}): its perch and ground are not drawn")
+    if err:
+        notes.append(f"scenario attachment unreadable ({err}): its perch and ground are not drawn"
+                     + ("; predictions use the default environment" if predictor is not None else ""))
     lg = RunLogger(rec, run, aircraft, index, predictor, scale, perch=sc.perch if sc is not None else None,
                    ground=sc.ground if sc is not None else None, environment=sc.environment if sc is not None else None,
                    side_exaggeration=side_exaggeration, side_extent=side_extent)
