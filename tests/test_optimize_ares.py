@@ -341,3 +341,40 @@ def test_stored_knots_round_trip_without_a_stall_record(tmp_path):
     assert back.stats["stall"] is None and back.intervals == stored.intervals and back.T == stored.T
     np.testing.assert_array_equal(back.x, stored.x)
     np.testing.assert_array_equal(back.act, stored.act)
+
+
+def test_shooting_correction_puts_the_flown_claw_on_the_perch(perch_aircraft, tmp_path):
+    """The bounded-drop perch's stored 25-interval frozen optimum, projected onto the exact table, misses the
+    perch when flown open loop (the collocation's local error, amplified past stall). One Newton step of
+    shoot_to_perch (the ruddervator's and throttle's last knots and T, by forward differences on RK45 flights)
+    moves the claw at least 3x closer; the corrected schedule keeps the actuators within their limits and rates,
+    and the simulator itself (the written scenario flown by ``simulate``, not shoot_to_perch's own flights)
+    ends the claw where shoot_to_perch says (1 mm)."""
+    from pathlib import Path
+
+    from perchlink import SIM_DIR
+    from perchlink.dynamics.model import ACTUATORS
+    from perchlink.optimize.ares import (
+        load_ares_problem,
+        project_exact,
+        read_knots,
+        resimulate,
+        shoot_to_perch,
+        write_schedule_toml,
+    )
+
+    p = load_ares_problem(SIM_DIR / "optimize" / "ares_perch_low.toml")
+    knots = Path(__file__).parent / "data" / "ares_perch_low_knots_frozen_25.json"
+    r = project_exact(perch_aircraft, read_knots(knots), post_stall=True)
+    sr, rec = shoot_to_perch(perch_aircraft, r, p, iterations=1)
+    assert rec["claw_miss_before_m"] > 0.05, rec
+    assert rec["claw_miss_after_m"] < rec["claw_miss_before_m"] / 3.0, rec
+    acts = perch_aircraft.aircraft.actuators
+    h = np.diff(sr.t)
+    for n in ("delta_e", "throttle"):
+        v = sr.act[:, ACTUATORS.index(n)]
+        assert acts[n].min - 1e-12 <= v.min() and v.max() <= acts[n].max + 1e-12, n
+        assert np.all(np.abs(np.diff(v)) / h <= acts[n].rate * (1 + 1e-6)), n
+    np.testing.assert_array_equal(sr.act[:, :3], r.act[:, :3])  # the morph untouched (frozen here)
+    rs = resimulate(perch_aircraft, write_schedule_toml(tmp_path / "shot.toml", sr, p), sr)
+    assert abs(rs["claw_miss_m"] - rec["claw_miss_after_m"]) < 1e-3, (rs["claw_miss_m"], rec)

@@ -75,6 +75,16 @@ def _print(rec: dict) -> None:
                 cl = sf.get("closest") or {}
                 print(f"    simulate: NO perch capture (closest {cl.get('distance_m', float('nan')):.3f} m at "
                       f"{cl.get('speed_m_s', float('nan')):.2f} m/s)")
+        if r.get("shooting"):
+            sh, ru = r["shooting"], r["resimulated_uncorrected"]
+            print(f"    the optimum's own schedule open loop: the claw {ru['claw_miss_m'] * 100:.1f} cm from the perch "
+                  f"at {ru['claw_speed_m_s']:.2f} m/s; shooting-corrected ({sh['flights']} RK45 flights): "
+                  f"{sh['claw_miss_after_m'] * 100:.1f} cm (ruddervator moved at most "
+                  f"{sh['max_change']['delta_e']:.2f} deg, throttle {sh['max_change']['throttle']:.4f}, "
+                  f"T {sh['T_change_s'] * 1000:+.1f} ms); the "
+                  "schedule written and flown above is the corrected one")
+        if rs and rs.get("stall_distance_m") is not None:
+            print(f"    distance past stall as flown: {rs['stall_distance_m']:.3f} m")
         if r.get("tracker"):
             tk = r["tracker"]
             print(f"    TVLQR tracker ({tk['integrator']}): the claw {tk['claw_miss_m'] * 100:.1f} cm from the perch "

@@ -67,6 +67,7 @@ class AresPerchProblem:
     rate_weight: float = 1e-3
     intervals: int = 60
     coarse_intervals: int | None = None  # first smoothed stage on this coarser mesh (coarse to fine)
+    chain_intervals: tuple[int, ...] = ()  # then the next stage on each of these meshes in turn (eps the last)
     objective_scale: float = 1.0  # IPOPT's obj_scaling_factor (a [solver] table): the cost brought to O(1)
     smoothing: tuple[float, ...] | None = None  # the continuation's eps ([solver] smoothing; None: SMOOTHING)
     source: str = ""
@@ -149,6 +150,12 @@ def load_ares_problem(path: str | Path) -> AresPerchProblem:
         if c != int(c) or c < 2:
             raise InputError("must be a whole number >= 2", file=path, field="mesh.coarse_intervals")
         p.coarse_intervals = int(c)
+    if m.has("chain_intervals"):
+        ch = m.d["chain_intervals"]
+        if not isinstance(ch, list) or not all(isinstance(e, int) and e >= 2 for e in ch):
+            raise InputError("must be a list of whole numbers >= 2 (meshes, coarse to fine)", file=path,
+                             field="mesh.chain_intervals")
+        p.chain_intervals = tuple(ch)
     return p
 
 
@@ -448,6 +455,11 @@ def schedule_toml(res: AresResult, problem: AresPerchProblem, *, tol: float = 1e
     if src.ground is not None:
         lines += ["", "[ground]", f"altitude_m = {src.ground!r}"]
     pp = res.stats.get("perch")
+    if res.stats.get("shooting"):
+        sh = res.stats["shooting"]
+        lines[2:2] = [f"# Shooting-corrected onto RK45 flights (the claw {100 * sh['claw_miss_before_m']:.1f} -> "
+                      f"{100 * sh['claw_miss_after_m']:.1f} cm from the perch; ruddervator moved at most "
+                      f"{sh['max_change']['delta_e']:.2f} deg, T by {1000 * sh['T_change_s']:+.1f} ms)."]
     if pp is not None:  # the perch the claw reaches at T (the optimum's final constraint)
         lines[2:2] = [f"# The claw reaches the perch at T (speed {res.stats['arrival_speed_m_s']:.4f} m/s, the grasp "
                       f"captures under its capture speed); the run goes on {problem.hold_s:g} s past T."]
@@ -511,6 +523,9 @@ def resimulate(model: FlightModel, scenario_path: str | Path, res: AresResult, *
         _, claw = Contact(model.aircraft, ground=None).states(yf, r.act[-1])
         miss = math.hypot(claw.x - perch[0], claw.z - perch[1])
         cs = math.hypot(claw.vx, claw.vz)
+        if res.stats.get("stall") is not None:  # the distance past stall as flown (the smooth step, trapezoid)
+            a_s, ws = res.stats["stall"]
+            out["stall_distance_m"] = float(np.trapezoid(V / (1.0 + np.exp(-(alpha - a_s) / ws)), r.t))
         out.update({"claw_miss_m": miss, "claw_speed_m_s": cs,
                     "reached_perch": bool(miss <= 0.05 and cs <= 2.0),
                     "reached_by": "open loop" if miss <= 0.05 and cs <= 2.0 else None})
@@ -520,6 +535,135 @@ def resimulate(model: FlightModel, scenario_path: str | Path, res: AresResult, *
         out["scenario_flight"] = {"t_end_s": float(full.t[-1]), "captured": bool(summ.get("captured")),
                                   "closest": summ.get("closest"), "events": ev}
     return out
+
+
+def fly_knots(model: FlightModel, res: AresResult, act: np.ndarray | None = None, t: np.ndarray | None = None, *,
+              rtol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """The schedule of ``res`` (or the actuator knots ``act`` at the knot times ``t``) flown open loop by RK45
+    over ``FlightModel.rhs`` from ``res``'s start, interval by interval (the ramps' rates jump at the knots),
+    free flight: (the states at the knots (N+1, 6), the actuators at the end (6,))."""
+    from scipy.integrate import solve_ivp
+
+    act = res.act if act is None else act
+    t = res.t if t is None else t
+    R = (act[1:] - act[:-1]) / np.diff(t)[:, None]
+    y = np.array(res.x[0], float)
+    out = [y]
+    for k in range(res.intervals):
+        s = solve_ivp(lambda tt, yy, k=k: model.rhs(tt, yy, act[k] + (tt - t[k]) * R[k], R[k]), (t[k], t[k + 1]),
+                      y, method="RK45", rtol=rtol, atol=rtol * _XSCALE)
+        y = s.y[:, -1]
+        out.append(y)
+    return np.array(out), act[-1]
+
+
+def shoot_to_perch(model: FlightModel, res: AresResult, problem: AresPerchProblem, *, tail: float = 0.4,
+                   rtol: float = 1e-9, iterations: int = 4, tol_m: float = 0.005) -> tuple[AresResult, dict]:
+    """The optimum's schedule corrected onto the simulator's dynamics: the collocation's cubic leaves a
+    local error on every interval (largest in the push-over and the pull-up into the stall), which the
+    flight past stall amplifies into centimetres at the perch. Newton steps of a shooting on RK45 flights
+    (:func:`fly_knots`): the claw's position at the end by forward differences (steps 1e-4 rad / 1e-4 s)
+    over the ruddervator's and the throttle's knots in the last ``tail`` of the manoeuvre and the last
+    interval's length (T; the earlier knots keep their times), then the least change (over 1 deg, 0.01
+    throttle, 10 ms) that puts the claw on the perch within the actuators' and the table's limits and the
+    rate limits (SLSQP on the linearization), repeated until the claw flown is within ``tol_m`` of the
+    perch (or ``iterations``). The morph is left as optimized. Returns (the corrected result: its states
+    the flown ones at the knots, the record: the changes, the miss before and after)."""
+    from scipy.optimize import minimize
+
+    from ..dynamics.contact import Contact
+
+    perch = np.asarray(res.stats["perch"], float)
+    contact = Contact(model.aircraft, ground=None)
+    tbl = table_bounds(model)
+    acts = model.aircraft.actuators
+    N = res.intervals
+    names = ["delta_e", "throttle"]
+    cols = [ACTUATORS.index(n) for n in names]
+    k0 = max(1, int(math.floor((1.0 - tail) * N)))
+    nk = N + 1 - k0
+    scale = np.concatenate([[0.01], *[np.full(nk, 0.01 if n == "throttle" else math.radians(1.0)) for n in names]])
+    lims = []
+    for n in names:
+        amin, amax = acts[n].min, acts[n].max
+        if n in tbl:
+            amin, amax = max(amin, tbl[n][0]), min(amax, tbl[n][1])
+        lims.append((amin, amax))
+    rates = np.array([acts[n].rate * problem.rate_margin for n in names])
+
+    def unpack(p):
+        act = res.act.copy()
+        d = p[1:].reshape(len(names), nk)
+        for i, j in enumerate(cols):
+            act[k0:, j] += d[i]
+        t = res.t.copy()
+        t[-1] += p[0]
+        return act, t
+
+    def claw_at(p):
+        act, t = unpack(p)
+        x, af = fly_knots(model, res, act, t, rtol=rtol)
+        _, c = contact.states(x[-1], af)
+        return x, c, np.array([c.x, c.z])
+
+    p = np.zeros(len(scale))
+    _, c, cz = claw_at(p)
+    miss0 = float(np.hypot(*(cz - perch)))
+    hist, flights = [miss0], 1
+    for _ in range(iterations):
+        if hist[-1] <= tol_m:
+            break
+        J = np.empty((2, len(p)))
+        for i in range(len(p)):
+            q = p.copy()
+            q[i] += 1e-4
+            J[:, i] = (claw_at(q)[2] - cz) / 1e-4
+        flights += len(p)
+
+        def rate_cons(d, p0=p):  # >= 0: each moved actuator's rate within its limit on every interval
+            a, t = unpack(p0 + d)
+            dU = np.diff(a[:, cols], axis=0)[k0 - 1:] / np.diff(t)[k0 - 1:, None]
+            return np.concatenate([(rates[None, :] - dU).ravel(), (rates[None, :] + dU).ravel()]) + 1e-9
+
+        def pos_cons(d, p0=p):
+            a, _ = unpack(p0 + d)
+            return np.concatenate([np.concatenate([a[k0:, j] - lo, hi - a[k0:, j]])
+                                   for j, (lo, hi) in zip(cols, lims)])
+
+        cons = [{"type": "eq", "fun": lambda d, J=J, cz=cz: J @ d + cz - perch},
+                {"type": "ineq", "fun": rate_cons}, {"type": "ineq", "fun": pos_cons},
+                {"type": "ineq", "fun": lambda d, p0=p: d[0] + p0[0] + 0.5 * (res.t[-1] - res.t[-2])}]
+        st = minimize(lambda d: float(np.sum((d / scale) ** 2)), np.zeros(len(p)), jac=lambda d: 2 * d / scale**2,
+                      constraints=cons, method="SLSQP", options={"maxiter": 200, "ftol": 1e-12})
+        if not st.success:
+            hist.append(f"SLSQP: {st.message}")
+            break
+        p = p + st.x
+        x, c, cz = claw_at(p)
+        flights += 1
+        hist.append(float(np.hypot(*(cz - perch))))
+    act, t = unpack(p)
+    act[:, cols] = np.clip(act[:, cols], [lo for lo, _ in lims], [hi for _, hi in lims])  # SLSQP's round-off
+    x, af = fly_knots(model, res, act, t, rtol=rtol)
+    _, c = contact.states(x[-1], af)
+    miss = float(math.hypot(c.x - perch[0], c.z - perch[1]))
+    d = p[1:].reshape(len(names), nk)
+    al = np.arctan2(x[:, 1], x[:, 0])
+    T = float(t[-1])
+    out = AresResult(status=res.status, success=res.success, cost=res.cost, T=T, t=t, x=x,
+                     act=act, defect_max=math.nan, alpha_knots=al, alpha_mid=0.5 * (al[:-1] + al[1:]),
+                     V=np.hypot(x[:, 0], x[:, 1]), fixed_config=res.fixed_config, intervals=N,
+                     altitude0=res.altitude0, trim=res.trim, stats=dict(res.stats))
+    rec = {"method": "Newton steps of a shooting on RK45 flights (the claw's position by forward differences; "
+           f"the least change by SLSQP within the limits and rates): the ruddervator's and the throttle's knots "
+           f"from {res.t[k0]:.3f} s and the last interval's length", "claw_miss_before_m": miss0,
+           "claw_miss_after_m": miss, "claw_speed_after_m_s": float(math.hypot(c.vx, c.vz)),
+           "miss_per_iteration_m": hist, "flights": flights, "T_change_s": float(p[0]),
+           "max_change": {n: float(np.max(np.abs(d[i])) * (1.0 if n == "throttle" else 180.0 / math.pi))
+                          for i, n in enumerate(names)},
+           "max_change_units": "deg (throttle: fraction)"}
+    out.stats["shooting"] = rec
+    return out, rec
 
 
 def warm_from_scenario(model: FlightModel, scenario_path: str | Path, intervals: int, *,
@@ -559,7 +703,9 @@ def write_knots(path: str | Path, res: AresResult) -> Path:
          "arrival_speed_m_s": res.stats.get("arrival_speed_m_s"),
          "rate_regularization": res.stats.get("rate_regularization"), "perch": res.stats.get("perch"),
          "stall": res.stats.get("stall"), "cost_kind": res.stats.get("cost_kind"),
-         "x": res.x.tolist(), "act": res.act.tolist()}
+         "x": res.x.tolist(), "act": res.act.tolist(),
+         "t_s": None if np.allclose(res.t, np.linspace(0.0, res.T, res.intervals + 1), rtol=0, atol=1e-12)
+         else res.t.tolist()}
     path.write_text(json.dumps(d, indent=None) + "\n")
     return path
 
@@ -573,8 +719,9 @@ def read_knots(path: str | Path) -> AresResult:
     x, act = np.asarray(d["x"], float), np.asarray(d["act"], float)
     N, T = int(d["intervals"]), float(d["T_s"])
     al = np.arctan2(x[:, 1], x[:, 0])
+    t = np.linspace(0.0, T, N + 1) if d.get("t_s") is None else np.asarray(d["t_s"], float)  # a corrected schedule's
     return AresResult(status=f"stored ({d['status']})", success=False, cost=float(d["cost"]), T=T,
-                      t=np.linspace(0.0, T, N + 1), x=x, act=act, defect_max=math.nan, alpha_knots=al,
+                      t=t, x=x, act=act, defect_max=math.nan, alpha_knots=al,
                       alpha_mid=0.5 * (al[:-1] + al[1:]), V=np.hypot(x[:, 0], x[:, 1]),
                       fixed_config=bool(d["fixed_config"]), intervals=N, altitude0=float(d["altitude0_m"]),
                       stats={"source": str(path), "stored": {k: v for k, v in d.items() if k not in ("x", "act")},
@@ -592,9 +739,9 @@ def dense(res: AresResult) -> dict:
                     for j, n in enumerate(ACTUATORS)}}
 
 
-__all__ = ["AresPerchProblem", "AresResult", "CONTROLS", "dense", "is_ares_problem", "load_ares_problem",
-           "read_knots", "resimulate", "schedule_toml", "solve_ares_perch", "solve_both", "write_knots",
-           "write_schedule_toml"]
+__all__ = ["AresPerchProblem", "AresResult", "CONTROLS", "dense", "fly_knots", "is_ares_problem",
+           "load_ares_problem", "read_knots", "resimulate", "schedule_toml", "shoot_to_perch", "solve_ares_perch",
+           "solve_both", "write_knots", "write_schedule_toml"]
 
 
 # ------------------------------------------------------------------ the pipeline
@@ -607,7 +754,7 @@ def exact_defect(model: FlightModel, res: AresResult, post_stall: bool = False) 
     """The largest collocation defect of ``res`` recomputed on the EXACT table (the simulator's; with
     ``post_stall`` its blend beyond the table)."""
     f = casadi_rhs(model, post_stall=post_stall)
-    N, h = res.intervals, res.T / res.intervals
+    N, h = res.intervals, np.diff(res.t)
     X, A = res.x.T, res.act.T
     R = (A[:, 1:] - A[:, :-1]) / h
     F0 = np.asarray(f.map(N)(X[:, :-1], A[:, :-1], R))
@@ -625,18 +772,19 @@ def project_exact(model: FlightModel, res: AresResult, *, tol: float = 1e-12, po
     ca = require_casadi()
     f = casadi_rhs(model, with_outputs=True, post_stall=post_stall)
     N, T = res.intervals, res.T
-    h = T / N
+    h = np.diff(res.t)
+    h6 = ca.DM(np.tile(h, (6, 1)))
     A = ca.DM(res.act.T)
-    R = (A[:, 1:] - A[:, :-1]) / h
+    R = (A[:, 1:] - A[:, :-1]) / h6
     opti = ca.Opti()
     Xs = opti.variable(6, N + 1)
     X = Xs * _XSCALE[:, None]
     F0, al0, Vk0 = f.map(N)(X[:, :-1], A[:, :-1], R)
     F1, al1, Vk1 = f.map(N)(X[:, 1:], A[:, 1:], R)
-    Xc = 0.5 * (X[:, :-1] + X[:, 1:]) + h / 8 * (F0 - F1)
+    Xc = 0.5 * (X[:, :-1] + X[:, 1:]) + h6 / 8 * (F0 - F1)
     Fc, alc, Vc_sym = f.map(N)(Xc, 0.5 * (A[:, :-1] + A[:, 1:]), R)
     Vk_sym = ca.horzcat(Vk0[:, :1], Vk1)
-    defects = (X[:, 1:] - X[:, :-1] - h / 6 * (F0 + 4 * Fc + F1)) / _XSCALE[:, None]
+    defects = (X[:, 1:] - X[:, :-1] - h6 / 6 * (F0 + 4 * Fc + F1)) / _XSCALE[:, None]
     opti.subject_to(ca.vec(defects) == 0)
     opti.subject_to(Xs[:, 0] == res.x[0] / _XSCALE)
     opti.minimize(0)
@@ -725,11 +873,16 @@ def solve_continued(model: FlightModel, problem: AresPerchProblem, *, fixed_conf
 
 def optimize_ares(model: FlightModel, problem: AresPerchProblem, *, intervals: int | None = None,
                   fixed_only: bool = False, out: str | Path | None = None, smoothing=None,
-                  resim: bool = True, polish: bool = True, tracker: bool = True) -> tuple[dict, dict]:
+                  resim: bool = True, polish: bool = True, tracker: bool = True, shoot: bool = True
+                  ) -> tuple[dict, dict]:
     """``perchlink optimize perch ares``: the frozen configuration's perch, then (unless ``fixed_only``)
     the morphing perch warm-started from it; each written as a scenario (``out``: the morphing one, or
     the frozen one with ``fixed_only``; the other beside it as ``<stem>_frozen.toml``; without ``out``
-    in a temporary folder) and re-flown by the simulator. Returns (record, {name: AresResult})."""
+    in a temporary folder) and re-flown by the simulator. With a perch, a schedule whose claw misses it open
+    loop (5 cm, 2 m/s at T) is corrected onto the RK45 flights (``shoot``: :func:`shoot_to_perch`), written
+    again and flown again (``reached_by`` says so); if it still misses, the TVLQR tracker flies the optimum.
+    ``chain_intervals``: the frozen solve goes coarse to fine over these meshes before the problem's.
+    Returns (record, {name: AresResult})."""
     import tempfile
 
     from ..simulation.scenario import load_scenario, resolve_scenario
@@ -754,14 +907,20 @@ def optimize_ares(model: FlightModel, problem: AresPerchProblem, *, intervals: i
         warm = solve_ares_perch(model, problem, fixed_config=True, intervals=problem.coarse_intervals,
                                 smooth_eps=smoothing[0], max_iter=1000, tol=1e-8)
         stages = smoothing[1:]
+    chain = [warm] if warm is not None else []
+    for c in (problem.chain_intervals if warm is not None else ()):  # then each finer mesh in turn, to N
+        if c < N:
+            chain.append(solve_ares_perch(model, problem, fixed_config=True, intervals=c, warm=chain[-1],
+                                          smooth_eps=smoothing[-1], max_iter=1000, tol=1e-8))
+    warm = chain[-1] if chain else None
     frozen, _ = solve_continued(model, problem, fixed_config=True, intervals=N, smoothing=stages, warm=warm,
                                 polish=polish)
-    if warm is not None:
-        frozen.stats["stages"].insert(0, {"table": warm.stats["table"], "intervals": warm.intervals,
-                                          "status": warm.status, "iterations": warm.stats["iterations"],
-                                          "cost": warm.cost, "wall_s": warm.stats["wall_s"]})
-        frozen.stats["iterations_total"] += warm.stats["iterations"]
-        frozen.stats["wall_s_total"] += warm.stats["wall_s"]
+    for w in reversed(chain):
+        frozen.stats["stages"].insert(0, {"table": w.stats["table"], "intervals": w.intervals,
+                                          "status": w.status, "iterations": w.stats["iterations"],
+                                          "cost": w.cost, "wall_s": w.stats["wall_s"], "cpu_s": w.stats["cpu_s"]})
+        frozen.stats["iterations_total"] += w.stats["iterations"]
+        frozen.stats["wall_s_total"] += w.stats["wall_s"]
     results["frozen"] = frozen
     if not fixed_only:
         morph, _ = solve_continued(model, problem, fixed_config=False, intervals=N, warm=frozen,
@@ -802,6 +961,13 @@ def optimize_ares(model: FlightModel, problem: AresPerchProblem, *, intervals: i
             d["resimulated"] = rs = resimulate(model, p, r)
             if r.stats.get("perch") is not None:
                 d["reached_by"] = "open loop" if rs["reached_perch"] else None
+                if not rs["reached_perch"] and shoot:  # correct the schedule onto RK45 flights, write, fly it again
+                    sr, d["shooting"] = shoot_to_perch(model, r, problem)
+                    write_schedule_toml(p, sr, problem)
+                    d["resimulated_uncorrected"] = rs
+                    d["resimulated"] = rs = resimulate(model, p, sr)
+                    if rs["reached_perch"]:
+                        d["reached_by"] = "open loop (the schedule shooting-corrected)"
                 if not rs["reached_perch"] and tracker:  # the open loop misses 5 cm / 2 m/s: track the optimum
                     from .ares_tracking import AresTracker
 
