@@ -768,7 +768,7 @@ def test_ulog_bulk_encoding_is_byte_for_byte_the_per_message_encoding():
     """encode_rows (one orjson pass per column) gives exactly the bytes of S.dumps of one dict per row,
     the per-message encoding every other recording uses; NaN, infinities, big uint64, '%' in a name."""
     from perchlink.recording import schemas as S
-    from perchlink.recording.ulog import encode_rows
+    from perchlink.recording.ulog import _encode, _seq_ends, encode_rows
 
     n = 257
     rng = np.random.default_rng(3)
@@ -779,6 +779,9 @@ def test_ulog_bulk_encoding_is_byte_for_byte_the_per_message_encoding():
     names = ["timestamp", "x[0]", "odd %s name", "c", "flag"]
     want = [S.dumps({**dict(zip(names, row)), "_seq": i}) for i, row in enumerate(zip(*[c.tolist() for c in cols]))]
     assert encode_rows(names, cols) == want
+    assert _encode(names, cols, _seq_ends(n + 40))[0] == want  # the row ends the import shares
+    assert _encode(names[:1], [c[:1] for c in cols[:1]], _seq_ends(n))[0] == [want[0][:want[0].index(b",")]
+                                                                              + b',"_seq":0}']
     assert json.loads(want[3])["x[0]"] is None and json.loads(want[0])["timestamp"] == 2**63
 
 

@@ -37,6 +37,7 @@ _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
 _MSG_DTYPE = np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2"), ("seq", "<u4"), ("lt", "<u8"),
                        ("pt", "<u8")])
+_MSG_VOID = np.dtype("V31")  # a message record header as one item (its ``tolist`` gives bytes)
 _IDX_DTYPE = np.dtype([("lt", "<u8"), ("off", "<u8")])
 _MSG_INDEX_HEAD = struct.Struct("<BQHI")  # opcode, record length, channel id, entries' byte length
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
@@ -210,7 +211,7 @@ class ChunkWriter:
         heads["seq"] = sequences
         heads["lt"] = log_times
         heads["pt"] = publish_times
-        hb = heads.tobytes()
+        hl = heads.view(_MSG_VOID).tolist()  # every record header as bytes, at once
         ends = np.cumsum(lens + 31)
         # chunk boundaries: a chunk closes at the first message that takes it to chunk_size
         cuts = [0]
@@ -232,7 +233,7 @@ class ChunkWriter:
         pending = self._pending
         for a, b in zip(cuts[:-1], cuts[1:]):
             parts: list = [None] * (2 * (b - a))
-            parts[0::2] = [hb[i:i + 31] for i in range(31 * a, 31 * b, 31)]
+            parts[0::2] = hl[a:b]
             parts[1::2] = datas[a:b]
             base = ends[a - 1] if a else 0
             offs = (ends[a:b] - (lens[a:b] + 31) - base).astype(np.uint64)

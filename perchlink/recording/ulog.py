@@ -152,10 +152,21 @@ def encode_rows(names: list[str], cols: list[np.ndarray]) -> list[bytes]:
     return _encode(names, cols)[0]
 
 
-def _encode(names: list[str], cols: list[np.ndarray]) -> tuple[list[bytes], list[int]]:
+def _seq_ends(n: int) -> list[bytes]:
+    """``"_seq":<i>}`` for every i < n: the end of every row, from one orjson pass (the import makes
+    them once for its longest topic and gives them to every topic's :func:`_encode`)."""
+    if n <= 0:
+        return []
+    body = S.dumps(np.arange(n))[1:-1].replace(b",", b'}\x00"_seq":')
+    return (b'"_seq":' + body + b"}").split(b"\x00")
+
+
+def _encode(names: list[str], cols: list[np.ndarray], ends: list[bytes] | None = None
+            ) -> tuple[list[bytes], list[int]]:
     """:func:`encode_rows`, and which columns hold a null (a NaN or an infinity). A column with one
     value in every row (flags, ids, unused fields: often half of a log's values) is not split into
-    tokens: its key and value join the constant text between the varying columns' tokens."""
+    tokens: its key and value join the constant text between the varying columns' tokens. ``ends``:
+    :func:`_seq_ends` of at least the rows' count (made here if not given)."""
     n = len(cols[0]) if cols else 0
     if not n:
         return [], []
@@ -179,15 +190,9 @@ def _encode(names: list[str], cols: list[np.ndarray]) -> tuple[list[bytes], list
         pieces.append(repeat(b"".join(fixed), n))
         pieces.append(text[1:-1].split(b","))
         fixed = []
-    if n > 1:
-        fixed.append(b',"_seq":')
-        pieces.append(repeat(b"".join(fixed), n))
-        pieces.append(S.dumps(np.arange(n))[1:-1].split(b","))
-        fixed = []
-    else:
-        fixed.append(b',"_seq":0')
-    fixed.append(b"}")
+    fixed.append(b",")
     pieces.append(repeat(b"".join(fixed), n))
+    pieces.append(ends if ends is not None and len(ends) >= n else _seq_ends(n))  # (zip stops at n)
     return list(map(b"".join, zip(*pieces))), nulls
 
 
@@ -544,6 +549,7 @@ def _import_ulog(src: Path, dst: Path, on_close) -> dict:
     infinite: dict[str, int] = {}
     schemas: dict[str, dict] = {}
     encoded: list[list[bytes]] = []  # every topic's messages, JSON-encoded (one orjson pass per column)
+    ends = _seq_ends(max((len(d.data["timestamp"]) for d in u.data_list), default=0))
     for d in sorted(u.data_list, key=lambda d: (d.name, d.multi_id)):
         names = [f.field_name for f in d.field_data]
         types = [(f.field_name, f.type_str) for f in d.field_data]
@@ -553,7 +559,7 @@ def _import_ulog(src: Path, dst: Path, on_close) -> dict:
         S.register(sname, schema)
         schemas[sname] = schema
         cols = [d.data[k] for k in names]
-        rows, nulls = _encode(names, cols)
+        rows, nulls = _encode(names, cols, ends)
         for i in nulls:  # a column with a null: NaN or an infinity (counted)
             ninf = int(np.isinf(cols[i]).sum())
             if ninf:
