@@ -564,10 +564,11 @@ def shoot_to_perch(model: FlightModel, res: AresResult, problem: AresPerchProble
     flight past stall amplifies into centimetres at the perch. Newton steps of a shooting on RK45 flights
     (:func:`fly_knots`): the claw's position at the end by forward differences (steps 1e-4 rad / 1e-4 s)
     over the ruddervator's and the throttle's knots in the last ``tail`` of the manoeuvre and the last
-    interval's length (T; the earlier knots keep their times), then the least change (over 1 deg, 0.01
-    throttle, 10 ms) that puts the claw on the perch within the actuators' and the table's limits and the
-    rate limits (SLSQP on the linearization), repeated until the claw flown is within ``tol_m`` of the
-    perch (or ``iterations``). The morph is left as optimized. Returns (the corrected result: its states
+    interval's length (T; the earlier knots keep their times), then the step that minimizes the linearized
+    miss (cm) squared plus 0.01 times the change (over 1 deg, 0.01 throttle, 10 ms) squared, within the
+    actuators' and the table's limits and the rate limits and within 10 of those scales (SLSQP), repeated
+    until the claw flown is within ``tol_m`` of the perch (or ``iterations``). The morph is left as
+    optimized. Returns (the corrected result: its states
     the flown ones at the knots, the record: the changes, the miss before and after)."""
     from scipy.optimize import minimize
 
@@ -620,25 +621,32 @@ def shoot_to_perch(model: FlightModel, res: AresResult, problem: AresPerchProble
             J[:, i] = (claw_at(q)[2] - cz) / 1e-4
         flights += len(p)
 
-        def rate_cons(d, p0=p):  # >= 0: each moved actuator's rate within its limit on every interval
-            a, t = unpack(p0 + d)
+        # the step in units of the scales (SLSQP wants O(1) variables): d = scale * z
+        def rate_cons(z, p0=p):  # >= 0: each moved actuator's rate within its limit on every interval
+            a, t = unpack(p0 + scale * z)
             dU = np.diff(a[:, cols], axis=0)[k0 - 1:] / np.diff(t)[k0 - 1:, None]
             return np.concatenate([(rates[None, :] - dU).ravel(), (rates[None, :] + dU).ravel()]) + 1e-9
 
-        def pos_cons(d, p0=p):
-            a, _ = unpack(p0 + d)
+        def pos_cons(z, p0=p):
+            a, _ = unpack(p0 + scale * z)
             return np.concatenate([np.concatenate([a[k0:, j] - lo, hi - a[k0:, j]])
                                    for j, (lo, hi) in zip(cols, lims)])
 
-        cons = [{"type": "eq", "fun": lambda d, J=J, cz=cz: J @ d + cz - perch},
-                {"type": "ineq", "fun": rate_cons}, {"type": "ineq", "fun": pos_cons},
-                {"type": "ineq", "fun": lambda d, p0=p: d[0] + p0[0] + 0.5 * (res.t[-1] - res.t[-2])}]
-        st = minimize(lambda d: float(np.sum((d / scale) ** 2)), np.zeros(len(p)), jac=lambda d: 2 * d / scale**2,
-                      constraints=cons, method="SLSQP", options={"maxiter": 200, "ftol": 1e-12})
+        cons = [{"type": "ineq", "fun": rate_cons}, {"type": "ineq", "fun": pos_cons},
+                {"type": "ineq", "fun": lambda z, p0=p: scale[0] * z[0] + p0[0] + 0.5 * (res.t[-1] - res.t[-2])}]
+        Js = J * scale[None, :] / 0.01  # the claw's move in cm per unit step
+
+        def obj(z, Js=Js, r0=(cz - perch) / 0.01):  # the linearized miss (cm) squared + 0.01 the step squared
+            e = Js @ z + r0
+            return float(e @ e + 0.01 * z @ z), 2.0 * (Js.T @ e) + 0.02 * z
+
+        st = minimize(obj, np.zeros(len(p)), jac=True, constraints=cons, method="SLSQP",
+                      bounds=[(-10.0, 10.0)] * len(p),  # a trust region: the linearization's reach
+                      options={"maxiter": 300, "ftol": 1e-10})
         if not st.success:
             hist.append(f"SLSQP: {st.message}")
             break
-        p = p + st.x
+        p = p + scale * st.x
         x, c, cz = claw_at(p)
         flights += 1
         hist.append(float(np.hypot(*(cz - perch))))
@@ -655,8 +663,8 @@ def shoot_to_perch(model: FlightModel, res: AresResult, problem: AresPerchProble
                      V=np.hypot(x[:, 0], x[:, 1]), fixed_config=res.fixed_config, intervals=N,
                      altitude0=res.altitude0, trim=res.trim, stats=dict(res.stats))
     rec = {"method": "Newton steps of a shooting on RK45 flights (the claw's position by forward differences; "
-           f"the least change by SLSQP within the limits and rates): the ruddervator's and the throttle's knots "
-           f"from {res.t[k0]:.3f} s and the last interval's length", "claw_miss_before_m": miss0,
+           "the damped least-squares step by SLSQP within the limits and rates): the ruddervator's and the "
+           f"throttle's knots from {res.t[k0]:.3f} s and the last interval's length", "claw_miss_before_m": miss0,
            "claw_miss_after_m": miss, "claw_speed_after_m_s": float(math.hypot(c.vx, c.vz)),
            "miss_per_iteration_m": hist, "flights": flights, "T_change_s": float(p[0]),
            "max_change": {n: float(np.max(np.abs(d[i])) * (1.0 if n == "throttle" else 180.0 / math.pi))
