@@ -48,3 +48,17 @@ def model_v1(_private_cache):
     from perchlink.dynamics import load_model
 
     return load_model("ares_c_v1")
+
+
+@pytest.fixture(scope="session")
+def accuracy_table():
+    """``scripts/identify_accuracy_table.py`` as a module: its aircraft variants, flights and identification
+    (the accuracy tests run a reduced set of what it tabulates)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "identify_accuracy_table.py"
+    spec = importlib.util.spec_from_file_location("identify_accuracy_table", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

@@ -14,13 +14,10 @@ condition.
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
 # the default (static margin 5-10 %): the small tail on two seeds, the run that missed with the single 0.4 s
 # doublet (mass x1.2, seed 5: -3.17 %), a combination, and one of the variants added after the input was chosen
 CASES = [("ares_c", "tail80", 1), ("ares_c", "tail80", 2), ("ares_c", "mass120", 5), ("ares_c", "mix2", 1),
@@ -31,12 +28,8 @@ CASES += [("ares_c_v1", "nominal", 3), ("ares_c_v1", "mix2", 1), ("ares_c_v1", "
 
 
 @pytest.fixture(scope="module")
-def table():
-    spec = importlib.util.spec_from_file_location("identify_accuracy_table",
-                                                  ROOT / "scripts" / "identify_accuracy_table.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def table(accuracy_table):
+    return accuracy_table
 
 
 @pytest.fixture(scope="module")

@@ -12,23 +12,15 @@ inconsistent). fit_short_period now fits in the flight's time scaled by its airs
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
 DESIGN = "3211:1:0.3"
 DURATION_S = 8.0  # the multistep ends at 4.2 s; compare's window at 6.2 s
 
 
 @pytest.fixture(scope="module")
-def table():
-    spec = importlib.util.spec_from_file_location("identify_accuracy_table",
-                                                  ROOT / "scripts" / "identify_accuracy_table.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def table(accuracy_table):
+    return accuracy_table
 
 
 @pytest.fixture(scope="module")
