@@ -438,7 +438,7 @@ def schedule_toml(res: AresResult, problem: AresPerchProblem, *, tol: float = 1e
     kind = "frozen configuration" if res.fixed_config else "morphing"
     lines = [f"# Optimized ARES-C perch ({kind}) written by `perchlink optimize perch {problem.name}`:",
              f"# from the '{src.name}' trim, {res.intervals} intervals, T = {res.T:.4f} s, final speed "
-             f"{res.final_speed:.4f} m/s (collocation).",
+             f"{res.final_speed:.4f} m/s ({'flown, corrected' if res.stats.get('shooting') else 'collocation'}).",
              "# Each actuator's schedule is piecewise linear within its rate limit (absolute ramps).",
              f"# Optimized for the aircraft '{res.stats.get('aircraft', '?')}': fly it with that one.",
              f'name = "{problem.name}{"" if problem.name.endswith("perch") else "_perch"}_'
