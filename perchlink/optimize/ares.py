@@ -558,7 +558,7 @@ def fly_knots(model: FlightModel, res: AresResult, act: np.ndarray | None = None
 
 
 def shoot_to_perch(model: FlightModel, res: AresResult, problem: AresPerchProblem, *, tail: float = 0.4,
-                   rtol: float = 1e-9, iterations: int = 4, tol_m: float = 0.005) -> tuple[AresResult, dict]:
+                   rtol: float = 1e-9, iterations: int = 8, tol_m: float = 0.005) -> tuple[AresResult, dict]:
     """The optimum's schedule corrected onto the simulator's dynamics: the collocation's cubic leaves a
     local error on every interval (largest in the push-over and the pull-up into the stall), which the
     flight past stall amplifies into centimetres at the perch. Newton steps of a shooting on RK45 flights
