@@ -49,12 +49,6 @@ SP_STEP_MIN = 0.03
 SP_STEP_S = 0.3
 SP_PRE_S, SP_POST_S = segments.PRE_S, segments.POST_S  # the input window compare uses
 MAX_SP_FITS = 12
-#: Edges of one input the short-period fit takes: the four largest, and any other of at least SP_EDGE_SHARE of the
-#: largest, up to MAX_SP_EDGES (a 3-2-1-1 has five, three doublets nine).
-SP_EDGE_SHARE = 0.3
-MAX_SP_EDGES = 12
-#: Longest input (first to last change, s) identify fits as one: a 3-2-1-1 of 0.5 s units lasts 3.5 s.
-SP_INPUT_MAX_S = 4.0
 #: Cross-check of each short-period fit: the same fit on a window this much shorter must agree.
 SP_CHECK_CUT_S = 0.7
 #: Largest 1-sigma of a fitted short-period damping ratio that still counts as identified.
@@ -333,10 +327,8 @@ def _segment_record(tel, est, t, k, j, V, e, thr, de) -> dict:
     return rec
 
 
-def _excitations(te: np.ndarray, ev: np.ndarray, mask_t: np.ndarray, mask: np.ndarray) -> list[tuple[float, float]]:
-    """Elevator changes of at least SP_STEP_MIN within SP_STEP_S, clustered (changes under ``CLUSTER_S`` apart are
-    one input: a doublet, a 3-2-1-1), largest first: (the time SP_STEP_S before the cluster's first change, the
-    logged sample at which its last change ends)."""
+def _excitations(te: np.ndarray, ev: np.ndarray, mask_t: np.ndarray, mask: np.ndarray) -> list[float]:
+    """Times of elevator changes of at least SP_STEP_MIN within SP_STEP_S, largest first (clustered)."""
     if len(te) < 4:
         return []
     lag = max(1, int(round(SP_STEP_S * _rate(te))))
@@ -355,32 +347,9 @@ def _excitations(te: np.ndarray, ev: np.ndarray, mask_t: np.ndarray, mask: np.nd
             groups[-1].append(int(i))
         else:
             groups.append([int(i)])
-    # the last change ends lag - 1 samples before the cluster's last candidate (d holds a change over lag samples)
-    peaks = [(float(d[g].max()), float(te[g[0]] - SP_STEP_S), float(te[max(g[-1] - lag + 1, g[0])])) for g in groups]
+    peaks = [(float(d[g].max()), float(te[g[0]] - SP_STEP_S)) for g in groups]
     peaks.sort(reverse=True)
-    return [(p[1], p[2]) for p in peaks]
-
-
-def _input_span(edges, t0: float, t1: float) -> tuple[float, float]:
-    """The span (t0, t1) of an excitation (``_excitations``) widened by the input's smaller steps either side: a
-    3-2-1-1's first and last steps are half its others and may be under the excitation's threshold. An edge of at
-    least ``SP_EDGE_SHARE`` of the input's largest, under ``CLUSTER_S`` from the span, joins it (then the next), at
-    most ``CLUSTER_S`` either way."""
-    inside = [e for e in edges if t0 <= e.t0 <= t1]
-    if not inside:
-        return t0, t1
-    big = SP_EDGE_SHARE * max(abs(e.v1 - e.v0) for e in inside)
-    lo, hi = min(e.t0 for e in inside), max(e.t1 for e in inside)
-    lo0, hi0 = lo, hi
-    for e in sorted((e for e in edges if e.t1 < lo and abs(e.v1 - e.v0) >= big), key=lambda e: -e.t0):
-        if lo - e.t1 >= segments.CLUSTER_S or lo0 - e.t0 > segments.CLUSTER_S:
-            break
-        lo = e.t0
-    for e in sorted((e for e in edges if e.t0 > hi and abs(e.v1 - e.v0) >= big), key=lambda e: e.t0):
-        if e.t0 - hi >= segments.CLUSTER_S or e.t1 - hi0 > segments.CLUSTER_S:
-            break
-        hi = e.t1
-    return t0 - (lo0 - lo), t1 + (hi - hi0)
+    return [p[1] for p in peaks]
 
 
 def _agree(r, r_alt) -> bool:
@@ -431,22 +400,9 @@ def _short_periods(tel, est, t, flying, e, de, elevator_rate, elevator_range, la
     sig_kw = {}
     if np.all(np.isfinite(est.V)):
         sig_kw["airspeed"] = (est.t, est.V)
-    acc_kw = {}  # the accelerometers as the fit's third output (open loop only: identify.fit_short_period)
-    if tel.imu is not None and "ax" in tel.imu and "az" in tel.imu:
-        acc_kw = {"accel": (tel.imu["t"], tel.imu["ax"], tel.imu["az"]), "sigma_acc": est.noise.get("accel", 0.05)}
     has_alpha = tel.alpha is not None or tel.kind == "mavlink"
-    all_edges = segments.fast_edges({"t": te, "delta_e": x}, ("delta_e",))
-    for t_ex, t_last in times[:MAX_SP_FITS]:
-        # Open loop: the whole input (every step of a 3-2-1-1 or of doublets) and SP_POST_S of its free response
-        # after the last. In closed loop, or when the changes chain on for more than SP_INPUT_MAX_S (an autopilot's
-        # or a pilot's elevator that keeps moving is no designed input), the window of the excitation's first change
-        # and its four largest edges (on ArduPilot's SITL take-off the closed-loop changes chained into 5-16 s
-        # windows: 6x the CPU time, no better fit).
-        t0_in, t1_in = _input_span(all_edges, t_ex, max(t_ex + SP_STEP_S, t_last))
-        whole = (t1_in - t0_in <= SP_INPUT_MAX_S and not any(
-            sp_["closed_loop"] for sp_ in _mode_spans_over(tel.modes, t0_in - SP_PRE_S, t1_in + SP_POST_S)))
-        t_ex = t0_in if whole else t_ex
-        a, b = t_ex - SP_PRE_S, (t1_in if whole else t_ex + SP_STEP_S) + SP_POST_S
+    for t_ex in times[:MAX_SP_FITS]:
+        a, b = t_ex - SP_PRE_S, t_ex + SP_STEP_S + SP_POST_S
         mode = _mode_at(tel.modes, t_ex)
         rec = {"t0_s": a, "t1_s": b, "mode": mode["name"] if mode else None,
                "closed_loop": mode["closed_loop"] if mode else None,
@@ -467,10 +423,7 @@ def _short_periods(tel, est, t, flying, e, de, elevator_rate, elevator_range, la
             i = int(np.argmax(np.abs(dv)))
             edges = [segments.Edge("delta_e", float(act["t"][i]), float(act["t"][i + 1]),
                                    float(act["delta_e"][i]), float(act["delta_e"][i + 1]))]
-        # the largest edges: at least four, and every one of at least SP_EDGE_SHARE of the largest (a 3-2-1-1's five,
-        # a series of doublets), up to MAX_SP_EDGES
-        big = sum(abs(ed.v1 - ed.v0) >= SP_EDGE_SHARE * max(abs(x.v1 - x.v0) for x in edges) for ed in edges)
-        edges = sorted(edges, key=lambda ed: -abs(ed.v1 - ed.v0))[:min(max(4, big), MAX_SP_EDGES) if whole else 4]
+        edges = sorted(edges, key=lambda ed: -abs(ed.v1 - ed.v0))[:4]
         edges.sort(key=lambda ed: ed.t0)
         pre = act["t"] < edges[0].t0
         x0 = float(np.median(act["delta_e"][pre])) if pre.any() else float(act["delta_e"][0])
@@ -480,7 +433,7 @@ def _short_periods(tel, est, t, flying, e, de, elevator_rate, elevator_range, la
                 (act["t"], act["delta_e"]), x0, rate, (a, b_end),
                 sigma_q=max(est.noise.get("gyro", 1e-3), 1e-4),
                 sigma_a=max(est.noise.get("alpha", 0.0), 3 * float(np.median(est.sigma["alpha"])), 1e-4),
-                edge_lead=0.0 if rec["closed_loop"] else None, **sig_kw, **({} if rec["closed_loop"] else acc_kw))
+                edge_lead=0.0 if rec["closed_loop"] else None, **sig_kw)
 
         try:
             r = fit(has_alpha, b)
