@@ -23,7 +23,7 @@ def model(model_v1):
     """Pinned to ares_c_v1.toml: the gains, the 1 deg doublets and the damping figures quoted below were set
     on its classical short period (zeta 0.66, overshoot 7 %). The shipped aircraft's (zeta 0.88, overshoot
     0.3 %) leaves a fit under a stiff loop little independent excitation: there the held window's wn reads
-    11 % low against this test's 6.5 %."""
+    11 % low against this test's 6 %."""
     return model_v1
 T_HOLD, T_END = 15.0, 40.0
 AMP, HALF = math.radians(1.0), 0.4
@@ -102,9 +102,7 @@ def test_measured_elevator_gives_the_airframe_short_period(model, result, flight
     assert c.verdict == "consistent", c.disagreements
     held = next(m for m in c.modes if m["name"] == "short_period" and 21.0 < m["t0_s"] < 22.0)
     assert held["verdict"] == "consistent", held
-    # wn: -5.9 % with constant derivatives, -6.2 % referred to the airspeed before the input (fit_short_period's speed
-    # scaling; the bound was 6 % before it)
-    assert abs(held["wn_rel_error"]) < 0.065 and abs(held["zeta_abs_error"]) < 0.15, held
+    assert abs(held["wn_rel_error"]) < 0.06 and abs(held["zeta_abs_error"]) < 0.15, held
     assert abs(held["control_power"]["rel_error"]) < 0.10, held["control_power"]
     # without the per-edge step the same window reads the closed loop's input as smaller steps and the
     # ruddervator as 70 % more effective than it is: the closed-loop handling is what makes it usable

@@ -40,13 +40,6 @@ Not from a step (it moves the aircraft to a new trim, beyond the linear model), 
 loop (the elevator moves between its logged samples), and not when they do not fit (the fit is redone
 without them when it leaves more than ``ACCEL_MAX_RESIDUAL`` x the gyro noise in q).
 
-With the airspeed, the fit is made in the flight's time scaled by its speed, ``tau = int V / V0 dt`` (``V0``:
-the airspeed before the input), the pitch rate as ``q / (V / V0)``: the dimensional derivatives grow with the dynamic
-pressure (Z_a, Z_d and M_q as V, M_a and M_d as V^2), and in ``tau`` they are the constants at ``V0``, where the mode
-is predicted (``fit_short_period``). A 3-2-1-1's long first step speeds the ARES-C up by 6-9 % within the window,
-and with constant derivatives the fit read the faster flight's mode: wn +5.5 % on ares_c_v1, M_d +10..+16 % on the
-shipped aircraft (docs/compare.md).
-
 Several starting points (natural frequency 3/8/20 rad/s, damping 0.3/0.8) are tried; the best
 fit wins. wn and zeta are those of the fitted matrix (sqrt(det) and -trace / (2 sqrt(det)): the eigenvalue's
 for complex roots; real roots are no oscillatory mode, their equivalent damping ratio in the fit); their
@@ -195,14 +188,14 @@ def _sp_wz(p) -> tuple[float, float]:
     return wn, (-float(np.trace(A)) / (2.0 * wn) if det > 0 else math.nan)
 
 
-def _fit_sp(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alpha: np.ndarray | None,
-             edges, de_samples: tuple[np.ndarray, np.ndarray], de0: float, rate: float,
-             window: tuple[float, float], *, dt: float = 0.002,
-             sigma_q: float = 1.0, sigma_a: float = 1.0,
-             airspeed: tuple[np.ndarray, np.ndarray] | None = None, g: float = 9.80665,
-             closed_loop: bool = False,
-             accel: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, sigma_acc: float = 0.05,
-             edge_lead: float | None = None) -> Identified | None:
+def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alpha: np.ndarray | None,
+                     edges, de_samples: tuple[np.ndarray, np.ndarray], de0: float, rate: float,
+                     window: tuple[float, float], *, dt: float = 0.002,
+                     sigma_q: float = 1.0, sigma_a: float = 1.0,
+                     airspeed: tuple[np.ndarray, np.ndarray] | None = None, g: float = 9.80665,
+                     closed_loop: bool = False,
+                     accel: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, sigma_acc: float = 0.05,
+                     edge_lead: float | None = None) -> Identified | None:
     """Output-error short-period fit (module docstring); ``edges`` are ruddervator edges.
 
     ``airspeed`` (t, V): the measured (estimated) airspeed, whose relative change u/V drives the model
@@ -621,8 +614,8 @@ def _fit_sp(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alpha: np.nd
         # The accelerometers do not fit the model (an IMU away from the cg, vibration, filtering; ArduPilot's
         # SITL plane left up to 3.7 x the gyro noise with them, cause not investigated): without them, if that
         # explains the pitch rate better, and always when a_n itself is not explained.
-        r0 = _fit_sp(t_q, q, t_a, alpha, edges_given, de_samples, de0, rate, window, dt=dt, sigma_q=sigma_q,
-                     sigma_a=sigma_a, airspeed=airspeed, g=g, closed_loop=closed_loop, edge_lead=edge_lead)
+        r0 = fit_short_period(t_q, q, t_a, alpha, edges_given, de_samples, de0, rate, window, dt=dt, sigma_q=sigma_q,
+                              sigma_a=sigma_a, airspeed=airspeed, g=g, closed_loop=closed_loop, edge_lead=edge_lead)
         if r0 is not None and (rn_n > ACCEL_MAX_RESIDUAL or r0.rms < 0.9 * rms):
             why = (f"accelerometers left out: with them the fit left {rn:.1f} x the gyro noise in the pitch rate and "
                    f"{rn_n:.1f} x the accelerometers' in a_n (they do not fit the short-period model)")
@@ -634,107 +627,6 @@ def _fit_sp(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alpha: np.nd
                        "V0": V0, "residual_to_noise": rms / sigma_q if sigma_q > 0 else math.nan,
                        "accelerometers": an is not None, "accel_residual_to_noise": rn_n,
                        "zeta_equivalent": z_eq, "zeta_equivalent_sigma": zs})
-
-
-#: Whether the short-period fit refers its derivatives to the airspeed before the input (``fit_short_period``).
-SPEED_SCALING = True
-
-
-def _speed_warp(airspeed, edges, window):
-    """The flight's time scaled by its airspeed, ``tau = a + int_a^t V / V0 dt`` (``fit_short_period``), with
-    ``V0`` the mean airspeed in the window before the first edge (as the fit's own): (tau(t), its inverse,
-    s(t) = V / V0 (at least 0.2), V0, the range of s over the window), or None where the airspeed does not cover
-    the window (then the fit is in the flight's time)."""
-    if airspeed is None or not edges:
-        return None
-    a, b = window
-    tv, vv = (np.asarray(x, float) for x in airspeed)
-    m = np.isfinite(tv) & np.isfinite(vv)
-    tv, vv = tv[m], vv[m]
-    inw = (tv >= a) & (tv <= b)
-    if inw.sum() < 10 or tv[0] > a or tv[-1] < b:
-        return None
-    t_first = min(e.t0 for e in edges)
-    pre = inw & (tv < t_first)
-    V0 = float(np.mean(vv[pre])) if pre.any() else float(np.mean(vv[inw]))
-    if not (V0 > 0 and np.all(vv[inw] > 0.2 * V0)):
-        return None
-    s = np.maximum(vv / V0, 0.2)
-    tau = np.concatenate([[0.0], np.cumsum(0.5 * (s[1:] + s[:-1]) * np.diff(tv))])
-    tau += a - np.interp(a, tv, tau)
-
-    def warp(t):  # beyond the airspeed's samples the time runs on at the end's own rate
-        t = np.asarray(t, float)
-        return np.where(t < tv[0], tau[0] + s[0] * (t - tv[0]),
-                        np.where(t > tv[-1], tau[-1] + s[-1] * (t - tv[-1]), np.interp(t, tv, tau)))
-
-    def unwarp(x):
-        x = np.asarray(x, float)
-        return np.where(x < tau[0], tv[0] + (x - tau[0]) / s[0],
-                        np.where(x > tau[-1], tv[-1] + (x - tau[-1]) / s[-1], np.interp(x, tau, tv)))
-
-    return warp, unwarp, (lambda t: np.interp(t, tv, s)), V0, (float(np.min(s[inw])), float(np.max(s[inw])))
-
-
-def fit_short_period(t_q: np.ndarray, q: np.ndarray, t_a: np.ndarray | None, alpha: np.ndarray | None,
-                     edges, de_samples: tuple[np.ndarray, np.ndarray], de0: float, rate: float,
-                     window: tuple[float, float], *, dt: float = 0.002,
-                     sigma_q: float = 1.0, sigma_a: float = 1.0,
-                     airspeed: tuple[np.ndarray, np.ndarray] | None = None, g: float = 9.80665,
-                     closed_loop: bool = False,
-                     accel: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None, sigma_acc: float = 0.05,
-                     edge_lead: float | None = None) -> Identified | None:
-    """Output-error short-period fit (module docstring); ``edges`` are ruddervator edges.
-
-    ``airspeed`` (t, V): the measured (estimated) airspeed, whose relative change u/V drives the model
-    as a second input (the speed coupling of the short period); without it that coupling is left out
-    and the note says so. ``closed_loop``: an autopilot's feedback moves the ruddervator back within
-    the sample interval of each edge, so the logged change across the interval is less than the step
-    the edge made: each edge's own amplitude is fitted too (its ramp, then a straight line to the
-    next logged sample). ``edge_lead``: how far (in model steps) a fitted edge may start before its
-    sample; default ``EDGE_LEAD`` in open loop on a two-sided input, else 0.
-
-    With the airspeed, the fit is made in the flight's time scaled by its speed, ``tau = int V / V0 dt``
-    (``V0``: the airspeed before the input), and so refers wn, zeta and M_de to ``V0`` (module docstring:
-    the dimensional derivatives scale with the dynamic pressure)."""
-    kw = {"dt": dt, "sigma_q": sigma_q, "sigma_a": sigma_a, "g": g, "closed_loop": closed_loop,
-          "sigma_acc": sigma_acc, "edge_lead": edge_lead}
-    wp = _speed_warp(airspeed, edges, window) if SPEED_SCALING else None
-    if wp is None:
-        return _fit_sp(t_q, q, t_a, alpha, edges, de_samples, de0, rate, window, airspeed=airspeed, accel=accel, **kw)
-    import dataclasses
-
-    warp, unwarp, s_at, V0, s_range = wp
-    a, b = window
-    t_first = min(e.t0 for e in edges)
-    tv, vv = (np.asarray(x, float) for x in airspeed)
-    s_v = np.maximum(vv / V0, 0.2)  # as _speed_warp's (the airspeed outside the window may be ~0: on the ground)
-    # the speed input in the scaled time: the lift's change at constant lift coefficient, (s^2 - 1) / s^2 of the
-    # trim's (its moment's likewise), as the fit's u/V enters it (2 u/V: Z_u = -2 g / V0)
-    V_in = V0 * (1.0 + 0.5 * (s_v * s_v - 1.0) / (s_v * s_v))
-    acc = None
-    if accel is not None:  # the specific force's change, as the lift's, scales with s^2
-        tc, ax, az = (np.asarray(x, float) for x in accel)
-        s2 = s_at(tc) ** 2
-        pre = (tc >= a) & (tc < t_first) & np.isfinite(ax) & np.isfinite(az)
-        x0 = [float(np.median(c[pre])) if pre.any() else float(np.nanmedian(c)) for c in (ax, az)]
-        acc = (warp(tc), x0[0] + (ax - x0[0]) / s2, x0[1] + (az - x0[1]) / s2)
-    ts, vs = de_samples
-    r = _fit_sp(warp(t_q), np.asarray(q, float) / s_at(t_q), None if t_a is None else warp(t_a), alpha,
-                [dataclasses.replace(e, t0=float(warp(e.t0)), t1=float(warp(e.t1))) for e in edges],
-                (warp(ts), vs), de0, rate, (a, float(warp(b))), airspeed=(warp(tv), V_in), accel=acc, **kw)
-    if r is None:
-        return None
-    r.t0, r.t1 = a, b
-    r.method = r.method[:-1] + ("; in the flight's time scaled by its airspeed: referred to the airspeed before the "
-                                "input)")
-    if r.fit:  # the fitted pitch rate back in the flight's own time and units
-        t = unwarp(r.fit["t"])
-        s = s_at(t)
-        r.fit.update(t=t, measured=r.fit["measured"] * s, fitted=r.fit["fitted"] * s, airspeed_ratio=s_range)
-        r.rms = float(np.sqrt(np.mean((r.fit["fitted"] - r.fit["measured"]) ** 2)))
-        r.fit["residual_to_noise"] = r.rms / sigma_q if sigma_q > 0 else math.nan
-    return r
 
 
 def fit_phugoid(series: list[tuple[str, np.ndarray, np.ndarray, float]], window: tuple[float, float]
