@@ -227,7 +227,6 @@ class RunLogger:
     _readout_t: float | None = None
     _side_range: tuple | None = None
     _trail: dict = field(default_factory=dict)  # mode -> [list of upper poles so far]
-    _mode_seen: dict = field(default_factory=dict)  # mode -> a predicted wn/zeta series was started
     _at_rest: bool = False  # the last sample's airspeed was below V_AERO_MIN (alpha not shown)
     _pred_rest: bool = False  # likewise at the last prediction (no trim, no poles)
     _rest_notes: int = 0
@@ -646,8 +645,7 @@ class RunLogger:
             self.rec.set_time(TIMELINE, duration=np.timedelta64(int(round(t[i] * 1e9)), "ns"))
             self.rec.log(self.p("poles/predicted"), rr.Clear(recursive=True))
         self._pred_rest = bool(rest[-1])
-        ok = [pr for pr, r in zip(preds, rest) if pr.ok and not r]
-        with_modes = [pr for pr in ok if pr.modes]
+        with_modes = [pr for pr, g in zip(preds, gap) if not g and pr.modes]
         if with_modes:
             log_poles(self.rec, self.p("poles/predicted"), [pr.t for pr in with_modes],
                       [pr.modes for pr in with_modes], run=self.label, index=self.index)
@@ -658,9 +656,8 @@ class RunLogger:
             # no such pair of poles), so the line breaks there instead of joining the spans either side
             found = [None if g else next((m for m in pr.modes if m.name == mname), None)
                      for pr, g in zip(preds, gap)]
-            if not any(m is not None for m in found) and not self._mode_seen.get(mname):
-                continue
-            self._mode_seen[mname] = True
+            if all(m is None for m in found) and not self.rows.get(self.p(f"plot/modes/{mname}/wn")):
+                continue  # (no series for a mode never predicted)
             for q in ("wn", "zeta"):
                 v = np.array([math.nan if m is None else getattr(m, q) for m in found])
                 _scalars(self.rec, self.p(f"plot/modes/{mname}/{q}"), t, v)
