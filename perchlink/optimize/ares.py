@@ -248,6 +248,12 @@ def _sigmoid(ca, z):
     return 0.5 * (1.0 + ca.tanh(0.5 * z))
 
 
+def _past_stall(xp, V, alpha, a_s: float, ws: float):
+    """The speed where alpha is past stall ``a_s`` (a smooth step over the width ``ws``): the integrand of the
+    distance flown past stall, in CasADi (``xp = casadi``, the cost) or numpy (``xp = numpy``, its re-evaluations)."""
+    return V * _sigmoid(xp, (alpha - a_s) / ws)
+
+
 def solve_ares_perch(model: FlightModel, problem: AresPerchProblem, *, fixed_config: bool = False,
                      intervals: int | None = None, warm: AresResult | None = None, print_level: int = 0,
                      max_iter: int = 3000, tol: float = 1e-9, ipopt_options: dict | None = None,
@@ -350,8 +356,8 @@ def solve_ares_perch(model: FlightModel, problem: AresPerchProblem, *, fixed_con
     a_s = problem.stall_alpha if problem.stall_alpha is not None else tbl["alpha"][1]
     ws = problem.stall_width
 
-    def post(al, V):  # the speed where alpha is past stall (a smooth step over the width)
-        return V * _sigmoid(ca, (al - a_s) / ws)
+    def post(al, V):
+        return _past_stall(ca, V, al, a_s, ws)
 
     stall_dist = ca.sum2(h / 6 * (post(al0, V0) + 4 * post(alc, Vc) + post(al1, V1)))  # Simpson
     main = stall_dist if problem.cost == "stall-distance" else speed
@@ -525,7 +531,7 @@ def resimulate(model: FlightModel, scenario_path: str | Path, res: AresResult, *
         cs = math.hypot(claw.vx, claw.vz)
         if res.stats.get("stall") is not None:  # the distance past stall as flown (the smooth step, trapezoid)
             a_s, ws = res.stats["stall"]
-            out["stall_distance_m"] = float(np.trapezoid(V / (1.0 + np.exp(-(alpha - a_s) / ws)), r.t))
+            out["stall_distance_m"] = float(np.trapezoid(_past_stall(np, V, alpha, a_s, ws), r.t))
         out.update({"claw_miss_m": miss, "claw_speed_m_s": cs,
                     "reached_perch": bool(miss <= 0.05 and cs <= 2.0),
                     "reached_by": "open loop" if miss <= 0.05 and cs <= 2.0 else None})
@@ -830,8 +836,8 @@ def project_exact(model: FlightModel, res: AresResult, *, tol: float = 1e-12, po
     a_s, ws = res.stats["stall"]
     Vk = np.asarray(val(Vk_sym)).ravel()
     Vm = np.asarray(val(Vc_sym)).ravel()
-    g = Vk / (1.0 + np.exp(-(out.alpha_knots - a_s) / ws))
-    gm = Vm / (1.0 + np.exp(-(out.alpha_mid - a_s) / ws))
+    g = _past_stall(np, Vk, out.alpha_knots, a_s, ws)
+    gm = _past_stall(np, Vm, out.alpha_mid, a_s, ws)
     sd = float(np.sum(h / 6 * (g[:-1] + 4 * gm + g[1:])))
     out.stats.update({"arrival_speed_m_s": speed, "stall_distance_m": sd})
     out.cost = (sd if res.stats.get("cost_kind") == "stall-distance" else speed) + res.stats["rate_regularization"]
